@@ -1,0 +1,1 @@
+//! Characterization files (TOML) → module records. Schema: `data/modules/schunk-lwa4p.toml`.

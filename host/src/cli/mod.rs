@@ -1,0 +1,61 @@
+//! The `modrob` command line: one file per subcommand.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+pub mod bench;
+pub mod dynamics;
+pub mod eds;
+pub mod model;
+pub mod record;
+pub mod sim;
+pub mod urdf;
+
+/// modrob — on-the-fly control of modular robot arms.
+#[derive(Debug, Parser)]
+#[command(name = "modrob", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Check, encode and decode module records.
+    #[command(subcommand)]
+    Record(record::RecordCmd),
+    /// Synthesize the model of an assembly and print it.
+    Model(model::ModelArgs),
+    /// Evaluate the model's dynamics at given states.
+    Dynamics(dynamics::DynamicsArgs),
+    /// Export the synthesized arm as URDF.
+    Urdf(urdf::UrdfArgs),
+    /// Benchmarks that print measured figures.
+    #[command(subcommand)]
+    Bench(bench::BenchCmd),
+    /// Run the simulated modules of an assembly.
+    Sim(sim::SimArgs),
+    /// Print a module's EDS (CiA 306) file.
+    Eds(eds::EdsArgs),
+}
+
+/// Parse the command line, run, and map errors to a non-zero exit with a message on stderr.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Record(c) => record::run(c),
+        Command::Model(a) => model::run(a),
+        Command::Dynamics(a) => dynamics::run(a),
+        Command::Urdf(a) => urdf::run(a),
+        Command::Bench(c) => bench::run(c),
+        Command::Sim(a) => sim::run(a),
+        Command::Eds(a) => eds::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,12 @@
+//! # host — the central control unit of a modular arm
+//!
+//! Reads characterization files, collects module records, synthesizes the centralized model
+//! (extended D-H kinematics and link dynamics, paper §III), evaluates it (Newton-Euler and friends),
+//! and hosts the command-line tool `modrob`.
+//!
+//! Layout: [`characterization`] (TOML files → records), [`model`] (synthesis, `Model` + `Workspace`,
+//! algorithms, URDF), [`cli`] (one file per subcommand).
+
+pub mod characterization;
+pub mod cli;
+pub mod model;

@@ -1,0 +1,5 @@
+//! `modrob` — the command-line entry point. All logic lives in the `host` library.
+
+fn main() -> std::process::ExitCode {
+    host::cli::main()
+}

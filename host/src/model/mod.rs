@@ -1,0 +1,1 @@
+//! The on-the-fly model: synthesis from module records, `Model` + `Workspace`, algorithms, URDF.

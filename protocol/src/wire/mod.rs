@@ -1,0 +1,9 @@
+//! Wire formats: bytes to meaning and back, no state.
+//!
+//! [`CanFrame`] is the one frame type every crate exchanges (firmware, host, simulator, transports).
+//! It implements [`embedded_can::Frame`], so any HAL or SocketCAN frame converts through that trait.
+
+pub mod frame;
+
+pub use embedded_can::{ExtendedId, Id, StandardId};
+pub use frame::CanFrame;
