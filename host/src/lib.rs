@@ -9,4 +9,5 @@
 
 pub mod characterization;
 pub mod cli;
+pub mod control;
 pub mod model;

@@ -6,3 +6,4 @@
 //!
 //! `sim` does not depend on `host`: the plant cannot borrow the host's model code, so agreement
 //! between the two is evidence, not a tautology.
+pub mod rng;
