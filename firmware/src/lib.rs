@@ -11,3 +11,7 @@ compile_error!("enable at most one of `defmt` (target) and `log` (host, sim)");
 
 #[macro_use]
 mod fmt;
+
+pub mod drive;
+pub mod hal;
+pub mod storage;

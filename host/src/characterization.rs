@@ -1,1 +1,694 @@
 //! Characterization files (TOML) → module records. Schema: `data/modules/schunk-lwa4p.toml`.
+//!
+//! A file has `[[module]]` tables (`name`, `kind` = `"joint" | "link" | "end_effector"`, `serial`, and
+//! `[module.proximal]`, `[module.joint]`, `[module.distal]` for joints or `[module.link]` for links and
+//! end-effectors) and `[[assembly]]` tables (`name`, `modules` = names in chain order, base first).
+//! Units and frames are those of [`protocol::record`] (synthesis.md §1). Each inertia is a full 3×3
+//! matrix in the file; it must be symmetric (relative tolerance [`SYMMETRY_REL_TOL`]).
+//!
+//! Optional fields and their defaults:
+//! * module `vendor_id` = [`DEFAULT_VENDOR_ID`] (a placeholder, not a CiA-assigned id);
+//! * module `product_code` = [`default_product_code`] of the kind (joint 1, link 2, end-effector 3);
+//! * module `revision` = 1;
+//! * joint `velocity_limit` = [`DEFAULT_VELOCITY_LIMIT`] rad/s (a conservative placeholder, not from a
+//!   data sheet; m/s for prismatic joints);
+//! * joint `torque_limit` = k_τ · k_r · `current_limit` (the actuator map τ(c) at the current limit);
+//! * joint `rated_torque` = `torque_limit`.
+//!
+//! Every error names the file, the module (name and serial where known), the field path and, for
+//! errors of the TOML layer, the line and column. Nothing is half-loaded: [`CharacterizationFile::parse`]
+//! either returns a file whose every record and assembly is valid, or every problem found.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::path::Path;
+
+use protocol::record::{
+    self, Identity, Inertia, JointData, JointModule, JointType, LinkModule, MassProperties,
+    ModuleBody, ModuleName, ModuleRecord, Part, PartKinematics,
+};
+use serde::Deserialize;
+use serde_json::json;
+
+/// Vendor id written when a module gives none: a placeholder, not a CiA-assigned id.
+pub const DEFAULT_VENDOR_ID: u32 = 0x0000_0A1D;
+/// Velocity limit written when a joint gives none, rad/s (m/s for prismatic joints).
+pub const DEFAULT_VELOCITY_LIMIT: f64 = std::f64::consts::FRAC_PI_2;
+/// Revision written when a module gives none.
+pub const DEFAULT_REVISION: u32 = 1;
+/// Relative tolerance of the inertia symmetry check: |I_rc − I_cr| ≤ tol · max|I|.
+pub const SYMMETRY_REL_TOL: f64 = 1e-9;
+
+/// Product code written when a module gives none: one per kind.
+pub fn default_product_code(kind: record::ModuleKind) -> u32 {
+    match kind {
+        record::ModuleKind::Joint => 1,
+        record::ModuleKind::Link => 2,
+        record::ModuleKind::EndEffector => 3,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// File schema (serde)
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileToml {
+    module: Vec<toml::Table>,
+    #[serde(default)]
+    assembly: Vec<AssemblyToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileTomlTyped {
+    #[allow(dead_code)]
+    module: Vec<ModuleToml>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    assembly: Vec<AssemblyToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AssemblyToml {
+    name: String,
+    modules: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum KindToml {
+    Joint,
+    Link,
+    EndEffector,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ModuleToml {
+    name: String,
+    kind: KindToml,
+    serial: u32,
+    vendor_id: Option<u32>,
+    product_code: Option<u32>,
+    revision: Option<u32>,
+    proximal: Option<PartToml>,
+    distal: Option<PartToml>,
+    joint: Option<JointToml>,
+    link: Option<LinkToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PartToml {
+    a: f64,
+    alpha: f64,
+    p: f64,
+    n: f64,
+    delta: f64,
+    mass: f64,
+    com: [f64; 3],
+    inertia: [[f64; 3]; 3],
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum JointTypeToml {
+    Revolute,
+    Prismatic,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JointToml {
+    #[serde(rename = "type")]
+    joint_type: JointTypeToml,
+    delta: f64,
+    lower_limit: f64,
+    upper_limit: f64,
+    velocity_limit: Option<f64>,
+    torque_limit: Option<f64>,
+    rated_torque: Option<f64>,
+    rotor_inertia: f64,
+    gear_ratio: f64,
+    viscous_friction: f64,
+    coulomb_friction: f64,
+    torque_constant: f64,
+    current_limit: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LinkToml {
+    a: f64,
+    alpha: f64,
+    p: f64,
+    n: f64,
+    delta_in: f64,
+    delta_out: f64,
+    mass: f64,
+    com: [f64; 3],
+    inertia: [[f64; 3]; 3],
+}
+
+// ---------------------------------------------------------------------------------------------
+// Errors
+
+/// One problem in a characterization file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    /// `"PB1.1 (serial 1001)"`, or `None` for problems outside a module (assemblies, top level).
+    pub module: Option<String>,
+    /// Field path, e.g. `"distal.inertia"`, `"assembly I"`; may be empty.
+    pub field: String,
+    /// Why, including line and column where the TOML layer gives them.
+    pub message: String,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(m) = &self.module {
+            write!(f, "module {m}: ")?;
+        }
+        if !self.field.is_empty() {
+            write!(f, "{}: ", self.field)?;
+        }
+        f.write_str(&self.message)
+    }
+}
+
+/// Why a characterization file could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum CharacterizationError {
+    /// The file could not be read.
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Not TOML, or not the characterization schema; one problem (TOML stops at the first).
+    #[error("{origin}: {problem}")]
+    Schema { origin: String, problem: Problem },
+    /// Well-formed TOML with invalid content: every problem found.
+    #[error("{origin}: {} problem(s):\n{}", problems.len(), list(problems))]
+    Invalid { origin: String, problems: Vec<Problem> },
+    /// An assembly asked for by name does not exist.
+    #[error("{origin}: no assembly named {name:?} (the file has: {available})")]
+    UnknownAssembly { origin: String, name: String, available: String },
+    /// A record failed its encode → decode round trip (a bug, not bad input).
+    #[error("{origin}: module {module}: record round trip failed: {message}")]
+    RoundTrip { origin: String, module: String, message: String },
+}
+
+fn list(problems: &[Problem]) -> String {
+    problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n")
+}
+
+impl CharacterizationError {
+    /// Every problem, one per line item (for `modrob record check`).
+    pub fn problems(&self) -> Vec<String> {
+        match self {
+            CharacterizationError::Invalid { problems, .. } => {
+                problems.iter().map(|p| p.to_string()).collect()
+            }
+            CharacterizationError::Schema { problem, .. } => vec![problem.to_string()],
+            other => vec![other.to_string()],
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The loaded file
+
+/// One module of a characterization file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModuleEntry {
+    pub name: String,
+    pub record: ModuleRecord,
+}
+
+/// One assembly: a name and module names in chain order, base first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AssemblyEntry {
+    pub name: String,
+    pub modules: Vec<String>,
+}
+
+/// A validated characterization file: every record passed [`protocol::record::validate`].
+#[derive(Debug, Clone)]
+pub struct CharacterizationFile {
+    origin: String,
+    modules: Vec<ModuleEntry>,
+    assemblies: Vec<AssemblyEntry>,
+}
+
+impl CharacterizationFile {
+    /// Read and parse the file at `path`.
+    pub fn load(path: &Path) -> Result<Self, CharacterizationError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| CharacterizationError::Io { path: origin.clone(), source })?;
+        Self::parse(&text, &origin)
+    }
+
+    /// Parse `text`; `origin` (usually the path) prefixes every error.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, CharacterizationError> {
+        let schema = |problem| CharacterizationError::Schema { origin: origin.to_string(), problem };
+        let file: FileToml = toml::from_str(text).map_err(|e| schema(toml_problem(text, None, &e)))?;
+        if let Err(e) = toml::from_str::<FileTomlTyped>(text) {
+            // Find the module at fault with a per-module pass (exact), the line from `e`'s span.
+            let module = file.module.iter().find_map(|m| {
+                ModuleToml::deserialize(toml::Value::Table(m.clone()))
+                    .err()
+                    .map(|_| module_label_from_table(m))
+            });
+            return Err(schema(toml_problem(text, module, &e)));
+        }
+        let mut problems = Vec::new();
+        let mut modules: Vec<ModuleEntry> = Vec::new();
+        for table in &file.module {
+            let m = match ModuleToml::deserialize(toml::Value::Table(table.clone())) {
+                Ok(m) => m,
+                Err(e) => {
+                    // Unreachable after the typed pass above; reported rather than unwrapped.
+                    problems.push(Problem {
+                        module: Some(module_label_from_table(table)),
+                        field: String::new(),
+                        message: e.to_string(),
+                    });
+                    continue;
+                }
+            };
+            if let Some(record) = to_record(&m, &mut problems) {
+                record::validate_each(&record, |v| {
+                    problems.push(Problem {
+                        module: Some(format!("{} (serial {})", v.name, v.serial)),
+                        field: v.field.to_string(),
+                        message: v.reason.to_string(),
+                    })
+                });
+                modules.push(ModuleEntry { name: m.name.clone(), record });
+            }
+        }
+        check_unique(&modules, &mut problems);
+        let assemblies = check_assemblies(&file.assembly, &modules, &mut problems);
+        if !problems.is_empty() {
+            return Err(CharacterizationError::Invalid { origin: origin.to_string(), problems });
+        }
+        Ok(Self { origin: origin.to_string(), modules, assemblies })
+    }
+
+    /// Where the file came from (as given to `load`/`parse`).
+    pub fn origin(&self) -> &str {
+        &self.origin
+    }
+
+    /// Every module, in file order.
+    pub fn modules(&self) -> &[ModuleEntry] {
+        &self.modules
+    }
+
+    /// The record of the module called `name`.
+    pub fn module(&self, name: &str) -> Option<&ModuleRecord> {
+        self.modules.iter().find(|m| m.name == name).map(|m| &m.record)
+    }
+
+    /// Assembly names, in file order.
+    pub fn assembly_names(&self) -> impl Iterator<Item = &str> {
+        self.assemblies.iter().map(|a| a.name.as_str())
+    }
+
+    /// Every assembly, in file order.
+    pub fn assemblies(&self) -> &[AssemblyEntry] {
+        &self.assemblies
+    }
+
+    /// The records of assembly `name` in chain order, base first. Each record went through
+    /// [`record::encode`] → [`record::decode`], so it is exactly what the module would serve.
+    pub fn assembly(&self, name: &str) -> Result<Vec<ModuleRecord>, CharacterizationError> {
+        let asm = self.assemblies.iter().find(|a| a.name == name).ok_or_else(|| {
+            CharacterizationError::UnknownAssembly {
+                origin: self.origin.clone(),
+                name: name.to_string(),
+                available: self.assemblies.iter().map(|a| a.name.as_str()).collect::<Vec<_>>().join(", "),
+            }
+        })?;
+        asm.modules
+            .iter()
+            .map(|m| {
+                // Assembly members were checked at parse time.
+                let rec = self.module(m).ok_or_else(|| CharacterizationError::RoundTrip {
+                    origin: self.origin.clone(),
+                    module: m.clone(),
+                    message: "module missing".into(),
+                })?;
+                round_trip(rec).map_err(|message| CharacterizationError::RoundTrip {
+                    origin: self.origin.clone(),
+                    module: m.clone(),
+                    message,
+                })
+            })
+            .collect()
+    }
+}
+
+/// Load `path` and return the records of `assembly`, base first (see [`CharacterizationFile::assembly`]).
+pub fn load_assembly(path: &Path, assembly: &str) -> anyhow::Result<Vec<ModuleRecord>> {
+    Ok(CharacterizationFile::load(path)?.assembly(assembly)?)
+}
+
+/// Encode and decode `rec`: the record exactly as a module stores and serves it.
+pub fn round_trip(rec: &ModuleRecord) -> Result<ModuleRecord, String> {
+    let mut buf = [0u8; record::MAX_ENCODED_LEN];
+    let n = record::encode(rec, &mut buf).map_err(|e| e.to_string())?;
+    record::decode(&buf[..n]).map_err(|e| e.to_string())
+}
+
+// ---------------------------------------------------------------------------------------------
+// TOML error location
+
+fn module_label_from_table(t: &toml::Table) -> String {
+    let name = t.get("name").and_then(|v| v.as_str());
+    let serial = t.get("serial").and_then(|v| v.as_integer());
+    match (name, serial) {
+        (Some(n), Some(s)) => format!("{n} (serial {s})"),
+        (Some(n), None) => n.to_string(),
+        (None, Some(s)) => format!("(serial {s})"),
+        (None, None) => "(unnamed)".to_string(),
+    }
+}
+
+/// A problem from a TOML error: line/column from its span; the field path is the enclosing
+/// `[section]` header plus the key on the error's line, where those can be read.
+fn toml_problem(text: &str, module: Option<String>, e: &toml::de::Error) -> Problem {
+    let Some(span) = e.span() else {
+        return Problem { module, field: String::new(), message: e.message().to_string() };
+    };
+    let start = span.start.min(text.len());
+    let before = &text[..start];
+    let line = before.matches('\n').count() + 1;
+    let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+    let line_text = text[start - (column - 1)..].lines().next().unwrap_or("");
+    let section = before
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    let key = line_text
+        .split_once('=')
+        .map(|(k, _)| k.trim().to_string())
+        .filter(|k| !k.is_empty() && !k.starts_with('['));
+    let section = section.map(|s| s.strip_prefix("module.").unwrap_or(&s).to_string());
+    let field = match (section.as_deref(), key) {
+        (Some("module") | None, Some(k)) => k,
+        (Some(s), Some(k)) if module.is_some() => format!("{s}.{k}"),
+        (Some(s), None) if module.is_some() && s != "module" => s.to_string(),
+        (_, Some(k)) => k,
+        _ => String::new(),
+    };
+    Problem {
+        module,
+        field,
+        message: format!("{} (line {line}, column {column})", e.message().trim_end()),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// TOML → record
+
+/// f64 from the file → f32 of the record. Out-of-range values become ±inf and are then reported by
+/// validation as not finite.
+fn r(v: f64) -> f32 {
+    v as f32
+}
+
+fn inertia(
+    m: &[[f64; 3]; 3],
+    label: &str,
+    field: &'static str,
+    problems: &mut Vec<Problem>,
+) -> Inertia {
+    let scale = m.iter().flatten().fold(0.0f64, |a, &v| a.max(v.abs()));
+    for (rr, c) in [(0usize, 1usize), (0, 2), (1, 2)] {
+        let (u, l) = (m[rr][c], m[c][rr]);
+        if u.is_finite() && l.is_finite() && (u - l).abs() > SYMMETRY_REL_TOL * scale {
+            problems.push(Problem {
+                module: Some(label.to_string()),
+                field: field.to_string(),
+                message: format!(
+                    "inertia tensor is not symmetric: [{rr}][{c}] = {u} but [{c}][{rr}] = {l}"
+                ),
+            });
+        }
+    }
+    Inertia {
+        xx: r(m[0][0]),
+        yy: r(m[1][1]),
+        zz: r(m[2][2]),
+        xy: r(m[0][1]),
+        xz: r(m[0][2]),
+        yz: r(m[1][2]),
+    }
+}
+
+fn part(p: &PartToml, label: &str, field: &'static str, problems: &mut Vec<Problem>) -> Part {
+    Part {
+        kinematics: PartKinematics { a: r(p.a), alpha: r(p.alpha), p: r(p.p), n: r(p.n), delta: r(p.delta) },
+        mass: MassProperties {
+            mass: r(p.mass),
+            com: p.com.map(r),
+            inertia: inertia(&p.inertia, label, field, problems),
+        },
+    }
+}
+
+fn to_record(m: &ModuleToml, problems: &mut Vec<Problem>) -> Option<ModuleRecord> {
+    let label = format!("{} (serial {})", m.name, m.serial);
+    let before = problems.len();
+    let mut problem = |field: &str, message: String| {
+        problems.push(Problem { module: Some(label.clone()), field: field.to_string(), message })
+    };
+    let name = match ModuleName::try_from(m.name.as_str()) {
+        Ok(n) => n,
+        Err(_) => {
+            problem(
+                "name",
+                format!("{:?} is {} bytes long, at most {} allowed", m.name, m.name.len(), record::NAME_LEN),
+            );
+            ModuleName::new()
+        }
+    };
+    let (is_joint, kind) = match m.kind {
+        KindToml::Joint => (true, record::ModuleKind::Joint),
+        KindToml::Link => (false, record::ModuleKind::Link),
+        KindToml::EndEffector => (false, record::ModuleKind::EndEffector),
+    };
+    let kind_name = match m.kind {
+        KindToml::Joint => "joint",
+        KindToml::Link => "link",
+        KindToml::EndEffector => "end_effector",
+    };
+    let required: &[(&str, bool)] = if is_joint {
+        &[("proximal", m.proximal.is_some()), ("joint", m.joint.is_some()), ("distal", m.distal.is_some())]
+    } else {
+        &[("link", m.link.is_some())]
+    };
+    for (section, present) in required {
+        if !present {
+            problem(section, format!("missing [module.{section}] table, required for kind = \"{kind_name}\""));
+        }
+    }
+    let forbidden: &[(&str, bool)] = if is_joint {
+        &[("link", m.link.is_some())]
+    } else {
+        &[("proximal", m.proximal.is_some()), ("joint", m.joint.is_some()), ("distal", m.distal.is_some())]
+    };
+    for (section, present) in forbidden {
+        if *present {
+            problem(section, format!("[module.{section}] is not allowed for kind = \"{kind_name}\""));
+        }
+    }
+    let identity = Identity {
+        vendor_id: m.vendor_id.unwrap_or(DEFAULT_VENDOR_ID),
+        product_code: m.product_code.unwrap_or_else(|| default_product_code(kind)),
+        revision: m.revision.unwrap_or(DEFAULT_REVISION),
+        serial: m.serial,
+    };
+    let body = match (m.kind, &m.proximal, &m.joint, &m.distal, &m.link) {
+        (KindToml::Joint, Some(px), Some(j), Some(ds), _) => {
+            let torque_limit = j.torque_limit.unwrap_or(j.torque_constant * j.gear_ratio * j.current_limit);
+            ModuleBody::Joint(JointModule {
+                proximal: part(px, &label, "proximal.inertia", problems),
+                joint: JointData {
+                    joint_type: match j.joint_type {
+                        JointTypeToml::Revolute => JointType::Revolute,
+                        JointTypeToml::Prismatic => JointType::Prismatic,
+                    },
+                    delta: r(j.delta),
+                    lower_limit: r(j.lower_limit),
+                    upper_limit: r(j.upper_limit),
+                    velocity_limit: r(j.velocity_limit.unwrap_or(DEFAULT_VELOCITY_LIMIT)),
+                    torque_limit: r(torque_limit),
+                    current_limit: r(j.current_limit),
+                    rotor_inertia: r(j.rotor_inertia),
+                    gear_ratio: r(j.gear_ratio),
+                    viscous_friction: r(j.viscous_friction),
+                    coulomb_friction: r(j.coulomb_friction),
+                    torque_constant: r(j.torque_constant),
+                    rated_torque: r(j.rated_torque.unwrap_or(torque_limit)),
+                },
+                distal: part(ds, &label, "distal.inertia", problems),
+            })
+        }
+        (KindToml::Link | KindToml::EndEffector, _, _, _, Some(l)) => {
+            let link = LinkModule {
+                a: r(l.a),
+                alpha: r(l.alpha),
+                p: r(l.p),
+                n: r(l.n),
+                delta_in: r(l.delta_in),
+                delta_out: r(l.delta_out),
+                mass: MassProperties {
+                    mass: r(l.mass),
+                    com: l.com.map(r),
+                    inertia: inertia(&l.inertia, &label, "link.inertia", problems),
+                },
+            };
+            if is_joint { unreachable_body() } else if kind == record::ModuleKind::Link {
+                ModuleBody::Link(link)
+            } else {
+                ModuleBody::EndEffector(link)
+            }
+        }
+        _ => return None,
+    };
+    let rec = ModuleRecord { identity, name, body };
+    // Structural problems were recorded; still return the record so validation reports the rest.
+    let _ = before;
+    Some(rec)
+}
+
+fn unreachable_body() -> ModuleBody {
+    ModuleBody::Link(LinkModule::default())
+}
+
+fn check_unique(modules: &[ModuleEntry], problems: &mut Vec<Problem>) {
+    let mut serials: HashMap<u32, &str> = HashMap::new();
+    let mut names: HashMap<&str, u32> = HashMap::new();
+    for m in modules {
+        let label = format!("{} (serial {})", m.name, m.record.identity.serial);
+        if let Some(first) = serials.insert(m.record.identity.serial, &m.name) {
+            problems.push(Problem {
+                module: Some(label.clone()),
+                field: "serial".into(),
+                message: format!("duplicate serial {}, also used by module {first}", m.record.identity.serial),
+            });
+        }
+        if let Some(first) = names.insert(&m.name, m.record.identity.serial) {
+            problems.push(Problem {
+                module: Some(label),
+                field: "name".into(),
+                message: format!("duplicate module name {:?}, also used by serial {first}", m.name),
+            });
+        }
+    }
+}
+
+fn check_assemblies(
+    assemblies: &[AssemblyToml],
+    modules: &[ModuleEntry],
+    problems: &mut Vec<Problem>,
+) -> Vec<AssemblyEntry> {
+    let mut seen_names: Vec<&str> = Vec::new();
+    for a in assemblies {
+        let field = format!("assembly {}", a.name);
+        let mut problem = |message: String| {
+            problems.push(Problem { module: None, field: field.clone(), message })
+        };
+        if seen_names.contains(&a.name.as_str()) {
+            problem(format!("duplicate assembly name {:?}", a.name));
+        }
+        seen_names.push(&a.name);
+        if a.modules.is_empty() {
+            problem("assembly has no modules".into());
+        }
+        for (i, m) in a.modules.iter().enumerate() {
+            if !modules.iter().any(|e| &e.name == m) {
+                problem(format!("modules[{i}] names unknown module {m:?}"));
+            }
+            if a.modules[..i].contains(m) {
+                problem(format!("modules[{i}]: module {m:?} appears more than once"));
+            }
+        }
+    }
+    assemblies
+        .iter()
+        .map(|a| AssemblyEntry { name: a.name.clone(), modules: a.modules.clone() })
+        .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Record → JSON with the TOML field names
+
+fn inertia_json(i: &Inertia) -> serde_json::Value {
+    json!(i.to_matrix())
+}
+
+fn part_json(p: &Part) -> serde_json::Value {
+    let k = &p.kinematics;
+    json!({
+        "a": k.a, "alpha": k.alpha, "p": k.p, "n": k.n, "delta": k.delta,
+        "mass": p.mass.mass, "com": p.mass.com, "inertia": inertia_json(&p.mass.inertia),
+    })
+}
+
+/// The record as JSON with the field names of the characterization file (numbers are the stored f32
+/// values, printed in their shortest round-trip form).
+pub fn record_to_toml_json(rec: &ModuleRecord) -> serde_json::Value {
+    let kind = match rec.kind() {
+        record::ModuleKind::Joint => "joint",
+        record::ModuleKind::Link => "link",
+        record::ModuleKind::EndEffector => "end_effector",
+    };
+    let mut v = json!({
+        "name": rec.name.as_str(),
+        "kind": kind,
+        "serial": rec.identity.serial,
+        "vendor_id": rec.identity.vendor_id,
+        "product_code": rec.identity.product_code,
+        "revision": rec.identity.revision,
+    });
+    match &rec.body {
+        ModuleBody::Joint(j) => {
+            let d = &j.joint;
+            v["proximal"] = part_json(&j.proximal);
+            v["distal"] = part_json(&j.distal);
+            v["joint"] = json!({
+                "type": match d.joint_type { JointType::Revolute => "revolute", JointType::Prismatic => "prismatic" },
+                "delta": d.delta,
+                "lower_limit": d.lower_limit,
+                "upper_limit": d.upper_limit,
+                "velocity_limit": d.velocity_limit,
+                "torque_limit": d.torque_limit,
+                "rated_torque": d.rated_torque,
+                "rotor_inertia": d.rotor_inertia,
+                "gear_ratio": d.gear_ratio,
+                "viscous_friction": d.viscous_friction,
+                "coulomb_friction": d.coulomb_friction,
+                "torque_constant": d.torque_constant,
+                "current_limit": d.current_limit,
+            });
+        }
+        ModuleBody::Link(l) | ModuleBody::EndEffector(l) => {
+            v["link"] = json!({
+                "a": l.a, "alpha": l.alpha, "p": l.p, "n": l.n,
+                "delta_in": l.delta_in, "delta_out": l.delta_out,
+                "mass": l.mass.mass, "com": l.mass.com, "inertia": inertia_json(&l.mass.inertia),
+            });
+        }
+    }
+    v
+}

@@ -7,3 +7,7 @@
 //! `sim` does not depend on `host`: the plant cannot borrow the host's model code, so agreement
 //! between the two is evidence, not a tautology.
 pub mod rng;
+pub mod bus;
+pub mod fault;
+pub mod port;
+pub mod world;

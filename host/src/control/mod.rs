@@ -6,6 +6,30 @@
 
 use protocol::record::JointData;
 
+mod controller;
+mod error;
+mod friction;
+mod gains;
+mod hold;
+mod inverse_dynamics;
+pub mod kalman;
+mod passivity;
+mod pid;
+mod saturation;
+pub mod trajectory;
+
+pub use controller::{Controller, JointState, Reference};
+pub use error::ControlError;
+pub use friction::{FrictionConfig, FrictionInit, FrictionVelocity};
+pub use gains::{AdaptationGains, IdGains, PAPER_OMEGA_N, PAPER_PB_GAIN, PAPER_ZETA, PbGains};
+pub use hold::GravityHold;
+pub use inverse_dynamics::InverseDynamics;
+pub use kalman::{KalmanTuning, KinematicKalmanFilter};
+pub use passivity::PassivityBased;
+pub use pid::{DecentralizedPid, PidAxisGains, PidTuning};
+pub use saturation::Saturation;
+pub use trajectory::PaperTrajectory;
+
 /// What a model-based controller needs from the arm's model.
 ///
 /// Implementations hold their own preallocated workspace, hence `&mut self`; no method allocates.

@@ -23,7 +23,17 @@
 //! (CAD masses, identified friction) are known to far fewer than 7 significant digits. The host
 //! widens to `f64` before synthesis.
 
+use postcard::experimental::max_size::MaxSize;
 use serde::{Deserialize, Serialize};
+
+mod encode;
+mod validate;
+
+pub use encode::{
+    CRC_LEN, DecodeError, EncodeError, HEADER_LEN, MAX_ENCODED_LEN, MAX_PAYLOAD_LEN,
+    MIN_ENCODED_LEN, RECORD_CRC, decode, encode,
+};
+pub use validate::{INERTIA_REL_TOL, Reason, ValidationError, validate, validate_each};
 
 /// Format version written as the first byte of every encoded record.
 pub const RECORD_VERSION: u8 = 1;
@@ -35,7 +45,7 @@ pub const NAME_LEN: usize = 16;
 pub type ModuleName = heapless::String<NAME_LEN>;
 
 /// CANopen identity (object 0x1018). The serial number identifies the module uniquely.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Identity {
     /// CiA-assigned vendor id (0x1018 sub 1).
@@ -49,7 +59,7 @@ pub struct Identity {
 }
 
 /// What a module is, as far as the kinematic chain is concerned.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ModuleKind {
     /// One degree of freedom between a rigid proximal and a rigid distal part.
@@ -61,7 +71,7 @@ pub enum ModuleKind {
 }
 
 /// Type of actuation of a joint.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum JointType {
     /// Rotation about the joint axis z; q in rad.
@@ -73,7 +83,7 @@ pub enum JointType {
 /// Inertia tensor, symmetric by construction (upper triangle stored), kg·m².
 ///
 /// Taken about the origin of the frame the part's mass properties are expressed in.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Inertia {
     pub xx: f32,
@@ -96,7 +106,7 @@ impl Inertia {
 }
 
 /// Mass, centre of mass and inertia of one rigid part (Table II).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct MassProperties {
     /// Mass, kg.
@@ -108,7 +118,7 @@ pub struct MassProperties {
 }
 
 /// Extended D-H parameters of one part of a joint module (Table I).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct PartKinematics {
     /// a, m.
@@ -124,7 +134,7 @@ pub struct PartKinematics {
 }
 
 /// One rigid part (proximal or distal) of a joint module.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Part {
     pub kinematics: PartKinematics,
@@ -132,7 +142,7 @@ pub struct Part {
 }
 
 /// The joint of a joint module: motion, actuator, friction and limits.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct JointData {
     pub joint_type: JointType,
@@ -163,7 +173,7 @@ pub struct JointData {
 }
 
 /// A joint module: proximal part, joint, distal part.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct JointModule {
     pub proximal: Part,
@@ -172,7 +182,7 @@ pub struct JointModule {
 }
 
 /// A link module (or end-effector): one rigid body between input and output connectors.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct LinkModule {
     /// a^l, m.
@@ -192,7 +202,7 @@ pub struct LinkModule {
 }
 
 /// Kind-specific content of a record. Joint data exists exactly for joint modules, by construction.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ModuleBody {
     Joint(JointModule),
@@ -201,7 +211,7 @@ pub enum ModuleBody {
 }
 
 /// Everything one module knows about itself.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
 pub struct ModuleRecord {
     pub identity: Identity,
     pub name: ModuleName,

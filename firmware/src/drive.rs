@@ -1,0 +1,371 @@
+//! Joint drive logic, independent of CANopen: torque command → limited motor current, safe stop,
+//! encoder counts → joint position, and the command-deadline watchdog.
+//!
+//! Actuator map (paper Eq. 2 and `docs/synthesis.md`): joint torque `τ = k_τ k_r i`, with the motor
+//! torque constant `k_τ` (N·m/A, motor side) and the gear ratio `k_r` from the module record. A
+//! commanded torque is clamped first to `±torque_limit` (joint side), then the resulting current
+//! `i = τ / (k_τ k_r)` to `±current_limit`.
+//!
+//! States: `Stopped` (zero current, brake engaged, stage disabled — the state after construction),
+//! `Enabled` (accepting torque commands), `Fault` (as `Stopped`, plus a latched [`DriveFault`] that
+//! only [`Drive::clear_fault`] resets). A drive built without limits (module with no valid record)
+//! never enables.
+
+use core::f32::consts::TAU;
+use core::time::Duration;
+
+use protocol::record::{JointData, JointType};
+use protocol::time::Instant;
+
+use crate::hal::{Actuator, Encoder};
+
+/// The record fields the drive enforces, checked once at assembly time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct DriveLimits {
+    /// Revolute: q in rad, τ in N·m; prismatic: q in m, τ in N.
+    pub joint_type: JointType,
+    /// Joint-side torque limit magnitude, N·m (N), > 0.
+    pub torque_limit: f32,
+    /// Motor current limit magnitude, A, > 0.
+    pub current_limit: f32,
+    /// `k_τ k_r`: joint torque per ampere, N·m/A (N/A), > 0.
+    pub torque_per_amp: f32,
+}
+
+/// A record field the drive cannot work with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum LimitError {
+    /// The named field of the record's joint data is not finite and > 0.
+    NotPositive(&'static str),
+}
+
+impl DriveLimits {
+    /// Limits from a record's joint data; every used field must be finite and > 0.
+    pub fn from_joint(j: &JointData) -> Result<Self, LimitError> {
+        let pos = |v: f32, name: &'static str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(LimitError::NotPositive(name))
+            }
+        };
+        let torque_limit = pos(j.torque_limit, "torque_limit")?;
+        let current_limit = pos(j.current_limit, "current_limit")?;
+        let kt = pos(j.torque_constant, "torque_constant")?;
+        let kr = pos(j.gear_ratio, "gear_ratio")?;
+        let torque_per_amp = pos(kt * kr, "torque_constant*gear_ratio")?;
+        Ok(DriveLimits {
+            joint_type: j.joint_type,
+            torque_limit,
+            current_limit,
+            torque_per_amp,
+        })
+    }
+}
+
+/// Drive state (a reduced CiA 402 state machine: the CANopen layer maps its states onto these).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum DriveState {
+    /// Zero current, brake engaged, power stage disabled.
+    Stopped,
+    /// Power stage enabled, brake released, following torque commands.
+    Enabled,
+    /// Like `Stopped`, with a latched fault.
+    Fault,
+}
+
+/// Why the drive stopped on its own.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum DriveFault {
+    /// No torque command for longer than the command deadline.
+    CommandTimeout,
+    /// The actuator reported an error.
+    Actuator,
+    /// A stop requested by the application (e.g. host heartbeat lost).
+    External,
+}
+
+/// Which limit cut a torque command.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Limited {
+    /// Not limited.
+    No,
+    /// Clamped to `±torque_limit`.
+    Torque,
+    /// Clamped to `±current_limit`.
+    Current,
+}
+
+/// What an accepted torque command did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Applied {
+    /// Motor current sent to the actuator, A.
+    pub current: f32,
+    /// Joint torque that current produces, `k_τ k_r i`, N·m (N).
+    pub torque: f32,
+    /// Which limit, if any, changed the command.
+    pub limited: Limited,
+}
+
+/// Errors of [`Drive`]; `A` and `E` are the actuator's and encoder's error types.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DriveError<A, E> {
+    /// The module has no valid record: torque stays disabled.
+    NoLimits,
+    /// The drive is not enabled (stopped or faulted).
+    NotEnabled,
+    /// A fault is latched; clear it first.
+    Faulted(DriveFault),
+    /// The torque command is NaN or infinite; nothing was applied.
+    NonFinite,
+    /// The actuator failed (the drive is now in `Fault`).
+    Actuator(A),
+    /// The encoder failed.
+    Encoder(E),
+}
+
+/// The joint drive of one joint module.
+pub struct Drive<A: Actuator, E: Encoder> {
+    actuator: A,
+    encoder: E,
+    limits: Option<DriveLimits>,
+    deadline: Duration,
+    state: DriveState,
+    fault: Option<DriveFault>,
+    last_command: Instant,
+    applied: Option<Applied>,
+}
+
+type Res<T, A, E> = Result<T, DriveError<<A as Actuator>::Error, <E as Encoder>::Error>>;
+
+impl<A: Actuator, E: Encoder> Drive<A, E> {
+    /// A stopped drive. `limits = None` for a module without a valid record: it never enables.
+    /// `command_deadline`: a torque command older than this stops the drive with
+    /// [`DriveFault::CommandTimeout`]. Puts the actuator in the safe state.
+    pub fn new(
+        actuator: A,
+        encoder: E,
+        limits: Option<DriveLimits>,
+        command_deadline: Duration,
+    ) -> Res<Self, A, E> {
+        let mut d = Drive {
+            actuator,
+            encoder,
+            limits,
+            deadline: command_deadline,
+            state: DriveState::Stopped,
+            fault: None,
+            last_command: Instant::ZERO,
+            applied: None,
+        };
+        d.apply_safe_state().map_err(DriveError::Actuator)?;
+        Ok(d)
+    }
+
+    /// Current state.
+    pub fn state(&self) -> DriveState {
+        self.state
+    }
+
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<DriveFault> {
+        self.fault
+    }
+
+    /// The limits in force (`None`: torque refused).
+    pub fn limits(&self) -> Option<&DriveLimits> {
+        self.limits.as_ref()
+    }
+
+    /// The last accepted command's effect, while enabled.
+    pub fn applied(&self) -> Option<Applied> {
+        self.applied
+    }
+
+    /// The actuator (e.g. for a board to read its status).
+    pub fn actuator(&self) -> &A {
+        &self.actuator
+    }
+
+    /// The encoder.
+    pub fn encoder(&self) -> &E {
+        &self.encoder
+    }
+
+    /// Releases the brake and enables the power stage with zero current. The deadline starts at
+    /// `now`: without a torque command within it, the watchdog stops the drive.
+    pub fn enable(&mut self, now: Instant) -> Res<(), A, E> {
+        if self.limits.is_none() {
+            return Err(DriveError::NoLimits);
+        }
+        if let Some(f) = self.fault {
+            return Err(DriveError::Faulted(f));
+        }
+        if self.state == DriveState::Enabled {
+            return Ok(());
+        }
+        let r = (|| {
+            self.actuator.set_current(0.0)?;
+            self.actuator.set_enabled(true)?;
+            self.actuator.set_brake(false)
+        })();
+        if let Err(e) = r {
+            self.trip(DriveFault::Actuator);
+            return Err(DriveError::Actuator(e));
+        }
+        self.state = DriveState::Enabled;
+        self.last_command = now;
+        self.applied = Some(Applied {
+            current: 0.0,
+            torque: 0.0,
+            limited: Limited::No,
+        });
+        info!("drive enabled");
+        Ok(())
+    }
+
+    /// Applies a joint torque command `tau` (N·m, or N for prismatic) received at `now`.
+    pub fn command_torque(&mut self, tau: f32, now: Instant) -> Res<Applied, A, E> {
+        let Some(lim) = self.limits else {
+            return Err(DriveError::NoLimits);
+        };
+        if let Some(f) = self.fault {
+            return Err(DriveError::Faulted(f));
+        }
+        if self.state != DriveState::Enabled {
+            return Err(DriveError::NotEnabled);
+        }
+        if !tau.is_finite() {
+            return Err(DriveError::NonFinite);
+        }
+        let out = limit_torque(&lim, tau);
+        if let Err(e) = self.actuator.set_current(out.current) {
+            self.trip(DriveFault::Actuator);
+            return Err(DriveError::Actuator(e));
+        }
+        self.last_command = now;
+        self.applied = Some(out);
+        Ok(out)
+    }
+
+    /// Watchdog: call every cycle. Stops the drive with [`DriveFault::CommandTimeout`] when the
+    /// last command (or the enable) is older than the deadline. Returns the fault it latched now.
+    pub fn poll(&mut self, now: Instant) -> Option<DriveFault> {
+        if self.state == DriveState::Enabled
+            && now.saturating_duration_since(self.last_command) > self.deadline
+        {
+            warn!("torque command deadline missed: safe stop");
+            self.trip(DriveFault::CommandTimeout);
+            return Some(DriveFault::CommandTimeout);
+        }
+        None
+    }
+
+    /// Safe stop on command (no fault): zero current, brake, stage off.
+    pub fn stop(&mut self) -> Res<(), A, E> {
+        self.applied = None;
+        if self.fault.is_none() {
+            self.state = DriveState::Stopped;
+        }
+        self.apply_safe_state().map_err(|e| {
+            self.fault = Some(DriveFault::Actuator);
+            self.state = DriveState::Fault;
+            DriveError::Actuator(e)
+        })
+    }
+
+    /// Safe stop with a latched fault (e.g. [`DriveFault::External`] when the host heartbeat is lost).
+    pub fn trip(&mut self, fault: DriveFault) {
+        self.fault.get_or_insert(fault);
+        self.state = DriveState::Fault;
+        self.applied = None;
+        // Best effort: every step is attempted even if one fails; the fault is already latched.
+        let _ = self.apply_safe_state();
+    }
+
+    /// Fault reset (CiA 402 "fault reset"): back to `Stopped`. The cause must be gone; a new
+    /// timeout needs a new enable first.
+    pub fn clear_fault(&mut self) {
+        if self.state == DriveState::Fault {
+            self.fault = None;
+            self.state = DriveState::Stopped;
+        }
+    }
+
+    /// Raw joint position `q` (rad, or m for prismatic) — without the record's offset δ^J.
+    pub fn position(&mut self) -> Res<f32, A, E> {
+        let c = self.encoder.position_counts().map_err(DriveError::Encoder)?;
+        Ok(counts_to_position(c, self.encoder.counts_per_rev(), self.joint_type()))
+    }
+
+    /// Joint velocity (rad/s or m/s), if the encoder measures it.
+    pub fn velocity(&mut self) -> Res<Option<f32>, A, E> {
+        let v = self
+            .encoder
+            .velocity_counts_per_s()
+            .map_err(DriveError::Encoder)?;
+        let cpr = self.encoder.counts_per_rev();
+        Ok(v.map(|v| counts_to_position_f(v, cpr, self.joint_type())))
+    }
+
+    fn joint_type(&self) -> JointType {
+        self.limits
+            .map(|l| l.joint_type)
+            .unwrap_or(JointType::Revolute)
+    }
+
+    /// Zero current first (stop producing torque), then brake, then stage off. Every step is
+    /// attempted; the first error is returned.
+    fn apply_safe_state(&mut self) -> Result<(), A::Error> {
+        let a = self.actuator.set_current(0.0);
+        let b = self.actuator.set_brake(true);
+        let c = self.actuator.set_enabled(false);
+        a.and(b).and(c)
+    }
+}
+
+/// Clamps `tau` to the torque limit, converts to current (`i = τ / (k_τ k_r)`), clamps the
+/// current to the current limit. `tau` must be finite.
+pub fn limit_torque(lim: &DriveLimits, tau: f32) -> Applied {
+    let mut limited = Limited::No;
+    let mut t = tau;
+    if t.abs() > lim.torque_limit {
+        t = lim.torque_limit.copysign(t);
+        limited = Limited::Torque;
+    }
+    let mut i = t / lim.torque_per_amp;
+    if i.abs() > lim.current_limit {
+        i = lim.current_limit.copysign(i);
+        limited = Limited::Current;
+    }
+    Applied {
+        current: i,
+        torque: i * lim.torque_per_amp,
+        limited,
+    }
+}
+
+/// Encoder counts → raw joint coordinate: revolute `2π·counts/cpr` rad, prismatic `counts/cpr` m.
+pub fn counts_to_position(counts: i32, counts_per_rev: u32, joint_type: JointType) -> f32 {
+    // f64 intermediate: counts up to 2^31 keep their resolution before the final rounding.
+    let c = f64::from(counts);
+    let cpr = f64::from(counts_per_rev.max(1));
+    match joint_type {
+        JointType::Revolute => (c * core::f64::consts::TAU / cpr) as f32,
+        JointType::Prismatic => (c / cpr) as f32,
+    }
+}
+
+fn counts_to_position_f(counts: f32, counts_per_rev: u32, joint_type: JointType) -> f32 {
+    let cpr = counts_per_rev.max(1) as f32;
+    match joint_type {
+        JointType::Revolute => counts * TAU / cpr,
+        JointType::Prismatic => counts / cpr,
+    }
+}

@@ -1,0 +1,550 @@
+//! Kinematic (§3) and dynamic (§4) synthesis of `synthesis.md`: module records in chain order →
+//! [`Model`]. Follows the note's conventions exactly (guard ε = 1e-3, sign rule of the common
+//! normal, last-row rules, body composition, FK consistency check at 1e-6·L).
+
+use nalgebra::{Matrix3, Matrix4, Vector3};
+use protocol::record::{JointModule, JointType, LinkModule, ModuleBody, ModuleRecord};
+
+use super::arm::{Body, DhRow, JointInfo, Link, Model};
+use super::transform::{self as tf, MassAcc, rot, rz, trans};
+
+/// Guard of the axis-case selection and of the `|O_z|` test (§3).
+pub const EPS: f64 = 1e-3;
+/// Relative bound of the FK consistency check (§4), times L.
+pub const CONSISTENCY_REL: f64 = 1e-6;
+
+/// Options of [`Model::from_records`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SynthesisOptions {
+    /// Warn (log + [`Model::warnings`]) instead of refusing the assembly when the D-H table
+    /// does not reproduce the module chain within 1e-6·L.
+    pub warn_on_inconsistency: bool,
+}
+
+/// Why an assembly cannot be synthesized.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SynthesisError {
+    #[error("assembly has no modules")]
+    Empty,
+    #[error("assembly has no joint module")]
+    NoJoint,
+    #[error(
+        "module {name} (serial {serial}) at chain position {position}: an end-effector must be the last module"
+    )]
+    EndEffectorNotLast {
+        name: String,
+        serial: u32,
+        position: usize,
+    },
+    #[error("module {name} (serial {serial}): field `{field}` is not a finite number ({value})")]
+    NotFinite {
+        name: String,
+        serial: u32,
+        field: &'static str,
+        value: f32,
+    },
+    #[error("module {name} (serial {serial}): field `{field}` must not be negative ({value})")]
+    Negative {
+        name: String,
+        serial: u32,
+        field: &'static str,
+        value: f32,
+    },
+    #[error("kinematic consistency check failed: {0}")]
+    Inconsistent(String),
+}
+
+struct JointEntry<'a> {
+    rec: &'a ModuleRecord,
+    jm: &'a JointModule,
+    after: Vec<&'a LinkModule>,
+}
+
+fn check_finite(rec: &ModuleRecord, field: &'static str, v: f32) -> Result<(), SynthesisError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(SynthesisError::NotFinite {
+            name: rec.name.to_string(),
+            serial: rec.identity.serial,
+            field,
+            value: v,
+        })
+    }
+}
+
+fn check_nonneg(rec: &ModuleRecord, field: &'static str, v: f32) -> Result<(), SynthesisError> {
+    check_finite(rec, field, v)?;
+    if v < 0.0 {
+        return Err(SynthesisError::Negative {
+            name: rec.name.to_string(),
+            serial: rec.identity.serial,
+            field,
+            value: v,
+        });
+    }
+    Ok(())
+}
+
+fn check_mass(
+    rec: &ModuleRecord,
+    prefix: &'static [&'static str; 9],
+    mp: &protocol::record::MassProperties,
+) -> Result<(), SynthesisError> {
+    check_nonneg(rec, prefix[0], mp.mass)?;
+    for (k, v) in mp.com.iter().enumerate() {
+        check_finite(rec, prefix[1 + k], *v)?;
+    }
+    let i = &mp.inertia;
+    for (k, v) in [i.xx, i.yy, i.zz, i.xy, i.xz, i.yz].iter().enumerate() {
+        check_finite(rec, prefix[4 + k.min(4)], *v)?;
+    }
+    Ok(())
+}
+
+const PROX_MASS: [&str; 9] = [
+    "proximal.mass",
+    "proximal.com[0]",
+    "proximal.com[1]",
+    "proximal.com[2]",
+    "proximal.inertia",
+    "",
+    "",
+    "",
+    "",
+];
+const DIST_MASS: [&str; 9] = [
+    "distal.mass",
+    "distal.com[0]",
+    "distal.com[1]",
+    "distal.com[2]",
+    "distal.inertia",
+    "",
+    "",
+    "",
+    "",
+];
+const LINK_MASS: [&str; 9] = [
+    "link.mass",
+    "link.com[0]",
+    "link.com[1]",
+    "link.com[2]",
+    "link.inertia",
+    "",
+    "",
+    "",
+    "",
+];
+
+fn validate(rec: &ModuleRecord) -> Result<(), SynthesisError> {
+    match &rec.body {
+        ModuleBody::Joint(j) => {
+            for (pre, part, mass_names) in [
+                ("proximal", &j.proximal, &PROX_MASS),
+                ("distal", &j.distal, &DIST_MASS),
+            ] {
+                let k = &part.kinematics;
+                let names: [&'static str; 5] = if pre == "proximal" {
+                    [
+                        "proximal.a",
+                        "proximal.alpha",
+                        "proximal.p",
+                        "proximal.n",
+                        "proximal.delta",
+                    ]
+                } else {
+                    [
+                        "distal.a",
+                        "distal.alpha",
+                        "distal.p",
+                        "distal.n",
+                        "distal.delta",
+                    ]
+                };
+                for (name, v) in names.iter().zip([k.a, k.alpha, k.p, k.n, k.delta]) {
+                    check_finite(rec, name, v)?;
+                }
+                check_mass(rec, mass_names, &part.mass)?;
+            }
+            let d = &j.joint;
+            check_finite(rec, "joint.delta", d.delta)?;
+            check_finite(rec, "joint.lower_limit", d.lower_limit)?;
+            check_finite(rec, "joint.upper_limit", d.upper_limit)?;
+            check_nonneg(rec, "joint.velocity_limit", d.velocity_limit)?;
+            check_nonneg(rec, "joint.torque_limit", d.torque_limit)?;
+            check_nonneg(rec, "joint.rotor_inertia", d.rotor_inertia)?;
+            check_nonneg(rec, "joint.gear_ratio", d.gear_ratio)?;
+            check_nonneg(rec, "joint.viscous_friction", d.viscous_friction)?;
+            check_nonneg(rec, "joint.coulomb_friction", d.coulomb_friction)?;
+        }
+        ModuleBody::Link(l) | ModuleBody::EndEffector(l) => {
+            for (name, v) in [
+                ("link.a", l.a),
+                ("link.alpha", l.alpha),
+                ("link.p", l.p),
+                ("link.n", l.n),
+                ("link.delta_in", l.delta_in),
+                ("link.delta_out", l.delta_out),
+            ] {
+                check_finite(rec, name, v)?;
+            }
+            check_mass(rec, &LINK_MASS, &l.mass)?;
+        }
+    }
+    Ok(())
+}
+
+/// The rotation φ that turns the x axis of `f` (= F'_i) onto the D-H common normal (§3 cases).
+fn choose_phi(f: &Matrix4<f64>) -> f64 {
+    let r = rot(f);
+    let a = r.column(2).into_owned();
+    let p = trans(f);
+    let cross = (a.x * a.x + a.y * a.y).sqrt(); // |z × A|
+    if cross < EPS {
+        if (p.x * p.x + p.y * p.y).sqrt() < EPS {
+            0.0
+        } else {
+            let pp = r.transpose() * p;
+            pp.y.atan2(pp.x)
+        }
+    } else {
+        let mut v = Vector3::new(a.y, -a.x, 0.0);
+        let key = a.y * a.y.abs() - a.x * a.x.abs();
+        if key < 0.0 {
+            v = -v;
+        }
+        let vp = r.transpose() * v;
+        vp.y.atan2(vp.x)
+    }
+}
+
+/// Extended D-H parameters (a, α, β, p, n) of `F = F' Rz(φ)`; β = atan2(N_y, N_x).
+fn extract(f: &Matrix4<f64>) -> (f64, f64, f64, f64, f64) {
+    let (nx, ny) = (f[(0, 0)], f[(1, 0)]);
+    let (oz, az) = (f[(2, 1)], f[(2, 2)]);
+    let (px, py, pz) = (f[(0, 3)], f[(1, 3)], f[(2, 3)]);
+    let alpha = oz.atan2(az);
+    let beta = ny.atan2(nx);
+    let a = px * nx + py * ny;
+    let (p, n) = if oz.abs() < EPS {
+        (-pz, 0.0)
+    } else {
+        let n = (px * ny - py * nx) / oz;
+        (az * n - pz, n)
+    };
+    (a, alpha, beta, p, n)
+}
+
+/// One D-H row as a homogeneous transform at joint value `q`.
+pub fn dh_transform(row: &DhRow, q: f64) -> Matrix4<f64> {
+    match row.joint {
+        JointType::Revolute => {
+            tf::tz(-row.p) * rz(row.gamma + q) * tf::tx(row.a) * tf::rx(row.alpha) * tf::tz(row.n)
+        }
+        JointType::Prismatic => {
+            tf::tz(-row.p + q) * rz(row.gamma) * tf::tx(row.a) * tf::rx(row.alpha) * tf::tz(row.n)
+        }
+    }
+}
+
+fn joint_motion(jm: &JointModule, q: f64) -> Matrix4<f64> {
+    let d = f64::from(jm.joint.delta);
+    match jm.joint.joint_type {
+        JointType::Revolute => rz(d + q),
+        JointType::Prismatic => rz(d) * tf::tz(q),
+    }
+}
+
+impl Model {
+    /// Synthesize the model of the assembly whose module records are `records`, base first.
+    ///
+    /// Errors name the offending module (name, serial, field) or, for the FK consistency check,
+    /// the two joints of the first deviating D-H row. Nothing is half-built: on error no model.
+    pub fn from_records(
+        records: &[ModuleRecord],
+        opts: &SynthesisOptions,
+    ) -> Result<Model, SynthesisError> {
+        if records.is_empty() {
+            return Err(SynthesisError::Empty);
+        }
+        for r in records {
+            validate(r)?;
+        }
+        // Split the chain: leading links, then joints each with the links that follow them.
+        let mut leading: Vec<&LinkModule> = Vec::new();
+        let mut joints: Vec<JointEntry> = Vec::new();
+        for (pos, rec) in records.iter().enumerate() {
+            match &rec.body {
+                ModuleBody::Joint(jm) => joints.push(JointEntry {
+                    rec,
+                    jm,
+                    after: Vec::new(),
+                }),
+                ModuleBody::Link(l) | ModuleBody::EndEffector(l) => {
+                    if matches!(rec.body, ModuleBody::EndEffector(_)) && pos + 1 != records.len() {
+                        return Err(SynthesisError::EndEffectorNotLast {
+                            name: rec.name.to_string(),
+                            serial: rec.identity.serial,
+                            position: pos,
+                        });
+                    }
+                    match joints.last_mut() {
+                        Some(j) => j.after.push(l),
+                        None => leading.push(l),
+                    }
+                }
+            }
+        }
+        let nj = joints.len();
+        if nj == 0 {
+            return Err(SynthesisError::NoJoint);
+        }
+
+        // §3: base transform and body 0.
+        let mut base = Matrix4::identity();
+        let mut body0 = MassAcc {
+            mass: 0.0,
+            com: Vector3::zeros(),
+            inertia: Matrix3::zeros(),
+        };
+        for l in &leading {
+            body0.add(&MassAcc::from_record(&l.mass));
+            let a = tf::link(l);
+            body0.move_to(&a);
+            base *= a;
+        }
+        body0.add(&MassAcc::from_record(&joints[0].jm.proximal.mass));
+        let a_pl1 = tf::proximal(&joints[0].jm.proximal);
+        body0.move_to(&a_pl1);
+        base *= a_pl1;
+
+        // §3: rows; §4: bodies.
+        let mut rows = Vec::with_capacity(nj);
+        let mut bodies = Vec::with_capacity(nj);
+        let mut phi_prev = 0.0;
+        let mut tool = Matrix4::identity();
+        for i in 0..nj {
+            let e = &joints[i];
+            let jm = e.jm;
+            let delta_j = f64::from(jm.joint.delta);
+            let mut body = MassAcc::from_record(&jm.distal.mass);
+            let last = i + 1 == nj;
+            let (a, alpha, gamma, p, n, phi);
+            if !last || !e.after.is_empty() {
+                // F'_i = A^dl · Π A^l · (A^pl_{i+1} | last trailing link without Rz(δ_out)).
+                let mut fp = tf::distal(&jm.distal);
+                let (middle, closing): (&[&LinkModule], Matrix4<f64>) = if !last {
+                    (&e.after[..], tf::proximal(&joints[i + 1].jm.proximal))
+                } else {
+                    let k = e.after.len();
+                    (&e.after[..k - 1], tf::link_without_out(e.after[k - 1]))
+                };
+                for l in middle {
+                    let al = tf::link(l);
+                    fp *= al;
+                    body.add(&MassAcc::from_record(&l.mass));
+                    body.move_to(&al);
+                }
+                fp *= closing;
+                phi = choose_phi(&fp);
+                let f = fp * rz(phi);
+                let (a_, alpha_, beta, p_, n_) = extract(&f);
+                (a, alpha, p, n) = (a_, alpha_, p_, n_);
+                gamma = beta + delta_j - phi_prev;
+                let closing_mass = if !last {
+                    &joints[i + 1].jm.proximal.mass
+                } else {
+                    &e.after[e.after.len() - 1].mass
+                };
+                body.add(&MassAcc::from_record(closing_mass));
+                body.move_to(&(closing * rz(phi)));
+                if last {
+                    let out = f64::from(e.after[e.after.len() - 1].delta_out);
+                    tool = rz(-phi) * rz(out);
+                }
+            } else {
+                let k = &jm.distal.kinematics;
+                a = f64::from(k.a);
+                alpha = f64::from(k.alpha);
+                p = f64::from(k.p);
+                n = f64::from(k.n);
+                gamma = delta_j - phi_prev;
+                let ddl = f64::from(k.delta);
+                phi = -ddl;
+                body.move_to(&rz(-ddl));
+                tool = rz(ddl);
+            }
+            let n_prev = rows.last().map(|r: &DhRow| r.n).unwrap_or(0.0);
+            rows.push(DhRow {
+                joint: jm.joint.joint_type,
+                a,
+                alpha,
+                gamma,
+                p,
+                n,
+                d: n_prev - p,
+            });
+            bodies.push(Body {
+                mass: body.mass,
+                com: body.com,
+                inertia_com: body.inertia_com(),
+            });
+            phi_prev = phi;
+        }
+
+        let joint_infos: Vec<JointInfo> = joints
+            .iter()
+            .map(|e| {
+                let d = &e.jm.joint;
+                let kr = f64::from(d.gear_ratio);
+                JointInfo {
+                    name: e.rec.name.to_string(),
+                    serial: e.rec.identity.serial,
+                    joint_type: d.joint_type,
+                    rotor: kr * kr * f64::from(d.rotor_inertia),
+                    viscous: f64::from(d.viscous_friction),
+                    coulomb: f64::from(d.coulomb_friction),
+                    lower: f64::from(d.lower_limit),
+                    upper: f64::from(d.upper_limit),
+                    velocity_limit: f64::from(d.velocity_limit),
+                    torque_limit: f64::from(d.torque_limit),
+                }
+            })
+            .collect();
+
+        let links = rows
+            .iter()
+            .zip(&bodies)
+            .map(|(r, b)| Link {
+                revolute: r.joint == JointType::Revolute,
+                gamma: r.gamma,
+                cos_gamma: r.gamma.cos(),
+                sin_gamma: r.gamma.sin(),
+                cos_alpha: r.alpha.cos(),
+                sin_alpha: r.alpha.sin(),
+                a: r.a,
+                p: r.p,
+                n: r.n,
+                mass: b.mass,
+                com: b.com,
+                first_moment: b.com * b.mass,
+                inertia_com: b.inertia_com,
+            })
+            .collect();
+
+        let base_rot = rot(&base);
+        let mut model = Model {
+            base,
+            base_rot,
+            base_pos: trans(&base),
+            rows,
+            bodies,
+            base_body: Body {
+                mass: body0.mass,
+                com: body0.com,
+                inertia_com: body0.inertia_com(),
+            },
+            tool,
+            joints: joint_infos,
+            links,
+            gravity0: base_rot.transpose() * Vector3::new(0.0, 0.0, 9.81),
+            warnings: Vec::new(),
+        };
+
+        if let Some(msg) = consistency(&model, &leading, &joints) {
+            if opts.warn_on_inconsistency {
+                log::warn!("{msg}");
+                model.warnings.push(msg);
+            } else {
+                return Err(SynthesisError::Inconsistent(msg));
+            }
+        }
+        Ok(model)
+    }
+}
+
+/// The module chain of §1 at `q`: J⁻ of every joint in W, and the last output frame.
+fn chain(leading: &[&LinkModule], joints: &[JointEntry], q: &[f64]) -> (Vec<Matrix4<f64>>, Matrix4<f64>) {
+    let mut t = Matrix4::identity();
+    for l in leading {
+        t *= tf::link(l);
+    }
+    let mut jminus = Vec::with_capacity(joints.len());
+    for (e, qi) in joints.iter().zip(q) {
+        t *= tf::proximal(&e.jm.proximal);
+        jminus.push(t);
+        t = t * joint_motion(e.jm, *qi) * tf::distal(&e.jm.distal);
+        for l in &e.after {
+            t *= tf::link(l);
+        }
+    }
+    (jminus, t)
+}
+
+/// §4 FK consistency check: D-H frames vs. the module chain of §1 at q = 0 and two further
+/// configurations. Origins are compared in m; z axes (and the tool's axes) are compared as the
+/// displacement of a point at lever arm L, so both are bounded by `1e-6·L`. Returns the message
+/// for the first deviating row (in chain order, first configuration first).
+fn consistency(model: &Model, leading: &[&LinkModule], joints: &[JointEntry]) -> Option<String> {
+    let nj = joints.len();
+    let configs: [Vec<f64>; 3] = [
+        vec![0.0; nj],
+        (0..nj)
+            .map(|i| match joints[i].jm.joint.joint_type {
+                JointType::Revolute => 0.7 + 0.45 * i as f64,
+                JointType::Prismatic => 0.05 + 0.01 * i as f64,
+            })
+            .collect(),
+        (0..nj)
+            .map(|i| match joints[i].jm.joint.joint_type {
+                JointType::Revolute => -1.3 + 0.8 * i as f64,
+                JointType::Prismatic => -0.03 * (i as f64 + 1.0),
+            })
+            .collect(),
+    ];
+    let (j0, out0) = chain(leading, joints, &configs[0]);
+    let length = j0
+        .iter()
+        .map(|j| trans(j).norm())
+        .chain(core::iter::once(trans(&out0).norm()))
+        .fold(0.1_f64, f64::max);
+    let bound = CONSISTENCY_REL * length;
+    let joint_name = |i: usize| {
+        format!(
+            "joint {} ({}, serial {})",
+            i + 1,
+            joints[i].rec.name,
+            joints[i].rec.identity.serial
+        )
+    };
+    for q in &configs {
+        let (jminus, out) = chain(leading, joints, q);
+        let mut d = model.base;
+        for (i, (row, qi)) in model.rows.iter().zip(q).enumerate() {
+            d *= dh_transform(row, *qi);
+            let (dev, what) = if i + 1 < nj {
+                let want = &jminus[i + 1];
+                let dev_o = (trans(&d) - trans(want)).norm();
+                let dev_z = (d.fixed_view::<3, 1>(0, 2) - want.fixed_view::<3, 1>(0, 2)).norm();
+                (
+                    dev_o.max(dev_z * length),
+                    format!("D-H row {} between {} and {}", i + 1, joint_name(i), joint_name(i + 1)),
+                )
+            } else {
+                let tool = d * model.tool;
+                let dev_o = (trans(&tool) - trans(&out)).norm();
+                let dev_r = (rot(&tool) - rot(&out)).abs().max();
+                (
+                    dev_o.max(dev_r * length),
+                    format!("D-H row {} between {} and the tool axis", i + 1, joint_name(i)),
+                )
+            };
+            if dev > bound || !dev.is_finite() {
+                return Some(format!(
+                    "{what}: D-H forward kinematics deviates from the module chain by {dev:.3e} m at q = {q:?} (bound 1e-6·L = {bound:.3e} m, L = {length:.4} m); axes within the guard ε = 1e-3 of parallel without being parallel cannot be represented"
+                ));
+            }
+        }
+    }
+    None
+}
