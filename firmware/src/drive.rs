@@ -300,8 +300,15 @@ impl<A: Actuator, E: Encoder> Drive<A, E> {
 
     /// Raw joint position `q` (rad, or m for prismatic) — without the record's offset δ^J.
     pub fn position(&mut self) -> Res<f32, A, E> {
-        let c = self.encoder.position_counts().map_err(DriveError::Encoder)?;
-        Ok(counts_to_position(c, self.encoder.counts_per_rev(), self.joint_type()))
+        let c = self
+            .encoder
+            .position_counts()
+            .map_err(DriveError::Encoder)?;
+        Ok(counts_to_position(
+            c,
+            self.encoder.counts_per_rev(),
+            self.joint_type(),
+        ))
     }
 
     /// Joint velocity (rad/s or m/s), if the encoder measures it.

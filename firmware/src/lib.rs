@@ -12,6 +12,9 @@ compile_error!("enable at most one of `defmt` (target) and `log` (host, sim)");
 #[macro_use]
 mod fmt;
 
+pub mod app;
+pub mod boot;
 pub mod drive;
 pub mod hal;
+pub mod od;
 pub mod storage;

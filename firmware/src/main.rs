@@ -6,5 +6,7 @@ mod board;
 
 #[cfg(not(target_os = "none"))]
 fn main() {
-    eprintln!("the modrob board firmware runs on thumbv7em-none-eabihf; on the host, use `modrob sim`");
+    eprintln!(
+        "the modrob board firmware runs on thumbv7em-none-eabihf; on the host, use `modrob sim`"
+    );
 }

@@ -93,7 +93,10 @@ impl core::fmt::Display for StorageError {
                 write!(f, "flash {op:?} failed at offset {offset:#x}: {kind:?}")
             }
             StorageError::Verify { slot, offset } => {
-                write!(f, "flash read-back mismatch in slot {slot} at offset {offset:#x}")
+                write!(
+                    f,
+                    "flash read-back mismatch in slot {slot} at offset {offset:#x}"
+                )
             }
             StorageError::BufferTooSmall { needed, available } => write!(
                 f,
@@ -123,7 +126,12 @@ impl defmt::Format for StorageError {
                 defmt::write!(f, "Verify {{ slot {=u8}, offset {=u32:#x} }}", slot, offset)
             }
             StorageError::BufferTooSmall { needed, available } => {
-                defmt::write!(f, "BufferTooSmall {{ {=usize} > {=usize} }}", needed, available)
+                defmt::write!(
+                    f,
+                    "BufferTooSmall {{ {=usize} > {=usize} }}",
+                    needed,
+                    available
+                )
             }
             StorageError::TooLarge { len, capacity } => {
                 defmt::write!(f, "TooLarge {{ {=usize} > {=usize} }}", len, capacity)
@@ -158,17 +166,17 @@ impl<F: NorFlash> RecordStore<F> {
     /// or the flash's write/read size does not divide the 32-byte header space.
     pub fn new(flash: F, base: u32, slot_size: u32) -> Result<Self, StorageError> {
         let erase = F::ERASE_SIZE as u32;
-        if F::WRITE_SIZE == 0 || HEADER_SPACE % F::WRITE_SIZE != 0 {
+        if F::WRITE_SIZE == 0 || !HEADER_SPACE.is_multiple_of(F::WRITE_SIZE) {
             return Err(StorageError::Geometry(
                 "flash write size must divide the 32-byte header",
             ));
         }
-        if F::READ_SIZE == 0 || HEADER_SPACE % F::READ_SIZE != 0 {
+        if F::READ_SIZE == 0 || !HEADER_SPACE.is_multiple_of(F::READ_SIZE) {
             return Err(StorageError::Geometry(
                 "flash read size must divide the 32-byte header",
             ));
         }
-        if erase == 0 || base % erase != 0 || slot_size % erase != 0 {
+        if erase == 0 || !base.is_multiple_of(erase) || !slot_size.is_multiple_of(erase) {
             return Err(StorageError::Geometry(
                 "base and slot size must be multiples of the erase size",
             ));
@@ -178,7 +186,9 @@ impl<F: NorFlash> RecordStore<F> {
         }
         let end = u64::from(base) + 2 * u64::from(slot_size);
         if end > flash.capacity() as u64 {
-            return Err(StorageError::Geometry("region extends past the flash capacity"));
+            return Err(StorageError::Geometry(
+                "region extends past the flash capacity",
+            ));
         }
         Ok(RecordStore {
             flash,
@@ -299,7 +309,12 @@ impl<F: NorFlash> RecordStore<F> {
                 offset: start,
             });
         }
-        debug!("record stored: slot {}, seq {}, {} bytes", target, seq, data.len());
+        debug!(
+            "record stored: slot {}, seq {}, {} bytes",
+            target,
+            seq,
+            data.len()
+        );
         Ok(())
     }
 

@@ -193,17 +193,32 @@ pub enum CharacterizationError {
     Schema { origin: String, problem: Problem },
     /// Well-formed TOML with invalid content: every problem found.
     #[error("{origin}: {} problem(s):\n{}", problems.len(), list(problems))]
-    Invalid { origin: String, problems: Vec<Problem> },
+    Invalid {
+        origin: String,
+        problems: Vec<Problem>,
+    },
     /// An assembly asked for by name does not exist.
     #[error("{origin}: no assembly named {name:?} (the file has: {available})")]
-    UnknownAssembly { origin: String, name: String, available: String },
+    UnknownAssembly {
+        origin: String,
+        name: String,
+        available: String,
+    },
     /// A record failed its encode → decode round trip (a bug, not bad input).
     #[error("{origin}: module {module}: record round trip failed: {message}")]
-    RoundTrip { origin: String, module: String, message: String },
+    RoundTrip {
+        origin: String,
+        module: String,
+        message: String,
+    },
 }
 
 fn list(problems: &[Problem]) -> String {
-    problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n")
+    problems
+        .iter()
+        .map(|p| format!("  {p}"))
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 impl CharacterizationError {
@@ -248,15 +263,21 @@ impl CharacterizationFile {
     /// Read and parse the file at `path`.
     pub fn load(path: &Path) -> Result<Self, CharacterizationError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| CharacterizationError::Io { path: origin.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| CharacterizationError::Io {
+            path: origin.clone(),
+            source,
+        })?;
         Self::parse(&text, &origin)
     }
 
     /// Parse `text`; `origin` (usually the path) prefixes every error.
     pub fn parse(text: &str, origin: &str) -> Result<Self, CharacterizationError> {
-        let schema = |problem| CharacterizationError::Schema { origin: origin.to_string(), problem };
-        let file: FileToml = toml::from_str(text).map_err(|e| schema(toml_problem(text, None, &e)))?;
+        let schema = |problem| CharacterizationError::Schema {
+            origin: origin.to_string(),
+            problem,
+        };
+        let file: FileToml =
+            toml::from_str(text).map_err(|e| schema(toml_problem(text, None, &e)))?;
         if let Err(e) = toml::from_str::<FileTomlTyped>(text) {
             // Find the module at fault with a per-module pass (exact), the line from `e`'s span.
             let module = file.module.iter().find_map(|m| {
@@ -289,15 +310,25 @@ impl CharacterizationFile {
                         message: v.reason.to_string(),
                     })
                 });
-                modules.push(ModuleEntry { name: m.name.clone(), record });
+                modules.push(ModuleEntry {
+                    name: m.name.clone(),
+                    record,
+                });
             }
         }
         check_unique(&modules, &mut problems);
         let assemblies = check_assemblies(&file.assembly, &modules, &mut problems);
         if !problems.is_empty() {
-            return Err(CharacterizationError::Invalid { origin: origin.to_string(), problems });
+            return Err(CharacterizationError::Invalid {
+                origin: origin.to_string(),
+                problems,
+            });
         }
-        Ok(Self { origin: origin.to_string(), modules, assemblies })
+        Ok(Self {
+            origin: origin.to_string(),
+            modules,
+            assemblies,
+        })
     }
 
     /// Where the file came from (as given to `load`/`parse`).
@@ -312,7 +343,10 @@ impl CharacterizationFile {
 
     /// The record of the module called `name`.
     pub fn module(&self, name: &str) -> Option<&ModuleRecord> {
-        self.modules.iter().find(|m| m.name == name).map(|m| &m.record)
+        self.modules
+            .iter()
+            .find(|m| m.name == name)
+            .map(|m| &m.record)
     }
 
     /// Assembly names, in file order.
@@ -328,22 +362,31 @@ impl CharacterizationFile {
     /// The records of assembly `name` in chain order, base first. Each record went through
     /// [`record::encode`] → [`record::decode`], so it is exactly what the module would serve.
     pub fn assembly(&self, name: &str) -> Result<Vec<ModuleRecord>, CharacterizationError> {
-        let asm = self.assemblies.iter().find(|a| a.name == name).ok_or_else(|| {
-            CharacterizationError::UnknownAssembly {
+        let asm = self
+            .assemblies
+            .iter()
+            .find(|a| a.name == name)
+            .ok_or_else(|| CharacterizationError::UnknownAssembly {
                 origin: self.origin.clone(),
                 name: name.to_string(),
-                available: self.assemblies.iter().map(|a| a.name.as_str()).collect::<Vec<_>>().join(", "),
-            }
-        })?;
+                available: self
+                    .assemblies
+                    .iter()
+                    .map(|a| a.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })?;
         asm.modules
             .iter()
             .map(|m| {
                 // Assembly members were checked at parse time.
-                let rec = self.module(m).ok_or_else(|| CharacterizationError::RoundTrip {
-                    origin: self.origin.clone(),
-                    module: m.clone(),
-                    message: "module missing".into(),
-                })?;
+                let rec = self
+                    .module(m)
+                    .ok_or_else(|| CharacterizationError::RoundTrip {
+                        origin: self.origin.clone(),
+                        module: m.clone(),
+                        message: "module missing".into(),
+                    })?;
                 round_trip(rec).map_err(|message| CharacterizationError::RoundTrip {
                     origin: self.origin.clone(),
                     module: m.clone(),
@@ -384,14 +427,19 @@ fn module_label_from_table(t: &toml::Table) -> String {
 /// `[section]` header plus the key on the error's line, where those can be read.
 fn toml_problem(text: &str, module: Option<String>, e: &toml::de::Error) -> Problem {
     let Some(span) = e.span() else {
-        return Problem { module, field: String::new(), message: e.message().to_string() };
+        return Problem {
+            module,
+            field: String::new(),
+            message: e.message().to_string(),
+        };
     };
     let start = span.start.min(text.len());
     let before = &text[..start];
     let line = before.matches('\n').count() + 1;
     let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
     let line_text = text[start - (column - 1)..].lines().next().unwrap_or("");
-    let section = before
+    let line_end = text[start..].find('\n').map_or(text.len(), |i| start + i);
+    let section = text[..line_end]
         .lines()
         .rev()
         .map(str::trim)
@@ -456,7 +504,13 @@ fn inertia(
 
 fn part(p: &PartToml, label: &str, field: &'static str, problems: &mut Vec<Problem>) -> Part {
     Part {
-        kinematics: PartKinematics { a: r(p.a), alpha: r(p.alpha), p: r(p.p), n: r(p.n), delta: r(p.delta) },
+        kinematics: PartKinematics {
+            a: r(p.a),
+            alpha: r(p.alpha),
+            p: r(p.p),
+            n: r(p.n),
+            delta: r(p.delta),
+        },
         mass: MassProperties {
             mass: r(p.mass),
             com: p.com.map(r),
@@ -467,18 +521,33 @@ fn part(p: &PartToml, label: &str, field: &'static str, problems: &mut Vec<Probl
 
 fn to_record(m: &ModuleToml, problems: &mut Vec<Problem>) -> Option<ModuleRecord> {
     let label = format!("{} (serial {})", m.name, m.serial);
-    let before = problems.len();
     let mut problem = |field: &str, message: String| {
-        problems.push(Problem { module: Some(label.clone()), field: field.to_string(), message })
+        problems.push(Problem {
+            module: Some(label.clone()),
+            field: field.to_string(),
+            message,
+        })
     };
     let name = match ModuleName::try_from(m.name.as_str()) {
         Ok(n) => n,
         Err(_) => {
             problem(
                 "name",
-                format!("{:?} is {} bytes long, at most {} allowed", m.name, m.name.len(), record::NAME_LEN),
+                format!(
+                    "{:?} is {} bytes long, at most {} allowed",
+                    m.name,
+                    m.name.len(),
+                    record::NAME_LEN
+                ),
             );
-            ModuleName::new()
+            // Keep the longest prefix that fits so later messages still name the module.
+            let mut n = ModuleName::new();
+            for c in m.name.chars() {
+                if n.push(c).is_err() {
+                    break;
+                }
+            }
+            n
         }
     };
     let (is_joint, kind) = match m.kind {
@@ -492,23 +561,37 @@ fn to_record(m: &ModuleToml, problems: &mut Vec<Problem>) -> Option<ModuleRecord
         KindToml::EndEffector => "end_effector",
     };
     let required: &[(&str, bool)] = if is_joint {
-        &[("proximal", m.proximal.is_some()), ("joint", m.joint.is_some()), ("distal", m.distal.is_some())]
+        &[
+            ("proximal", m.proximal.is_some()),
+            ("joint", m.joint.is_some()),
+            ("distal", m.distal.is_some()),
+        ]
     } else {
         &[("link", m.link.is_some())]
     };
     for (section, present) in required {
         if !present {
-            problem(section, format!("missing [module.{section}] table, required for kind = \"{kind_name}\""));
+            problem(
+                section,
+                format!("missing [module.{section}] table, required for kind = \"{kind_name}\""),
+            );
         }
     }
     let forbidden: &[(&str, bool)] = if is_joint {
         &[("link", m.link.is_some())]
     } else {
-        &[("proximal", m.proximal.is_some()), ("joint", m.joint.is_some()), ("distal", m.distal.is_some())]
+        &[
+            ("proximal", m.proximal.is_some()),
+            ("joint", m.joint.is_some()),
+            ("distal", m.distal.is_some()),
+        ]
     };
     for (section, present) in forbidden {
         if *present {
-            problem(section, format!("[module.{section}] is not allowed for kind = \"{kind_name}\""));
+            problem(
+                section,
+                format!("[module.{section}] is not allowed for kind = \"{kind_name}\""),
+            );
         }
     }
     let identity = Identity {
@@ -519,7 +602,9 @@ fn to_record(m: &ModuleToml, problems: &mut Vec<Problem>) -> Option<ModuleRecord
     };
     let body = match (m.kind, &m.proximal, &m.joint, &m.distal, &m.link) {
         (KindToml::Joint, Some(px), Some(j), Some(ds), _) => {
-            let torque_limit = j.torque_limit.unwrap_or(j.torque_constant * j.gear_ratio * j.current_limit);
+            let torque_limit = j
+                .torque_limit
+                .unwrap_or(j.torque_constant * j.gear_ratio * j.current_limit);
             ModuleBody::Joint(JointModule {
                 proximal: part(px, &label, "proximal.inertia", problems),
                 joint: JointData {
@@ -557,7 +642,7 @@ fn to_record(m: &ModuleToml, problems: &mut Vec<Problem>) -> Option<ModuleRecord
                     inertia: inertia(&l.inertia, &label, "link.inertia", problems),
                 },
             };
-            if is_joint { unreachable_body() } else if kind == record::ModuleKind::Link {
+            if matches!(m.kind, KindToml::Link) {
                 ModuleBody::Link(link)
             } else {
                 ModuleBody::EndEffector(link)
@@ -565,14 +650,12 @@ fn to_record(m: &ModuleToml, problems: &mut Vec<Problem>) -> Option<ModuleRecord
         }
         _ => return None,
     };
-    let rec = ModuleRecord { identity, name, body };
-    // Structural problems were recorded; still return the record so validation reports the rest.
-    let _ = before;
-    Some(rec)
-}
-
-fn unreachable_body() -> ModuleBody {
-    ModuleBody::Link(LinkModule::default())
+    // Structural problems were recorded; the record is still returned so validation reports the rest.
+    Some(ModuleRecord {
+        identity,
+        name,
+        body,
+    })
 }
 
 fn check_unique(modules: &[ModuleEntry], problems: &mut Vec<Problem>) {
@@ -584,14 +667,20 @@ fn check_unique(modules: &[ModuleEntry], problems: &mut Vec<Problem>) {
             problems.push(Problem {
                 module: Some(label.clone()),
                 field: "serial".into(),
-                message: format!("duplicate serial {}, also used by module {first}", m.record.identity.serial),
+                message: format!(
+                    "duplicate serial {}, also used by module {first}",
+                    m.record.identity.serial
+                ),
             });
         }
         if let Some(first) = names.insert(&m.name, m.record.identity.serial) {
             problems.push(Problem {
                 module: Some(label),
                 field: "name".into(),
-                message: format!("duplicate module name {:?}, also used by serial {first}", m.name),
+                message: format!(
+                    "duplicate module name {:?}, also used by serial {first}",
+                    m.name
+                ),
             });
         }
     }
@@ -606,7 +695,11 @@ fn check_assemblies(
     for a in assemblies {
         let field = format!("assembly {}", a.name);
         let mut problem = |message: String| {
-            problems.push(Problem { module: None, field: field.clone(), message })
+            problems.push(Problem {
+                module: None,
+                field: field.clone(),
+                message,
+            })
         };
         if seen_names.contains(&a.name.as_str()) {
             problem(format!("duplicate assembly name {:?}", a.name));
@@ -626,7 +719,10 @@ fn check_assemblies(
     }
     assemblies
         .iter()
-        .map(|a| AssemblyEntry { name: a.name.clone(), modules: a.modules.clone() })
+        .map(|a| AssemblyEntry {
+            name: a.name.clone(),
+            modules: a.modules.clone(),
+        })
         .collect()
 }
 
@@ -690,5 +786,24 @@ pub fn record_to_toml_json(rec: &ModuleRecord) -> serde_json::Value {
             });
         }
     }
+    shortest_f32(&mut v);
     v
+}
+
+/// Every float of `v` holds an f32 widened to f64; print it as the shortest decimal that reads back
+/// as the same f32 (`0.018`, not `0.017999999225139618`). Non-finite values are already `null`.
+fn shortest_f32(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Number(n) if n.is_f64() => {
+            if let Some(x) = n.as_f64() {
+                let short: f64 = (x as f32).to_string().parse().unwrap_or(x);
+                if let Some(s) = serde_json::Number::from_f64(short) {
+                    *n = s;
+                }
+            }
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(shortest_f32),
+        serde_json::Value::Object(o) => o.values_mut().for_each(shortest_f32),
+        _ => {}
+    }
 }

@@ -7,7 +7,10 @@
 //! Layout: [`characterization`] (TOML files → records), [`model`] (synthesis, `Model` + `Workspace`,
 //! algorithms, URDF), [`cli`] (one file per subcommand).
 
+pub mod bus;
 pub mod characterization;
 pub mod cli;
 pub mod control;
+pub mod eds;
 pub mod model;
+pub mod rt;

@@ -11,6 +11,17 @@
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(unsafe_code)]
 
+pub mod cia402;
+pub mod cob;
+pub mod crc16;
+pub mod emcy;
+pub mod heartbeat;
+pub mod lss;
+pub mod nmt;
+pub mod od;
+pub mod pdo;
 pub mod record;
+pub mod sdo;
+pub mod sync;
 pub mod time;
 pub mod wire;

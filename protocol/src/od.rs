@@ -19,7 +19,13 @@ pub trait ObjectDictionary {
     /// Copy up to `buf.len()` bytes of the value starting at byte `offset` into `buf`; returns how many
     /// were copied (less than `buf.len()` only at the end of the value). Must be repeatable: block upload
     /// re-reads a range after a lost segment.
-    fn read(&mut self, index: u16, sub: u8, offset: usize, buf: &mut [u8]) -> Result<usize, AbortCode>;
+    fn read(
+        &mut self,
+        index: u16,
+        sub: u8,
+        offset: usize,
+        buf: &mut [u8],
+    ) -> Result<usize, AbortCode>;
 
     /// A download to (`index`, `sub`) starts; `size` is the total the client announced, if any. Reject
     /// early here (read-only, no object, too long → [`AbortCode::LengthTooHigh`] / [`AbortCode::OutOfMemory`]).

@@ -197,43 +197,40 @@ pub struct FrameBits {
 /// through data); a complementary stuff bit follows every 5 equal consecutive bits from SOF to the
 /// end of the CRC sequence (stuff bits count toward the next run).
 pub fn frame_bits(frame: &CanFrame) -> FrameBits {
-    // At most 1+11+1+1+18+1+1+1+4+64 = 103 bits before the CRC.
-    let mut bits = [false; 103 + 15];
-    let mut n = 0usize;
-    let mut push = |bits: &mut [bool; 118], v: u32, width: u32| {
-        for i in (0..width).rev() {
-            bits[n] = (v >> i) & 1 == 1;
-            n += 1;
-        }
+    // At most 1+11+1+1+18+1+1+1+4+64 = 103 bits before the CRC, 15 CRC bits.
+    let mut b = BitBuf {
+        bits: [false; 118],
+        n: 0,
     };
-    push(&mut bits, 0, 1); // SOF (dominant)
+    b.push(0, 1); // SOF (dominant)
     let rtr = u32::from(frame.is_remote_frame());
     match frame.id() {
         Id::Standard(s) => {
-            push(&mut bits, u32::from(s.as_raw()), 11);
-            push(&mut bits, rtr, 1);
-            push(&mut bits, 0, 1); // IDE
-            push(&mut bits, 0, 1); // r0
+            b.push(u32::from(s.as_raw()), 11);
+            b.push(rtr, 1);
+            b.push(0, 1); // IDE
+            b.push(0, 1); // r0
         }
         Id::Extended(e) => {
             let raw = e.as_raw();
-            push(&mut bits, raw >> 18, 11);
-            push(&mut bits, 1, 1); // SRR (recessive)
-            push(&mut bits, 1, 1); // IDE (recessive)
-            push(&mut bits, raw & 0x3_FFFF, 18);
-            push(&mut bits, rtr, 1);
-            push(&mut bits, 0, 1); // r1
-            push(&mut bits, 0, 1); // r0
+            b.push(raw >> 18, 11);
+            b.push(1, 1); // SRR (recessive)
+            b.push(1, 1); // IDE (recessive)
+            b.push(raw & 0x3_FFFF, 18);
+            b.push(rtr, 1);
+            b.push(0, 1); // r1
+            b.push(0, 1); // r0
         }
     }
-    push(&mut bits, frame.dlc() as u32, 4);
+    b.push(frame.dlc() as u32, 4);
     if !frame.is_remote_frame() {
-        for &b in frame.payload() {
-            push(&mut bits, u32::from(b), 8);
+        for &byte in frame.payload() {
+            b.push(u32::from(byte), 8);
         }
     }
-    let crc = crc15(&bits[..n]);
-    push(&mut bits, u32::from(crc), 15);
+    let crc = crc15(&b.bits[..b.n]);
+    b.push(u32::from(crc), 15);
+    let (bits, n) = (b.bits, b.n);
 
     let mut stuff = 0u32;
     let mut run = 0u32;
@@ -256,6 +253,21 @@ pub fn frame_bits(frame: &CanFrame) -> FrameBits {
         stuffed_through_crc: through_crc,
         stuff_bits: stuff,
         total: through_crc + TAIL_BITS,
+    }
+}
+
+struct BitBuf {
+    bits: [bool; 118],
+    n: usize,
+}
+
+impl BitBuf {
+    /// Appends the low `width` bits of `v`, most significant first.
+    fn push(&mut self, v: u32, width: u32) {
+        for i in (0..width).rev() {
+            self.bits[self.n] = (v >> i) & 1 == 1;
+            self.n += 1;
+        }
     }
 }
 
@@ -389,11 +401,10 @@ impl SimBus {
             LinkState::Disconnected => return Err(TxError::Disconnected),
             LinkState::Active => {}
         }
-        let slot = n
-            .tx
-            .iter_mut()
-            .find(|m| m.is_none())
-            .ok_or(TxError::MailboxesFull)?;
+        let slot =
+            n.tx.iter_mut()
+                .find(|m| m.is_none())
+                .ok_or(TxError::MailboxesFull)?;
         *slot = Some(Mailbox { frame: *frame, seq });
         Ok(())
     }
@@ -705,5 +716,40 @@ mod tests {
         assert_eq!(crc15(&[false; 40]), 0);
         // One '1' bit shifted through an all-zero register leaves the polynomial.
         assert_eq!(crc15(&[true]), 0x4599);
+    }
+
+    /// Oracle: the `crc` crate's CRC-15/CAN over bytes. Leading zero bits do not change a CRC
+    /// with initial value 0, so 5 zero bits before SOF make a standard frame's SOF..data
+    /// (19 + 8·len bits) byte-aligned.
+    #[test]
+    fn crc15_matches_crc_crate_on_byte_aligned_frames() {
+        let can = crc::Crc::<u16>::new(&crc::CRC_15_CAN);
+        let mut rng = SimRng::new(5);
+        for _ in 0..200 {
+            let id = rng.below(0x800) as u32;
+            let len = rng.below(9) as usize;
+            let data: Vec<u8> = (0..len).map(|_| rng.below(256) as u8).collect();
+            let mut b = BitBuf {
+                bits: [false; 118],
+                n: 0,
+            };
+            b.push(0, 5); // padding
+            b.push(0, 1); // SOF
+            b.push(id, 11);
+            b.push(0, 3); // RTR, IDE, r0
+            b.push(len as u32, 4);
+            for &d in &data {
+                b.push(u32::from(d), 8);
+            }
+            let bytes: Vec<u8> = b.bits[..b.n]
+                .chunks(8)
+                .map(|c| c.iter().fold(0u8, |a, &x| a << 1 | u8::from(x)))
+                .collect();
+            assert_eq!(
+                crc15(&b.bits[5..b.n]),
+                can.checksum(&bytes),
+                "id {id:#x} data {data:02x?}"
+            );
+        }
     }
 }

@@ -363,13 +363,7 @@ impl SimBusClient {
         let port = world.attach_port(cfg);
         let node = port.node();
         let q = Rc::new(RefCell::new(ClientQueues::default()));
-        let dev = world.add_device(
-            Box::new(ClientDevice {
-                port,
-                q: q.clone(),
-            }),
-            Some(node),
-        );
+        let dev = world.add_device(Box::new(ClientDevice { port, q: q.clone() }), Some(node));
         SimBusClient {
             world,
             q,

@@ -4,6 +4,8 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 pub mod bench;
+pub mod bus;
+pub mod control;
 pub mod dynamics;
 pub mod eds;
 pub mod model;
@@ -37,6 +39,10 @@ pub enum Command {
     Sim(sim::SimArgs),
     /// Print a module's EDS (CiA 306) file.
     Eds(eds::EdsArgs),
+    /// Run the bus-cycle process of one arm (real-time loop over iceoryx2).
+    Bus(bus::BusArgs),
+    /// Run the controller process of one arm (real-time loop over iceoryx2).
+    Control(control::ControlArgs),
 }
 
 /// Parse the command line, run, and map errors to a non-zero exit with a message on stderr.
@@ -50,6 +56,8 @@ pub fn main() -> ExitCode {
         Command::Bench(c) => bench::run(c),
         Command::Sim(a) => sim::run(a),
         Command::Eds(a) => eds::run(a),
+        Command::Bus(a) => bus::run(a),
+        Command::Control(a) => control::run(a),
     };
     match result {
         Ok(code) => code,

@@ -1,14 +1,244 @@
-//! `modrob record check|encode|decode`.
+//! `modrob record check|encode|decode`: characterization files and encoded module records.
 
-use clap::Subcommand;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Subcommand;
+use protocol::record::{self, ModuleBody, ModuleRecord, Part};
+
+use crate::characterization::{CharacterizationError, CharacterizationFile, record_to_toml_json};
 
 #[derive(Debug, Subcommand)]
 pub enum RecordCmd {
-    /// Validate every module and assembly of a characterization file.
-    Check { file: std::path::PathBuf },
+    /// Validate every module and assembly of a characterization file (one line per problem).
+    Check { file: PathBuf },
+    /// Write one module's record as it is stored in the module; prints its size.
+    Encode {
+        file: PathBuf,
+        /// Module name, e.g. PB1.1.
+        #[arg(long)]
+        module: String,
+        /// Output file.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Decode and print an encoded record.
+    Decode {
+        file: PathBuf,
+        /// Print JSON with the characterization file's field names.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
-pub fn run(_cmd: RecordCmd) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`modrob record` is not implemented yet")
+pub fn run(cmd: RecordCmd) -> anyhow::Result<ExitCode> {
+    match cmd {
+        RecordCmd::Check { file } => check(&file),
+        RecordCmd::Encode {
+            file,
+            module,
+            output,
+        } => encode(&file, &module, &output),
+        RecordCmd::Decode { file, json } => decode(&file, json),
+    }
+}
+
+/// Upload time of `len` bytes by expedited-less segmented SDO at 1 Mbit/s, µs: initiate request +
+/// response, ⌈len/7⌉ segments each answered by the server, 8-byte frames of 111..135 bit.
+fn upload_micros(len: usize) -> (f64, f64) {
+    let frames = 2 + 2 * len.div_ceil(7);
+    (frames as f64 * 111.0, frames as f64 * 135.0)
+}
+
+fn load(file: &Path) -> Result<CharacterizationFile, ExitCode> {
+    match CharacterizationFile::load(file) {
+        Ok(f) => Ok(f),
+        Err(e) => {
+            report(file, &e);
+            Err(ExitCode::FAILURE)
+        }
+    }
+}
+
+fn report(file: &Path, e: &CharacterizationError) {
+    match e {
+        CharacterizationError::Invalid { .. } | CharacterizationError::Schema { .. } => {
+            for p in e.problems() {
+                eprintln!("{}: {p}", file.display());
+            }
+        }
+        other => eprintln!("error: {other}"),
+    }
+}
+
+fn encoded(rec: &ModuleRecord) -> anyhow::Result<Vec<u8>> {
+    let mut buf = [0u8; record::MAX_ENCODED_LEN];
+    let n = record::encode(rec, &mut buf).with_context(|| {
+        format!(
+            "encoding module {} (serial {})",
+            rec.name, rec.identity.serial
+        )
+    })?;
+    Ok(buf[..n].to_vec())
+}
+
+fn check(file: &Path) -> anyhow::Result<ExitCode> {
+    let f = match load(file) {
+        Ok(f) => f,
+        Err(code) => return Ok(code),
+    };
+    println!(
+        "{}: {} modules, {} assemblies, all valid",
+        file.display(),
+        f.modules().len(),
+        f.assemblies().len()
+    );
+    for m in f.modules() {
+        let len = encoded(&m.record)?.len();
+        let (lo, hi) = upload_micros(len);
+        println!(
+            "  {:<16} serial {:>6}  {:<12} {:>3} bytes  SDO upload at 1 Mbit/s {:.2}-{:.2} ms",
+            m.name,
+            m.record.identity.serial,
+            format!("{:?}", m.record.kind()),
+            len,
+            lo / 1000.0,
+            hi / 1000.0
+        );
+    }
+    for a in f.assemblies() {
+        let joints = a
+            .modules
+            .iter()
+            .filter(|m| f.module(m).is_some_and(|r| r.joint().is_some()))
+            .count();
+        println!(
+            "  assembly {:<8} {} modules, {} joints: {}",
+            a.name,
+            a.modules.len(),
+            joints,
+            a.modules.join(" ")
+        );
+        // Every record of the assembly through encode → decode, as the host will receive it.
+        f.assembly(&a.name)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn encode(file: &Path, module: &str, output: &Path) -> anyhow::Result<ExitCode> {
+    let f = match load(file) {
+        Ok(f) => f,
+        Err(code) => return Ok(code),
+    };
+    let Some(rec) = f.module(module) else {
+        let names: Vec<&str> = f.modules().iter().map(|m| m.name.as_str()).collect();
+        anyhow::bail!(
+            "{}: no module named {module:?} (the file has: {})",
+            file.display(),
+            names.join(", ")
+        );
+    };
+    // `load` validated every record; validate again so this command never writes an invalid one.
+    record::validate(rec).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    let bytes = encoded(rec)?;
+    std::fs::write(output, &bytes).with_context(|| format!("writing {}", output.display()))?;
+    println!(
+        "{}: module {} (serial {}): {} bytes",
+        output.display(),
+        rec.name,
+        rec.identity.serial,
+        bytes.len()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn decode(file: &Path, json: bool) -> anyhow::Result<ExitCode> {
+    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    let rec = record::decode(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&record_to_toml_json(&rec))?
+        );
+    } else {
+        print_text(&rec, bytes.len());
+    }
+    let mut problems = Vec::new();
+    record::validate_each(&rec, |e| problems.push(e));
+    if problems.is_empty() {
+        return Ok(ExitCode::SUCCESS);
+    }
+    for p in problems {
+        eprintln!("{}: {p}", file.display());
+    }
+    Ok(ExitCode::FAILURE)
+}
+
+fn print_part(label: &str, p: &Part) {
+    let k = &p.kinematics;
+    let m = &p.mass;
+    let i = &m.inertia;
+    println!(
+        "  [{label}] a {} m, alpha {} rad, p {} m, n {} m, delta {} rad",
+        k.a, k.alpha, k.p, k.n, k.delta
+    );
+    println!("  [{label}] mass {} kg, com {:?} m", m.mass, m.com);
+    println!(
+        "  [{label}] inertia kg*m^2: xx {} yy {} zz {} xy {} xz {} yz {}",
+        i.xx, i.yy, i.zz, i.xy, i.xz, i.yz
+    );
+}
+
+fn print_text(rec: &ModuleRecord, len: usize) {
+    let id = &rec.identity;
+    println!(
+        "module {} (serial {}), kind {:?}, record version {}, {len} bytes",
+        rec.name,
+        id.serial,
+        rec.kind(),
+        record::RECORD_VERSION
+    );
+    println!(
+        "  identity: vendor_id 0x{:08x}, product_code 0x{:08x}, revision {}",
+        id.vendor_id, id.product_code, id.revision
+    );
+    match &rec.body {
+        ModuleBody::Joint(j) => {
+            print_part("proximal", &j.proximal);
+            let d = &j.joint;
+            println!("  [joint] {:?}, delta {} rad", d.joint_type, d.delta);
+            println!(
+                "  [joint] limits: position [{}, {}], velocity {}, torque {}, current {} A, rated torque {}",
+                d.lower_limit,
+                d.upper_limit,
+                d.velocity_limit,
+                d.torque_limit,
+                d.current_limit,
+                d.rated_torque
+            );
+            println!(
+                "  [joint] rotor inertia {} kg*m^2, gear ratio {}, torque constant {} N*m/A, friction viscous {} coulomb {}",
+                d.rotor_inertia,
+                d.gear_ratio,
+                d.torque_constant,
+                d.viscous_friction,
+                d.coulomb_friction
+            );
+            print_part("distal", &j.distal);
+        }
+        ModuleBody::Link(l) | ModuleBody::EndEffector(l) => {
+            println!(
+                "  [link] a {} m, alpha {} rad, p {} m, n {} m, delta_in {} rad, delta_out {} rad",
+                l.a, l.alpha, l.p, l.n, l.delta_in, l.delta_out
+            );
+            let m = &l.mass;
+            let i = &m.inertia;
+            println!("  [link] mass {} kg, com {:?} m", m.mass, m.com);
+            println!(
+                "  [link] inertia kg*m^2: xx {} yy {} zz {} xy {} xz {} yz {}",
+                i.xx, i.yy, i.zz, i.xy, i.xz, i.yz
+            );
+        }
+    }
 }

@@ -1,10 +1,187 @@
-//! `modrob sim`.
+//! `modrob sim --modules FILE.toml --assembly NAME [--duration S] [--trace FILE]
+//! [--socketcand 127.0.0.1:PORT] [--node-ids stored] [--seed N] [--no-plant]`.
+//!
+//! Runs the simulated modules of an assembly ([`sim::assembly::SimAssembly`]: the unchanged
+//! firmware per module, the daisy chain, the plant). Without `--socketcand` it runs in virtual
+//! time as fast as possible for `--duration` simulated seconds (default 1). With `--socketcand`
+//! the bus is served over the socketcand TCP protocol (channel `can0`) in real time, for
+//! `--duration` seconds or until killed; a line `modrob sim: serving … on socketcand ADDR` on
+//! standard output says when clients may connect. `--trace FILE` writes every frame on the bus in
+//! candump log format (`(seconds.micros) can0 ID#DATA`, virtual time).
 
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct SimArgs {}
+use anyhow::Context;
+use protocol::time::{Duration, Instant};
+use sim::assembly::{AssemblyOptions, NodeIds, SimAssembly};
+use sim::plant::PlantConfig;
+use sim::socketcand::{RealtimeOptions, SocketcandServer, serve_realtime};
+use sim::trace::CandumpWriter;
 
-pub fn run(_args: SimArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`modrob sim` is not implemented yet")
+use crate::characterization::load_assembly;
+
+/// Node-IDs at power-on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum NodeIdsArg {
+    /// Unconfigured: a host assigns them by LSS chain addressing.
+    Unconfigured,
+    /// 1, 2, … in chain order, as stored by an earlier LSS commissioning.
+    Stored,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SimArgs {
+    /// Characterization file (TOML).
+    #[arg(long)]
+    pub modules: PathBuf,
+    /// Assembly name in the file, e.g. I.
+    #[arg(long)]
+    pub assembly: String,
+    /// Simulated seconds to run (default 1 in virtual time; until killed with --socketcand).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Write every frame to this candump log file.
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+    /// Serve the bus over socketcand at this address (real time), e.g. 127.0.0.1:29536.
+    #[arg(long)]
+    pub socketcand: Option<String>,
+    /// Node-IDs at power-on.
+    #[arg(long, value_enum, default_value = "unconfigured")]
+    pub node_ids: NodeIdsArg,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Leave the joints at rest (no physics plant).
+    #[arg(long)]
+    pub no_plant: bool,
+}
+
+fn duration_arg(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
+    match s {
+        None => Ok(None),
+        Some(v) if v.is_finite() && v > 0.0 => Ok(Some(Duration::from_secs_f64(v))),
+        Some(v) => anyhow::bail!("--duration {v}: must be a positive number of seconds"),
+    }
+}
+
+/// Builds the assembly of `args`.
+pub fn build(args: &SimArgs) -> anyhow::Result<SimAssembly> {
+    let records = load_assembly(&args.modules, &args.assembly)?;
+    let plant = (!args.no_plant).then(|| PlantConfig::nominal(&records));
+    let opts = AssemblyOptions {
+        seed: args.seed,
+        node_ids: match args.node_ids {
+            NodeIdsArg::Unconfigured => NodeIds::Unconfigured,
+            NodeIdsArg::Stored => NodeIds::Stored,
+        },
+        plant,
+        ..AssemblyOptions::default()
+    };
+    SimAssembly::new(&records, opts).with_context(|| {
+        format!(
+            "building assembly {} of {}",
+            args.assembly,
+            args.modules.display()
+        )
+    })
+}
+
+struct Trace {
+    w: CandumpWriter<BufWriter<File>>,
+    path: PathBuf,
+    frames: u64,
+}
+
+impl Trace {
+    fn drain(&mut self, asm: &SimAssembly) -> anyhow::Result<()> {
+        let frames = asm.client_ref().world().bus().borrow_mut().take_trace();
+        for f in frames {
+            self.w
+                .write(f.time, &f.frame)
+                .with_context(|| format!("writing {}", self.path.display()))?;
+            self.frames += 1;
+        }
+        Ok(())
+    }
+}
+
+pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
+    let duration = duration_arg(args.duration)?;
+    let mut asm = build(&args)?;
+    let mut trace = match &args.trace {
+        Some(p) => {
+            let f = File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            asm.client_ref().world().bus().borrow_mut().enable_trace();
+            Some(Trace {
+                w: CandumpWriter::new(BufWriter::new(f), "can0"),
+                path: p.clone(),
+                frames: 0,
+            })
+        }
+        None => None,
+    };
+    let n = asm.len();
+    // Trace chunks: bound the memory of a long run.
+    let chunk = Duration::from_millis(100);
+    let wall = std::time::Instant::now();
+    if let Some(addr) = &args.socketcand {
+        let server = SocketcandServer::bind(addr.as_str(), "can0")
+            .with_context(|| format!("socketcand: binding {addr}"))?;
+        println!(
+            "modrob sim: serving assembly {} ({n} modules, seed {}) on socketcand {} channel can0",
+            args.assembly,
+            args.seed,
+            server.local_addr()
+        );
+        std::io::stdout().flush().ok();
+        let end = duration.map(|d| asm.now() + d);
+        loop {
+            let step = match end {
+                Some(e) if e <= asm.now() => break,
+                Some(e) => chunk.min(e - asm.now()),
+                None => chunk,
+            };
+            let opts = RealtimeOptions {
+                duration: Some(step),
+                stop: None,
+            };
+            serve_realtime(asm.client(), &server, &opts);
+            if let Some(t) = trace.as_mut() {
+                t.drain(&asm)?;
+            }
+        }
+    } else {
+        let d = duration.unwrap_or(Duration::from_secs(1));
+        let end = Instant::ZERO + d;
+        while asm.now() < end {
+            let t = (asm.now() + chunk).min(end);
+            // Frames reaching the host endpoint are not consumed by anyone: drop them.
+            while asm.client().recv(t).map_err(|e| anyhow::anyhow!("simulated bus: {e}"))?.is_some() {}
+            if let Some(tr) = trace.as_mut() {
+                tr.drain(&asm)?;
+            }
+        }
+        let el = wall.elapsed().as_secs_f64();
+        let stats = asm.client_ref().world().bus().borrow().stats();
+        println!(
+            "modrob sim: assembly {} ({n} modules, seed {}): {:.3} s simulated in {:.3} s wall ({:.0}x real time), {} frames, bus load {:.1} %",
+            args.assembly,
+            args.seed,
+            d.as_secs_f64(),
+            el,
+            d.as_secs_f64() / el.max(1e-9),
+            stats.frames,
+            100.0 * stats.load(d)
+        );
+    }
+    if let Some(mut t) = trace {
+        t.w.flush()
+            .with_context(|| format!("writing {}", t.path.display()))?;
+        println!("modrob sim: {} frames written to {}", t.frames, t.path.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }

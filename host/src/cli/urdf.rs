@@ -1,10 +1,35 @@
-//! `modrob urdf`.
+//! `modrob urdf`: export the synthesized arm as URDF (stdout or `-o FILE`).
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct UrdfArgs {}
+use anyhow::Context;
 
-pub fn run(_args: UrdfArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`modrob urdf` is not implemented yet")
+use super::model::AssemblyArgs;
+use crate::model::urdf::to_urdf;
+
+#[derive(Debug, clap::Args)]
+pub struct UrdfArgs {
+    #[command(flatten)]
+    pub asm: AssemblyArgs,
+    /// Output file (default: stdout).
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    /// Robot name (default: modrob_<assembly>).
+    #[arg(long)]
+    pub name: Option<String>,
+}
+
+pub fn run(args: UrdfArgs) -> anyhow::Result<ExitCode> {
+    let (_, model) = args.asm.load()?;
+    let name = args
+        .name
+        .clone()
+        .unwrap_or_else(|| format!("modrob_{}", args.asm.assembly));
+    let doc = to_urdf(&model, &name);
+    match &args.output {
+        Some(p) => std::fs::write(p, doc).with_context(|| format!("writing {}", p.display()))?,
+        None => print!("{doc}"),
+    }
+    Ok(ExitCode::SUCCESS)
 }

@@ -11,7 +11,9 @@
 //! `Q = S_j [[T⁵/20, T⁴/8, T³/6], [T⁴/8, T³/3, T²/2], [T³/6, T²/2, T]]`.
 //!
 //! The gain is time-varying (full covariance recursion per joint, 3×3, no allocation) and
-//! converges to the steady-state gain within a few hundred samples. Tuning: `S_j` trades lag for
+//! converges to the steady-state gain within a few hundred samples; once a joint's gain changes
+//! by less than 1e-12 relative between samples, the covariance recursion is skipped and the
+//! filter runs with that steady-state gain (until [`KinematicKalmanFilter::reset`]). Tuning: `S_j` trades lag for
 //! noise — larger follows faster motions, smaller smooths more; the steady-state velocity
 //! bandwidth grows like `(S_j / R)^(1/6)`.
 
@@ -65,8 +67,14 @@ pub struct KinematicKalmanFilter {
     q: Vec<f64>,
     dq: Vec<f64>,
     ddq: Vec<f64>,
+    /// Last gain per joint; once it stops changing the covariance recursion is skipped.
+    k: Vec<[f64; 3]>,
+    converged: Vec<bool>,
     initialized: bool,
 }
+
+/// Relative gain change below which a joint's filter is treated as steady-state.
+const GAIN_CONVERGED: f64 = 1e-12;
 
 impl KinematicKalmanFilter {
     /// Filter for `tuning.len()` joints sampled every `dt` s.
@@ -134,6 +142,8 @@ impl KinematicKalmanFilter {
             q: vec![0.0; n],
             dq: vec![0.0; n],
             ddq: vec![0.0; n],
+            k: vec![[0.0; 3]; n],
+            converged: vec![false; n],
             initialized: false,
         })
     }
@@ -148,11 +158,12 @@ impl KinematicKalmanFilter {
     pub fn update(&mut self, z: &[f64]) -> Result<(), ControlError> {
         check_finite("encoder position", z, self.q.len())?;
         if !self.initialized {
-            for i in 0..z.len() {
+            for (i, &zi) in z.iter().enumerate() {
                 let t = &self.tuning[i];
-                self.q[i] = z[i];
+                self.q[i] = zi;
                 self.dq[i] = 0.0;
                 self.ddq[i] = 0.0;
+                self.converged[i] = false;
                 self.p[i] = [
                     [self.r[i], 0.0, 0.0],
                     [0.0, t.initial_velocity_std * t.initial_velocity_std, 0.0],
@@ -167,33 +178,29 @@ impl KinematicKalmanFilter {
             return Ok(());
         }
         let phi = &self.phi;
-        for i in 0..z.len() {
-            // Predict: x⁻ = Φ x, P⁻ = Φ P Φᵀ + Q.
-            let x = [self.q[i], self.dq[i], self.ddq[i]];
-            let xp = mat_vec(phi, &x);
-            let pp = add(&mat_mul_t(&mat_mul(phi, &self.p[i]), phi), &self.q_noise[i]);
-            // Correct with H = [1, 0, 0]: K = P⁻ Hᵀ / (H P⁻ Hᵀ + R), P = (I − K H) P⁻.
-            let s = pp[0][0] + self.r[i];
-            let k = [pp[0][0] / s, pp[1][0] / s, pp[2][0] / s];
-            let innovation = z[i] - xp[0];
+        for (i, &zi) in z.iter().enumerate() {
+            // Predict: x⁻ = Φ x.
+            let xp = mat_vec(phi, &[self.q[i], self.dq[i], self.ddq[i]]);
+            let k = if self.converged[i] {
+                self.k[i]
+            } else {
+                // P⁻ = Φ P Φᵀ + Q; with H = [1, 0, 0]: K = P⁻ Hᵀ / (H P⁻ Hᵀ + R).
+                let pp = add(&mat_mul_t(&mat_mul(phi, &self.p[i]), phi), &self.q_noise[i]);
+                let s = pp[0][0] + self.r[i];
+                let k = [pp[0][0] / s, pp[1][0] / s, pp[2][0] / s];
+                // P = (I − K H) P⁻, symmetrized against rounding.
+                let kh = [0, 1, 2].map(|r| [0, 1, 2].map(|c| pp[r][c] - k[r] * pp[0][c]));
+                self.p[i] = [0, 1, 2].map(|r| [0, 1, 2].map(|c| 0.5 * (kh[r][c] + kh[c][r])));
+                let prev = self.k[i];
+                self.converged[i] =
+                    (0..3).all(|j| (k[j] - prev[j]).abs() <= GAIN_CONVERGED * k[j].abs());
+                self.k[i] = k;
+                k
+            };
+            let innovation = zi - xp[0];
             self.q[i] = xp[0] + k[0] * innovation;
             self.dq[i] = xp[1] + k[1] * innovation;
             self.ddq[i] = xp[2] + k[2] * innovation;
-            let mut p = pp;
-            for (r, row) in p.iter_mut().enumerate() {
-                for (c, v) in row.iter_mut().enumerate() {
-                    *v -= k[r] * pp[0][c];
-                }
-            }
-            // Keep P symmetric against rounding.
-            for r in 0..3 {
-                for c in 0..r {
-                    let m = 0.5 * (p[r][c] + p[c][r]);
-                    p[r][c] = m;
-                    p[c][r] = m;
-                }
-            }
-            self.p[i] = p;
         }
         Ok(())
     }
@@ -216,12 +223,20 @@ impl KinematicKalmanFilter {
     /// Current Kalman gain `[k_q, k_q̇, k_q̈]` of joint `i` that the next update would use after
     /// its prediction (1, 1/s, 1/s²); after convergence this is the steady-state gain.
     pub fn gain(&self, i: usize) -> [f64; 3] {
+        if self.converged[i] {
+            return self.k[i];
+        }
         let pp = add(
             &mat_mul_t(&mat_mul(&self.phi, &self.p[i]), &self.phi),
             &self.q_noise[i],
         );
         let s = pp[0][0] + self.r[i];
         [pp[0][0] / s, pp[1][0] / s, pp[2][0] / s]
+    }
+
+    /// Whether joint `i` runs with its converged steady-state gain.
+    pub fn is_steady_state(&self, i: usize) -> bool {
+        self.converged[i]
     }
 
     /// Forgets the state; the next sample re-initializes.

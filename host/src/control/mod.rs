@@ -3,6 +3,23 @@
 //! Controllers see the arm's model only through [`ArmDynamics`], implemented by the synthesized
 //! model (`model::ModelDynamics`) and, in tests, by small hand-written models with known answers.
 //! Per-joint actuator and friction data come as [`JointParams`], built from the module records.
+//!
+//! Every law implements [`Controller`]: `update` computes one cycle (no allocation — buffers are
+//! sized from the joint count at construction — and no I/O), validates its inputs first and on
+//! error writes nothing. Errors are `e = q_d − q`.
+//!
+//! | law | type | equation |
+//! |---|---|---|
+//! | inverse dynamics | [`InverseDynamics`] | `M(q̈_d + K_P e + K_D ė) + C q̇ + f + g` (paper §IV) |
+//! | passivity-based | [`PassivityBased::new`] | `M q̈_a + C q̇_a + f + g + K r` (paper Eq. 4) |
+//! | PBAFC | [`PassivityBased::adaptive`] | Eq. 4 with `f̂ = Y β̂`, `β̂̇ = K_Δβ⁻¹ Yᵀ r` (§IV) |
+//! | decentralized PID | [`DecentralizedPid`] | `J q̈_d + f + K_P e + K_D ė + K_I ∫e` per axis (§V) |
+//! | holding mode | [`GravityHold`] | `g(q) + K_P (q_hold − q) − K_D q̇` |
+//!
+//! Friction `f` (paper Eq. 2) is evaluated at the desired or the measured velocity
+//! ([`FrictionVelocity`]) with a smoothed sign ([`FrictionConfig`]); commands are saturated at
+//! [`JointParams::torque_limit`] and counted ([`Saturation`]). Helpers: the joint-velocity
+//! [`KinematicKalmanFilter`] and the paper's test trajectory [`PaperTrajectory`].
 
 use protocol::record::JointData;
 

@@ -144,7 +144,6 @@ impl Model {
 /// Everything the algorithms write, sized once for one model. Reuse it for every call.
 #[derive(Clone, Debug)]
 pub struct Workspace {
-    pub(crate) n: usize,
     /// cos θ_i, sin θ_i of the current configuration.
     pub(crate) c: Vec<f64>,
     pub(crate) s: Vec<f64>,
@@ -176,7 +175,6 @@ impl Workspace {
         let n = model.dof();
         let z = Vector3::zeros();
         Workspace {
-            n,
             c: vec![1.0; n],
             s: vec![0.0; n],
             r: vec![z; n],

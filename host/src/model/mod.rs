@@ -10,15 +10,20 @@
 //! * [`dynamics`] — [`ModelDynamics`], the model behind `control::ArmDynamics`.
 //! * [`urdf`] — URDF export; [`json`] — the CLI's JSON shapes.
 //!
-//! All algorithms are free functions `f(&Model, &mut Workspace, …)` and never allocate.
+//! All algorithms are free functions `f(&Model, &mut Workspace, …)` and never allocate (see
+//! `tests/model_noalloc.rs`). They panic if a slice or matrix argument does not have the model's
+//! size (N, N×N, 6×N) — a programming error, never a data error; the `Workspace` must come from
+//! `Workspace::new` of the same model.
 
 pub mod arm;
 pub mod crba;
 pub mod dynamics;
+pub mod json;
 pub mod kinematics;
 pub mod rnea;
 pub mod synthesis;
 pub mod transform;
+pub mod urdf;
 
 pub use arm::{Body, DhRow, JointInfo, Model, Workspace};
 pub use dynamics::ModelDynamics;

@@ -131,7 +131,14 @@ pub(crate) fn rnea_core(
 }
 
 /// Standard RNEA: `τ = M(q) q̈ + C(q, q̇) q̇ + g(q)` (rigid body).
-pub fn rnea(model: &Model, ws: &mut Workspace, q: &[f64], dq: &[f64], ddq: &[f64], tau: &mut [f64]) {
+pub fn rnea(
+    model: &Model,
+    ws: &mut Workspace,
+    q: &[f64],
+    dq: &[f64],
+    ddq: &[f64],
+    tau: &mut [f64],
+) {
     update_joints(model, ws, q);
     rnea_core(model, ws, dq, dq, ddq, true, tau);
 }
@@ -210,4 +217,3 @@ pub fn mass_matrix_rnea(
     ws.tmp2 = col;
     ws.zero = zero;
 }
-

@@ -463,22 +463,42 @@ impl Model {
     }
 }
 
-/// The module chain of §1 at `q`: J⁻ of every joint in W, and the last output frame.
-fn chain(leading: &[&LinkModule], joints: &[JointEntry], q: &[f64]) -> (Vec<Matrix4<f64>>, Matrix4<f64>) {
-    let mut t = Matrix4::identity();
-    for l in leading {
-        t *= tf::link(l);
+/// The q-independent pieces of the module chain of §1: the leading links' product, and per joint
+/// its proximal transform and its distal part times the links that follow it.
+struct Chain {
+    lead: Matrix4<f64>,
+    joints: Vec<(Matrix4<f64>, Matrix4<f64>)>,
+}
+
+impl Chain {
+    fn new(leading: &[&LinkModule], joints: &[JointEntry]) -> Self {
+        let lead = leading
+            .iter()
+            .fold(Matrix4::identity(), |t, l| t * tf::link(l));
+        let joints = joints
+            .iter()
+            .map(|e| {
+                let after = e
+                    .after
+                    .iter()
+                    .fold(tf::distal(&e.jm.distal), |t, l| t * tf::link(l));
+                (tf::proximal(&e.jm.proximal), after)
+            })
+            .collect();
+        Chain { lead, joints }
     }
-    let mut jminus = Vec::with_capacity(joints.len());
-    for (e, qi) in joints.iter().zip(q) {
-        t *= tf::proximal(&e.jm.proximal);
-        jminus.push(t);
-        t = t * joint_motion(e.jm, *qi) * tf::distal(&e.jm.distal);
-        for l in &e.after {
-            t *= tf::link(l);
+
+    /// J⁻ of every joint in W at `q`, and the last output frame.
+    fn frames(&self, entries: &[JointEntry], q: &[f64]) -> (Vec<Matrix4<f64>>, Matrix4<f64>) {
+        let mut t = self.lead;
+        let mut jminus = Vec::with_capacity(self.joints.len());
+        for (((prox, after), e), qi) in self.joints.iter().zip(entries).zip(q) {
+            t *= prox;
+            jminus.push(t);
+            t = t * joint_motion(e.jm, *qi) * after;
         }
+        (jminus, t)
     }
-    (jminus, t)
 }
 
 /// §4 FK consistency check: D-H frames vs. the module chain of §1 at q = 0 and two further
@@ -502,7 +522,8 @@ fn consistency(model: &Model, leading: &[&LinkModule], joints: &[JointEntry]) ->
             })
             .collect(),
     ];
-    let (j0, out0) = chain(leading, joints, &configs[0]);
+    let chain = Chain::new(leading, joints);
+    let (j0, out0) = chain.frames(joints, &configs[0]);
     let length = j0
         .iter()
         .map(|j| trans(j).norm())
@@ -517,18 +538,35 @@ fn consistency(model: &Model, leading: &[&LinkModule], joints: &[JointEntry]) ->
             joints[i].rec.identity.serial
         )
     };
+    // `Tx(a) Rx(α) Tz(n)` of every row, independent of q.
+    let posts: Vec<Matrix4<f64>> = model
+        .rows
+        .iter()
+        .map(|r| tf::tx(r.a) * tf::rx(r.alpha) * tf::tz(r.n))
+        .collect();
     for q in &configs {
-        let (jminus, out) = chain(leading, joints, q);
+        let (jminus, out) = chain.frames(joints, q);
         let mut d = model.base;
-        for (i, (row, qi)) in model.rows.iter().zip(q).enumerate() {
-            d *= dh_transform(row, *qi);
+        for (i, ((row, qi), post)) in model.rows.iter().zip(q).zip(&posts).enumerate() {
+            let (z, theta) = match row.joint {
+                JointType::Revolute => (-row.p, row.gamma + qi),
+                JointType::Prismatic => (-row.p + qi, row.gamma),
+            };
+            let mut head = rz(theta);
+            head[(2, 3)] = z; // Tz(z) Rz(θ)
+            d = d * head * post;
             let (dev, what) = if i + 1 < nj {
                 let want = &jminus[i + 1];
                 let dev_o = (trans(&d) - trans(want)).norm();
                 let dev_z = (d.fixed_view::<3, 1>(0, 2) - want.fixed_view::<3, 1>(0, 2)).norm();
                 (
                     dev_o.max(dev_z * length),
-                    format!("D-H row {} between {} and {}", i + 1, joint_name(i), joint_name(i + 1)),
+                    format!(
+                        "D-H row {} between {} and {}",
+                        i + 1,
+                        joint_name(i),
+                        joint_name(i + 1)
+                    ),
                 )
             } else {
                 let tool = d * model.tool;
@@ -536,7 +574,11 @@ fn consistency(model: &Model, leading: &[&LinkModule], joints: &[JointEntry]) ->
                 let dev_r = (rot(&tool) - rot(&out)).abs().max();
                 (
                     dev_o.max(dev_r * length),
-                    format!("D-H row {} between {} and the tool axis", i + 1, joint_name(i)),
+                    format!(
+                        "D-H row {} between {} and the tool axis",
+                        i + 1,
+                        joint_name(i)
+                    ),
                 )
             };
             if dev > bound || !dev.is_finite() {

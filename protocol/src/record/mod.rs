@@ -21,7 +21,15 @@
 //! Every real number is stored as `f32`: the Cortex-M4F FPU is single precision, a joint record
 //! stays small enough to upload in a few milliseconds at 1 Mbit/s, and the parameters themselves
 //! (CAD masses, identified friction) are known to far fewer than 7 significant digits. The host
-//! widens to `f64` before synthesis.
+//! widens to `f64` before synthesis. Measured with the LWA-4P data: a joint record encodes to 187 bytes
+//! (42 reals), a link record to 79; a segmented SDO upload of 187 bytes is 2 + 2·⌈187/7⌉ = 56 frames,
+//! 6.2–7.6 ms at 1 Mbit/s. f64 would double the reals (≈ 355 bytes, ≈ 12–14 ms) for no gain in what
+//! the parameters are known to.
+//!
+//! ## Encoding and validation
+//! [`encode`]/[`decode`]: `[RECORD_VERSION][postcard payload][CRC-32/ISO-HDLC, LE]`, at most
+//! [`MAX_ENCODED_LEN`] bytes (see the `encode` module). [`validate`]/[`validate_each`]: the physical
+//! rules shared by firmware and host (see the `validate` module).
 
 use postcard::experimental::max_size::MaxSize;
 use serde::{Deserialize, Serialize};

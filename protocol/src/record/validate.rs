@@ -345,18 +345,14 @@ fn symmetric_eigenvalues(mut a: [[f64; 3]; 3]) -> [f64; 3] {
             let cos = 1.0 / sqrt(t * t + 1.0);
             let sin = t * cos;
             // a ← Jᵀ a J with the rotation J in the (p, q) plane.
-            for k in 0..3 {
-                let akp = a[k][p];
-                let akq = a[k][q];
-                a[k][p] = cos * akp - sin * akq;
-                a[k][q] = sin * akp + cos * akq;
+            for row in a.iter_mut() {
+                let (akp, akq) = (row[p], row[q]);
+                row[p] = cos * akp - sin * akq;
+                row[q] = sin * akp + cos * akq;
             }
-            for k in 0..3 {
-                let apk = a[p][k];
-                let aqk = a[q][k];
-                a[p][k] = cos * apk - sin * aqk;
-                a[q][k] = sin * apk + cos * aqk;
-            }
+            let (rp, rq) = (a[p], a[q]);
+            a[p] = core::array::from_fn(|k| cos * rp[k] - sin * rq[k]);
+            a[q] = core::array::from_fn(|k| sin * rp[k] + cos * rq[k]);
         }
     }
     [a[0][0], a[1][1], a[2][2]]

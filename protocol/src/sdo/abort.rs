@@ -111,6 +111,9 @@ mod tests {
         assert_eq!(AbortCode::ALL.len(), 31);
         assert_eq!(AbortCode::from_code(0x0504_0004), AbortCode::CrcError);
         assert_eq!(AbortCode::Timeout.code(), 0x0504_0000);
-        assert_eq!(AbortCode::from_code(0x1234_5678), AbortCode::Unknown(0x1234_5678));
+        assert_eq!(
+            AbortCode::from_code(0x1234_5678),
+            AbortCode::Unknown(0x1234_5678)
+        );
     }
 }

@@ -4,6 +4,9 @@
 //! It implements [`embedded_can::Frame`], so any HAL or SocketCAN frame converts through that trait.
 
 pub mod frame;
+pub mod bit_time;
+pub mod lss;
+pub mod sdo;
 
 pub use embedded_can::{ExtendedId, Id, StandardId};
 pub use frame::CanFrame;

@@ -62,9 +62,19 @@ pub enum SdoRequest {
     /// ccs 3: `011t 0000`.
     UploadSegment { toggle: bool },
     /// ccs 4: 0x80 + code.
-    Abort { index: u16, sub: u8, code: AbortCode },
+    Abort {
+        index: u16,
+        sub: u8,
+        code: AbortCode,
+    },
     /// ccs 5 cs 0: `1010 0c00` + blksize + pst.
-    BlockUploadInitiate { index: u16, sub: u8, crc: bool, blksize: u8, pst: u8 },
+    BlockUploadInitiate {
+        index: u16,
+        sub: u8,
+        crc: bool,
+        blksize: u8,
+        pst: u8,
+    },
     /// ccs 5 cs 3: 0xA3.
     BlockUploadStart,
     /// ccs 5 cs 2: 0xA2 ackseq blksize.
@@ -72,7 +82,12 @@ pub enum SdoRequest {
     /// ccs 5 cs 1: 0xA1.
     BlockUploadEnd,
     /// ccs 6 cs 0: `1100 0cs0` + size.
-    BlockDownloadInitiate { index: u16, sub: u8, crc: bool, size: Option<u32> },
+    BlockDownloadInitiate {
+        index: u16,
+        sub: u8,
+        crc: bool,
+        size: Option<u32>,
+    },
     /// ccs 6 cs 1: `110n nn01` + CRC.
     BlockDownloadEnd { unused: u8, crc: u16 },
     /// Any other command byte (ccs 7), kept verbatim.
@@ -92,13 +107,27 @@ pub enum SdoResponse {
     /// scs 0: `000t nnnc`.
     UploadSegment(Segment),
     /// 0x80 + code.
-    Abort { index: u16, sub: u8, code: AbortCode },
+    Abort {
+        index: u16,
+        sub: u8,
+        code: AbortCode,
+    },
     /// scs 6 ss 0: `1100 0cs0` + size.
-    BlockUploadInitiate { index: u16, sub: u8, crc: bool, size: Option<u32> },
+    BlockUploadInitiate {
+        index: u16,
+        sub: u8,
+        crc: bool,
+        size: Option<u32>,
+    },
     /// scs 6 ss 1: `110n nn01` + CRC.
     BlockUploadEnd { unused: u8, crc: u16 },
     /// scs 5 ss 0: `1010 0c00` + blksize.
-    BlockDownloadInitiate { index: u16, sub: u8, crc: bool, blksize: u8 },
+    BlockDownloadInitiate {
+        index: u16,
+        sub: u8,
+        crc: bool,
+        blksize: u8,
+    },
     /// scs 5 ss 2: 0xA2 ackseq blksize.
     BlockDownloadAck { ackseq: u8, blksize: u8 },
     /// scs 5 ss 1: 0xA1.
@@ -454,65 +483,176 @@ mod tests {
             data: [1, 2, 0, 0],
         };
         assert_eq!(
-            req(SdoRequest::InitiateDownload { index: 0x2001, sub: 0, kind: exp2 }),
+            req(SdoRequest::InitiateDownload {
+                index: 0x2001,
+                sub: 0,
+                kind: exp2
+            }),
             [0x2b, 0x01, 0x20, 0x00, 0x01, 0x02, 0x00, 0x00]
         );
         for (len, cmd) in [(1u8, 0x2F), (2, 0x2B), (3, 0x27), (4, 0x23)] {
             let kind = Initiate::Expedited { len, data: [0; 4] };
-            assert_eq!(req(SdoRequest::InitiateDownload { index: 0, sub: 0, kind })[0], cmd);
-            assert_eq!(resp(SdoResponse::InitiateUpload { index: 0, sub: 0, kind })[0], cmd + 0x20);
+            assert_eq!(
+                req(SdoRequest::InitiateDownload {
+                    index: 0,
+                    sub: 0,
+                    kind
+                })[0],
+                cmd
+            );
+            assert_eq!(
+                resp(SdoResponse::InitiateUpload {
+                    index: 0,
+                    sub: 0,
+                    kind
+                })[0],
+                cmd + 0x20
+            );
         }
         let seg = Initiate::Segmented { size: Some(300) };
         assert_eq!(
-            req(SdoRequest::InitiateDownload { index: 0x2000, sub: 0, kind: seg }),
+            req(SdoRequest::InitiateDownload {
+                index: 0x2000,
+                sub: 0,
+                kind: seg
+            }),
             [0x21, 0x00, 0x20, 0x00, 0x2c, 0x01, 0x00, 0x00]
         );
         assert_eq!(
-            resp(SdoResponse::InitiateUpload { index: 0x2000, sub: 0, kind: seg }),
+            resp(SdoResponse::InitiateUpload {
+                index: 0x2000,
+                sub: 0,
+                kind: seg
+            }),
             [0x41, 0x00, 0x20, 0x00, 0x2c, 0x01, 0x00, 0x00]
         );
-        assert_eq!(resp(SdoResponse::InitiateDownload { index: 0x2001, sub: 0 })[..4], [0x60, 1, 0x20, 0]);
-        assert_eq!(req(SdoRequest::InitiateUpload { index: 0x1018, sub: 4 })[..4], [0x40, 0x18, 0x10, 4]);
+        assert_eq!(
+            resp(SdoResponse::InitiateDownload {
+                index: 0x2001,
+                sub: 0
+            })[..4],
+            [0x60, 1, 0x20, 0]
+        );
+        assert_eq!(
+            req(SdoRequest::InitiateUpload {
+                index: 0x1018,
+                sub: 4
+            })[..4],
+            [0x40, 0x18, 0x10, 4]
+        );
         assert_eq!(req(SdoRequest::UploadSegment { toggle: false })[0], 0x60);
         assert_eq!(req(SdoRequest::UploadSegment { toggle: true })[0], 0x70);
         assert_eq!(resp(SdoResponse::DownloadSegment { toggle: true })[0], 0x30);
-        let s = Segment { toggle: true, len: 3, data: [9, 8, 7, 0, 0, 0, 0], last: true };
-        assert_eq!(req(SdoRequest::DownloadSegment(s)), [0x19, 9, 8, 7, 0, 0, 0, 0]);
-        let s = Segment { toggle: false, len: 7, data: [1; 7], last: false };
-        assert_eq!(resp(SdoResponse::UploadSegment(s)), [0x00, 1, 1, 1, 1, 1, 1, 1]);
+        let s = Segment {
+            toggle: true,
+            len: 3,
+            data: [9, 8, 7, 0, 0, 0, 0],
+            last: true,
+        };
         assert_eq!(
-            req(SdoRequest::Abort { index: 0x2000, sub: 1, code: AbortCode::Timeout }),
+            req(SdoRequest::DownloadSegment(s)),
+            [0x19, 9, 8, 7, 0, 0, 0, 0]
+        );
+        let s = Segment {
+            toggle: false,
+            len: 7,
+            data: [1; 7],
+            last: false,
+        };
+        assert_eq!(
+            resp(SdoResponse::UploadSegment(s)),
+            [0x00, 1, 1, 1, 1, 1, 1, 1]
+        );
+        assert_eq!(
+            req(SdoRequest::Abort {
+                index: 0x2000,
+                sub: 1,
+                code: AbortCode::Timeout
+            }),
             [0x80, 0x00, 0x20, 0x01, 0x00, 0x00, 0x04, 0x05]
         );
         // python-canopen block upload trace, node 5, 300 bytes.
         assert_eq!(
-            req(SdoRequest::BlockUploadInitiate { index: 0x2000, sub: 0, crc: true, blksize: 127, pst: 0 }),
+            req(SdoRequest::BlockUploadInitiate {
+                index: 0x2000,
+                sub: 0,
+                crc: true,
+                blksize: 127,
+                pst: 0
+            }),
             [0xa4, 0x00, 0x20, 0x00, 0x7f, 0x00, 0x00, 0x00]
         );
         assert_eq!(
-            resp(SdoResponse::BlockUploadInitiate { index: 0x2000, sub: 0, crc: true, size: Some(300) }),
+            resp(SdoResponse::BlockUploadInitiate {
+                index: 0x2000,
+                sub: 0,
+                crc: true,
+                size: Some(300)
+            }),
             [0xc6, 0x00, 0x20, 0x00, 0x2c, 0x01, 0x00, 0x00]
         );
         assert_eq!(req(SdoRequest::BlockUploadStart)[0], 0xa3);
-        assert_eq!(req(SdoRequest::BlockUploadAck { ackseq: 43, blksize: 127 })[..3], [0xa2, 0x2b, 0x7f]);
-        assert_eq!(resp(SdoResponse::BlockUploadEnd { unused: 1, crc: 0x9536 })[..3], [0xc5, 0x36, 0x95]);
+        assert_eq!(
+            req(SdoRequest::BlockUploadAck {
+                ackseq: 43,
+                blksize: 127
+            })[..3],
+            [0xa2, 0x2b, 0x7f]
+        );
+        assert_eq!(
+            resp(SdoResponse::BlockUploadEnd {
+                unused: 1,
+                crc: 0x9536
+            })[..3],
+            [0xc5, 0x36, 0x95]
+        );
         assert_eq!(req(SdoRequest::BlockUploadEnd)[0], 0xa1);
         assert_eq!(
-            req(SdoRequest::BlockDownloadInitiate { index: 0x2000, sub: 0, crc: true, size: Some(1024) }),
+            req(SdoRequest::BlockDownloadInitiate {
+                index: 0x2000,
+                sub: 0,
+                crc: true,
+                size: Some(1024)
+            }),
             [0xc6, 0x00, 0x20, 0x00, 0x00, 0x04, 0x00, 0x00]
         );
         assert_eq!(
-            resp(SdoResponse::BlockDownloadInitiate { index: 0x2000, sub: 0, crc: true, blksize: 127 })[..5],
+            resp(SdoResponse::BlockDownloadInitiate {
+                index: 0x2000,
+                sub: 0,
+                crc: true,
+                blksize: 127
+            })[..5],
             [0xa4, 0x00, 0x20, 0x00, 0x7f]
         );
-        assert_eq!(resp(SdoResponse::BlockDownloadAck { ackseq: 5, blksize: 127 })[..3], [0xa2, 5, 127]);
-        assert_eq!(req(SdoRequest::BlockDownloadEnd { unused: 6, crc: 0x1234 })[..3], [0xd9, 0x34, 0x12]);
+        assert_eq!(
+            resp(SdoResponse::BlockDownloadAck {
+                ackseq: 5,
+                blksize: 127
+            })[..3],
+            [0xa2, 5, 127]
+        );
+        assert_eq!(
+            req(SdoRequest::BlockDownloadEnd {
+                unused: 6,
+                crc: 0x1234
+            })[..3],
+            [0xd9, 0x34, 0x12]
+        );
         assert_eq!(resp(SdoResponse::BlockDownloadEnd)[0], 0xa1);
         let mut b = [0; 8];
-        BlockSegment { seqno: 43, last: true, data: [0x0d, 0x14, 0x1b, 0x22, 0x29, 0x30, 0] }.emit(&mut b);
+        BlockSegment {
+            seqno: 43,
+            last: true,
+            data: [0x0d, 0x14, 0x1b, 0x22, 0x29, 0x30, 0],
+        }
+        .emit(&mut b);
         assert_eq!(b, [0xab, 0x0d, 0x14, 0x1b, 0x22, 0x29, 0x30, 0x00]);
         assert_eq!(BlockSegment::parse(&[0x80]), Err(WireError::BadField));
         assert_eq!(SdoRequest::parse(&[]), Err(WireError::Empty));
-        assert!(matches!(SdoRequest::parse(&[0xE0]), Ok(SdoRequest::Unknown(_))));
+        assert!(matches!(
+            SdoRequest::parse(&[0xE0]),
+            Ok(SdoRequest::Unknown(_))
+        ));
     }
 }

@@ -90,11 +90,7 @@ impl Ctx<'_> {
 
     /// Checks a part's mass properties: finite, m ≥ 0, barycentric tensor positive
     /// semi-definite (within f32 rounding).
-    fn mass(
-        &self,
-        prefix: [&'static str; 3],
-        mp: &MassProperties,
-    ) -> Result<Inertial, PlantError> {
+    fn mass(&self, prefix: [&'static str; 3], mp: &MassProperties) -> Result<Inertial, PlantError> {
         let [mass_f, com_f, inertia_f] = prefix;
         self.non_negative(mass_f, mp.mass)?;
         for c in mp.com {
@@ -192,7 +188,8 @@ impl Chain {
             let ctx = Ctx { index, record };
             match &record.body {
                 ModuleBody::Link(l) | ModuleBody::EndEffector(l) => {
-                    if matches!(record.body, ModuleBody::EndEffector(_)) && index + 1 < records.len()
+                    if matches!(record.body, ModuleBody::EndEffector(_))
+                        && index + 1 < records.len()
                     {
                         return Err(PlantError::EndEffectorNotLast {
                             index,

@@ -208,9 +208,13 @@ impl Chain {
         }
     }
 
-    /// q̈ = M⁻¹(τ − h(q, q̇)) into `out`, `tau` the net joint torque (friction already taken off).
-    /// Allocates nothing.
-    pub(crate) fn forward_dynamics_ws(
+    /// Frictionless forward dynamics into `out` using the preallocated `ws` (from
+    /// [`Chain::workspace`]): q̈ = M⁻¹(τ − h(q, q̇)), `tau` the net joint torque (friction already
+    /// taken off). Allocates nothing (except on the error path).
+    ///
+    /// # Panics
+    /// If a slice's length differs from [`Chain::dof`].
+    pub fn forward_dynamics_into(
         &self,
         ws: &mut Workspace,
         q: &[f64],
@@ -218,6 +222,9 @@ impl Chain {
         tau: &[f64],
         out: &mut [f64],
     ) -> Result<(), PlantError> {
+        for (what, x) in [("q", q), ("dq", dq), ("tau", tau), ("out", &*out)] {
+            check_len(self, what, x);
+        }
         self.kinematics_ws(ws, q);
         self.newton_euler_ws(ws, dq, None, true, out);
         self.mass_matrix_ws(ws);
@@ -244,19 +251,14 @@ impl Chain {
         let mut spare = std::mem::replace(&mut ws.rhs, DVector::zeros(0));
         self.newton_euler_ws(ws, dq, None, false, spare.as_mut_slice());
         ws.rhs = spare;
-        let n = self.dof();
         let (mut kinetic, mut potential) = (0.0, 0.0);
-        for j in 0..n {
-            let b = &self.bodies[j];
+        for (j, (b, joint)) in self.bodies.iter().zip(&self.joints).enumerate() {
             kinetic += 0.5 * b.mass * ws.vcom[j].norm_squared()
                 + 0.5 * ws.omega[j].dot(&(ws.inertia[j] * ws.omega[j]))
-                + 0.5 * self.joints[j].reflected_inertia * dq[j] * dq[j];
+                + 0.5 * joint.reflected_inertia * dq[j] * dq[j];
             potential += b.mass * GRAVITY * ws.com[j].z;
         }
-        Energy {
-            kinetic,
-            potential,
-        }
+        Energy { kinetic, potential }
     }
 
     /// Pose of every joint frame J⁻_j in the world frame W (z = joint axis), base first.
@@ -327,7 +329,7 @@ impl Chain {
         check_len(self, "tau", tau);
         let mut ws = self.workspace();
         let mut out = DVector::zeros(self.dof());
-        self.forward_dynamics_ws(&mut ws, q, dq, tau, out.as_mut_slice())?;
+        self.forward_dynamics_into(&mut ws, q, dq, tau, out.as_mut_slice())?;
         Ok(out)
     }
 

@@ -11,7 +11,9 @@ pub enum PlantError {
         modules: usize,
     },
     /// A record field is NaN/infinite or outside its physical range.
-    #[error("module {index} (serial {serial}, \"{name}\"): field `{field}` = {value} is invalid: {reason}")]
+    #[error(
+        "module {index} (serial {serial}, \"{name}\"): field `{field}` = {value} is invalid: {reason}"
+    )]
     InvalidField {
         /// Position of the module in the chain, 0 = base.
         index: usize,
@@ -27,7 +29,9 @@ pub enum PlantError {
         reason: &'static str,
     },
     /// An end-effector module that is not the last module of the chain.
-    #[error("module {index} (serial {serial}, \"{name}\"): an end-effector must be the last module, {after} module(s) follow it")]
+    #[error(
+        "module {index} (serial {serial}, \"{name}\"): an end-effector must be the last module, {after} module(s) follow it"
+    )]
     EndEffectorNotLast {
         /// Position of the end-effector in the chain.
         index: usize,
@@ -95,7 +99,9 @@ pub enum PlantError {
         value: f64,
     },
     /// The joint-space inertia matrix is not positive definite (a joint moves no inertia).
-    #[error("mass matrix not positive definite at q = {q:?} (a joint with no rotor inertia moves no mass?)")]
+    #[error(
+        "mass matrix not positive definite at q = {q:?} (a joint with no rotor inertia moves no mass?)"
+    )]
     SingularMassMatrix {
         /// The configuration, rad (m).
         q: Vec<f64>,

@@ -1,0 +1,322 @@
+//! The module's object dictionary: the static description [`OBJECTS`] (the one table the SDO server
+//! checks every access against and from which `modrob eds` writes the EDS), the index constants, and
+//! the manufacturer-specific objects' meaning.
+//!
+//! | index | sub | name | type | access | notes |
+//! |------:|----:|------|------|--------|-------|
+//! | 0x1000 | 0 | Device type | U32 | ro | 0x0002_0192: CiA 402 servo drive |
+//! | 0x1001 | 0 | Error register | U8 | ro | bit 0 generic, 4 communication, 5 profile, 7 manufacturer (record) |
+//! | 0x1008 | 0 | Manufacturer device name | VISIBLE_STRING | ro | the record's module name |
+//! | 0x1010 | 1 | Save all parameters | U32 | rw | write "save" (0x6576_6173) to commit a staged record |
+//! | 0x1016 | 1 | Consumer heartbeat time | U32 | rw | `node << 16 \| ms`; the host's heartbeat |
+//! | 0x1017 | 0 | Producer heartbeat time | U16 | rw | ms, 0 = off |
+//! | 0x1018 | 1..4 | Identity | U32 | ro | vendor, product, revision, serial — from the record |
+//! | 0x1400 | 1, 2 | RPDO1 communication | U32, U8 | rw | COB-ID (default: torque group, see `protocol::pdo`), type 1 (sync) |
+//! | 0x1600 | 0..4 | RPDO1 mapping | U8, U32 | rw | default: slot dummies + 0x6071 |
+//! | 0x1800 | 1, 2 | TPDO1 communication | U32, U8 | rw | COB-ID 0x180 + node, type 1 (every SYNC) |
+//! | 0x1A00 | 0..2 | TPDO1 mapping | U8, U32 | rw | default: 0x6064 (32 bit), 0x606C (32 bit) |
+//! | 0x2000 | 0 | Module record | DOMAIN | rw | `protocol::record::encode` bytes; writable only when unlocked |
+//! | 0x2001 | 0 | Record CRC | U32 | ro | CRC-32 trailer of the served record (0 if none) |
+//! | 0x2002 | 0 | Record version | U8 | ro | version byte of the served record (0 if none) |
+//! | 0x2003 | 0 | Characterization unlock | U32 | rw | write [`UNLOCK_KEY`] in pre-operational to allow 0x2000 writes |
+//! | 0x2004 | 0 | Module status | U32 | ro | see [`status`] |
+//! | 0x2005 | 0 | CAN RX overruns | U32 | ro | times the RX FIFO overflowed |
+//! | 0x6040 | 0 | Controlword | U16 | rw | CiA 402 |
+//! | 0x6041 | 0 | Statusword | U16 | ro | CiA 402 |
+//! | 0x6060 | 0 | Modes of operation | I8 | rw | only 10 (cyclic synchronous torque) accepted |
+//! | 0x6061 | 0 | Modes of operation display | I8 | ro | |
+//! | 0x6064 | 0 | Position actual value | I32 | ro | encoder counts (joint side, see 0x2006) |
+//! | 0x606C | 0 | Velocity actual value | I32 | ro | counts/s |
+//! | 0x6071 | 0 | Target torque | I16 | rw | ‰ of 0x6076 |
+//! | 0x6072 | 0 | Max torque | U16 | rw | ‰ of 0x6076; default = record torque limit |
+//! | 0x6076 | 0 | Motor rated torque | U32 | ro | mN·m (joint side; the record's rated torque) |
+//! | 0x6077 | 0 | Torque actual value | I16 | ro | ‰ of 0x6076 (the torque the commanded current produces) |
+//! | 0x2006 | 0 | Encoder counts per revolution | U32 | ro | joint side |
+
+use protocol::od::{Access, DataType, DefaultValue, ObjectInfo};
+
+/// Device type.
+pub const DEVICE_TYPE: u16 = 0x1000;
+/// Error register.
+pub const ERROR_REGISTER: u16 = 0x1001;
+/// Manufacturer device name.
+pub const DEVICE_NAME: u16 = 0x1008;
+/// Store parameters.
+pub const STORE: u16 = 0x1010;
+/// Consumer heartbeat time.
+pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
+/// Producer heartbeat time.
+pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
+/// Identity.
+pub const IDENTITY: u16 = 0x1018;
+/// RPDO1 communication parameters.
+pub const RPDO1_COMM: u16 = 0x1400;
+/// RPDO1 mapping.
+pub const RPDO1_MAP: u16 = 0x1600;
+/// TPDO1 communication parameters.
+pub const TPDO1_COMM: u16 = 0x1800;
+/// TPDO1 mapping.
+pub const TPDO1_MAP: u16 = 0x1A00;
+/// The module record (DOMAIN).
+pub const RECORD: u16 = 0x2000;
+/// CRC-32 of the record.
+pub const RECORD_CRC: u16 = 0x2001;
+/// Record format version.
+pub const RECORD_VERSION: u16 = 0x2002;
+/// Characterization unlock.
+pub const UNLOCK: u16 = 0x2003;
+/// Module status bit field ([`status`]).
+pub const STATUS: u16 = 0x2004;
+/// RX FIFO overrun count.
+pub const RX_OVERRUNS: u16 = 0x2005;
+/// Encoder counts per joint revolution.
+pub const COUNTS_PER_REV: u16 = 0x2006;
+
+/// Value of 0x1000: CiA 402 (0x192) servo drive (additional information 0x0002).
+pub const DEVICE_TYPE_VALUE: u32 = 0x0002_0192;
+/// The "save" signature (ASCII `s a v e`, little endian) written to 0x1010 sub 1.
+pub const SAVE_SIGNATURE: u32 = 0x6576_6173;
+/// The key (ASCII `c h a r`, little endian) written to 0x2003 to enter the characterization state.
+pub const UNLOCK_KEY: u32 = 0x7261_6863;
+
+/// Bits of the module status object 0x2004 (U32).
+pub mod status {
+    /// Bits 0..=3: record status code, see [`RECORD_VALID`] … [`RECORD_INVALID`].
+    pub const RECORD_MASK: u32 = 0xF;
+    /// The stored record decoded and validated.
+    pub const RECORD_VALID: u32 = 0;
+    /// No record stored (both flash slots blank).
+    pub const RECORD_MISSING: u32 = 1;
+    /// The record storage is unreadable (both slots corrupt, flash error).
+    pub const RECORD_UNREADABLE: u32 = 2;
+    /// The stored bytes do not decode (version, CRC, layout).
+    pub const RECORD_UNDECODABLE: u32 = 3;
+    /// The record decodes but a field is out of range.
+    pub const RECORD_INVALID: u32 = 4;
+    /// Torque can never be enabled (no valid joint record, or a link module).
+    pub const TORQUE_REFUSED: u32 = 1 << 4;
+    /// The characterization state is unlocked (0x2003).
+    pub const UNLOCKED: u32 = 1 << 5;
+    /// A downloaded record is staged and waits for "save" on 0x1010.
+    pub const STAGED: u32 = 1 << 6;
+    /// The last "save" failed in flash (the previous record stays in force).
+    pub const STORE_FAILED: u32 = 1 << 7;
+    /// The RX FIFO overflowed at least once since boot.
+    pub const RX_OVERRUN: u32 = 1 << 8;
+    /// The host heartbeat (0x1016) was lost.
+    pub const HEARTBEAT_LOST: u32 = 1 << 9;
+    /// A torque command missed its deadline.
+    pub const COMMAND_TIMEOUT: u32 = 1 << 10;
+    /// The actuator or encoder reported an error.
+    pub const HARDWARE: u32 = 1 << 11;
+    /// A staged record was committed since boot; it is served after the next reset.
+    pub const COMMITTED: u32 = 1 << 12;
+}
+
+const fn var(
+    index: u16,
+    sub: u8,
+    name: &'static str,
+    data_type: DataType,
+    access: Access,
+    default: DefaultValue,
+) -> ObjectInfo {
+    ObjectInfo {
+        index,
+        sub,
+        name,
+        data_type,
+        access,
+        pdo_mappable: false,
+        default,
+    }
+}
+
+const fn mappable(
+    index: u16,
+    name: &'static str,
+    data_type: DataType,
+    access: Access,
+    default: DefaultValue,
+) -> ObjectInfo {
+    ObjectInfo {
+        index,
+        sub: 0,
+        name,
+        data_type,
+        access,
+        pdo_mappable: true,
+        default,
+    }
+}
+
+use Access::{Const, Ro, Rw};
+use DataType::{Domain, I8, I16, I32, U8, U16, U32, VisibleString};
+use DefaultValue::{NodeIdPlus, None as NoDefault, Unsigned};
+
+/// The module's object dictionary, sorted by (index, sub). Every RECORD lists its sub-index 0
+/// ("highest sub-index supported", or the number of mapped objects), and that entry carries the
+/// RECORD's name: `host::eds` names a RECORD after its first entry, so `[1018]` is "Identity" and
+/// tools find `node.sdo["Identity"]["Serial number"]`.
+pub static OBJECTS: &[ObjectInfo] = &[
+    var(
+        DEVICE_TYPE,
+        0,
+        "Device type",
+        U32,
+        Ro,
+        Unsigned(DEVICE_TYPE_VALUE as u64),
+    ),
+    var(ERROR_REGISTER, 0, "Error register", U8, Ro, Unsigned(0)),
+    var(
+        DEVICE_NAME,
+        0,
+        "Manufacturer device name",
+        VisibleString,
+        Ro,
+        NoDefault,
+    ),
+    var(STORE, 0, "Store parameters", U8, Const, Unsigned(1)),
+    var(STORE, 1, "Save all parameters", U32, Rw, Unsigned(1)),
+    var(
+        CONSUMER_HEARTBEAT,
+        0,
+        "Consumer heartbeat time",
+        U8,
+        Const,
+        Unsigned(1),
+    ),
+    var(
+        CONSUMER_HEARTBEAT,
+        1,
+        "Consumer heartbeat time",
+        U32,
+        Rw,
+        Unsigned(0),
+    ),
+    var(
+        PRODUCER_HEARTBEAT,
+        0,
+        "Producer heartbeat time",
+        U16,
+        Rw,
+        Unsigned(0),
+    ),
+    var(IDENTITY, 0, "Identity", U8, Const, Unsigned(4)),
+    var(IDENTITY, 1, "Vendor-ID", U32, Ro, NoDefault),
+    var(IDENTITY, 2, "Product code", U32, Ro, NoDefault),
+    var(IDENTITY, 3, "Revision number", U32, Ro, NoDefault),
+    var(IDENTITY, 4, "Serial number", U32, Ro, NoDefault),
+    var(
+        RPDO1_COMM,
+        0,
+        "RPDO1 communication parameter",
+        U8,
+        Const,
+        Unsigned(2),
+    ),
+    var(RPDO1_COMM, 1, "COB-ID used by RPDO", U32, Rw, NoDefault),
+    var(RPDO1_COMM, 2, "Transmission type", U8, Rw, Unsigned(1)),
+    var(
+        RPDO1_MAP,
+        0,
+        "RPDO1 mapping parameter",
+        U8,
+        Rw,
+        NoDefault,
+    ),
+    var(RPDO1_MAP, 1, "Application object 1", U32, Rw, NoDefault),
+    var(RPDO1_MAP, 2, "Application object 2", U32, Rw, NoDefault),
+    var(RPDO1_MAP, 3, "Application object 3", U32, Rw, NoDefault),
+    var(RPDO1_MAP, 4, "Application object 4", U32, Rw, NoDefault),
+    var(
+        TPDO1_COMM,
+        0,
+        "TPDO1 communication parameter",
+        U8,
+        Const,
+        Unsigned(2),
+    ),
+    var(
+        TPDO1_COMM,
+        1,
+        "COB-ID used by TPDO",
+        U32,
+        Rw,
+        NodeIdPlus(0x180),
+    ),
+    var(TPDO1_COMM, 2, "Transmission type", U8, Rw, Unsigned(1)),
+    var(
+        TPDO1_MAP,
+        0,
+        "TPDO1 mapping parameter",
+        U8,
+        Rw,
+        Unsigned(2),
+    ),
+    var(
+        TPDO1_MAP,
+        1,
+        "Application object 1",
+        U32,
+        Rw,
+        Unsigned(0x6064_0020),
+    ),
+    var(
+        TPDO1_MAP,
+        2,
+        "Application object 2",
+        U32,
+        Rw,
+        Unsigned(0x606C_0020),
+    ),
+    var(RECORD, 0, "Module record", Domain, Rw, NoDefault),
+    var(RECORD_CRC, 0, "Module record CRC", U32, Ro, NoDefault),
+    var(RECORD_VERSION, 0, "Module record version", U8, Ro, NoDefault),
+    var(UNLOCK, 0, "Characterization unlock", U32, Rw, Unsigned(0)),
+    var(STATUS, 0, "Module status", U32, Ro, NoDefault),
+    var(RX_OVERRUNS, 0, "CAN RX overruns", U32, Ro, Unsigned(0)),
+    var(
+        COUNTS_PER_REV,
+        0,
+        "Encoder counts per revolution",
+        U32,
+        Ro,
+        NoDefault,
+    ),
+    mappable(0x6040, "Controlword", U16, Rw, Unsigned(0)),
+    mappable(0x6041, "Statusword", U16, Ro, NoDefault),
+    var(0x6060, 0, "Modes of operation", I8, Rw, DefaultValue::Signed(0)),
+    mappable(0x6061, "Modes of operation display", I8, Ro, NoDefault),
+    mappable(0x6064, "Position actual value", I32, Ro, NoDefault),
+    mappable(0x606C, "Velocity actual value", I32, Ro, NoDefault),
+    mappable(0x6071, "Target torque", I16, Rw, DefaultValue::Signed(0)),
+    var(0x6072, 0, "Max torque", U16, Rw, NoDefault),
+    var(0x6076, 0, "Motor rated torque", U32, Ro, NoDefault),
+    mappable(0x6077, "Torque actual value", I16, Ro, NoDefault),
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_is_sorted_and_unique() {
+        for w in OBJECTS.windows(2) {
+            assert!(
+                (w[0].index, w[0].sub) < (w[1].index, w[1].sub),
+                "{:#06x}:{} before {:#06x}:{}",
+                w[0].index,
+                w[0].sub,
+                w[1].index,
+                w[1].sub
+            );
+        }
+    }
+
+    #[test]
+    fn save_and_unlock_signatures_are_ascii() {
+        assert_eq!(&SAVE_SIGNATURE.to_le_bytes(), b"save");
+        assert_eq!(&UNLOCK_KEY.to_le_bytes(), b"char");
+    }
+}

@@ -1,0 +1,100 @@
+//! The one bus interface the host's CANopen master uses, and its backends.
+//!
+//! * [`CanBus`]: `send`, `recv(deadline)`, `now`. Time is the bus's own clock: virtual time for
+//!   the in-process simulated bus (waiting advances the simulation), a monotonic wall clock
+//!   (µs since the backend was opened) otherwise.
+//! * Backends: [`socketcand::SocketcandBus`] (TCP, talks to `modrob sim --socketcand` or a real
+//!   socketcand daemon), [`socketcan::SocketCanBus`] (Linux kernel CAN, `can0`/`vcan0`), and the
+//!   simulated bus (`sim::world::SimBusClient`, adapted where `host` meets `sim`).
+//! * [`addr::BusAddr`]: parsing of `--bus` addresses.
+
+pub mod addr;
+pub mod sim;
+pub mod socketcan;
+pub mod socketcand;
+
+use protocol::time::Instant;
+use protocol::wire::CanFrame;
+
+pub use addr::{BusAddr, BusAddrError};
+
+/// A failure of the bus backend (not of a CANopen exchange).
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// Opening or using the transport failed (socket, TCP); `what` names the endpoint.
+    #[error("{what}: {source}")]
+    Io {
+        /// The endpoint or operation, e.g. `socketcand 127.0.0.1:29536/can0: connect`.
+        what: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The peer broke the protocol (e.g. a socketcand server answered something unexpected).
+    #[error("{what}: protocol error: {detail}")]
+    Protocol {
+        /// The endpoint.
+        what: String,
+        /// What was received or expected.
+        detail: String,
+    },
+    /// The host's controller is bus-off.
+    #[error("bus-off")]
+    BusOff,
+    /// The connection was closed by the peer.
+    #[error("{0}: connection closed")]
+    Closed(String),
+    /// Frames were lost before the host read them (reported once).
+    #[error("receive overrun: frames were lost")]
+    Overrun,
+    /// The backend cannot queue more frames right now.
+    #[error("transmit queue full")]
+    TxFull,
+}
+
+/// A CAN bus as the host's CANopen master sees it.
+pub trait CanBus {
+    /// Queues `frame` for transmission. Does not wait for it to be on the wire.
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError>;
+    /// The next received frame, waiting until at most `deadline` (bus clock); `Ok(None)` when the
+    /// deadline passed with nothing received.
+    fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError>;
+    /// The bus clock.
+    fn now(&self) -> Instant;
+}
+
+impl<B: CanBus + ?Sized> CanBus for Box<B> {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        (**self).send(frame)
+    }
+    fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
+        (**self).recv(deadline)
+    }
+    fn now(&self) -> Instant {
+        (**self).now()
+    }
+}
+
+/// A monotonic wall clock as a bus clock: µs since `epoch`.
+#[derive(Clone, Copy, Debug)]
+pub struct WallClock {
+    epoch: std::time::Instant,
+}
+
+impl WallClock {
+    /// A clock reading zero now.
+    pub fn start() -> Self {
+        WallClock {
+            epoch: std::time::Instant::now(),
+        }
+    }
+
+    /// Current reading.
+    pub fn now(&self) -> Instant {
+        Instant::from_micros(u64::try_from(self.epoch.elapsed().as_micros()).unwrap_or(u64::MAX))
+    }
+
+    /// Wall time left until `deadline`, zero if passed.
+    pub fn until(&self, deadline: Instant) -> std::time::Duration {
+        deadline - self.now()
+    }
+}

@@ -1,0 +1,72 @@
+//! `modrob control`: the controller process of one arm (see [`crate::rt::control_loop`]).
+//!
+//! Prints a JSON report on stdout at the end (`exit`, `detail`, `commands`, `tracking`,
+//! `control_ns`). Exit status 0 when the run ended by duration, bus shutdown or signal; 2 when
+//! the bus died or stalled or the arm went to safe stop.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+
+use crate::cli::bus::RtArgs;
+use crate::rt::bus_cycle;
+use crate::rt::control_loop::{self, ControlExit, ControlOptions, ControllerKind};
+
+#[derive(Debug, clap::Args)]
+pub struct ControlArgs {
+    /// Arm name: the iceoryx2 services are modrob/<arm>/….
+    #[arg(long)]
+    pub arm: String,
+    /// Characterization file (TOML); default: the bundled data/modules/schunk-lwa4p.toml.
+    #[arg(long)]
+    pub modules: Option<PathBuf>,
+    /// Assembly name in that file (must be the one the bus runs).
+    #[arg(long)]
+    pub assembly: String,
+    /// Control law.
+    #[arg(long, value_enum, default_value_t = ControllerKind::Id)]
+    pub controller: ControllerKind,
+    /// Stop after this many seconds of running (default: until the bus stops or a signal).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Spin on the state subscriber instead of sleeping on the wake event.
+    #[arg(long)]
+    pub busy_wait: bool,
+    /// Ask the bus to enable (or re-enable after a safe stop) the arm at start.
+    #[arg(long)]
+    pub enable: bool,
+    /// No state for this long → report the bus dead or stalled and stop, ms.
+    #[arg(long, default_value_t = 100)]
+    pub stall_timeout_ms: u64,
+    /// How long to wait for the bus-cycle process at start, ms.
+    #[arg(long, default_value_t = 5000)]
+    pub connect_timeout_ms: u64,
+    #[command(flatten)]
+    pub rt: RtArgs,
+}
+
+pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
+    let path = a.modules.clone().unwrap_or_else(crate::cli::model::default_modules);
+    let records = crate::characterization::load_assembly(&path, &a.assembly)
+        .with_context(|| format!("loading assembly {} from {}", a.assembly, path.display()))?;
+    let opts = ControlOptions {
+        arm: a.arm.clone(),
+        assembly: a.assembly.clone(),
+        enable: a.enable,
+        duration_s: a.duration,
+        busy_wait: a.busy_wait,
+        stall_timeout_ms: a.stall_timeout_ms,
+        connect_timeout_ms: a.connect_timeout_ms,
+    };
+    bus_cycle::install_signal_handlers();
+    a.rt.apply();
+    let stop = &bus_cycle::SIGNALLED;
+    let report = control_loop::run_controller(&opts, &records, a.controller, stop)?;
+    eprintln!("control: {}", report.detail);
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(match report.exit {
+        ControlExit::Duration | ControlExit::BusShutdown | ControlExit::Signal => ExitCode::SUCCESS,
+        ControlExit::BusDead | ControlExit::Stalled | ControlExit::SafeStop => ExitCode::from(2),
+    })
+}

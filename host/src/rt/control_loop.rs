@@ -1,0 +1,491 @@
+//! The controller side: one control cycle per received [`JointState`] ([`ControlCycle`]), and
+//! the process loop around it ([`run_controller`]) for `modrob control`.
+//!
+//! Reference: the paper's test trajectory (§V) started where the arm is when it starts
+//! running: `q_d(t) = q₀ + ρ sin(πt/10) sin(πt/5)`, `t` = arm time since the first running
+//! state. From a standstill at q₀ = 0 this is exactly the paper's trajectory.
+
+use std::sync::Arc;
+
+use anyhow::{Context, anyhow, bail};
+use protocol::record::ModuleRecord;
+use serde::Serialize;
+
+use crate::control::{
+    AdaptationGains, ControlError, Controller, DecentralizedPid, FrictionConfig, IdGains,
+    InverseDynamics, PaperTrajectory, PassivityBased, PbGains, PidTuning, Reference,
+};
+use crate::model::{Model, ModelDynamics, SynthesisOptions};
+
+use super::clock::{self, Pacing};
+use super::payload::{
+    ArmEvent, ArmState, JointState, MAX_JOINTS, MODE_IDLE, MODE_TORQUE, TorqueCommand,
+};
+use super::services::{self, ControlPorts};
+
+/// Which control law (`--controller`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// Inverse dynamics (computed torque), paper gains.
+    Id,
+    /// Passivity-based (paper Eq. 4).
+    Pb,
+    /// Passivity-based with adaptive friction compensation.
+    Pbafc,
+    /// Decentralized PID (paper §V).
+    Pid,
+}
+
+/// Builds the control law for joints `joints` with the paper's gains.
+pub fn build_controller(
+    kind: ControllerKind,
+    joints: &[crate::control::JointParams],
+) -> Result<Box<dyn Controller>, ControlError> {
+    let n = joints.len();
+    let f = FrictionConfig::default();
+    Ok(match kind {
+        ControllerKind::Id => Box::new(InverseDynamics::new(joints, IdGains::paper(n), f)?),
+        ControllerKind::Pb => Box::new(PassivityBased::new(joints, PbGains::paper(n), f)?),
+        ControllerKind::Pbafc => Box::new(PassivityBased::adaptive(
+            joints,
+            PbGains::paper(n),
+            AdaptationGains::paper(n),
+            f,
+        )?),
+        ControllerKind::Pid => Box::new(DecentralizedPid::new(joints, PidTuning::default(), f)?),
+    })
+}
+
+/// Why a control cycle could not produce a command.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CycleError {
+    /// The state has another joint count than the model.
+    #[error("state {seq} has {got} joints, the model has {expected}")]
+    Dof {
+        /// Model dof.
+        expected: usize,
+        /// `JointState::n`.
+        got: usize,
+        /// State sequence number.
+        seq: u64,
+    },
+    /// The state's period is zero.
+    #[error("state {seq} has period 0 ns")]
+    Period {
+        /// State sequence number.
+        seq: u64,
+    },
+    /// The control law refused the inputs.
+    #[error("state {seq}: {source}")]
+    Control {
+        /// State sequence number.
+        seq: u64,
+        /// The controller's error.
+        source: ControlError,
+    },
+}
+
+/// Tracking error figures over the running cycles, rad (m).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrackingSummary {
+    /// Control law.
+    pub controller: ControllerKind,
+    /// Cycles computed while running.
+    pub cycles: u64,
+    /// Arm time covered, s.
+    pub duration_s: f64,
+    /// RMS of `q_d − q` per joint.
+    pub rms_error: Vec<f64>,
+    /// Max |q_d − q| per joint.
+    pub max_error: Vec<f64>,
+    /// RMS over all joints and cycles.
+    pub rms_all: f64,
+    /// Max over all joints and cycles.
+    pub max_all: f64,
+}
+
+/// One controller, its model and reference, all buffers preallocated: [`ControlCycle::step`]
+/// allocates nothing.
+pub struct ControlCycle {
+    kind: ControllerKind,
+    controller: Box<dyn Controller>,
+    dynamics: ModelDynamics,
+    trajectory: PaperTrajectory,
+    n: usize,
+    qd: [f64; MAX_JOINTS],
+    dqd: [f64; MAX_JOINTS],
+    ddqd: [f64; MAX_JOINTS],
+    tau: [f64; MAX_JOINTS],
+    q0: [f64; MAX_JOINTS],
+    t0_ns: u64,
+    running: bool,
+    // Tracking statistics.
+    sum_sq: [f64; MAX_JOINTS],
+    max_abs: [f64; MAX_JOINTS],
+    cycles: u64,
+    last_t_ns: u64,
+}
+
+impl ControlCycle {
+    /// Synthesizes the model of `records` and builds the `kind` controller on it.
+    pub fn new(kind: ControllerKind, records: &[ModuleRecord]) -> anyhow::Result<ControlCycle> {
+        let model = Model::from_records(records, &SynthesisOptions::default())
+            .context("synthesizing the model")?;
+        let n = model.dof();
+        if n > MAX_JOINTS {
+            bail!("the assembly has {n} joints, the real-time services carry at most {MAX_JOINTS}");
+        }
+        let joints = model.joint_params();
+        let controller =
+            build_controller(kind, &joints).map_err(|e| anyhow!("building the {kind:?} controller: {e}"))?;
+        Ok(ControlCycle {
+            kind,
+            controller,
+            dynamics: ModelDynamics::new(Arc::new(model)),
+            trajectory: PaperTrajectory::new(n),
+            n,
+            qd: [0.0; MAX_JOINTS],
+            dqd: [0.0; MAX_JOINTS],
+            ddqd: [0.0; MAX_JOINTS],
+            tau: [0.0; MAX_JOINTS],
+            q0: [0.0; MAX_JOINTS],
+            t0_ns: 0,
+            running: false,
+            sum_sq: [0.0; MAX_JOINTS],
+            max_abs: [0.0; MAX_JOINTS],
+            cycles: 0,
+            last_t_ns: 0,
+        })
+    }
+
+    /// Degrees of freedom of the model.
+    pub fn dof(&self) -> usize {
+        self.n
+    }
+
+    /// Whether the last state was a running one.
+    pub fn running(&self) -> bool {
+        self.running
+    }
+
+    /// Arm time since the reference started, s (0 before running).
+    pub fn elapsed_s(&self) -> f64 {
+        if self.cycles == 0 {
+            0.0
+        } else {
+            (self.last_t_ns - self.t0_ns) as f64 * 1e-9
+        }
+    }
+
+    /// One cycle: the command answering `state` into `cmd` (`seq`, `sent_mono_ns` and
+    /// `compute_ns` are the caller's). Not running → an idle command (zero torque). On the
+    /// first running state the reference restarts at the arm's position and the controller is
+    /// reset. On error `cmd` is untouched.
+    pub fn step(&mut self, state: &JointState, cmd: &mut TorqueCommand) -> Result<(), CycleError> {
+        let n = self.n;
+        if state.n as usize != n {
+            return Err(CycleError::Dof {
+                expected: n,
+                got: state.n as usize,
+                seq: state.seq,
+            });
+        }
+        if state.state() != ArmState::Running {
+            self.running = false;
+            cmd.answers_seq = state.seq;
+            cmd.deadline_mono_ns = state.reply_by_mono_ns;
+            cmd.mode = MODE_IDLE;
+            cmd.n = n as u32;
+            cmd.tau = [0.0; MAX_JOINTS];
+            return Ok(());
+        }
+        if state.period_ns == 0 {
+            return Err(CycleError::Period { seq: state.seq });
+        }
+        let restart = !self.running;
+        let t0 = if restart { state.t_ns } else { self.t0_ns };
+        let t = state.t_ns.saturating_sub(t0) as f64 * 1e-9;
+        self.trajectory
+            .sample(t, &mut self.qd[..n], &mut self.dqd[..n], &mut self.ddqd[..n]);
+        let q0 = if restart { &state.q } else { &self.q0 };
+        for (qd, q0) in self.qd[..n].iter_mut().zip(q0) {
+            *qd += q0;
+        }
+        if restart {
+            self.controller.reset();
+        }
+        let js = crate::control::JointState {
+            q: &state.q[..n],
+            dq: &state.dq[..n],
+        };
+        let r = Reference {
+            q: &self.qd[..n],
+            dq: &self.dqd[..n],
+            ddq: &self.ddqd[..n],
+        };
+        let dt = state.period_ns as f64 * 1e-9;
+        self.controller
+            .update(&mut self.dynamics, &js, &r, dt, &mut self.tau[..n])
+            .map_err(|source| CycleError::Control {
+                seq: state.seq,
+                source,
+            })?;
+        if restart {
+            self.running = true;
+            self.t0_ns = state.t_ns;
+            self.q0 = state.q;
+            self.sum_sq = [0.0; MAX_JOINTS];
+            self.max_abs = [0.0; MAX_JOINTS];
+            self.cycles = 0;
+        }
+        for j in 0..n {
+            let e = self.qd[j] - state.q[j];
+            self.sum_sq[j] += e * e;
+            self.max_abs[j] = self.max_abs[j].max(e.abs());
+        }
+        self.cycles += 1;
+        self.last_t_ns = state.t_ns;
+        cmd.answers_seq = state.seq;
+        cmd.deadline_mono_ns = state.reply_by_mono_ns;
+        cmd.mode = MODE_TORQUE;
+        cmd.n = n as u32;
+        cmd.tau = self.tau;
+        Ok(())
+    }
+
+    /// Tracking figures since the reference last started.
+    pub fn summary(&self) -> TrackingSummary {
+        let n = self.n;
+        let c = self.cycles.max(1) as f64;
+        let rms: Vec<f64> = self.sum_sq[..n].iter().map(|s| (s / c).sqrt()).collect();
+        let all = (self.sum_sq[..n].iter().sum::<f64>() / (c * n as f64)).sqrt();
+        TrackingSummary {
+            controller: self.kind,
+            cycles: self.cycles,
+            duration_s: self.elapsed_s(),
+            rms_error: rms,
+            max_error: self.max_abs[..n].to_vec(),
+            rms_all: all,
+            max_all: self.max_abs[..n].iter().copied().fold(0.0, f64::max),
+        }
+    }
+}
+
+/// Options of [`run_controller`].
+#[derive(Clone, Debug)]
+pub struct ControlOptions {
+    /// Arm name (service names).
+    pub arm: String,
+    /// Assembly name (must match the bus's).
+    pub assembly: String,
+    /// Send an enable request when the arm is ready or safe-stopped at start.
+    pub enable: bool,
+    /// Stop after this much arm time running, s.
+    pub duration_s: Option<f64>,
+    /// Spin on the state subscriber instead of sleeping on the wake event.
+    pub busy_wait: bool,
+    /// No state for this long → the bus is gone: report and stop, ms.
+    pub stall_timeout_ms: u64,
+    /// How long to wait for the bus at start, ms.
+    pub connect_timeout_ms: u64,
+}
+
+/// How the controller run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControlExit {
+    /// `--duration` reached.
+    Duration,
+    /// The bus announced a shutdown.
+    BusShutdown,
+    /// The bus process's node was found dead.
+    BusDead,
+    /// No state within the stall timeout (bus node alive or gone cleanly).
+    Stalled,
+    /// The arm went to safe stop while we were running it.
+    SafeStop,
+    /// SIGINT/SIGTERM.
+    Signal,
+}
+
+/// Result of [`run_controller`].
+#[derive(Clone, Debug, Serialize)]
+pub struct ControlReport {
+    /// How it ended.
+    pub exit: ControlExit,
+    /// Human-readable detail.
+    pub detail: String,
+    /// Commands published.
+    pub commands: u64,
+    /// Tracking figures of the last running stretch.
+    pub tracking: TrackingSummary,
+    /// Control law time per cycle, ns: (p50, p99, max).
+    pub control_ns: [u64; 3],
+}
+
+/// The controller process: connects to `arm`'s services, checks that the bus runs the same
+/// assembly and model (`model_hash`), optionally enables the arm, then answers every state
+/// until the duration, a bus shutdown/death/stall, a safe stop or a signal.
+pub fn run_controller(
+    opts: &ControlOptions,
+    records: &[ModuleRecord],
+    kind: ControllerKind,
+    stop: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<ControlReport> {
+    use std::sync::atomic::Ordering;
+    services::validate_arm_name(&opts.arm)?;
+    services::quiet_iceoryx_log();
+    let mut cycle = ControlCycle::new(kind, records)?;
+    let hash = super::model_hash(records)?;
+    let (node, cleaned) = services::create_node(&services::control_node_name(&opts.arm))?;
+    if cleaned > 0 {
+        eprintln!("control: removed the resources of {cleaned} dead iceoryx2 node(s)");
+    }
+    let ports = ControlPorts::open(&node, &opts.arm)?;
+    let bus_node = services::bus_node_name(&opts.arm);
+
+    // Wait for the bus's status and check it runs our model.
+    let start = clock::now_ns();
+    let status = loop {
+        if let Some(s) = ports.status.receive().map_err(|e| anyhow!("status: {e:?}"))? {
+            break *s.payload();
+        }
+        if clock::now_ns() - start > opts.connect_timeout_ms * 1_000_000 {
+            bail!(
+                "no bus-cycle process for arm {:?} within {} ms (no status on {})",
+                opts.arm,
+                opts.connect_timeout_ms,
+                services::service_name(&opts.arm, "status")
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    if status.assembly() != opts.assembly || status.dof as usize != cycle.dof() || status.model_hash != hash {
+        bail!(
+            "arm {:?} runs assembly {:?} ({} joints, model hash {:016x}); this controller has {:?} \
+             ({} joints, model hash {:016x}) — refusing to command another arm",
+            opts.arm,
+            status.assembly(),
+            status.dof,
+            status.model_hash,
+            opts.assembly,
+            cycle.dof(),
+            hash
+        );
+    }
+    eprintln!(
+        "control: arm {:?} assembly {:?}, {} joints, {} Hz, state {}",
+        opts.arm,
+        status.assembly(),
+        status.dof,
+        1_000_000_000 / status.period_ns.max(1),
+        status.state().name()
+    );
+
+    let mut control_hist = super::histogram::Histogram::new(10, 100_000);
+    let mut cmd = TorqueCommand::ZERO;
+    let mut commands = 0u64;
+    let mut last_state_ns = clock::now_ns();
+    let mut enable_sent_ns = 0u64;
+    let mut seen_running = false;
+    let stall_ns = opts.stall_timeout_ms * 1_000_000;
+    let pacing = if opts.busy_wait { Pacing::BusyWait } else { Pacing::Sleep };
+    let (exit, detail) = loop {
+        if stop.load(Ordering::Relaxed) {
+            break (ControlExit::Signal, "stopped by signal".to_string());
+        }
+        // Status: shutdown / safe stop of the bus.
+        if let Some(s) = ports.status.receive().map_err(|e| anyhow!("status: {e:?}"))? {
+            let s = *s.payload();
+            if s.event() == ArmEvent::Shutdown {
+                break (ControlExit::BusShutdown, format!("bus shut down at cycle {}", s.event_cycle));
+            }
+            if seen_running && s.state() == ArmState::SafeStop {
+                break (
+                    ControlExit::SafeStop,
+                    format!(
+                        "arm went to safe-stop at bus cycle {} ({}); stopping",
+                        s.event_cycle,
+                        s.event().reason().unwrap_or(s.event().name())
+                    ),
+                );
+            }
+        }
+        let sample = ports.state.receive().map_err(|e| anyhow!("state: {e:?}"))?;
+        let Some(sample) = sample else {
+            let now = clock::now_ns();
+            if now - last_state_ns > stall_ns {
+                let dead = services::find_dead_nodes(&bus_node)?;
+                if let Some(d) = dead.first() {
+                    break (
+                        ControlExit::BusDead,
+                        format!(
+                            "bus-cycle process dead (iceoryx2 node {:?}, pid {}, resources removed: {}); \
+                             stopped publishing",
+                            d.name, d.pid, d.cleaned
+                        ),
+                    );
+                }
+                let alive = services::node_alive(&bus_node)?;
+                break (
+                    ControlExit::Stalled,
+                    format!(
+                        "no state for {} ms (bus node {}); stopped publishing",
+                        opts.stall_timeout_ms,
+                        if alive { "alive" } else { "gone" }
+                    ),
+                );
+            }
+            match pacing {
+                Pacing::BusyWait => core::hint::spin_loop(),
+                Pacing::Sleep => {
+                    let remaining = stall_ns.saturating_sub(now - last_state_ns).max(1_000_000);
+                    ports
+                        .wake
+                        .timed_wait(|_| {}, core::time::Duration::from_nanos(remaining.min(20_000_000)))
+                        .map_err(|e| anyhow!("waiting for state: {e:?}"))?;
+                }
+            }
+            continue;
+        };
+        let st = *sample.payload();
+        drop(sample);
+        last_state_ns = clock::now_ns();
+        if !opts.busy_wait {
+            // Drain the wake-ups that belong to this (and older) states.
+            ports.wake.try_wait(|_| {}).map_err(|e| anyhow!("wake: {e:?}"))?;
+        }
+        if st.state() == ArmState::Running {
+            seen_running = true;
+        } else if opts.enable && !seen_running && last_state_ns - enable_sent_ns > 50_000_000 {
+            ports.enable.notify().map_err(|e| anyhow!("enable: {e:?}"))?;
+            enable_sent_ns = last_state_ns;
+            eprintln!("control: enable requested (arm {})", st.state().name());
+        }
+        let t_start = clock::now_ns();
+        cycle.step(&st, &mut cmd).map_err(|e| anyhow!("control cycle: {e}"))?;
+        let t_end = clock::now_ns();
+        commands += 1;
+        cmd.seq = commands;
+        cmd.compute_ns = t_end - t_start;
+        cmd.sent_mono_ns = t_end;
+        ports.command.send_copy(cmd).map_err(|e| anyhow!("sending command: {e:?}"))?;
+        if cmd.mode == MODE_TORQUE {
+            control_hist.record(cmd.compute_ns);
+        }
+        if let Some(d) = opts.duration_s
+            && cycle.running()
+            && cycle.elapsed_s() >= d
+        {
+            break (ControlExit::Duration, format!("ran {d} s"));
+        }
+    };
+    Ok(ControlReport {
+        exit,
+        detail,
+        commands,
+        tracking: cycle.summary(),
+        control_ns: [control_hist.quantile(0.5), control_hist.quantile(0.99), control_hist.max()],
+    })
+}

@@ -1,0 +1,93 @@
+//! Fixed-bucket histogram for per-cycle figures: recording allocates nothing.
+
+/// Values `0..buckets*unit` in buckets of `unit`; larger ones count in an overflow bucket.
+/// The exact maximum is kept, percentiles are bucket upper edges (resolution `unit`).
+#[derive(Clone, Debug)]
+pub struct Histogram {
+    unit: u64,
+    counts: Vec<u64>,
+    overflow: u64,
+    total: u64,
+    max: u64,
+}
+
+impl Histogram {
+    /// `buckets` buckets of `unit` each (allocated here, once).
+    pub fn new(unit: u64, buckets: usize) -> Histogram {
+        Histogram {
+            unit: unit.max(1),
+            counts: vec![0; buckets.max(1)],
+            overflow: 0,
+            total: 0,
+            max: 0,
+        }
+    }
+
+    /// Records one value.
+    pub fn record(&mut self, v: u64) {
+        let b = (v / self.unit) as usize;
+        match self.counts.get_mut(b) {
+            Some(c) => *c += 1,
+            None => self.overflow += 1,
+        }
+        self.total += 1;
+        self.max = self.max.max(v);
+    }
+
+    /// Number of values recorded.
+    pub fn count(&self) -> u64 {
+        self.total
+    }
+
+    /// Largest value recorded (0 if none).
+    pub fn max(&self) -> u64 {
+        self.max
+    }
+
+    /// The `p`-quantile (0 < p ≤ 1) as the upper edge of its bucket, capped at the maximum;
+    /// values in the overflow bucket report the maximum. 0 if nothing was recorded.
+    pub fn quantile(&self, p: f64) -> u64 {
+        if self.total == 0 {
+            return 0;
+        }
+        let rank = ((p * self.total as f64).ceil() as u64).clamp(1, self.total);
+        let mut seen = 0;
+        for (i, c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return ((i as u64 + 1) * self.unit).min(self.max);
+            }
+        }
+        self.max
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_of_a_known_set() {
+        let mut h = Histogram::new(1, 100);
+        for v in 1..=100 {
+            h.record(v);
+        }
+        assert_eq!(h.count(), 100);
+        assert_eq!(h.quantile(0.5), 50);
+        assert_eq!(h.quantile(0.99), 99);
+        assert_eq!(h.max(), 100);
+        assert_eq!(h.quantile(1.0), 100); // 100 is in the overflow bucket → max
+    }
+
+    #[test]
+    fn bucket_resolution_and_empty() {
+        let mut h = Histogram::new(10, 10);
+        assert_eq!(h.quantile(0.5), 0);
+        h.record(3);
+        h.record(17);
+        h.record(5000);
+        assert_eq!(h.quantile(0.34), 10);
+        assert_eq!(h.quantile(0.5), 20); // upper edge of 17's bucket
+        assert_eq!(h.quantile(1.0), 5000); // overflow → exact max
+    }
+}

@@ -1,0 +1,51 @@
+//! The same controller and plant in one process, no IPC: the reference the two-process run is
+//! compared against (same [`ControlCycle`], same [`SimPlantArm`], same rate and seed).
+//!
+//! Cycle k: the arm actuates with the command answering state k−1 and advances one period,
+//! state k is sampled (braked at k = 0, as the bus is in the cycle it is enabled), the
+//! controller answers it — the bus cycle without the shared memory, the pacing and the gate.
+
+use core::time::Duration;
+
+use protocol::record::ModuleRecord;
+use sim::plant::PlantConfig;
+
+use super::arm::{ArmSide, SimPlantArm};
+use super::control_loop::{ControlCycle, ControllerKind, TrackingSummary};
+use super::gate::Actuation;
+use super::payload::{ArmState, JointState, TorqueCommand};
+
+/// Runs `kind` on the plant of `records` for `duration_s` of arm time at `rate_hz`.
+pub fn track(
+    records: &[ModuleRecord],
+    name: &str,
+    kind: ControllerKind,
+    plant: PlantConfig,
+    seed: u64,
+    rate_hz: u32,
+    duration_s: f64,
+) -> anyhow::Result<TrackingSummary> {
+    anyhow::ensure!(rate_hz > 0, "rate must be > 0 Hz");
+    let period_ns = 1_000_000_000u64 / u64::from(rate_hz);
+    let mut arm = SimPlantArm::new(name, records, plant, seed, Duration::from_nanos(period_ns))?;
+    let mut cycle = ControlCycle::new(kind, records)?;
+    let mut st = JointState::ZERO;
+    let mut cmd = TorqueCommand::ZERO;
+    let mut k = 0u64;
+    loop {
+        let act = if k == 0 { Actuation::Brake } else { Actuation::Apply };
+        arm.exchange(act, &cmd.tau, &mut st)?;
+        st.seq = k;
+        st.t_ns = k * period_ns;
+        st.period_ns = period_ns;
+        st.arm_state = ArmState::Running as u32;
+        cycle
+            .step(&st, &mut cmd)
+            .map_err(|e| anyhow::anyhow!("control cycle: {e}"))?;
+        if cycle.elapsed_s() >= duration_s {
+            break;
+        }
+        k += 1;
+    }
+    Ok(cycle.summary())
+}

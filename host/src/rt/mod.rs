@@ -1,0 +1,48 @@
+//! # The real-time loop over iceoryx2
+//!
+//! Two processes share joint state and torque commands through iceoryx2 shared memory:
+//!
+//! * the **bus-cycle process** (`modrob bus`, [`bus_cycle`]) owns the arm side ([`arm::ArmSide`]:
+//!   the simulated plant now, CANopen SYNC/PDO later). Paced against absolute deadlines, each
+//!   cycle it applies the command answering the previous state (or holds, or brakes), advances
+//!   the arm one period, publishes the new [`JointState`] and wakes the controller;
+//! * the **controller process** (`modrob control`, [`control_loop`]) sleeps on the wake event,
+//!   computes the control law from the synthesized model (preallocated, no allocation per
+//!   cycle) and publishes a [`TorqueCommand`] that names the state it answers.
+//!
+//! A command that is late, stale or absent for `max_missed` cycles puts the arm into safe stop
+//! (zero torque + brake) until an explicit enable ([`gate::CommandGate`]). Each side detects a
+//! dead peer (iceoryx2 dead-node detection) and removes its stale resources.
+//!
+//! Payloads: [`payload`]; service names and ports: [`services`]; pacing: [`clock`];
+//! `--rt` settings: [`realtime`]; the in-process reference run: [`inprocess`].
+
+pub mod arm;
+pub mod bus_cycle;
+pub mod clock;
+pub mod control_loop;
+pub mod gate;
+pub mod histogram;
+pub mod inprocess;
+pub mod payload;
+pub mod realtime;
+pub mod services;
+
+pub use payload::{
+    ArmEvent, ArmState, ArmStatus, JointState, MAX_JOINTS, TorqueCommand,
+};
+
+/// FNV-1a 64 over the postcard encoding of every record, in chain order: the identity of an
+/// assembly's model shared by the bus and the controller ([`ArmStatus::model_hash`]).
+pub fn model_hash(records: &[protocol::record::ModuleRecord]) -> anyhow::Result<u64> {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for (i, r) in records.iter().enumerate() {
+        let bytes = postcard::to_allocvec(r)
+            .map_err(|e| anyhow::anyhow!("encoding record {i} (serial {}): {e}", r.identity.serial))?;
+        for b in bytes {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    Ok(h)
+}

@@ -1,0 +1,298 @@
+//! Zero-copy payloads shared by the bus-cycle process and the controller over iceoryx2.
+//!
+//! Every type is `#[repr(C)]`, fixed-size and pointer-free (iceoryx2's `ZeroCopySend`), with an
+//! explicit `type_name` so a peer in another language can match it. Arrays hold
+//! [`MAX_JOINTS`] entries; only the first `n` are meaningful.
+//!
+//! Time stamps: `*_mono_ns` are `CLOCK_MONOTONIC` nanoseconds ([`super::clock::now_ns`]), the
+//! clock both processes on one machine share; `t_ns` is the arm's own sample time (the
+//! simulated time for the simulated arm, the SYNC time for a CAN arm).
+
+use iceoryx2::prelude::*;
+
+/// Largest number of joints one arm may have on the real-time services.
+pub const MAX_JOINTS: usize = 8;
+
+/// Per-joint status bit: the last torque command was clamped at the joint's limit.
+pub const JOINT_SATURATED: u16 = 1 << 0;
+/// Per-joint status bit: the joint is beyond its record's position limits.
+pub const JOINT_BEYOND_LIMITS: u16 = 1 << 1;
+/// Per-joint status bit: the joint is braked (safe stop or not enabled).
+pub const JOINT_BRAKED: u16 = 1 << 2;
+/// Per-joint status bit: the drive reports a fault.
+pub const JOINT_FAULT: u16 = 1 << 3;
+
+/// State of the arm as the bus-cycle process runs it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum ArmState {
+    /// The bus is being brought up; no state published yet.
+    Commissioning = 0,
+    /// Up and braked, waiting for an enable.
+    Ready = 1,
+    /// Torque commands are applied.
+    Running = 2,
+    /// Commands were late, stale or absent: safe torque (zero + brake) until re-enabled.
+    SafeStop = 3,
+    /// The arm side failed; the bus-cycle process stops.
+    Fault = 4,
+}
+
+impl ArmState {
+    /// From the wire value; unknown values read as [`ArmState::Fault`].
+    pub fn from_u32(v: u32) -> ArmState {
+        match v {
+            0 => ArmState::Commissioning,
+            1 => ArmState::Ready,
+            2 => ArmState::Running,
+            3 => ArmState::SafeStop,
+            _ => ArmState::Fault,
+        }
+    }
+
+    /// Lower-case name as printed by the CLI (`"safe-stop"`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            ArmState::Commissioning => "commissioning",
+            ArmState::Ready => "ready",
+            ArmState::Running => "running",
+            ArmState::SafeStop => "safe-stop",
+            ArmState::Fault => "fault",
+        }
+    }
+}
+
+/// Last notable event of the bus-cycle process ([`ArmStatus::last_event`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum ArmEvent {
+    /// Nothing happened yet.
+    None = 0,
+    /// An enable request put the arm into [`ArmState::Running`].
+    Enabled = 1,
+    /// Too many commands were absent (no command answered the cycle's state).
+    SafeStopAbsent = 2,
+    /// Too many commands were stale (answered an older state).
+    SafeStopStale = 3,
+    /// Too many commands were late (sent after their deadline).
+    SafeStopLate = 4,
+    /// The controller's iceoryx2 node was found dead (and its resources removed).
+    ControllerDead = 5,
+    /// The arm side reported a fault.
+    ArmFault = 6,
+    /// The bus-cycle process was asked to stop.
+    Shutdown = 7,
+}
+
+impl ArmEvent {
+    /// From the wire value; unknown values read as [`ArmEvent::None`].
+    pub fn from_u32(v: u32) -> ArmEvent {
+        match v {
+            1 => ArmEvent::Enabled,
+            2 => ArmEvent::SafeStopAbsent,
+            3 => ArmEvent::SafeStopStale,
+            4 => ArmEvent::SafeStopLate,
+            5 => ArmEvent::ControllerDead,
+            6 => ArmEvent::ArmFault,
+            7 => ArmEvent::Shutdown,
+            _ => ArmEvent::None,
+        }
+    }
+
+    /// Lower-case name as printed by the CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            ArmEvent::None => "none",
+            ArmEvent::Enabled => "enabled",
+            ArmEvent::SafeStopAbsent => "safe-stop",
+            ArmEvent::SafeStopStale => "safe-stop",
+            ArmEvent::SafeStopLate => "safe-stop",
+            ArmEvent::ControllerDead => "controller-dead",
+            ArmEvent::ArmFault => "arm-fault",
+            ArmEvent::Shutdown => "shutdown",
+        }
+    }
+
+    /// Why a safe stop happened (`"absent"`, `"stale"`, `"late"`), if this is one.
+    pub fn reason(self) -> Option<&'static str> {
+        match self {
+            ArmEvent::SafeStopAbsent => Some("absent"),
+            ArmEvent::SafeStopStale => Some("stale"),
+            ArmEvent::SafeStopLate => Some("late"),
+            _ => None,
+        }
+    }
+}
+
+/// Joint state of one bus cycle, published by the bus-cycle process on `modrob/<arm>/state`.
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+#[repr(C)]
+#[type_name("modrob::JointState")]
+pub struct JointState {
+    /// Cycle number, +1 per bus cycle, starting at 0.
+    pub seq: u64,
+    /// Sample time on the arm's clock, ns.
+    pub t_ns: u64,
+    /// When the state was published, `CLOCK_MONOTONIC` ns.
+    pub stamp_mono_ns: u64,
+    /// The command answering this state must be sent by then, `CLOCK_MONOTONIC` ns (the next
+    /// cycle's start).
+    pub reply_by_mono_ns: u64,
+    /// Bus cycle period, ns (the controller's `dt`).
+    pub period_ns: u64,
+    /// Number of joints used in the arrays.
+    pub n: u32,
+    /// [`ArmState`] as `u32`.
+    pub arm_state: u32,
+    /// Joint positions, rad (m for prismatic joints).
+    pub q: [f64; MAX_JOINTS],
+    /// Joint velocities, rad/s (m/s), as the drives report them.
+    pub dq: [f64; MAX_JOINTS],
+    /// Per-joint status bits (`JOINT_*`).
+    pub status: [u16; MAX_JOINTS],
+}
+
+impl JointState {
+    /// All zero, state [`ArmState::Commissioning`].
+    pub const ZERO: JointState = JointState {
+        seq: 0,
+        t_ns: 0,
+        stamp_mono_ns: 0,
+        reply_by_mono_ns: 0,
+        period_ns: 0,
+        n: 0,
+        arm_state: ArmState::Commissioning as u32,
+        q: [0.0; MAX_JOINTS],
+        dq: [0.0; MAX_JOINTS],
+        status: [0; MAX_JOINTS],
+    };
+
+    /// The arm state.
+    pub fn state(&self) -> ArmState {
+        ArmState::from_u32(self.arm_state)
+    }
+}
+
+/// Command mode: apply [`TorqueCommand::tau`].
+pub const MODE_TORQUE: u32 = 1;
+/// Command mode: the controller holds back (not yet running); the bus keeps the arm braked.
+pub const MODE_IDLE: u32 = 0;
+
+/// Torque command, published by the controller on `modrob/<arm>/command`.
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+#[repr(C)]
+#[type_name("modrob::TorqueCommand")]
+pub struct TorqueCommand {
+    /// Controller's own sequence number, +1 per command.
+    pub seq: u64,
+    /// `seq` of the [`JointState`] this command answers.
+    pub answers_seq: u64,
+    /// Copied from the state's `reply_by_mono_ns`: after this the command is late.
+    pub deadline_mono_ns: u64,
+    /// When the command was sent, `CLOCK_MONOTONIC` ns.
+    pub sent_mono_ns: u64,
+    /// Time the control law took for this command, ns (diagnostics).
+    pub compute_ns: u64,
+    /// `MODE_TORQUE` or `MODE_IDLE`.
+    pub mode: u32,
+    /// Number of joints used in `tau`.
+    pub n: u32,
+    /// Joint torques, N·m (N for prismatic joints).
+    pub tau: [f64; MAX_JOINTS],
+}
+
+impl TorqueCommand {
+    /// All zero, mode idle.
+    pub const ZERO: TorqueCommand = TorqueCommand {
+        seq: 0,
+        answers_seq: 0,
+        deadline_mono_ns: 0,
+        sent_mono_ns: 0,
+        compute_ns: 0,
+        mode: MODE_IDLE,
+        n: 0,
+        tau: [0.0; MAX_JOINTS],
+    };
+}
+
+/// Longest assembly name carried in [`ArmStatus`], bytes.
+pub const MAX_NAME: usize = 32;
+
+/// Which assembly and model the bus-cycle process runs and in which state, published on
+/// `modrob/<arm>/status` (history 1: a late subscriber gets the latest).
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+#[repr(C)]
+#[type_name("modrob::ArmStatus")]
+pub struct ArmStatus {
+    /// +1 per published status.
+    pub seq: u64,
+    /// Bus cycle of the last event.
+    pub event_cycle: u64,
+    /// FNV-1a 64 of the postcard encoding of the assembly's records (see [`super::model_hash`]).
+    pub model_hash: u64,
+    /// Bus cycle period, ns.
+    pub period_ns: u64,
+    /// Bus cycles so far.
+    pub cycles: u64,
+    /// Cycles without a fresh command while running, total.
+    pub missed_total: u64,
+    /// Number of safe stops so far.
+    pub safe_stops: u64,
+    /// Degrees of freedom.
+    pub dof: u32,
+    /// [`ArmState`] as `u32`.
+    pub state: u32,
+    /// [`ArmEvent`] as `u32`.
+    pub last_event: u32,
+    /// Bytes used in `assembly`.
+    pub assembly_len: u32,
+    /// Assembly name, UTF-8, truncated to [`MAX_NAME`] bytes.
+    pub assembly: [u8; MAX_NAME],
+}
+
+impl ArmStatus {
+    /// A status for an assembly name (truncated at a char boundary to [`MAX_NAME`] bytes).
+    pub fn new(assembly: &str, dof: u32, model_hash: u64, period_ns: u64) -> ArmStatus {
+        let mut name = [0u8; MAX_NAME];
+        let mut len = assembly.len().min(MAX_NAME);
+        while !assembly.is_char_boundary(len) {
+            len -= 1;
+        }
+        name[..len].copy_from_slice(&assembly.as_bytes()[..len]);
+        ArmStatus {
+            seq: 0,
+            event_cycle: 0,
+            model_hash,
+            period_ns,
+            cycles: 0,
+            missed_total: 0,
+            safe_stops: 0,
+            dof,
+            state: ArmState::Commissioning as u32,
+            last_event: ArmEvent::None as u32,
+            assembly_len: len as u32,
+            assembly: name,
+        }
+    }
+
+    /// The assembly name (empty if the bytes are not UTF-8).
+    pub fn assembly(&self) -> &str {
+        let len = (self.assembly_len as usize).min(MAX_NAME);
+        core::str::from_utf8(&self.assembly[..len]).unwrap_or("")
+    }
+
+    /// The arm state.
+    pub fn state(&self) -> ArmState {
+        ArmState::from_u32(self.state)
+    }
+
+    /// The last event.
+    pub fn event(&self) -> ArmEvent {
+        ArmEvent::from_u32(self.last_event)
+    }
+}
+
+/// Event id on `modrob/<arm>/wake`: a new [`JointState`] was published.
+pub const EVENT_STATE: usize = 1;
+/// Event id on `modrob/<arm>/enable`: request to (re-)enable the arm.
+pub const EVENT_ENABLE: usize = 1;

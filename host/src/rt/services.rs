@@ -1,0 +1,284 @@
+//! iceoryx2 service names and port setup for one arm.
+//!
+//! Services (all `ipc::Service`, names carry the arm so two arms run side by side):
+//!
+//! | service | pattern | writer → reader | QoS |
+//! |---|---|---|---|
+//! | `modrob/<arm>/state` | pub/sub [`JointState`] | bus → controller | buffer 1, safe overflow |
+//! | `modrob/<arm>/command` | pub/sub [`TorqueCommand`] | controller → bus | buffer 1, safe overflow |
+//! | `modrob/<arm>/status` | pub/sub [`ArmStatus`] | bus → anyone | buffer 1, history 1 |
+//! | `modrob/<arm>/wake` | event | bus → controller | "new state" |
+//! | `modrob/<arm>/enable` | event | controller → bus | "re-enable" |
+//!
+//! "Latest value wins" everywhere (buffer 1 + safe overflow): a slow reader never sees an old
+//! sample after a newer one and never blocks the writer.
+
+use core::time::Duration;
+
+use anyhow::{anyhow, bail};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use super::payload::{ArmStatus, JointState, TorqueCommand};
+
+/// Longest arm name, bytes.
+pub const MAX_ARM_NAME: usize = 64;
+
+/// Checks an arm name: 1..=64 bytes of `[A-Za-z0-9_-]`.
+pub fn validate_arm_name(arm: &str) -> anyhow::Result<()> {
+    if arm.is_empty() || arm.len() > MAX_ARM_NAME {
+        bail!(
+            "arm name {arm:?}: must be 1..={MAX_ARM_NAME} bytes, is {}",
+            arm.len()
+        );
+    }
+    if let Some((i, c)) = arm
+        .char_indices()
+        .find(|(_, c)| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
+    {
+        bail!("arm name {arm:?}: character {c:?} at byte {i} is not one of [A-Za-z0-9_-]");
+    }
+    Ok(())
+}
+
+/// `modrob/<arm>/<leaf>`.
+pub fn service_name(arm: &str, leaf: &str) -> String {
+    format!("modrob/{arm}/{leaf}")
+}
+
+/// Node name of the bus-cycle process of `arm`.
+pub fn bus_node_name(arm: &str) -> String {
+    format!("modrob-bus-{arm}")
+}
+
+/// Node name of the controller process of `arm`.
+pub fn control_node_name(arm: &str) -> String {
+    format!("modrob-control-{arm}")
+}
+
+/// Quiets iceoryx2's own logging to errors unless `IOX2_LOG_LEVEL` says otherwise.
+pub fn quiet_iceoryx_log() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
+/// Creates the node `name` (signal handling left to the caller) and removes the resources of
+/// dead nodes (a crashed earlier run) first. Returns the node and how many dead nodes were
+/// cleaned up.
+pub fn create_node(name: &str) -> anyhow::Result<(Node<ipc::Service>, u64)> {
+    let node_name = NodeName::new(name).map_err(|e| anyhow!("node name {name:?}: {e:?}"))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow!("creating iceoryx2 node {name:?}: {e:?}"))?;
+    let cleaned = node.try_cleanup_dead_nodes();
+    Ok((node, cleaned.cleanups))
+}
+
+/// One dead node found by [`find_dead_nodes`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DeadNode {
+    /// Node name (empty if its details were unreadable).
+    pub name: String,
+    /// Process id it had.
+    pub pid: i64,
+    /// Whether its stale resources were removed.
+    pub cleaned: bool,
+}
+
+/// Lists the nodes whose process died (iceoryx2 dead-node detection) and whose name starts
+/// with `prefix`, removing their stale resources. Allocates: call it off the real-time path.
+pub fn find_dead_nodes(prefix: &str) -> anyhow::Result<Vec<DeadNode>> {
+    use iceoryx2::node::NodeView;
+    let mut found = Vec::new();
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            let (name, pid) = match view.details() {
+                Some(d) => (d.name().as_str().to_string(), i64::from(d.process_id().value())),
+                None => (String::new(), -1),
+            };
+            if name.starts_with(prefix) {
+                let cleaned = view.try_remove_stale_resources().is_ok();
+                found.push(DeadNode { name, pid, cleaned });
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow!("listing iceoryx2 nodes: {e:?}"))?;
+    Ok(found)
+}
+
+/// Number of live nodes named exactly `name`.
+pub fn alive_count(name: &str) -> anyhow::Result<usize> {
+    use iceoryx2::node::NodeView;
+    let mut count = 0;
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = &state
+            && view.details().as_ref().is_some_and(|d| d.name().as_str() == name)
+        {
+            count += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow!("listing iceoryx2 nodes: {e:?}"))?;
+    Ok(count)
+}
+
+/// Whether a live node named exactly `name` exists.
+pub fn node_alive(name: &str) -> anyhow::Result<bool> {
+    Ok(alive_count(name)? > 0)
+}
+
+/// Retries `f` for up to ~1 s: opening a service races with a peer creating it or with the
+/// cleanup of a dead node (iceoryx2 #1578, `ServiceInCorruptedState`/`IsMarkedForDestruction`).
+fn retry<T, E: core::fmt::Debug>(what: &str, mut f: impl FnMut() -> Result<T, E>) -> anyhow::Result<T> {
+    let mut last = None;
+    for _ in 0..50 {
+        match f() {
+            Ok(v) => return Ok(v),
+            Err(e) => last = Some(e),
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Err(anyhow!("{what}: {:?}", last))
+}
+
+type Pub<T> = Publisher<ipc::Service, T, ()>;
+type Sub<T> = Subscriber<ipc::Service, T, ()>;
+
+fn pubsub<T: ZeroCopySend + core::fmt::Debug + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    history: usize,
+) -> anyhow::Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>>
+{
+    let sn: ServiceName = name
+        .try_into()
+        .map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
+    retry(&format!("opening service {name:?}"), || {
+        node.service_builder(&sn)
+            .publish_subscribe::<T>()
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .history_size(history)
+            .max_publishers(4)
+            .open_or_create()
+    })
+}
+
+fn event(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+    let sn: ServiceName = name
+        .try_into()
+        .map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
+    retry(&format!("opening event service {name:?}"), || {
+        node.service_builder(&sn)
+            .event()
+            .max_notifiers(4)
+            .open_or_create()
+    })
+}
+
+/// The bus-cycle process's ports.
+pub struct BusPorts {
+    /// Joint state out.
+    pub state: Pub<JointState>,
+    /// Torque commands in.
+    pub command: Sub<TorqueCommand>,
+    /// Status out.
+    pub status: Pub<ArmStatus>,
+    /// "New state" wake-up out.
+    pub wake: Notifier<ipc::Service>,
+    /// Enable requests in.
+    pub enable: Listener<ipc::Service>,
+}
+
+impl BusPorts {
+    /// Opens (or creates) every service of `arm` and the bus side's ports.
+    pub fn open(node: &Node<ipc::Service>, arm: &str) -> anyhow::Result<BusPorts> {
+        let st = pubsub::<JointState>(node, &service_name(arm, "state"), 0)?;
+        let cmd = pubsub::<TorqueCommand>(node, &service_name(arm, "command"), 0)?;
+        let status = pubsub::<ArmStatus>(node, &service_name(arm, "status"), 1)?;
+        let wake = event(node, &service_name(arm, "wake"))?;
+        let enable = event(node, &service_name(arm, "enable"))?;
+        let ports = BusPorts {
+            state: st
+                .publisher_builder()
+                .create()
+                .map_err(|e| anyhow!("state publisher: {e:?}"))?,
+            command: cmd
+                .subscriber_builder()
+                .buffer_size(1)
+                .create()
+                .map_err(|e| anyhow!("command subscriber: {e:?}"))?,
+            status: status
+                .publisher_builder()
+                .create()
+                .map_err(|e| anyhow!("status publisher: {e:?}"))?,
+            wake: wake
+                .notifier_builder()
+                .create()
+                .map_err(|e| anyhow!("wake notifier: {e:?}"))?,
+            enable: enable
+                .listener_builder()
+                .create()
+                .map_err(|e| anyhow!("enable listener: {e:?}"))?,
+        };
+        Ok(ports)
+    }
+}
+
+/// The controller process's ports.
+pub struct ControlPorts {
+    /// Joint state in.
+    pub state: Sub<JointState>,
+    /// Torque commands out.
+    pub command: Pub<TorqueCommand>,
+    /// Status in (history 1: the latest on connect).
+    pub status: Sub<ArmStatus>,
+    /// "New state" wake-ups in.
+    pub wake: Listener<ipc::Service>,
+    /// Enable requests out.
+    pub enable: Notifier<ipc::Service>,
+}
+
+impl ControlPorts {
+    /// Opens (or creates) every service of `arm` and the controller side's ports.
+    pub fn open(node: &Node<ipc::Service>, arm: &str) -> anyhow::Result<ControlPorts> {
+        let st = pubsub::<JointState>(node, &service_name(arm, "state"), 0)?;
+        let cmd = pubsub::<TorqueCommand>(node, &service_name(arm, "command"), 0)?;
+        let status = pubsub::<ArmStatus>(node, &service_name(arm, "status"), 1)?;
+        let wake = event(node, &service_name(arm, "wake"))?;
+        let enable = event(node, &service_name(arm, "enable"))?;
+        Ok(ControlPorts {
+            state: st
+                .subscriber_builder()
+                .buffer_size(1)
+                .create()
+                .map_err(|e| anyhow!("state subscriber: {e:?}"))?,
+            command: cmd
+                .publisher_builder()
+                .create()
+                .map_err(|e| anyhow!("command publisher: {e:?}"))?,
+            status: status
+                .subscriber_builder()
+                .buffer_size(1)
+                .history_request(1)
+                .create()
+                .map_err(|e| anyhow!("status subscriber: {e:?}"))?,
+            wake: wake
+                .listener_builder()
+                .create()
+                .map_err(|e| anyhow!("wake listener: {e:?}"))?,
+            enable: enable
+                .notifier_builder()
+                .create()
+                .map_err(|e| anyhow!("enable notifier: {e:?}"))?,
+        })
+    }
+}

@@ -1,0 +1,130 @@
+//! The real-time cycles allocate nothing: the controller side's `ControlCycle::step` (every
+//! law, through a restart), the command gate, and the simulated arm's exchange. Counted with a
+//! global allocator wrapper (this test binary only, this thread only).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+use host::rt::arm::{ArmSide, SimPlantArm};
+use host::rt::control_loop::{ControlCycle, ControllerKind};
+use host::rt::gate::{Actuation, CommandGate};
+use host::rt::payload::{ArmState, JointState, MAX_JOINTS, TorqueCommand};
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    static ARMED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn count() {
+    if ARMED.with(|a| a.get()) {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: forwards to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn records() -> Vec<protocol::record::ModuleRecord> {
+    let path = host::cli::model::default_modules();
+    host::characterization::load_assembly(&path, "II").unwrap()
+}
+
+fn counted(f: impl FnOnce()) -> usize {
+    let before = ALLOCS.load(Ordering::Relaxed);
+    ARMED.with(|a| a.set(true));
+    f();
+    ARMED.with(|a| a.set(false));
+    ALLOCS.load(Ordering::Relaxed) - before
+}
+
+#[test]
+fn control_cycle_allocates_nothing() {
+    let recs = records();
+    for kind in [
+        ControllerKind::Id,
+        ControllerKind::Pb,
+        ControllerKind::Pbafc,
+        ControllerKind::Pid,
+    ] {
+        let mut cycle = ControlCycle::new(kind, &recs).unwrap();
+        let mut st = JointState::ZERO;
+        st.n = cycle.dof() as u32;
+        st.period_ns = 1_000_000;
+        let mut cmd = TorqueCommand::ZERO;
+        let n = counted(|| {
+            for k in 0..300u64 {
+                st.seq = k;
+                st.t_ns = k * 1_000_000;
+                // Ready for 10 cycles, running, a safe stop at 150, running again at 160.
+                st.arm_state = if k < 10 || (150..160).contains(&k) {
+                    ArmState::Ready as u32
+                } else {
+                    ArmState::Running as u32
+                };
+                for j in 0..6 {
+                    st.q[j] = 0.01 * (k as f64 * 0.01 + j as f64).sin();
+                    st.dq[j] = 0.01 * (k as f64 * 0.01 + j as f64).cos();
+                }
+                cycle.step(&st, &mut cmd).unwrap();
+            }
+        });
+        assert_eq!(n, 0, "{kind:?}: {n} allocations in 300 cycles");
+        assert!(cycle.running());
+        assert!(cmd.tau[..6].iter().all(|t| t.is_finite()));
+    }
+}
+
+#[test]
+fn gate_and_sim_arm_allocate_nothing() {
+    let recs = records();
+    let mut arm = SimPlantArm::new(
+        "II",
+        &recs,
+        sim::plant::PlantConfig::nominal(&recs),
+        1,
+        Duration::from_millis(1),
+    )
+    .unwrap();
+    let mut gate = CommandGate::new(3);
+    let mut st = JointState::ZERO;
+    let mut tau = [0.0f64; MAX_JOINTS];
+    let cmd = TorqueCommand {
+        mode: host::rt::payload::MODE_TORQUE,
+        ..TorqueCommand::ZERO
+    };
+    let n = counted(|| {
+        for k in 0..200u64 {
+            let c = TorqueCommand {
+                answers_seq: k.wrapping_sub(1),
+                ..cmd
+            };
+            let out = gate.cycle(k.checked_sub(1), u64::MAX, Some(&c), k == 0);
+            tau[..6].fill(if k % 2 == 0 { 1.0 } else { -1.0 });
+            let act = if k == 100 { Actuation::Brake } else { out.actuation };
+            arm.exchange(act, &tau, &mut st).unwrap();
+        }
+    });
+    assert_eq!(n, 0, "{n} allocations in 200 bus cycles");
+    assert_eq!(gate.state(), ArmState::Running);
+}

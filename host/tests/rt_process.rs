@@ -1,0 +1,347 @@
+//! The two-process real-time loop, end to end: the real `modrob bus` and `modrob control`
+//! binaries over iceoryx2, the simulated arm behind them. Every test uses its own arm name (so
+//! parallel tests do not share services) and bounded durations.
+//!
+//! The test binary is a debug build on a shared 2-core VM: rates are kept low (250 Hz) so a
+//! cycle fits its period with room to spare; speed is measured by `modrob bench loop`, not here.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+use host::rt::control_loop::ControllerKind;
+use serde_json::Value;
+
+const RATE: u32 = 250;
+
+/// The tests of this file run one at a time: each starts two processes, and a 2-core machine
+/// running several pairs in debug builds would miss deadlines for reasons of its own.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn modules() -> String {
+    host::cli::model::default_modules().display().to_string()
+}
+
+fn arm(name: &str) -> String {
+    format!("t{}-{name}", std::process::id())
+}
+
+/// A spawned `modrob` process whose stdout lines arrive on a channel.
+struct Proc {
+    child: Child,
+    lines: Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Proc {
+    fn spawn(args: &[&str]) -> Proc {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_modrob"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let out = child.stdout.take().unwrap();
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Proc {
+            child,
+            lines: rx,
+            seen: Vec::new(),
+        }
+    }
+
+    fn bus(arm: &str, extra: &[&str]) -> Proc {
+        let spec = format!("sim-plant:{}#II", modules());
+        let rate = RATE.to_string();
+        let mut args = vec!["bus", "--arm", arm, "--bus", &spec, "--rate", &rate];
+        args.extend_from_slice(extra);
+        Proc::spawn(&args)
+    }
+
+    fn control(arm: &str, extra: &[&str]) -> Proc {
+        let m = modules();
+        let mut args = vec![
+            "control",
+            "--arm",
+            arm,
+            "--modules",
+            &m,
+            "--assembly",
+            "II",
+        ];
+        args.extend_from_slice(extra);
+        Proc::spawn(&args)
+    }
+
+    /// Waits for a JSON line with `"event": event`; panics after `timeout`.
+    fn wait_event(&mut self, event: &str, timeout: Duration) -> Value {
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            let line = self
+                .lines
+                .recv_timeout(left)
+                .unwrap_or_else(|_| panic!("no {event:?} event within {timeout:?}; saw {:?}", self.seen));
+            self.seen.push(line.clone());
+            let v: Value = serde_json::from_str(&line).unwrap();
+            if v["event"] == event {
+                return v;
+            }
+        }
+    }
+
+    /// All remaining stdout lines until the process exits (bounded by `timeout`).
+    fn finish(&mut self, timeout: Duration) -> (i32, Vec<Value>) {
+        let end = Instant::now() + timeout;
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(Instant::now() < end, "process did not exit within {timeout:?}");
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let mut out: Vec<Value> = self
+            .seen
+            .drain(..)
+            .map(|l| serde_json::from_str(&l).unwrap())
+            .collect();
+        while let Ok(l) = self.lines.recv_timeout(Duration::from_millis(500)) {
+            out.push(serde_json::from_str(&l).unwrap());
+        }
+        (status.code().unwrap_or(-1), out)
+    }
+
+    fn kill9(&mut self) {
+        self.child.kill().unwrap(); // SIGKILL
+        self.child.wait().unwrap();
+    }
+
+    fn sigterm(&self) {
+        // SAFETY: plain kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[test]
+fn two_processes_track_like_the_in_process_run() {
+    let _serial = serial();
+    let arm = arm("track");
+    let duration = 4.0;
+    let mut bus = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "30"]);
+    let mut ctl = Proc::control(&arm, &["--controller", "id", "--enable", "--duration", "4"]);
+    let (code, out) = ctl.finish(Duration::from_secs(40));
+    assert_eq!(code, 0, "controller: {out:?}");
+    let report = &out[0];
+    assert_eq!(report["exit"], "duration");
+    bus.sigterm();
+    let (bus_code, bus_out) = bus.finish(Duration::from_secs(10));
+    assert_eq!(bus_code, 0);
+    let summary = bus_out.iter().find(|v| v.get("summary").is_some()).unwrap();
+    let misses = summary["summary"]["deadline_misses"].as_u64().unwrap();
+
+    let recs = host::characterization::load_assembly(&host::cli::model::default_modules(), "II")
+        .unwrap();
+    let reference = host::rt::inprocess::track(
+        &recs,
+        "II",
+        ControllerKind::Id,
+        sim::plant::PlantConfig::nominal(&recs),
+        1,
+        RATE,
+        duration,
+    )
+    .unwrap();
+    let two = &report["tracking"];
+    let rms2 = two["rms_all"].as_f64().unwrap();
+    let max2 = two["max_all"].as_f64().unwrap();
+    let cycles2 = two["cycles"].as_u64().unwrap();
+    eprintln!(
+        "two processes: rms {rms2:.3e} max {max2:.3e} rad over {cycles2} cycles, {misses} misses; \
+         in-process: rms {:.3e} max {:.3e} over {}",
+        reference.rms_all, reference.max_all, reference.cycles
+    );
+    assert_eq!(cycles2, reference.cycles);
+    // Inverse dynamics on its exact model: the paper trajectory (amplitudes up to 0.7π rad)
+    // is tracked to well below a milliradian.
+    assert!(reference.max_all < 1e-3, "in-process max error {}", reference.max_all);
+    if misses == 0 {
+        // Same plant, same law, same samples: the transport must not change a thing.
+        assert!(
+            (rms2 - reference.rms_all).abs() <= 1e-9 * reference.rms_all.max(1e-12) + 1e-15,
+            "rms {rms2} vs {}",
+            reference.rms_all
+        );
+    } else {
+        // A held torque on a missed cycle perturbs the run: close, not equal.
+        assert!(rms2 < 2.0 * reference.rms_all + 1e-4, "rms {rms2} vs {}", reference.rms_all);
+        assert!(max2 < 2.0 * reference.max_all + 1e-3, "max {max2} vs {}", reference.max_all);
+    }
+}
+
+/// Reads the arm's published state directly over iceoryx2 (an observer independent of the
+/// bus's own event lines).
+fn observe_state(arm: &str, timeout: Duration) -> host::rt::payload::JointState {
+    use iceoryx2::prelude::*;
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let name: ServiceName = host::rt::services::service_name(arm, "state")
+        .as_str()
+        .try_into()
+        .unwrap();
+    let svc = node
+        .service_builder(&name)
+        .publish_subscribe::<host::rt::payload::JointState>()
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .max_publishers(4)
+        .open()
+        .unwrap();
+    let sub = svc.subscriber_builder().buffer_size(1).create().unwrap();
+    let end = Instant::now() + timeout;
+    loop {
+        if let Some(s) = sub.receive().unwrap() {
+            return *s.payload();
+        }
+        assert!(Instant::now() < end, "no state on {arm} within {timeout:?}");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+#[test]
+fn killed_controller_safe_stops_within_max_missed_and_resumes_only_after_enable() {
+    let _serial = serial();
+    use host::rt::payload::{ArmState, JOINT_BRAKED};
+    let arm = arm("kill-ctl");
+    // Slow dead-node watch: this test checks the missed-command path.
+    let mut bus = Proc::bus(
+        &arm,
+        &["--max-missed", "5", "--duration", "60", "--watchdog-ms", "100000"],
+    );
+    let mut a = Proc::control(&arm, &["--controller", "pb", "--enable"]);
+    bus.wait_event("enabled", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(800));
+    a.kill9();
+    let stop = bus.wait_event("safe-stop", Duration::from_secs(10));
+    assert_eq!(stop["reason"], "absent", "{stop}");
+    assert_eq!(stop["consecutive_missed"], 5, "{stop}");
+    let stop_cycle = stop["cycle"].as_u64().unwrap();
+    assert_eq!(stop_cycle - stop["last_fresh_cycle"].as_u64().unwrap(), 5, "{stop}");
+    // Independently: the published state says safe stop, joints braked and still.
+    let s = observe_state(&arm, Duration::from_secs(5));
+    assert_eq!(s.state(), ArmState::SafeStop);
+    assert!(s.seq > stop_cycle);
+    for j in 0..s.n as usize {
+        assert!(s.status[j] & JOINT_BRAKED != 0, "joint {j} not braked");
+        assert_eq!(s.dq[j], 0.0, "joint {j} moving");
+    }
+
+    // A restarted controller without --enable does not resume the arm.
+    let b = Proc::control(&arm, &["--controller", "pb"]);
+    std::thread::sleep(Duration::from_millis(1500));
+    b.sigterm();
+    let mut b = b;
+    let (code, out) = b.finish(Duration::from_secs(10));
+    assert_eq!(code, 0, "{out:?}");
+    assert_eq!(out[0]["exit"], "signal");
+    assert_eq!(out[0]["tracking"]["cycles"], 0, "controller ran without enable: {out:?}");
+    assert_eq!(observe_state(&arm, Duration::from_secs(5)).state(), ArmState::SafeStop);
+
+    // With --enable it resumes and tracks.
+    let mut c = Proc::control(&arm, &["--controller", "pb", "--enable", "--duration", "1"]);
+    let en = bus.wait_event("enabled", Duration::from_secs(20));
+    assert!(en["cycle"].as_u64().unwrap() > stop_cycle);
+    let (code, out) = c.finish(Duration::from_secs(30));
+    assert_eq!(code, 0, "{out:?}");
+    assert_eq!(out[0]["exit"], "duration");
+    assert!(out[0]["tracking"]["max_all"].as_f64().unwrap() < 0.05, "{out:?}");
+    bus.sigterm();
+    assert_eq!(bus.finish(Duration::from_secs(10)).0, 0);
+}
+
+#[test]
+fn dead_controller_node_is_detected_before_max_missed() {
+    let _serial = serial();
+    let arm = arm("dead-ctl");
+    let mut bus = Proc::bus(
+        &arm,
+        &["--max-missed", "1000000", "--duration", "60", "--watchdog-ms", "5"],
+    );
+    let mut a = Proc::control(&arm, &["--controller", "id", "--enable"]);
+    bus.wait_event("enabled", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    let killed = Instant::now();
+    a.kill9();
+    let dead = bus.wait_event("controller-dead", Duration::from_secs(10));
+    let took = killed.elapsed();
+    eprintln!("controller-dead reported {took:?} after kill -9: {dead}");
+    assert_eq!(dead["state"], "safe-stop", "{dead}");
+    let nodes = dead["nodes"].as_array().unwrap();
+    assert!(
+        nodes[0].as_str().unwrap().starts_with(&format!("modrob-control-{arm}:")),
+        "{dead}"
+    );
+    bus.sigterm();
+    bus.finish(Duration::from_secs(10));
+}
+
+#[test]
+fn killed_bus_is_reported_by_the_controller_and_a_new_bus_starts_clean() {
+    let _serial = serial();
+    let arm = arm("kill-bus");
+    let mut bus = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "60"]);
+    let mut ctl = Proc::control(&arm, &["--controller", "id", "--enable"]);
+    bus.wait_event("enabled", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    let killed = Instant::now();
+    bus.kill9();
+    let (code, out) = ctl.finish(Duration::from_secs(10));
+    eprintln!("controller stopped {:?} after kill -9 of the bus: {}", killed.elapsed(), out[0]["detail"]);
+    assert_eq!(code, 2, "{out:?}");
+    assert_eq!(out[0]["exit"], "bus-dead", "{out:?}");
+    assert!(out[0]["tracking"]["cycles"].as_u64().unwrap() > 0);
+
+    // Restart on the same arm name: the stale services of the killed bus do not block it.
+    let mut bus2 = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "60"]);
+    let mut ctl2 = Proc::control(&arm, &["--controller", "id", "--enable", "--duration", "0.5"]);
+    bus2.wait_event("enabled", Duration::from_secs(20));
+    let (code, out) = ctl2.finish(Duration::from_secs(30));
+    assert_eq!(code, 0, "{out:?}");
+    assert_eq!(out[0]["exit"], "duration");
+    bus2.sigterm();
+    assert_eq!(bus2.finish(Duration::from_secs(10)).0, 0);
+}
+
+#[test]
+fn controller_refuses_another_assembly() {
+    let _serial = serial();
+    let arm = arm("mismatch");
+    let mut bus = Proc::bus(&arm, &["--duration", "20"]);
+    let m = modules();
+    let mut ctl = Proc::spawn(&[
+        "control", "--arm", &arm, "--modules", &m, "--assembly", "III", "--enable",
+    ]);
+    let (code, _) = ctl.finish(Duration::from_secs(20));
+    assert_ne!(code, 0);
+    bus.sigterm();
+    let (_, out) = bus.finish(Duration::from_secs(10));
+    assert!(out.iter().all(|v| v["event"] != "enabled"), "{out:?}");
+}

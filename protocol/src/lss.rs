@@ -1,0 +1,696 @@
+//! LSS (layer setting services, CiA 305): assign node-IDs and bit timing by LSS address
+//! (0x1018 vendor/product/revision/serial), plus modrob's **chain-order addressing**.
+//!
+//! # Chain-order addressing (modrob design decision)
+//!
+//! CAN gives identities, not positions, but the arm model needs the modules in physical order. Every
+//! module therefore has a daisy-chain *enable input* (from its proximal neighbour, or tied active at the
+//! base) and an *enable output* (to its distal neighbour), as digital pins:
+//!
+//! 1. A slave takes part in LSS **only while its input is asserted** ([`LssSlave::set_chain_input`]);
+//!    otherwise it ignores every LSS frame.
+//! 2. A slave **asserts its output once it has a node-ID** and its input is asserted
+//!    ([`LssSlave::chain_output`]).
+//! 3. At power-up all modules are unconfigured (node-ID 0xFF); only the first module sees an asserted
+//!    input. The master ([`ChainMaster`]) repeats, for k = 1, 2, …:
+//!    *identify non-configured* (0x4C) — no answer within the timeout ends the scan; *Fastscan* finds
+//!    the one enabled unconfigured slave's address and puts it into configuration state;
+//!    *configure node-ID* k (0x11); *switch global waiting* (0x04 0) — the slave activates k, sends its
+//!    NMT boot-up and asserts its output, which enables the next module; the master waits one timeout
+//!    for the enable line to settle before the next round.
+//! 4. So node-ID k is the k-th module from the base, and the master learns each one's LSS address in
+//!    order ([`ChainEvent::Assigned`]).
+//!
+//! To re-learn the order (modules re-plugged), the master un-configures everybody: switch global
+//! configuration, configure node-ID 0xFF, switch global waiting; every slave drops its output
+//! ([`LssEvent::Unconfigured`]) and the scan starts again from the base.
+//!
+//! # Fastscan (CiA 305 §8.4.1)
+//!
+//! `[0x51, IDNumber u32, BitChecked, LSSSub, LSSNext]`. BitChecked 0x80 resets every unconfigured slave
+//! (`LSSPos = 0`, all answer 0x4F). Otherwise a slave with `LSSPos == LSSSub` answers iff bits
+//! 31..BitChecked of its address part equal those of IDNumber; with BitChecked 0 it moves to
+//! `LSSPos = LSSNext`, or — when `LSSNext < LSSSub`, the confirmation of the serial number — it enters
+//! configuration state.
+//! [`FastscanMaster`] finds one address in ≤ 1 + 4·33 probes, each "1" bit costing one timeout.
+
+use crate::cob;
+use crate::cob::NodeId;
+use crate::time::{Duration, Instant};
+use crate::wire::CanFrame;
+use crate::wire::lss::{LssAddress, LssRequest, LssResponse};
+
+/// The unconfigured node-ID value.
+pub const UNCONFIGURED: u8 = 0xFF;
+
+/// LSS slave mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum LssMode {
+    /// Normal operation; only switch/identify/fastscan services are answered.
+    Waiting,
+    /// Configuration state: node-ID, bit timing, store, inquire are served.
+    Configuration,
+}
+
+/// What the firmware must do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum LssEvent {
+    /// An unconfigured slave got node-ID and was switched to waiting: start NMT with this node-ID
+    /// (reset communication, boot-up).
+    NodeIdActivated(NodeId),
+    /// The pending node-ID was set to 0xFF and the slave switched to waiting: stop using the node-ID.
+    Unconfigured,
+    /// Bit timing (CiA 305 table 0 index: 0 = 1000k, 1 = 800k, 2 = 500k, 3 = 250k, 4 = 125k, 6 = 50k,
+    /// 7 = 20k, 8 = 10k) was configured; apply on [`LssEvent::ActivateBitTiming`].
+    BitTimingConfigured(u8),
+    /// Switch to the configured bit timing after the delay (ms), and wait the delay again.
+    ActivateBitTiming(u16),
+    /// Store the pending node-ID and bit timing in non-volatile memory.
+    Store {
+        /// Pending node-ID (0xFF = unconfigured).
+        node_id: u8,
+    },
+}
+
+/// The LSS slave of one module.
+#[derive(Clone, Debug)]
+pub struct LssSlave {
+    address: LssAddress,
+    active: u8,
+    pending: u8,
+    mode: LssMode,
+    selective_step: u8,
+    identify_step: u8,
+    identify_ok: bool,
+    fastscan_pos: u8,
+    chain_in: bool,
+    store_supported: bool,
+    out: Option<CanFrame>,
+    event: Option<LssEvent>,
+}
+
+impl LssSlave {
+    /// A slave with `address` and the node-ID loaded from storage (`None` = unconfigured). The chain
+    /// input starts deasserted. `store_supported`: whether 0x17 is answered with success.
+    pub fn new(address: LssAddress, node_id: Option<NodeId>, store_supported: bool) -> Self {
+        let id = node_id.map_or(UNCONFIGURED, NodeId::get);
+        LssSlave {
+            address,
+            active: id,
+            pending: id,
+            mode: LssMode::Waiting,
+            selective_step: 0,
+            identify_step: 0,
+            identify_ok: true,
+            fastscan_pos: 0,
+            chain_in: false,
+            store_supported,
+            out: None,
+            event: None,
+        }
+    }
+
+    /// The daisy-chain enable input (from the proximal module).
+    pub fn set_chain_input(&mut self, asserted: bool) {
+        self.chain_in = asserted;
+    }
+
+    /// The daisy-chain enable output: input asserted and a node-ID active.
+    pub fn chain_output(&self) -> bool {
+        self.chain_in && self.active != UNCONFIGURED
+    }
+
+    /// The active node-ID.
+    pub fn node_id(&self) -> Option<NodeId> {
+        NodeId::new(self.active)
+    }
+
+    /// Current mode.
+    pub fn mode(&self) -> LssMode {
+        self.mode
+    }
+
+    /// The LSS address.
+    pub fn address(&self) -> LssAddress {
+        self.address
+    }
+
+    /// Frame to send.
+    #[must_use]
+    pub fn poll_transmit(&mut self) -> Option<CanFrame> {
+        self.out.take()
+    }
+
+    /// Latest event.
+    #[must_use]
+    pub fn poll_event(&mut self) -> Option<LssEvent> {
+        self.event.take()
+    }
+
+    fn reply(&mut self, r: LssResponse) {
+        let mut b = [0u8; 8];
+        r.emit(&mut b);
+        self.out = CanFrame::new_standard(cob::LSS_SLAVE_TO_MASTER, &b);
+    }
+
+    fn enter_waiting(&mut self) {
+        if self.mode == LssMode::Configuration {
+            if self.pending == UNCONFIGURED && self.active != UNCONFIGURED {
+                self.active = UNCONFIGURED;
+                self.event = Some(LssEvent::Unconfigured);
+            } else if let Some(n) = NodeId::new(self.pending)
+                && self.active == UNCONFIGURED
+            {
+                self.active = self.pending;
+                self.event = Some(LssEvent::NodeIdActivated(n));
+            }
+        }
+        self.mode = LssMode::Waiting;
+    }
+
+    /// Process a frame (only 0x7E5 matters, and only while the chain input is asserted).
+    pub fn handle_frame(&mut self, frame: &CanFrame) {
+        if frame.cob_id() != Some(cob::LSS_MASTER_TO_SLAVE) || !self.chain_in {
+            return;
+        }
+        let unconfigured = self.active == UNCONFIGURED && self.pending == UNCONFIGURED;
+        match LssRequest::parse(frame.payload()) {
+            LssRequest::SwitchGlobal { configuration } => {
+                if configuration {
+                    self.mode = LssMode::Configuration;
+                } else {
+                    self.enter_waiting();
+                }
+                self.selective_step = 0;
+            }
+            LssRequest::SwitchSelective { part, value } => {
+                if self.mode != LssMode::Waiting {
+                    return;
+                }
+                if part == self.selective_step && self.address.part(part) == Some(value) {
+                    self.selective_step += 1;
+                    if self.selective_step == 4 {
+                        self.selective_step = 0;
+                        self.mode = LssMode::Configuration;
+                        self.reply(LssResponse::SwitchSelective);
+                    }
+                } else {
+                    self.selective_step = 0;
+                }
+            }
+            LssRequest::ConfigureNodeId { node_id } => {
+                if self.mode != LssMode::Configuration {
+                    return;
+                }
+                let ok = NodeId::new(node_id).is_some() || node_id == UNCONFIGURED;
+                if ok {
+                    self.pending = node_id;
+                }
+                self.reply(LssResponse::Confirm {
+                    cs: 0x11,
+                    error: u8::from(!ok),
+                    spec: 0,
+                });
+            }
+            LssRequest::ConfigureBitTiming { table, index } => {
+                if self.mode != LssMode::Configuration {
+                    return;
+                }
+                let ok = table == 0 && index <= 8 && index != 5;
+                if ok {
+                    self.event = Some(LssEvent::BitTimingConfigured(index));
+                }
+                self.reply(LssResponse::Confirm {
+                    cs: 0x13,
+                    error: u8::from(!ok),
+                    spec: 0,
+                });
+            }
+            LssRequest::ActivateBitTiming { delay_ms } => {
+                if self.mode == LssMode::Configuration {
+                    self.event = Some(LssEvent::ActivateBitTiming(delay_ms));
+                }
+            }
+            LssRequest::StoreConfiguration => {
+                if self.mode != LssMode::Configuration {
+                    return;
+                }
+                if self.store_supported {
+                    self.event = Some(LssEvent::Store {
+                        node_id: self.pending,
+                    });
+                }
+                self.reply(LssResponse::Confirm {
+                    cs: 0x17,
+                    error: u8::from(!self.store_supported),
+                    spec: 0,
+                });
+            }
+            LssRequest::IdentifyRemote { step, value } => {
+                if step == 0 {
+                    self.identify_ok = true;
+                    self.identify_step = 0;
+                }
+                if step != self.identify_step {
+                    self.identify_step = 0;
+                    self.identify_ok = false;
+                    return;
+                }
+                let a = self.address;
+                let m = match step {
+                    0 => a.vendor == value,
+                    1 => a.product == value,
+                    2 => a.revision >= value,
+                    3 => a.revision <= value,
+                    4 => a.serial >= value,
+                    _ => a.serial <= value,
+                };
+                self.identify_ok &= m;
+                self.identify_step += 1;
+                if step == 5 {
+                    self.identify_step = 0;
+                    if self.identify_ok {
+                        self.reply(LssResponse::IdentifySlave);
+                    }
+                }
+            }
+            LssRequest::IdentifyNonConfigured => {
+                if unconfigured {
+                    self.reply(LssResponse::IdentifyNonConfigured);
+                }
+            }
+            LssRequest::Fastscan {
+                id_number,
+                bit_checked,
+                sub,
+                next,
+            } => {
+                if !unconfigured || self.mode != LssMode::Waiting {
+                    return;
+                }
+                if bit_checked == 0x80 {
+                    self.fastscan_pos = 0;
+                    return self.reply(LssResponse::IdentifySlave);
+                }
+                if sub != self.fastscan_pos || next > 3 {
+                    return;
+                }
+                let (Some(own), Some(mask)) = (
+                    self.address.part(sub),
+                    u32::MAX.checked_shl(u32::from(bit_checked)),
+                ) else {
+                    return;
+                };
+                if (own ^ id_number) & mask != 0 {
+                    return;
+                }
+                self.reply(LssResponse::IdentifySlave);
+                if bit_checked == 0 {
+                    // `next < sub` marks the final confirmation (sub 3 → next 0): address complete.
+                    if next < sub {
+                        self.mode = LssMode::Configuration;
+                        self.fastscan_pos = 0;
+                    } else {
+                        self.fastscan_pos = next;
+                    }
+                }
+            }
+            LssRequest::Inquire { part } => {
+                if self.mode != LssMode::Configuration {
+                    return;
+                }
+                let value = match self.address.part(part) {
+                    Some(v) => v,
+                    None => u32::from(self.active),
+                };
+                self.reply(LssResponse::Inquire { part, value });
+            }
+            LssRequest::Unknown(_) => {}
+        }
+    }
+}
+
+/// Outcome of a Fastscan run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum FastscanResult {
+    /// No unconfigured slave answered the reset probe.
+    NoSlave,
+    /// Found this slave; it is now in LSS configuration state.
+    Found(LssAddress),
+    /// A slave stopped answering during confirmation (bus error or a slave went away).
+    Lost,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum FsPhase {
+    Idle,
+    Reset,
+    Bit { sub: u8, bit: u8 },
+    Confirm { sub: u8 },
+}
+
+/// Fastscan master: finds one unconfigured slave's LSS address.
+#[derive(Clone, Debug)]
+pub struct FastscanMaster {
+    timeout: Duration,
+    phase: FsPhase,
+    id: [u32; 4],
+    answered: bool,
+    deadline: Option<Instant>,
+    out: Option<CanFrame>,
+    result: Option<FastscanResult>,
+}
+
+impl FastscanMaster {
+    /// `timeout`: how long to wait for an answer to each probe (python-canopen uses 0.5 s; on a quiet
+    /// bus a few frame times are enough).
+    pub fn new(timeout: Duration) -> Self {
+        FastscanMaster {
+            timeout,
+            phase: FsPhase::Idle,
+            id: [0; 4],
+            answered: false,
+            deadline: None,
+            out: None,
+            result: None,
+        }
+    }
+
+    /// Start a scan (restarts a running one).
+    pub fn start(&mut self, now: Instant) {
+        self.id = [0; 4];
+        self.phase = FsPhase::Reset;
+        self.probe(now, 0, 0x80, 0, 0);
+    }
+
+    /// Is a scan running?
+    pub fn is_busy(&self) -> bool {
+        self.phase != FsPhase::Idle
+    }
+
+    fn probe(&mut self, now: Instant, id_number: u32, bit_checked: u8, sub: u8, next: u8) {
+        let mut b = [0u8; 8];
+        LssRequest::Fastscan {
+            id_number,
+            bit_checked,
+            sub,
+            next,
+        }
+        .emit(&mut b);
+        self.out = CanFrame::new_standard(cob::LSS_MASTER_TO_SLAVE, &b);
+        self.answered = false;
+        self.deadline = Some(now + self.timeout);
+    }
+
+    fn finish(&mut self, r: FastscanResult) {
+        self.phase = FsPhase::Idle;
+        self.deadline = None;
+        self.result = Some(r);
+    }
+
+    fn probe_bit(&mut self, now: Instant, sub: u8, bit: u8) {
+        self.phase = FsPhase::Bit { sub, bit };
+        // Candidate: bits above `bit` as found so far, bit `bit` = 0.
+        let v = self.id[usize::from(sub)] & !(1u32 << bit);
+        self.probe(now, v, bit, sub, sub);
+    }
+
+    /// Collect answers (0x4F on 0x7E4). Several slaves may answer at once; any answer counts.
+    pub fn handle_frame(&mut self, _now: Instant, frame: &CanFrame) {
+        if frame.cob_id() == Some(cob::LSS_SLAVE_TO_MASTER)
+            && LssResponse::parse(frame.payload()) == LssResponse::IdentifySlave
+            && self.phase != FsPhase::Idle
+        {
+            self.answered = true;
+        }
+    }
+
+    /// The probe window ends at the deadline: evaluate and send the next probe.
+    pub fn handle_timeout(&mut self, now: Instant) {
+        if self.deadline.is_none_or(|d| now < d) {
+            return;
+        }
+        let answered = self.answered;
+        match self.phase {
+            FsPhase::Idle => self.deadline = None,
+            FsPhase::Reset => {
+                if answered {
+                    self.probe_bit(now, 0, 31);
+                } else {
+                    self.finish(FastscanResult::NoSlave);
+                }
+            }
+            FsPhase::Bit { sub, bit } => {
+                let s = usize::from(sub);
+                if answered {
+                    self.id[s] &= !(1u32 << bit);
+                } else {
+                    self.id[s] |= 1u32 << bit;
+                }
+                if bit > 0 {
+                    self.probe_bit(now, sub, bit - 1);
+                } else {
+                    self.phase = FsPhase::Confirm { sub };
+                    self.probe(now, self.id[s], 0, sub, (sub + 1) % 4);
+                }
+            }
+            FsPhase::Confirm { sub } => {
+                if !answered {
+                    self.finish(FastscanResult::Lost);
+                } else if sub == 3 {
+                    self.finish(FastscanResult::Found(LssAddress::from_parts(self.id)));
+                } else {
+                    self.probe_bit(now, sub + 1, 31);
+                }
+            }
+        }
+    }
+
+    /// End of the current probe window.
+    #[must_use]
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        self.deadline
+    }
+
+    /// Next probe.
+    #[must_use]
+    pub fn poll_transmit(&mut self) -> Option<CanFrame> {
+        self.out.take()
+    }
+
+    /// The result, once.
+    #[must_use]
+    pub fn poll_result(&mut self) -> Option<FastscanResult> {
+        self.result.take()
+    }
+}
+
+/// Events of the chain-order scan.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ChainEvent {
+    /// The module at chain position `node` (1 = next to the base) has this LSS address.
+    Assigned {
+        /// Node-ID = chain position.
+        node: NodeId,
+        /// Its LSS address.
+        address: LssAddress,
+    },
+    /// The scan ended: `count` modules were assigned.
+    Finished {
+        /// Number of modules.
+        count: u8,
+    },
+    /// The scan stopped: the module at position `position` did not complete (no confirmation,
+    /// refused node-ID, or lost during Fastscan).
+    Failed {
+        /// Chain position that failed.
+        position: u8,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ChainPhase {
+    Idle,
+    /// Waiting for the newly configured module's chain output to enable the next module.
+    Settle,
+    Identify,
+    Fastscan,
+    Configure(LssAddress),
+}
+
+/// Chain-order addressing master (see the module docs): assigns node-IDs first_id, first_id+1, … in
+/// physical order.
+#[derive(Clone, Debug)]
+pub struct ChainMaster {
+    timeout: Duration,
+    next_id: u8,
+    count: u8,
+    phase: ChainPhase,
+    answered: bool,
+    deadline: Option<Instant>,
+    fastscan: FastscanMaster,
+    out: heapless::Deque<CanFrame, 2>,
+    events: heapless::Deque<ChainEvent, 4>,
+}
+
+impl ChainMaster {
+    /// `timeout` per LSS exchange, per Fastscan probe, and as the settle time of the enable line.
+    pub fn new(timeout: Duration) -> Self {
+        ChainMaster {
+            timeout,
+            next_id: 1,
+            count: 0,
+            phase: ChainPhase::Idle,
+            answered: false,
+            deadline: None,
+            fastscan: FastscanMaster::new(timeout),
+            out: heapless::Deque::new(),
+            events: heapless::Deque::new(),
+        }
+    }
+
+    /// Start assigning from `first_id` (normally 1).
+    pub fn start(&mut self, now: Instant, first_id: NodeId) {
+        self.next_id = first_id.get();
+        self.count = 0;
+        self.identify(now);
+    }
+
+    /// Is a scan running?
+    pub fn is_busy(&self) -> bool {
+        self.phase != ChainPhase::Idle
+    }
+
+    fn send(&mut self, r: LssRequest) {
+        let mut b = [0u8; 8];
+        r.emit(&mut b);
+        if let Some(f) = CanFrame::new_standard(cob::LSS_MASTER_TO_SLAVE, &b) {
+            let _ = self.out.push_back(f);
+        }
+    }
+
+    fn identify(&mut self, now: Instant) {
+        self.phase = ChainPhase::Identify;
+        self.answered = false;
+        self.send(LssRequest::IdentifyNonConfigured);
+        self.deadline = Some(now + self.timeout);
+    }
+
+    fn event(&mut self, e: ChainEvent) {
+        let _ = self.events.push_back(e);
+    }
+
+    fn fail(&mut self) {
+        self.phase = ChainPhase::Idle;
+        self.deadline = None;
+        let position = self.count + 1;
+        self.event(ChainEvent::Failed { position });
+    }
+
+    /// Process a frame from the bus.
+    pub fn handle_frame(&mut self, now: Instant, frame: &CanFrame) {
+        if frame.cob_id() != Some(cob::LSS_SLAVE_TO_MASTER) {
+            return;
+        }
+        match self.phase {
+            ChainPhase::Idle | ChainPhase::Settle => {}
+            ChainPhase::Identify => {
+                if LssResponse::parse(frame.payload()) == LssResponse::IdentifyNonConfigured {
+                    self.answered = true;
+                }
+            }
+            ChainPhase::Fastscan => self.fastscan.handle_frame(now, frame),
+            ChainPhase::Configure(address) => {
+                if let LssResponse::Confirm {
+                    cs: 0x11, error, ..
+                } = LssResponse::parse(frame.payload())
+                {
+                    let node = NodeId::new(self.next_id);
+                    match (error, node) {
+                        (0, Some(node)) => {
+                            self.send(LssRequest::SwitchGlobal {
+                                configuration: false,
+                            });
+                            self.event(ChainEvent::Assigned { node, address });
+                            self.count += 1;
+                            if self.next_id >= 127 {
+                                self.phase = ChainPhase::Idle;
+                                self.deadline = None;
+                                let count = self.count;
+                                self.event(ChainEvent::Finished { count });
+                            } else {
+                                self.next_id += 1;
+                                self.phase = ChainPhase::Settle;
+                                self.deadline = Some(now + self.timeout);
+                            }
+                        }
+                        _ => self.fail(),
+                    }
+                }
+            }
+        }
+    }
+
+    /// Deadlines of the identify / configure exchanges and of Fastscan probes.
+    pub fn handle_timeout(&mut self, now: Instant) {
+        match self.phase {
+            ChainPhase::Fastscan => {
+                self.fastscan.handle_timeout(now);
+                match self.fastscan.poll_result() {
+                    Some(FastscanResult::Found(address)) => {
+                        self.phase = ChainPhase::Configure(address);
+                        self.send(LssRequest::ConfigureNodeId {
+                            node_id: self.next_id,
+                        });
+                        self.deadline = Some(now + self.timeout);
+                    }
+                    Some(_) => self.fail(),
+                    None => {}
+                }
+            }
+            _ if self.deadline.is_none_or(|d| now < d) => {}
+            ChainPhase::Identify => {
+                if self.answered {
+                    self.phase = ChainPhase::Fastscan;
+                    self.deadline = None;
+                    self.fastscan.start(now);
+                } else {
+                    self.phase = ChainPhase::Idle;
+                    self.deadline = None;
+                    let count = self.count;
+                    self.event(ChainEvent::Finished { count });
+                }
+            }
+            ChainPhase::Settle => self.identify(now),
+            ChainPhase::Configure(_) => self.fail(),
+            ChainPhase::Idle => self.deadline = None,
+        }
+    }
+
+    /// Next deadline.
+    #[must_use]
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        match self.phase {
+            ChainPhase::Fastscan => self.fastscan.poll_timeout(),
+            _ => self.deadline,
+        }
+    }
+
+    /// Next frame.
+    #[must_use]
+    pub fn poll_transmit(&mut self) -> Option<CanFrame> {
+        self.out
+            .pop_front()
+            .or_else(|| self.fastscan.poll_transmit())
+    }
+
+    /// Next event.
+    #[must_use]
+    pub fn poll_event(&mut self) -> Option<ChainEvent> {
+        self.events.pop_front()
+    }
+}

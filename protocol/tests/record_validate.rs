@@ -1,0 +1,407 @@
+//! Validation rules of module records: each rule has a failing case; physical-consistency cases
+//! are worked out by hand in the comments.
+
+use protocol::record::{
+    Identity, Inertia, JointData, JointModule, JointType, LinkModule, MassProperties, ModuleBody,
+    ModuleName, ModuleRecord, Part, PartKinematics, Reason, ValidationError, validate,
+    validate_each,
+};
+
+fn joint_record() -> ModuleRecord {
+    ModuleRecord {
+        identity: Identity {
+            vendor_id: 0x0A1D,
+            product_code: 1,
+            revision: 1,
+            serial: 1001,
+        },
+        name: ModuleName::try_from("PB1.1").unwrap(),
+        body: ModuleBody::Joint(JointModule {
+            proximal: Part::default(),
+            joint: JointData {
+                joint_type: JointType::Revolute,
+                delta: 0.0,
+                lower_limit: -3.0,
+                upper_limit: 3.0,
+                velocity_limit: 1.5,
+                torque_limit: 48.0,
+                current_limit: 7.0,
+                rotor_inertia: 2.7e-5,
+                gear_ratio: 160.0,
+                viscous_friction: 14.79,
+                coulomb_friction: 7.95,
+                torque_constant: 0.0429,
+                rated_torque: 48.0,
+            },
+            distal: Part {
+                kinematics: PartKinematics {
+                    a: 0.0,
+                    alpha: -1.5,
+                    p: -0.1013,
+                    n: 0.1013,
+                    delta: 0.0,
+                },
+                mass: MassProperties {
+                    mass: 3.9,
+                    com: [0.0, 0.018, -0.082],
+                    inertia: Inertia {
+                        xx: 0.042799,
+                        yy: 0.037801,
+                        zz: 0.010997,
+                        xy: 0.0,
+                        xz: 0.0,
+                        yz: 0.0,
+                    },
+                },
+            },
+        }),
+    }
+}
+
+fn link_record(mass: MassProperties) -> ModuleRecord {
+    ModuleRecord {
+        identity: Identity {
+            vendor_id: 0x0A1D,
+            product_code: 2,
+            revision: 1,
+            serial: 1007,
+        },
+        name: ModuleName::try_from("L1").unwrap(),
+        body: ModuleBody::Link(LinkModule {
+            a: 0.35,
+            mass,
+            ..Default::default()
+        }),
+    }
+}
+
+fn joint_mut(rec: &mut ModuleRecord) -> &mut JointModule {
+    match &mut rec.body {
+        ModuleBody::Joint(j) => j,
+        _ => unreachable!(),
+    }
+}
+
+fn diag(xx: f32, yy: f32, zz: f32) -> Inertia {
+    Inertia {
+        xx,
+        yy,
+        zz,
+        ..Default::default()
+    }
+}
+
+fn all_errors(rec: &ModuleRecord) -> Vec<ValidationError> {
+    let mut v = Vec::new();
+    validate_each(rec, |e| v.push(e));
+    v
+}
+
+/// Exactly one error, on `field`; returns its reason.
+fn single(rec: &ModuleRecord, field: &str) -> Reason {
+    let errs = all_errors(rec);
+    assert_eq!(errs.len(), 1, "{errs:?}");
+    assert_eq!(errs[0].field, field, "{errs:?}");
+    // `validate` returns the first of them (compared as text: NaN ≠ NaN under `PartialEq`).
+    assert_eq!(validate(rec).unwrap_err().to_string(), errs[0].to_string());
+    errs[0].reason
+}
+
+#[test]
+fn the_base_records_are_valid() {
+    assert_eq!(validate(&joint_record()), Ok(()));
+    assert_eq!(validate(&link_record(MassProperties::default())), Ok(()));
+}
+
+#[test]
+fn message_names_module_serial_and_field() {
+    let mut rec = joint_record();
+    joint_mut(&mut rec).distal.mass.mass = -1.0;
+    let msg = validate(&rec).unwrap_err().to_string();
+    assert!(
+        msg.starts_with("module PB1.1 (serial 1001): distal.mass: "),
+        "{msg}"
+    );
+    assert!(msg.contains("-1"), "{msg}");
+}
+
+#[test]
+fn non_finite_numbers_are_refused() {
+    type Setter = fn(&mut JointModule, f32);
+    let cases: &[(&str, Setter)] = &[
+        ("proximal.a", |j, v| j.proximal.kinematics.a = v),
+        ("proximal.alpha", |j, v| j.proximal.kinematics.alpha = v),
+        ("distal.p", |j, v| j.distal.kinematics.p = v),
+        ("distal.n", |j, v| j.distal.kinematics.n = v),
+        ("distal.delta", |j, v| j.distal.kinematics.delta = v),
+        ("distal.mass", |j, v| j.distal.mass.mass = v),
+        ("distal.com", |j, v| j.distal.mass.com[2] = v),
+        ("distal.inertia", |j, v| j.distal.mass.inertia.yz = v),
+        ("joint.delta", |j, v| j.joint.delta = v),
+        ("joint.lower_limit", |j, v| j.joint.lower_limit = v),
+        ("joint.upper_limit", |j, v| j.joint.upper_limit = v),
+        ("joint.velocity_limit", |j, v| j.joint.velocity_limit = v),
+        ("joint.rotor_inertia", |j, v| j.joint.rotor_inertia = v),
+        ("joint.gear_ratio", |j, v| j.joint.gear_ratio = v),
+        ("joint.viscous_friction", |j, v| {
+            j.joint.viscous_friction = v
+        }),
+        ("joint.torque_constant", |j, v| j.joint.torque_constant = v),
+        ("joint.rated_torque", |j, v| j.joint.rated_torque = v),
+    ];
+    for (field, set) in cases {
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let mut rec = joint_record();
+            set(joint_mut(&mut rec), bad);
+            let reason = single(&rec, field);
+            assert!(
+                matches!(reason, Reason::NotFinite { .. }),
+                "{field}: {reason:?}"
+            );
+        }
+    }
+    let mut rec = link_record(MassProperties::default());
+    if let ModuleBody::Link(l) = &mut rec.body {
+        l.delta_out = f32::NAN;
+    }
+    assert!(matches!(
+        single(&rec, "link.delta_out"),
+        Reason::NotFinite { .. }
+    ));
+}
+
+#[test]
+fn negative_values_are_refused() {
+    type Setter = fn(&mut JointModule);
+    let cases: &[(&str, Setter)] = &[
+        ("distal.mass", |j| j.distal.mass.mass = -3.9),
+        ("joint.rotor_inertia", |j| j.joint.rotor_inertia = -1e-6),
+        ("joint.viscous_friction", |j| {
+            j.joint.viscous_friction = -0.1
+        }),
+        ("joint.coulomb_friction", |j| {
+            j.joint.coulomb_friction = -0.1
+        }),
+    ];
+    for (field, set) in cases {
+        let mut rec = joint_record();
+        set(joint_mut(&mut rec));
+        assert!(
+            matches!(single(&rec, field), Reason::Negative { .. }),
+            "{field}"
+        );
+    }
+    // Zero is allowed for these.
+    let mut rec = joint_record();
+    let j = joint_mut(&mut rec);
+    j.joint.rotor_inertia = 0.0;
+    j.joint.viscous_friction = 0.0;
+    j.joint.coulomb_friction = 0.0;
+    assert_eq!(validate(&rec), Ok(()));
+}
+
+#[test]
+fn non_positive_values_are_refused() {
+    type Setter = fn(&mut JointModule, f32);
+    let cases: &[(&str, Setter)] = &[
+        ("joint.velocity_limit", |j, v| j.joint.velocity_limit = v),
+        ("joint.torque_limit", |j, v| j.joint.torque_limit = v),
+        ("joint.current_limit", |j, v| j.joint.current_limit = v),
+        ("joint.gear_ratio", |j, v| j.joint.gear_ratio = v),
+        ("joint.torque_constant", |j, v| j.joint.torque_constant = v),
+        ("joint.rated_torque", |j, v| j.joint.rated_torque = v),
+    ];
+    for (field, set) in cases {
+        for bad in [0.0, -1.0] {
+            let mut rec = joint_record();
+            set(joint_mut(&mut rec), bad);
+            assert!(
+                matches!(single(&rec, field), Reason::NotPositive { .. }),
+                "{field} = {bad}"
+            );
+        }
+    }
+}
+
+#[test]
+fn limits_must_be_ordered() {
+    for (lo, hi) in [(1.0, 1.0), (2.0, -2.0)] {
+        let mut rec = joint_record();
+        let j = joint_mut(&mut rec);
+        j.joint.lower_limit = lo;
+        j.joint.upper_limit = hi;
+        assert_eq!(
+            single(&rec, "joint.upper_limit"),
+            Reason::LimitsNotOrdered {
+                lower: lo,
+                upper: hi
+            }
+        );
+    }
+}
+
+#[test]
+fn empty_name_is_refused() {
+    let mut rec = joint_record();
+    rec.name = ModuleName::new();
+    assert_eq!(single(&rec, "name"), Reason::EmptyName);
+}
+
+#[test]
+fn massless_part_must_have_zero_inertia_any_com() {
+    let rec = link_record(MassProperties {
+        mass: 0.0,
+        com: [5.0, -3.0, 1.0],
+        inertia: Inertia::default(),
+    });
+    assert_eq!(validate(&rec), Ok(()));
+    let rec = link_record(MassProperties {
+        mass: 0.0,
+        com: [0.0; 3],
+        inertia: diag(0.0, 1e-6, 0.0),
+    });
+    assert_eq!(single(&rec, "link.inertia"), Reason::InertiaWithoutMass);
+}
+
+#[test]
+fn point_mass_off_origin_is_valid_and_steiner_is_applied() {
+    // m = 2 kg at c = (0.1, 0, 0): about the origin I_o = m(|c|²E − c cᵀ) = diag(0, 0.02, 0.02);
+    // about the CoM it is zero — the boundary of consistency, accepted.
+    let rec = link_record(MassProperties {
+        mass: 2.0,
+        com: [0.1, 0.0, 0.0],
+        inertia: diag(0.0, 0.02, 0.02),
+    });
+    assert_eq!(validate(&rec), Ok(()));
+    // The same tensor with the mass at the origin: I_c = diag(0, 0.02, 0.02) is still consistent
+    // (a thin rod along x, 0.02 ≤ 0 + 0.02).
+    let rec = link_record(MassProperties {
+        mass: 2.0,
+        com: [0.0; 3],
+        inertia: diag(0.0, 0.02, 0.02),
+    });
+    assert_eq!(validate(&rec), Ok(()));
+}
+
+#[test]
+fn point_mass_in_f32_with_rounding_is_accepted() {
+    // Generic CoM, I_o = m(|c|²E − c cᵀ) rounded to f32: I_c is zero up to f32 rounding.
+    let (m, c) = (3.9f32, [0.018f32, -0.082, 0.05]);
+    let c2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+    let inertia = Inertia {
+        xx: m * (c2 - c[0] * c[0]),
+        yy: m * (c2 - c[1] * c[1]),
+        zz: m * (c2 - c[2] * c[2]),
+        xy: -m * c[0] * c[1],
+        xz: -m * c[0] * c[2],
+        yz: -m * c[1] * c[2],
+    };
+    assert_eq!(
+        validate(&link_record(MassProperties {
+            mass: m,
+            com: c,
+            inertia
+        })),
+        Ok(())
+    );
+}
+
+#[test]
+fn inertia_valid_about_origin_but_not_about_com_is_refused() {
+    // I_o = diag(0.02, 0.02, 0.02) is a fine tensor by itself, but with m = 3 kg at c = (0, 0, 0.1):
+    // I_c = I_o − 3·(0.01·E − diag(0, 0, 0.01)) = diag(−0.01, −0.01, 0.02): not positive semidefinite.
+    let rec = link_record(MassProperties {
+        mass: 3.0,
+        com: [0.0, 0.0, 0.1],
+        inertia: diag(0.02, 0.02, 0.02),
+    });
+    match single(&rec, "link.inertia") {
+        Reason::NotPositiveSemidefinite {
+            principal_moments: l,
+        } => {
+            for (got, want) in l.iter().zip([-0.01, -0.01, 0.02]) {
+                assert!((got - want).abs() < 1e-7, "{l:?}");
+            }
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn indefinite_products_of_inertia_are_refused() {
+    // [[1, 2, 0], [2, 1, 0], [0, 0, 1]] has eigenvalues −1, 1, 3.
+    let inertia = Inertia {
+        xx: 1.0,
+        yy: 1.0,
+        zz: 1.0,
+        xy: 2.0,
+        xz: 0.0,
+        yz: 0.0,
+    };
+    let rec = link_record(MassProperties {
+        mass: 1.0,
+        com: [0.0; 3],
+        inertia,
+    });
+    match single(&rec, "link.inertia") {
+        Reason::NotPositiveSemidefinite {
+            principal_moments: l,
+        } => {
+            for (got, want) in l.iter().zip([-1.0, 1.0, 3.0]) {
+                assert!((got - want).abs() < 1e-9, "{l:?}");
+            }
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn triangle_inequality_is_enforced() {
+    // diag(1, 1, 3): positive definite, but 3 > 1 + 1 — no mass distribution has these moments.
+    let rec = link_record(MassProperties {
+        mass: 1.0,
+        com: [0.0; 3],
+        inertia: diag(1.0, 1.0, 3.0),
+    });
+    assert!(matches!(
+        single(&rec, "link.inertia"),
+        Reason::TriangleInequality { .. }
+    ));
+    // diag(1, 1, 2) is a thin disc: the boundary, accepted.
+    let rec = link_record(MassProperties {
+        mass: 1.0,
+        com: [0.0; 3],
+        inertia: diag(1.0, 1.0, 2.0),
+    });
+    assert_eq!(validate(&rec), Ok(()));
+    // Just beyond the tolerance (1e-5 of the scale tr = 4): refused.
+    let rec = link_record(MassProperties {
+        mass: 1.0,
+        com: [0.0; 3],
+        inertia: diag(1.0, 1.0, 2.001),
+    });
+    assert!(matches!(
+        single(&rec, "link.inertia"),
+        Reason::TriangleInequality { .. }
+    ));
+}
+
+#[test]
+fn validate_each_reports_every_problem_in_field_order() {
+    let mut rec = joint_record();
+    rec.name = ModuleName::new();
+    let j = joint_mut(&mut rec);
+    j.proximal.mass.mass = -1.0;
+    j.joint.gear_ratio = 0.0;
+    j.distal.mass.inertia.xx = 0.001; // I_c xx = 0.001 − 3.9·0.007048 < 0
+    let fields: Vec<&str> = all_errors(&rec).iter().map(|e| e.field).collect();
+    assert_eq!(
+        fields,
+        [
+            "name",
+            "proximal.mass",
+            "joint.gear_ratio",
+            "distal.inertia"
+        ]
+    );
+}

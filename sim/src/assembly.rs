@@ -1,0 +1,431 @@
+//! A simulated assembly: N modules of the unchanged firmware on one bus, wired in chain order, with
+//! their records in their flash images, joint modules connected to a physics plant, and the host's
+//! endpoint ([`SimBusClient`]) on the same bus.
+//!
+//! Wiring (module k = records\[k\], base first):
+//! * bus: one [`SimBus`](crate::bus::SimBus) node per module (named by serial), then the host node;
+//! * chain: line 0 is driven by the *chain start* (the host side or a jumper, [`SimAssembly::set_chain_start`],
+//!   high unless [`AssemblyOptions::chain_enabled`] is false), module k's output drives line k + 1
+//!   into module k + 1's input ([`crate::gpio::daisy_chain`]);
+//! * flash: a [`ModuleFlash`] per module with [`SIM_LAYOUT`]; the record region holds
+//!   `protocol::record::encode(record)` stored through the firmware's own `RecordStore` (what
+//!   `modrob record encode` + flashing leaves behind) unless overridden by [`FlashImage`]; with
+//!   [`NodeIds::Stored`] the config region holds node-ID k + 1 (as after LSS store);
+//! * plant ([`AssemblyOptions::plant`]): every joint module's [`SimActuator`]/[`SimEncoder`] share a
+//!   [`JointCell`] with the plant device, which every [`PLANT_PERIOD`] converts the effective motor
+//!   current to joint torque `τ = k_τ k_r i` (record values), integrates, and writes q, q̇ back.
+//!   An engaged brake holds its joint (velocity zeroed, position kept). Without a plant the joints
+//!   stay at rest at q = 0.
+//!
+//! Everything random derives from [`AssemblyOptions::seed`].
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use firmware::app::{FlashLayout, ModuleConfig};
+use firmware::storage::{RecordStore, StorageError};
+use protocol::cob::NodeId;
+use protocol::record::{self, EncodeError, MAX_ENCODED_LEN, ModuleRecord};
+use protocol::time::{Duration, Instant};
+
+use crate::bus::{BusConfig, NodeConfig};
+use crate::gpio::{ChainLine, ChainOutput, daisy_chain};
+use crate::hw::{JointCell, SimActuator, SimEncoder, joint_cell};
+use crate::module::{ModuleFlash, ModuleHandle, SharedFlash, SimModule};
+use crate::plant::{DEFAULT_COUNTS_PER_REV, Plant, PlantConfig, PlantError};
+use crate::world::{Device, DeviceCtx, DeviceId, SimBusClient, World};
+
+/// Flash layout of a simulated module (16 KiB, 2 KiB sectors): record slots of 4 KiB at 0 and
+/// 4 KiB, node configuration slots of 2 KiB at 8 KiB and 10 KiB.
+pub const SIM_LAYOUT: FlashLayout = FlashLayout {
+    record_base: 0,
+    record_slot: 4096,
+    config: Some((8192, 2048)),
+};
+/// Sectors of a simulated module's flash.
+pub const SIM_FLASH_SECTORS: usize = 8;
+/// The plant device's period: torque is held over it and the state written back after it.
+pub const PLANT_PERIOD: Duration = Duration::from_millis(1);
+
+/// How the modules get their node-IDs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum NodeIds {
+    /// Unconfigured (0xFF): the host assigns them by LSS chain addressing.
+    #[default]
+    Unconfigured,
+    /// Stored in flash by an earlier commissioning (LSS store): 1, 2, … in chain order.
+    Stored,
+}
+
+/// What a module's record region holds at power-on.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum FlashImage {
+    /// The encoded record (default).
+    Record,
+    /// These bytes, stored through the firmware's `RecordStore` (e.g. a corrupt record).
+    Bytes(Vec<u8>),
+    /// Erased: no record.
+    Blank,
+}
+
+/// Options of [`SimAssembly::new`].
+#[derive(Clone, Debug)]
+pub struct AssemblyOptions {
+    /// Seed of every random choice (bus faults, plant noise, flash garbage).
+    pub seed: u64,
+    /// Node-IDs at power-on.
+    pub node_ids: NodeIds,
+    /// Physics plant for the joint modules; `None`: joints at rest.
+    pub plant: Option<PlantConfig>,
+    /// Bus settings (bit rate).
+    pub bus: BusConfig,
+    /// RX FIFO depth of each module's controller (frames).
+    pub rx_fifo_depth: usize,
+    /// RX FIFO depth of the host's node (frames).
+    pub host_rx_fifo_depth: usize,
+    /// Per-module flash image overrides (module index, image).
+    pub images: Vec<(usize, FlashImage)>,
+    /// Drive the chain start high at power-on.
+    pub chain_enabled: bool,
+    /// Torque command deadline of the firmware.
+    pub command_deadline: Duration,
+    /// Encoder counts per revolution when there is no plant config.
+    pub counts_per_rev: u32,
+}
+
+impl Default for AssemblyOptions {
+    fn default() -> Self {
+        AssemblyOptions {
+            seed: 0,
+            node_ids: NodeIds::Unconfigured,
+            plant: None,
+            bus: BusConfig::default(),
+            rx_fifo_depth: 16,
+            host_rx_fifo_depth: 256,
+            images: Vec::new(),
+            chain_enabled: true,
+            command_deadline: Duration::from_millis(10),
+            counts_per_rev: DEFAULT_COUNTS_PER_REV,
+        }
+    }
+}
+
+/// Why an assembly could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum AssemblyError {
+    /// No modules.
+    #[error("an assembly needs at least one module")]
+    Empty,
+    /// More modules than node-IDs.
+    #[error("{0} modules: at most 127 fit on one CANopen bus")]
+    TooMany(usize),
+    /// A record does not encode.
+    #[error("module {index} (serial {serial}): record does not encode: {source}")]
+    Encode {
+        /// Chain index.
+        index: usize,
+        /// Serial.
+        serial: u32,
+        /// Cause.
+        source: EncodeError,
+    },
+    /// Writing the flash image failed.
+    #[error("module {index} (serial {serial}): flash image: {error}")]
+    Flash {
+        /// Chain index.
+        index: usize,
+        /// Serial.
+        serial: u32,
+        /// Cause.
+        error: StorageError,
+    },
+    /// An image override names a module that does not exist.
+    #[error("flash image override for module {0}, but the assembly has {1} modules")]
+    NoSuchModule(usize, usize),
+    /// The plant refused the records or its config.
+    #[error("plant: {0}")]
+    Plant(#[from] PlantError),
+}
+
+/// The plant as a world device.
+struct PlantDevice {
+    plant: Rc<RefCell<Plant>>,
+    /// Per joint: its signals and `k_τ k_r`, N·m/A.
+    joints: Vec<(JointCell, f64)>,
+    held: Vec<Option<f64>>,
+    tau: Vec<f64>,
+    q: Vec<f64>,
+    dq: Vec<f64>,
+    next: Instant,
+    failed: bool,
+}
+
+impl PlantDevice {
+    fn write_back(&mut self) {
+        let p = self.plant.borrow();
+        for (j, (cell, _)) in self.joints.iter().enumerate() {
+            let mut v = cell.get();
+            v.position = p.q()[j];
+            v.velocity = p.dq()[j];
+            cell.set(v);
+        }
+    }
+}
+
+impl Device for PlantDevice {
+    fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
+        if self.failed {
+            return None;
+        }
+        if now < self.next {
+            return Some(self.next);
+        }
+        for (j, (cell, k)) in self.joints.iter().enumerate() {
+            self.tau[j] = f64::from(cell.get().effective_current()) * k;
+        }
+        let mut p = self.plant.borrow_mut();
+        let r = p.set_torque(&self.tau).and_then(|_| p.advance(PLANT_PERIOD));
+        // Brakes: an engaged brake holds the joint where it engaged.
+        let mut held_any = false;
+        self.q.copy_from_slice(p.q());
+        self.dq.copy_from_slice(p.dq());
+        for (j, (cell, _)) in self.joints.iter().enumerate() {
+            if cell.get().brake {
+                let h = *self.held[j].get_or_insert(self.q[j]);
+                self.q[j] = h;
+                self.dq[j] = 0.0;
+                held_any = true;
+            } else {
+                self.held[j] = None;
+            }
+        }
+        let r = r.and_then(|_| if held_any { p.set_state(&self.q, &self.dq) } else { Ok(()) });
+        drop(p);
+        if let Err(e) = r {
+            log::error!("plant stopped at {} us: {e}", now.as_micros());
+            self.failed = true;
+            return None;
+        }
+        self.write_back();
+        self.next = now + PLANT_PERIOD;
+        Some(self.next)
+    }
+}
+
+/// A simulated assembly with its host endpoint. See the module documentation.
+pub struct SimAssembly {
+    client: SimBusClient,
+    modules: Vec<Rc<ModuleHandle>>,
+    devices: Vec<DeviceId>,
+    chain_start: ChainOutput,
+    lines: Vec<ChainLine>,
+    plant: Option<Rc<RefCell<Plant>>>,
+    records: Vec<ModuleRecord>,
+    seed: u64,
+}
+
+impl SimAssembly {
+    /// Builds the world at t = 0 (see the module documentation). Modules power up at their first
+    /// poll, i.e. as soon as the host endpoint advances time.
+    pub fn new(records: &[ModuleRecord], opts: AssemblyOptions) -> Result<SimAssembly, AssemblyError> {
+        if records.is_empty() {
+            return Err(AssemblyError::Empty);
+        }
+        if records.len() > 127 {
+            return Err(AssemblyError::TooMany(records.len()));
+        }
+        for (i, _) in &opts.images {
+            if *i >= records.len() {
+                return Err(AssemblyError::NoSuchModule(*i, records.len()));
+            }
+        }
+        let mut world = World::new(opts.seed, opts.bus);
+        let mut chain = daisy_chain(records.len());
+        let counts_per_rev = opts
+            .plant
+            .as_ref()
+            .map_or(opts.counts_per_rev, |p| p.encoder_counts_per_rev);
+        let mut plant_joints = Vec::new();
+        let mut modules = Vec::with_capacity(records.len());
+        let mut devices = Vec::with_capacity(records.len());
+        for (k, (rec, pins)) in records.iter().zip(chain.modules.drain(..)).enumerate() {
+            let flash = flash_image(k, rec, &opts)?;
+            let port = world.attach_port(NodeConfig {
+                rx_fifo_depth: opts.rx_fifo_depth,
+                name: format!("module {} (serial {})", k + 1, rec.identity.serial),
+            });
+            let node = port.node();
+            let joint = rec.joint().map(|j| {
+                let cell = joint_cell();
+                let k_tau = f64::from(j.joint.torque_constant) * f64::from(j.joint.gear_ratio);
+                plant_joints.push((cell.clone(), k_tau));
+                (
+                    SimActuator::new(cell.clone()),
+                    SimEncoder::new(cell.clone(), counts_per_rev, true),
+                    cell,
+                )
+            });
+            let mut cfg = ModuleConfig::new(SIM_LAYOUT, rec.identity);
+            cfg.command_deadline = opts.command_deadline;
+            let (dev, handle) = SimModule::new(port, pins.input, pins.output, flash, joint, cfg);
+            devices.push(world.add_device(Box::new(dev), Some(node)));
+            modules.push(handle);
+        }
+        let plant = match &opts.plant {
+            Some(cfg) => {
+                let p = Rc::new(RefCell::new(Plant::new(records, cfg.clone(), opts.seed ^ 0x9_1A47)?));
+                let n = plant_joints.len();
+                let dev = PlantDevice {
+                    plant: p.clone(),
+                    joints: plant_joints,
+                    held: vec![None; n],
+                    tau: vec![0.0; n],
+                    q: vec![0.0; n],
+                    dq: vec![0.0; n],
+                    next: Instant::ZERO,
+                    failed: false,
+                };
+                world.add_device(Box::new(dev), None);
+                Some(p)
+            }
+            None => None,
+        };
+        let mut start = chain.start;
+        if opts.chain_enabled {
+            let _ = embedded_hal::digital::OutputPin::set_high(&mut start);
+        }
+        let client = SimBusClient::attach(
+            world,
+            NodeConfig {
+                rx_fifo_depth: opts.host_rx_fifo_depth,
+                name: "host".into(),
+            },
+        );
+        Ok(SimAssembly {
+            client,
+            modules,
+            devices,
+            chain_start: start,
+            lines: chain.lines,
+            plant,
+            records: records.to_vec(),
+            seed: opts.seed,
+        })
+    }
+
+    /// The host endpoint (send, recv in virtual time; the world behind it).
+    pub fn client(&mut self) -> &mut SimBusClient {
+        &mut self.client
+    }
+
+    /// The host endpoint, read-only.
+    pub fn client_ref(&self) -> &SimBusClient {
+        &self.client
+    }
+
+    /// Gives the host endpoint back.
+    pub fn into_client(self) -> SimBusClient {
+        self.client
+    }
+
+    /// Virtual time.
+    pub fn now(&self) -> Instant {
+        self.client.now()
+    }
+
+    /// The seed the assembly was built with.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Number of modules.
+    pub fn len(&self) -> usize {
+        self.modules.len()
+    }
+
+    /// Whether there are no modules (never, by construction).
+    pub fn is_empty(&self) -> bool {
+        self.modules.is_empty()
+    }
+
+    /// The records the assembly was built from, chain order.
+    pub fn records(&self) -> &[ModuleRecord] {
+        &self.records
+    }
+
+    /// Module `k` (chain index, 0 = base).
+    pub fn module(&self, k: usize) -> &ModuleHandle {
+        &self.modules[k]
+    }
+
+    /// The chain lines: line k feeds module k, line n leaves the last one (stuck-at faults).
+    pub fn chain_lines(&self) -> &[ChainLine] {
+        &self.lines
+    }
+
+    /// Drives the chain start (module 0's enable input).
+    pub fn set_chain_start(&mut self, high: bool) {
+        let _ = if high {
+            embedded_hal::digital::OutputPin::set_high(&mut self.chain_start)
+        } else {
+            embedded_hal::digital::OutputPin::set_low(&mut self.chain_start)
+        };
+        let now = self.now();
+        for d in &self.devices {
+            self.client.world_mut().wake(*d, now);
+        }
+    }
+
+    /// Switches module `k`'s supply (effective now).
+    pub fn set_power(&mut self, k: usize, on: bool) {
+        self.modules[k].set_power(on);
+        let now = self.now();
+        self.client.world_mut().wake(self.devices[k], now);
+    }
+
+    /// The plant, if any.
+    pub fn plant(&self) -> Option<&Rc<RefCell<Plant>>> {
+        self.plant.as_ref()
+    }
+}
+
+fn flash_image(k: usize, rec: &ModuleRecord, opts: &AssemblyOptions) -> Result<SharedFlash, AssemblyError> {
+    let serial = rec.identity.serial;
+    let image = opts
+        .images
+        .iter()
+        .rev()
+        .find(|(i, _)| *i == k)
+        .map_or(&FlashImage::Record, |(_, im)| im);
+    let mut buf = [0u8; MAX_ENCODED_LEN];
+    let bytes: &[u8] = match image {
+        FlashImage::Record => {
+            let n = record::encode(rec, &mut buf).map_err(|source| AssemblyError::Encode {
+                index: k,
+                serial,
+                source,
+            })?;
+            &buf[..n]
+        }
+        FlashImage::Bytes(b) => b,
+        FlashImage::Blank => &[],
+    };
+    let flash_err = |error| AssemblyError::Flash {
+        index: k,
+        serial,
+        error,
+    };
+    let mut flash = ModuleFlash::new(SIM_FLASH_SECTORS);
+    if *image != FlashImage::Blank {
+        let mut store =
+            RecordStore::new(&mut flash, SIM_LAYOUT.record_base, SIM_LAYOUT.record_slot).map_err(flash_err)?;
+        store.store(bytes).map_err(flash_err)?;
+    }
+    if opts.node_ids == NodeIds::Stored
+        && let Some(node) = NodeId::new(k as u8 + 1)
+        && !firmware::app::write_stored_node_id(&mut flash, &SIM_LAYOUT, node)
+    {
+        return Err(flash_err(StorageError::Geometry("config region")));
+    }
+    Ok(SharedFlash::new(flash))
+}

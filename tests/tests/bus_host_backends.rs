@@ -1,0 +1,170 @@
+//! The host's `CanBus` trait over two backends with the same generic code: the in-process
+//! simulated bus (virtual time, through a newtype over `sim::world::SimBusClient`) and the
+//! socketcand TCP client talking to `sim::socketcand` (real time).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+
+use embedded_can::nb::Can;
+use host::bus::socketcand::SocketcandBus;
+use host::bus::{BusError, CanBus};
+use protocol::time::{Duration, Instant};
+use protocol::wire::CanFrame;
+use sim::bus::{BusConfig, NodeConfig};
+use sim::port::SimCanPort;
+use sim::socketcand::{RealtimeOptions, SocketcandServer, serve_realtime};
+use sim::world::{ClientError, Device, DeviceCtx, SimBusClient, World};
+
+/// The adapter `host` will carry once it depends on `sim`.
+struct Sim(SimBusClient);
+
+fn map(e: ClientError) -> BusError {
+    match e {
+        ClientError::BusOff => BusError::BusOff,
+        ClientError::Overrun => BusError::Overrun,
+        ClientError::SendQueueFull(_) => BusError::TxFull,
+        ClientError::Disconnected => BusError::Closed("simulated bus".into()),
+    }
+}
+
+impl CanBus for Sim {
+    fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
+        self.0.send(f).map_err(map)
+    }
+    fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
+        self.0.recv(deadline).map_err(map)
+    }
+    fn now(&self) -> Instant {
+        self.0.now()
+    }
+}
+
+/// Node 5: answers 0x605 with 0x585 (same data), heartbeat 0x705 every 50 ms.
+struct Node5 {
+    port: SimCanPort,
+    next_hb: Instant,
+}
+
+impl Device for Node5 {
+    fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
+        while let Ok(rx) = self.port.receive() {
+            if rx.cob_id() == Some(0x605) {
+                let _ = self
+                    .port
+                    .transmit(&CanFrame::new_standard(0x585, rx.payload()).unwrap());
+            }
+        }
+        if now >= self.next_hb {
+            let _ = self
+                .port
+                .transmit(&CanFrame::new_standard(0x705, &[0x05]).unwrap());
+            self.next_hb = now + Duration::from_millis(50);
+        }
+        Some(self.next_hb)
+    }
+}
+
+fn node5_client(seed: u64) -> SimBusClient {
+    let mut w = World::new(seed, BusConfig::default());
+    let port = w.attach_port(NodeConfig::named("node5"));
+    let node = port.node();
+    w.add_device(
+        Box::new(Node5 {
+            port,
+            next_hb: Instant::ZERO,
+        }),
+        Some(node),
+    );
+    SimBusClient::attach(w, NodeConfig::named("host"))
+}
+
+/// Generic master-side code: request, wait for the answer (skipping heartbeats), return the
+/// bus-clock round trip; then check a quiet wait ends at its deadline.
+fn request_response<B: CanBus>(bus: &mut B) -> Duration {
+    let req = CanFrame::new_standard(0x605, &[0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0]).unwrap();
+    let t0 = bus.now();
+    bus.send(&req).unwrap();
+    let deadline = t0 + Duration::from_millis(500);
+    loop {
+        let f = bus
+            .recv(deadline)
+            .unwrap()
+            .expect("answer before the deadline");
+        if f.cob_id() == Some(0x585) {
+            assert_eq!(f.payload(), req.payload());
+            return bus.now() - t0;
+        }
+        assert_eq!(
+            f.cob_id(),
+            Some(0x705),
+            "only heartbeats besides the answer"
+        );
+    }
+}
+
+#[test]
+fn simulated_backend_in_virtual_time() {
+    let mut bus = Sim(node5_client(1));
+    bus.0.advance_until(Instant::from_millis(10));
+    let rt = request_response(&mut bus);
+    // Two 8-byte frames at 1 Mbit/s: well under 300 µs of bus time.
+    assert!(
+        rt > Duration::from_micros(200) && rt < Duration::from_micros(300),
+        "{rt:?}"
+    );
+    // A quiet wait in virtual time returns None exactly at the deadline (heartbeats aside).
+    let d = bus.now() + Duration::from_micros(100);
+    assert_eq!(bus.recv(d).unwrap(), None);
+    assert_eq!(bus.now(), d);
+}
+
+#[test]
+fn socketcand_backend_against_the_realtime_simulator() {
+    let (tx, rx) = mpsc::channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let st = stop.clone();
+    let sim = std::thread::spawn(move || {
+        let server = SocketcandServer::bind("127.0.0.1:0", "can0").unwrap();
+        tx.send(server.local_addr()).unwrap();
+        let mut client = node5_client(2);
+        serve_realtime(
+            &mut client,
+            &server,
+            &RealtimeOptions {
+                duration: Some(Duration::from_secs(20)),
+                stop: Some(st),
+            },
+        )
+    });
+    let addr = rx.recv().unwrap();
+    let mut bus = SocketcandBus::connect("127.0.0.1", addr.port(), "can0").unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let rt = request_response(&mut bus);
+    assert!(rt < Duration::from_millis(100), "{rt:?}");
+    stop.store(true, Ordering::Relaxed);
+    let stats = sim.join().unwrap();
+    assert_eq!(stats.frames_in, 1);
+}
+
+#[test]
+fn socketcand_backend_through_a_hub_has_no_echo() {
+    let hub = SocketcandServer::spawn_hub("127.0.0.1:0", "can0").unwrap();
+    let port = hub.local_addr().port();
+    let mut a = SocketcandBus::connect("127.0.0.1", port, "can0").unwrap();
+    let mut b = SocketcandBus::connect("127.0.0.1", port, "can0").unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let f = CanFrame::new_standard(0x000, &[0x81, 0x05]).unwrap();
+    a.send(&f).unwrap();
+    let d = b.now() + Duration::from_secs(2);
+    assert_eq!(b.recv(d).unwrap(), Some(f));
+    let t0 = a.now();
+    assert_eq!(a.recv(t0 + Duration::from_millis(100)).unwrap(), None);
+    assert!(a.now() - t0 >= Duration::from_millis(100));
+    // Wrong channel: a clear protocol error naming the endpoint.
+    let e = SocketcandBus::connect("127.0.0.1", port, "vcan9")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("/vcan9") && e.contains("reply to open"), "{e}");
+}
