@@ -50,7 +50,9 @@ use protocol::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
 use protocol::lss::{LssEvent, LssSlave};
 use protocol::nmt::{NmtEvent, NmtSlave, NmtState};
 use protocol::od::{self as pod, AbortCode, ObjectDictionary};
-use protocol::pdo::{self, MappingEntry, PdoMapping, RpdoLatch, TorqueGroup, TpdoTrigger, TransmissionType};
+use protocol::pdo::{
+    self, MappingEntry, PdoMapping, RpdoLatch, TorqueGroup, TpdoTrigger, TransmissionType,
+};
 use protocol::record::{self, Identity, MAX_ENCODED_LEN, ModuleName, ModuleRecord};
 use protocol::sdo::server::{SdoServer, ServerConfig};
 use protocol::time::{Duration, Instant};
@@ -195,6 +197,8 @@ struct Dict<F: NorFlash> {
     velocity: i32,
     counts_per_rev: u32,
     rx_overruns: u32,
+    /// The host heartbeat is lost: a fault reset cannot succeed until it is back.
+    host_lost: bool,
     changes: u8,
 }
 
@@ -207,7 +211,12 @@ fn le_value(b: &[u8]) -> u32 {
 
 impl<F: NorFlash> Dict<F> {
     /// Bytes of a readable value; `scratch` holds scalars.
-    fn bytes<'a>(&'a self, index: u16, sub: u8, scratch: &'a mut [u8; 4]) -> Result<&'a [u8], AbortCode> {
+    fn bytes<'a>(
+        &'a self,
+        index: u16,
+        sub: u8,
+        scratch: &'a mut [u8; 4],
+    ) -> Result<&'a [u8], AbortCode> {
         let info = pod::find(od::OBJECTS, index, sub)?;
         if !info.access.readable() {
             return Err(AbortCode::WriteOnly);
@@ -310,7 +319,11 @@ impl<F: NorFlash> Dict<F> {
                 continue;
             }
             let info = pod::find(od::OBJECTS, e.index, e.sub)?;
-            let ok_access = if rx { info.access.writable() } else { info.access.readable() };
+            let ok_access = if rx {
+                info.access.writable()
+            } else {
+                info.access.readable()
+            };
             let bits = info.data_type.size().map(|s| s * 8);
             if !info.pdo_mappable || !ok_access || bits != Some(usize::from(e.bits)) {
                 return Err(AbortCode::NotMappable);
@@ -386,12 +399,20 @@ impl<F: NorFlash> Dict<F> {
                 Ok(())
             }
             (od::RPDO1_MAP, s @ 1..=4) | (od::TPDO1_MAP, s @ 1..=4) => {
-                let count = if index == od::RPDO1_MAP { self.rpdo_count } else { self.tpdo_count };
+                let count = if index == od::RPDO1_MAP {
+                    self.rpdo_count
+                } else {
+                    self.tpdo_count
+                };
                 if count != 0 {
                     // CiA 301: entries change only while sub 0 is 0.
                     return Err(AbortCode::UnsupportedAccess);
                 }
-                let map = if index == od::RPDO1_MAP { &mut self.rpdo_map } else { &mut self.tpdo_map };
+                let map = if index == od::RPDO1_MAP {
+                    &mut self.rpdo_map
+                } else {
+                    &mut self.tpdo_map
+                };
                 map[usize::from(s - 1)] = v;
                 Ok(())
             }
@@ -408,17 +429,26 @@ impl<F: NorFlash> Dict<F> {
             (0x6040, 0) => {
                 let cw = v as u16;
                 let cmd = Command::decode(cw);
-                if !self.torque_allowed && matches!(cmd, Command::SwitchOn | Command::EnableOperation) {
+                if !self.torque_allowed
+                    && matches!(cmd, Command::SwitchOn | Command::EnableOperation)
+                {
                     return Err(AbortCode::CannotStoreDeviceState);
                 }
                 self.controlword = cw;
+                if !self.host_lost {
+                    // Heartbeat back (or never lost); a command timeout is gone once noticed.
+                    self.cia.clear_fault_condition();
+                }
                 self.cia.handle_controlword(cw);
                 self.changes |= CH_CONTROLWORD;
                 Ok(())
             }
             (0x6060, 0) => {
                 let mode = ModeOfOperation::from_i8(v as u8 as i8);
-                if !matches!(mode, ModeOfOperation::CyclicSyncTorque | ModeOfOperation::None) {
+                if !matches!(
+                    mode,
+                    ModeOfOperation::CyclicSyncTorque | ModeOfOperation::None
+                ) {
                     return Err(AbortCode::InvalidValue);
                 }
                 self.cia.set_mode(mode);
@@ -470,7 +500,13 @@ impl<F: NorFlash> ObjectDictionary for Dict<F> {
         self.bytes(index, sub, &mut s).map(<[u8]>::len)
     }
 
-    fn read(&mut self, index: u16, sub: u8, offset: usize, buf: &mut [u8]) -> Result<usize, AbortCode> {
+    fn read(
+        &mut self,
+        index: u16,
+        sub: u8,
+        offset: usize,
+        buf: &mut [u8],
+    ) -> Result<usize, AbortCode> {
         let mut s = [0u8; 4];
         let b = self.bytes(index, sub, &mut s)?;
         let rest = b.get(offset..).unwrap_or(&[]);
@@ -505,7 +541,14 @@ impl<F: NorFlash> ObjectDictionary for Dict<F> {
         Ok(())
     }
 
-    fn write(&mut self, index: u16, sub: u8, offset: usize, data: &[u8], last: bool) -> Result<(), AbortCode> {
+    fn write(
+        &mut self,
+        index: u16,
+        sub: u8,
+        offset: usize,
+        data: &[u8],
+        last: bool,
+    ) -> Result<(), AbortCode> {
         if index == od::RECORD {
             if !self.unlocked || self.nmt != NmtState::PreOperational {
                 return Err(AbortCode::CannotStoreDeviceState);
@@ -519,7 +562,9 @@ impl<F: NorFlash> ObjectDictionary for Dict<F> {
             self.staged_len = end;
             if last {
                 let bytes = &self.staged[..self.staged_len];
-                let ok = record::decode(bytes).ok().is_some_and(|r| record::validate(&r).is_ok());
+                let ok = record::decode(bytes)
+                    .ok()
+                    .is_some_and(|r| record::validate(&r).is_ok());
                 if !ok {
                     self.staged_len = 0;
                     return Err(AbortCode::InvalidValue);
@@ -582,7 +627,6 @@ where
     hb: HeartbeatProducer,
     host_hb: HeartbeatConsumer<1>,
     host_node: Option<NodeId>,
-    host_lost: bool,
     rpdo: Option<(u16, PdoMapping, RpdoLatch)>,
     tpdo: Option<(u16, PdoMapping, TpdoTrigger)>,
     last_command: Option<Instant>,
@@ -613,13 +657,14 @@ where
     ) -> Self {
         let _ = chain_out.set_low();
         let mut record_buf = [0u8; MAX_ENCODED_LEN];
-        let (mut store, status, len) = match RecordStore::new(flash, cfg.layout.record_base, cfg.layout.record_slot) {
-            Ok(mut s) => {
-                let (st, n) = load_record(&mut s, &mut record_buf);
-                (Some(s), st, n)
-            }
-            Err(e) => (None, RecordStatus::Unreadable(e), 0),
-        };
+        let (mut store, status, len) =
+            match RecordStore::new(flash, cfg.layout.record_base, cfg.layout.record_slot) {
+                Ok(mut s) => {
+                    let (st, n) = load_record(&mut s, &mut record_buf);
+                    (Some(s), st, n)
+                }
+                Err(e) => (None, RecordStatus::Unreadable(e), 0),
+            };
         let stored_node = match (&mut store, cfg.layout.config) {
             (Some(s), Some((base, slot))) => load_node_id(s.flash_mut(), base, slot),
             _ => None,
@@ -706,6 +751,7 @@ where
             velocity: 0,
             counts_per_rev,
             rx_overruns: 0,
+            host_lost: false,
             changes: 0,
         };
         let address = LssAddress {
@@ -724,14 +770,19 @@ where
             dict,
             cfg,
             rated_torque,
-            sdo: SdoServer::new(placeholder, ServerConfig { timeout: cfg.sdo_timeout, ..ServerConfig::default() }),
+            sdo: SdoServer::new(
+                placeholder,
+                ServerConfig {
+                    timeout: cfg.sdo_timeout,
+                    ..ServerConfig::default()
+                },
+            ),
             nmt: NmtSlave::new(placeholder),
             lss: LssSlave::new(address, stored_node, cfg.layout.config.is_some()),
             node: None,
             hb: HeartbeatProducer::new(placeholder, None, now),
             host_hb: HeartbeatConsumer::new(),
             host_node: None,
-            host_lost: false,
             rpdo: None,
             tpdo: None,
             last_command: None,
@@ -739,7 +790,10 @@ where
             tx_dropped: 0,
             boot_emcy,
         };
-        info!("module serial {} boots, record status {}", identity.serial, code);
+        info!(
+            "module serial {} boots, record status {}",
+            identity.serial, code
+        );
         if let Some(n) = stored_node {
             m.start_node(n, now);
         }
@@ -753,7 +807,11 @@ where
 
     /// NMT state (Initialising while no node-ID).
     pub fn nmt_state(&self) -> NmtState {
-        if self.node.is_some() { self.nmt.state() } else { NmtState::Initialising }
+        if self.node.is_some() {
+            self.nmt.state()
+        } else {
+            NmtState::Initialising
+        }
     }
 
     /// The status bits of 0x2004.
@@ -825,7 +883,7 @@ where
         self.dict.consumer = 0;
         self.host_hb = HeartbeatConsumer::new();
         self.host_node = None;
-        self.host_lost = false;
+        self.dict.host_lost = false;
         self.hb.configure(n, None, now);
         let joint = self.drive.is_some();
         let g = TorqueGroup::of(n);
@@ -906,7 +964,11 @@ where
     fn update_chain_output(&mut self) {
         let want = self.lss.chain_output();
         if self.chain_out_level != Some(want) {
-            let r = if want { self.chain_out.set_high() } else { self.chain_out.set_low() };
+            let r = if want {
+                self.chain_out.set_high()
+            } else {
+                self.chain_out.set_low()
+            };
             self.chain_out_level = r.ok().map(|_| want);
         }
     }
@@ -926,7 +988,9 @@ where
         if let (Some(d), Some(last)) = (&self.drive, self.last_command)
             && d.state() == DriveState::Enabled
         {
-            take(Some(last + self.cfg.command_deadline + Duration::from_micros(1)));
+            take(Some(
+                last + self.cfg.command_deadline + Duration::from_micros(1),
+            ));
         }
         t
     }
@@ -969,8 +1033,8 @@ where
             && id == cob::heartbeat(h)
         {
             self.host_hb.handle_frame(now, f);
-            if self.host_lost {
-                self.host_lost = false;
+            if self.dict.host_lost {
+                self.dict.host_lost = false;
             }
             return;
         }
@@ -993,7 +1057,9 @@ where
             }
             LssEvent::Store { node_id } => {
                 let ok = match (self.dict.store.as_mut(), self.cfg.layout.config) {
-                    (Some(s), Some((base, slot))) => store_node_id(s.flash_mut(), base, slot, node_id),
+                    (Some(s), Some((base, slot))) => {
+                        store_node_id(s.flash_mut(), base, slot, node_id)
+                    }
                     _ => false,
                 };
                 if !ok {
@@ -1016,7 +1082,11 @@ where
                     self.dict.status &= !(status::UNLOCKED | status::STAGED);
                 }
                 if from == NmtState::Operational && self.drive_enabled() {
-                    self.fault(DriveFault::External, EMCY_STATE, emcy::register::COMMUNICATION);
+                    self.fault(
+                        DriveFault::External,
+                        EMCY_STATE,
+                        emcy::register::COMMUNICATION,
+                    );
                 }
                 if to == NmtState::Operational && self.drive.is_some() {
                     self.sample();
@@ -1030,7 +1100,8 @@ where
                     self.dict.controlword = 0;
                     self.dict.target_torque = 0;
                     self.dict.status &= !(status::HEARTBEAT_LOST | status::COMMAND_TIMEOUT);
-                    self.dict.error_register &= emcy::register::MANUFACTURER | emcy::register::GENERIC;
+                    self.dict.error_register &=
+                        emcy::register::MANUFACTURER | emcy::register::GENERIC;
                     if self.dict.error_register == emcy::register::GENERIC {
                         self.dict.error_register = 0;
                     }
@@ -1044,7 +1115,9 @@ where
     }
 
     fn drive_enabled(&self) -> bool {
-        self.drive.as_ref().is_some_and(|d| d.state() == DriveState::Enabled)
+        self.drive
+            .as_ref()
+            .is_some_and(|d| d.state() == DriveState::Enabled)
     }
 
     fn stop_drive(&mut self) {
@@ -1084,7 +1157,7 @@ where
             let v = self.dict.consumer;
             let ms = v & 0xFFFF;
             self.host_node = NodeId::new((v >> 16) as u8).filter(|_| ms != 0);
-            self.host_lost = false;
+            self.dict.host_lost = false;
             if let Some(h) = self.host_node {
                 let _ = self.host_hb.watch(h, Duration::from_millis(u64::from(ms)));
             }
@@ -1114,8 +1187,9 @@ where
                 d.clear_fault();
             }
             self.dict.status &= !(status::COMMAND_TIMEOUT | status::HEARTBEAT_LOST);
-            if !self.host_lost {
-                self.dict.error_register &= !(emcy::register::PROFILE | emcy::register::COMMUNICATION);
+            if !self.dict.host_lost {
+                self.dict.error_register &=
+                    !(emcy::register::PROFILE | emcy::register::COMMUNICATION);
             }
         }
         if want && !self.drive_enabled() {
@@ -1161,7 +1235,9 @@ where
     }
 
     fn apply_rpdo(&mut self, now: Instant, data: &[u8]) {
-        let Some((_, m, _)) = self.rpdo.as_ref() else { return };
+        let Some((_, m, _)) = self.rpdo.as_ref() else {
+            return;
+        };
         let mut values = [0u64; 8];
         let n = m.entries().len();
         if m.unpack(data, &mut values[..n]).is_err() {
@@ -1179,8 +1255,13 @@ where
                 (0x6040, 0) => {
                     let cw = v as u16;
                     let cmd = Command::decode(cw);
-                    if self.dict.torque_allowed || !matches!(cmd, Command::SwitchOn | Command::EnableOperation) {
+                    if self.dict.torque_allowed
+                        || !matches!(cmd, Command::SwitchOn | Command::EnableOperation)
+                    {
                         self.dict.controlword = cw;
+                        if !self.dict.host_lost {
+                            self.dict.cia.clear_fault_condition();
+                        }
                         self.dict.cia.handle_controlword(cw);
                         self.dict.changes |= CH_CONTROLWORD;
                     }
@@ -1223,7 +1304,10 @@ where
         {
             self.apply_rpdo(now, &data[..usize::from(len)]);
         }
-        let due = self.tpdo.as_mut().is_some_and(|(_, _, trig)| trig.on_sync());
+        let due = self
+            .tpdo
+            .as_mut()
+            .is_some_and(|(_, _, trig)| trig.on_sync());
         let frame = match self.tpdo.as_ref() {
             Some((cob_id, m, _)) if due => {
                 let mut values = [0u64; 8];
@@ -1254,10 +1338,14 @@ where
         while let Some(ev) = self.host_hb.poll_event() {
             if let HeartbeatEvent::Timeout(h) = ev {
                 warn!("host heartbeat (node {}) lost", h.get());
-                self.host_lost = true;
+                self.dict.host_lost = true;
                 self.dict.status |= status::HEARTBEAT_LOST;
                 if self.drive_enabled() || self.dict.cia.power_enabled() {
-                    self.fault(DriveFault::External, emcy::code::HEARTBEAT, emcy::register::COMMUNICATION);
+                    self.fault(
+                        DriveFault::External,
+                        emcy::code::HEARTBEAT,
+                        emcy::register::COMMUNICATION,
+                    );
                 } else {
                     self.emcy(emcy::code::HEARTBEAT, emcy::register::COMMUNICATION, 0);
                 }
@@ -1267,7 +1355,11 @@ where
             && d.poll(now) == Some(DriveFault::CommandTimeout)
         {
             self.dict.status |= status::COMMAND_TIMEOUT;
-            self.fault(DriveFault::CommandTimeout, EMCY_RPDO_TIMEOUT, emcy::register::COMMUNICATION);
+            self.fault(
+                DriveFault::CommandTimeout,
+                EMCY_RPDO_TIMEOUT,
+                emcy::register::COMMUNICATION,
+            );
         }
     }
 
@@ -1320,7 +1412,9 @@ fn load_node_id<F: NorFlash>(flash: &mut F, base: u32, slot: u32) -> Option<Node
     let mut s = RecordStore::new(flash, base, slot).ok()?;
     let mut b = [0u8; 2];
     let n = s.load(&mut b).ok()?;
-    (n == 2 && b[0] == CONFIG_VERSION).then(|| NodeId::new(b[1])).flatten()
+    (n == 2 && b[0] == CONFIG_VERSION)
+        .then(|| NodeId::new(b[1]))
+        .flatten()
 }
 
 /// Store the node-ID (0xFF = unconfigured) in the config region.
@@ -1333,7 +1427,11 @@ fn store_node_id<F: NorFlash>(flash: &mut F, base: u32, slot: u32, node_id: u8) 
 
 /// Write the LSS node configuration into a flash image (what an earlier LSS "store
 /// configuration" leaves behind), e.g. for a simulated assembly booting with stored node-IDs.
-pub fn write_stored_node_id<F: NorFlash>(flash: &mut F, layout: &FlashLayout, node_id: NodeId) -> bool {
+pub fn write_stored_node_id<F: NorFlash>(
+    flash: &mut F,
+    layout: &FlashLayout,
+    node_id: NodeId,
+) -> bool {
     match layout.config {
         Some((base, slot)) => store_node_id(flash, base, slot, node_id.get()),
         None => false,

@@ -11,6 +11,8 @@ pub mod bus;
 pub mod characterization;
 pub mod cli;
 pub mod control;
+pub mod commission;
 pub mod eds;
+pub mod experiment;
 pub mod model;
 pub mod rt;

@@ -109,22 +109,24 @@ fn gate_and_sim_arm_allocate_nothing() {
     let mut gate = CommandGate::new(3);
     let mut st = JointState::ZERO;
     let mut tau = [0.0f64; MAX_JOINTS];
-    let cmd = TorqueCommand {
-        mode: host::rt::payload::MODE_TORQUE,
-        ..TorqueCommand::ZERO
-    };
-    let n = counted(|| {
-        for k in 0..200u64 {
-            let c = TorqueCommand {
-                answers_seq: k.wrapping_sub(1),
-                ..cmd
-            };
-            let out = gate.cycle(k.checked_sub(1), u64::MAX, Some(&c), k == 0);
-            tau[..6].fill(if k % 2 == 0 { 1.0 } else { -1.0 });
-            let act = if k == 100 { Actuation::Brake } else { out.actuation };
-            arm.exchange(act, &tau, &mut st).unwrap();
-        }
-    });
+    let mut c = TorqueCommand::ZERO;
+    c.mode = host::rt::payload::MODE_TORQUE;
+    // Not a closure: rustc 1.95 ICEs on a closure capturing these payloads (broken MIR).
+    let before = ALLOCS.load(Ordering::Relaxed);
+    ARMED.with(|a| a.set(true));
+    for k in 0..200u64 {
+        c.answers_seq = k.wrapping_sub(1);
+        let out = gate.cycle(k.checked_sub(1), u64::MAX, Some(&c), k == 0);
+        tau[..6].fill(if k % 2 == 0 { 1.0 } else { -1.0 });
+        let act = if k == 100 {
+            Actuation::Brake
+        } else {
+            out.actuation
+        };
+        arm.exchange(act, &tau, &mut st).unwrap();
+    }
+    ARMED.with(|a| a.set(false));
+    let n = ALLOCS.load(Ordering::Relaxed) - before;
     assert_eq!(n, 0, "{n} allocations in 200 bus cycles");
     assert_eq!(gate.state(), ArmState::Running);
 }

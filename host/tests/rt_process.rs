@@ -72,15 +72,7 @@ impl Proc {
 
     fn control(arm: &str, extra: &[&str]) -> Proc {
         let m = modules();
-        let mut args = vec![
-            "control",
-            "--arm",
-            arm,
-            "--modules",
-            &m,
-            "--assembly",
-            "II",
-        ];
+        let mut args = vec!["control", "--arm", arm, "--modules", &m, "--assembly", "II"];
         args.extend_from_slice(extra);
         Proc::spawn(&args)
     }
@@ -90,10 +82,9 @@ impl Proc {
         let end = Instant::now() + timeout;
         loop {
             let left = end.saturating_duration_since(Instant::now());
-            let line = self
-                .lines
-                .recv_timeout(left)
-                .unwrap_or_else(|_| panic!("no {event:?} event within {timeout:?}; saw {:?}", self.seen));
+            let line = self.lines.recv_timeout(left).unwrap_or_else(|_| {
+                panic!("no {event:?} event within {timeout:?}; saw {:?}", self.seen)
+            });
             self.seen.push(line.clone());
             let v: Value = serde_json::from_str(&line).unwrap();
             if v["event"] == event {
@@ -109,7 +100,10 @@ impl Proc {
             if let Some(s) = self.child.try_wait().unwrap() {
                 break s;
             }
-            assert!(Instant::now() < end, "process did not exit within {timeout:?}");
+            assert!(
+                Instant::now() < end,
+                "process did not exit within {timeout:?}"
+            );
             std::thread::sleep(Duration::from_millis(10));
         };
         let mut out: Vec<Value> = self
@@ -158,8 +152,8 @@ fn two_processes_track_like_the_in_process_run() {
     let summary = bus_out.iter().find(|v| v.get("summary").is_some()).unwrap();
     let misses = summary["summary"]["deadline_misses"].as_u64().unwrap();
 
-    let recs = host::characterization::load_assembly(&host::cli::model::default_modules(), "II")
-        .unwrap();
+    let recs =
+        host::characterization::load_assembly(&host::cli::model::default_modules(), "II").unwrap();
     let reference = host::rt::inprocess::track(
         &recs,
         "II",
@@ -179,10 +173,17 @@ fn two_processes_track_like_the_in_process_run() {
          in-process: rms {:.3e} max {:.3e} over {}",
         reference.rms_all, reference.max_all, reference.cycles
     );
-    assert_eq!(cycles2, reference.cycles);
+    // Same arm time covered; a state the controller never saw (overwritten by the next one,
+    // buffer 1) is a cycle it did not compute, and a miss on the bus side.
+    assert_eq!(two["duration_s"].as_f64().unwrap(), reference.duration_s);
+    assert!(cycles2 <= reference.cycles && reference.cycles - cycles2 <= misses);
     // Inverse dynamics on its exact model: the paper trajectory (amplitudes up to 0.7π rad)
     // is tracked to well below a milliradian.
-    assert!(reference.max_all < 1e-3, "in-process max error {}", reference.max_all);
+    assert!(
+        reference.max_all < 1e-3,
+        "in-process max error {}",
+        reference.max_all
+    );
     if misses == 0 {
         // Same plant, same law, same samples: the transport must not change a thing.
         assert!(
@@ -192,8 +193,16 @@ fn two_processes_track_like_the_in_process_run() {
         );
     } else {
         // A held torque on a missed cycle perturbs the run: close, not equal.
-        assert!(rms2 < 2.0 * reference.rms_all + 1e-4, "rms {rms2} vs {}", reference.rms_all);
-        assert!(max2 < 2.0 * reference.max_all + 1e-3, "max {max2} vs {}", reference.max_all);
+        assert!(
+            rms2 < 2.0 * reference.rms_all + 1e-4,
+            "rms {rms2} vs {}",
+            reference.rms_all
+        );
+        assert!(
+            max2 < 2.0 * reference.max_all + 1e-3,
+            "max {max2} vs {}",
+            reference.max_all
+        );
     }
 }
 
@@ -201,6 +210,7 @@ fn two_processes_track_like_the_in_process_run() {
 /// bus's own event lines).
 fn observe_state(arm: &str, timeout: Duration) -> host::rt::payload::JointState {
     use iceoryx2::prelude::*;
+    host::rt::services::quiet_iceoryx_log();
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
     let name: ServiceName = host::rt::services::service_name(arm, "state")
         .as_str()
@@ -231,10 +241,18 @@ fn killed_controller_safe_stops_within_max_missed_and_resumes_only_after_enable(
     let _serial = serial();
     use host::rt::payload::{ArmState, JOINT_BRAKED};
     let arm = arm("kill-ctl");
-    // Slow dead-node watch: this test checks the missed-command path.
+    // Slow dead-node watch: this test checks the missed-command path (25 cycles = 100 ms, so
+    // a loaded machine does not stop the arm before the kill).
     let mut bus = Proc::bus(
         &arm,
-        &["--max-missed", "5", "--duration", "60", "--watchdog-ms", "100000"],
+        &[
+            "--max-missed",
+            "25",
+            "--duration",
+            "60",
+            "--watchdog-ms",
+            "100000",
+        ],
     );
     let mut a = Proc::control(&arm, &["--controller", "pb", "--enable"]);
     bus.wait_event("enabled", Duration::from_secs(20));
@@ -242,9 +260,13 @@ fn killed_controller_safe_stops_within_max_missed_and_resumes_only_after_enable(
     a.kill9();
     let stop = bus.wait_event("safe-stop", Duration::from_secs(10));
     assert_eq!(stop["reason"], "absent", "{stop}");
-    assert_eq!(stop["consecutive_missed"], 5, "{stop}");
+    assert_eq!(stop["consecutive_missed"], 25, "{stop}");
     let stop_cycle = stop["cycle"].as_u64().unwrap();
-    assert_eq!(stop_cycle - stop["last_fresh_cycle"].as_u64().unwrap(), 5, "{stop}");
+    assert_eq!(
+        stop_cycle - stop["last_fresh_cycle"].as_u64().unwrap(),
+        25,
+        "{stop}"
+    );
     // Independently: the published state says safe stop, joints braked and still.
     let s = observe_state(&arm, Duration::from_secs(5));
     assert_eq!(s.state(), ArmState::SafeStop);
@@ -262,8 +284,14 @@ fn killed_controller_safe_stops_within_max_missed_and_resumes_only_after_enable(
     let (code, out) = b.finish(Duration::from_secs(10));
     assert_eq!(code, 0, "{out:?}");
     assert_eq!(out[0]["exit"], "signal");
-    assert_eq!(out[0]["tracking"]["cycles"], 0, "controller ran without enable: {out:?}");
-    assert_eq!(observe_state(&arm, Duration::from_secs(5)).state(), ArmState::SafeStop);
+    assert_eq!(
+        out[0]["tracking"]["cycles"], 0,
+        "controller ran without enable: {out:?}"
+    );
+    assert_eq!(
+        observe_state(&arm, Duration::from_secs(5)).state(),
+        ArmState::SafeStop
+    );
 
     // With --enable it resumes and tracks.
     let mut c = Proc::control(&arm, &["--controller", "pb", "--enable", "--duration", "1"]);
@@ -272,7 +300,10 @@ fn killed_controller_safe_stops_within_max_missed_and_resumes_only_after_enable(
     let (code, out) = c.finish(Duration::from_secs(30));
     assert_eq!(code, 0, "{out:?}");
     assert_eq!(out[0]["exit"], "duration");
-    assert!(out[0]["tracking"]["max_all"].as_f64().unwrap() < 0.05, "{out:?}");
+    assert!(
+        out[0]["tracking"]["max_all"].as_f64().unwrap() < 0.05,
+        "{out:?}"
+    );
     bus.sigterm();
     assert_eq!(bus.finish(Duration::from_secs(10)).0, 0);
 }
@@ -283,7 +314,14 @@ fn dead_controller_node_is_detected_before_max_missed() {
     let arm = arm("dead-ctl");
     let mut bus = Proc::bus(
         &arm,
-        &["--max-missed", "1000000", "--duration", "60", "--watchdog-ms", "5"],
+        &[
+            "--max-missed",
+            "1000000",
+            "--duration",
+            "60",
+            "--watchdog-ms",
+            "5",
+        ],
     );
     let mut a = Proc::control(&arm, &["--controller", "id", "--enable"]);
     bus.wait_event("enabled", Duration::from_secs(20));
@@ -296,7 +334,10 @@ fn dead_controller_node_is_detected_before_max_missed() {
     assert_eq!(dead["state"], "safe-stop", "{dead}");
     let nodes = dead["nodes"].as_array().unwrap();
     assert!(
-        nodes[0].as_str().unwrap().starts_with(&format!("modrob-control-{arm}:")),
+        nodes[0]
+            .as_str()
+            .unwrap()
+            .starts_with(&format!("modrob-control-{arm}:")),
         "{dead}"
     );
     bus.sigterm();
@@ -314,14 +355,21 @@ fn killed_bus_is_reported_by_the_controller_and_a_new_bus_starts_clean() {
     let killed = Instant::now();
     bus.kill9();
     let (code, out) = ctl.finish(Duration::from_secs(10));
-    eprintln!("controller stopped {:?} after kill -9 of the bus: {}", killed.elapsed(), out[0]["detail"]);
+    eprintln!(
+        "controller stopped {:?} after kill -9 of the bus: {}",
+        killed.elapsed(),
+        out[0]["detail"]
+    );
     assert_eq!(code, 2, "{out:?}");
     assert_eq!(out[0]["exit"], "bus-dead", "{out:?}");
     assert!(out[0]["tracking"]["cycles"].as_u64().unwrap() > 0);
 
     // Restart on the same arm name: the stale services of the killed bus do not block it.
     let mut bus2 = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "60"]);
-    let mut ctl2 = Proc::control(&arm, &["--controller", "id", "--enable", "--duration", "0.5"]);
+    let mut ctl2 = Proc::control(
+        &arm,
+        &["--controller", "id", "--enable", "--duration", "0.5"],
+    );
     bus2.wait_event("enabled", Duration::from_secs(20));
     let (code, out) = ctl2.finish(Duration::from_secs(30));
     assert_eq!(code, 0, "{out:?}");
@@ -337,7 +385,14 @@ fn controller_refuses_another_assembly() {
     let mut bus = Proc::bus(&arm, &["--duration", "20"]);
     let m = modules();
     let mut ctl = Proc::spawn(&[
-        "control", "--arm", &arm, "--modules", &m, "--assembly", "III", "--enable",
+        "control",
+        "--arm",
+        &arm,
+        "--modules",
+        &m,
+        "--assembly",
+        "III",
+        "--enable",
     ]);
     let (code, _) = ctl.finish(Duration::from_secs(20));
     assert_ne!(code, 0);

@@ -184,7 +184,9 @@ impl Device for PlantDevice {
             self.tau[j] = f64::from(cell.get().effective_current()) * k;
         }
         let mut p = self.plant.borrow_mut();
-        let r = p.set_torque(&self.tau).and_then(|_| p.advance(PLANT_PERIOD));
+        let r = p
+            .set_torque(&self.tau)
+            .and_then(|_| p.advance(PLANT_PERIOD));
         // Brakes: an engaged brake holds the joint where it engaged.
         let mut held_any = false;
         self.q.copy_from_slice(p.q());
@@ -199,7 +201,13 @@ impl Device for PlantDevice {
                 self.held[j] = None;
             }
         }
-        let r = r.and_then(|_| if held_any { p.set_state(&self.q, &self.dq) } else { Ok(()) });
+        let r = r.and_then(|_| {
+            if held_any {
+                p.set_state(&self.q, &self.dq)
+            } else {
+                Ok(())
+            }
+        });
         drop(p);
         if let Err(e) = r {
             log::error!("plant stopped at {} us: {e}", now.as_micros());
@@ -227,7 +235,10 @@ pub struct SimAssembly {
 impl SimAssembly {
     /// Builds the world at t = 0 (see the module documentation). Modules power up at their first
     /// poll, i.e. as soon as the host endpoint advances time.
-    pub fn new(records: &[ModuleRecord], opts: AssemblyOptions) -> Result<SimAssembly, AssemblyError> {
+    pub fn new(
+        records: &[ModuleRecord],
+        opts: AssemblyOptions,
+    ) -> Result<SimAssembly, AssemblyError> {
         if records.is_empty() {
             return Err(AssemblyError::Empty);
         }
@@ -273,7 +284,11 @@ impl SimAssembly {
         }
         let plant = match &opts.plant {
             Some(cfg) => {
-                let p = Rc::new(RefCell::new(Plant::new(records, cfg.clone(), opts.seed ^ 0x9_1A47)?));
+                let p = Rc::new(RefCell::new(Plant::new(
+                    records,
+                    cfg.clone(),
+                    opts.seed ^ 0x9_1A47,
+                )?));
                 let n = plant_joints.len();
                 let dev = PlantDevice {
                     plant: p.clone(),
@@ -389,7 +404,11 @@ impl SimAssembly {
     }
 }
 
-fn flash_image(k: usize, rec: &ModuleRecord, opts: &AssemblyOptions) -> Result<SharedFlash, AssemblyError> {
+fn flash_image(
+    k: usize,
+    rec: &ModuleRecord,
+    opts: &AssemblyOptions,
+) -> Result<SharedFlash, AssemblyError> {
     let serial = rec.identity.serial;
     let image = opts
         .images
@@ -418,7 +437,8 @@ fn flash_image(k: usize, rec: &ModuleRecord, opts: &AssemblyOptions) -> Result<S
     let mut flash = ModuleFlash::new(SIM_FLASH_SECTORS);
     if *image != FlashImage::Blank {
         let mut store =
-            RecordStore::new(&mut flash, SIM_LAYOUT.record_base, SIM_LAYOUT.record_slot).map_err(flash_err)?;
+            RecordStore::new(&mut flash, SIM_LAYOUT.record_base, SIM_LAYOUT.record_slot)
+                .map_err(flash_err)?;
         store.store(bytes).map_err(flash_err)?;
     }
     if opts.node_ids == NodeIds::Stored

@@ -99,11 +99,23 @@ impl OutputPin for SharedPin<ChainOutput> {
 }
 
 /// Firmware of a joint module in the simulation.
-pub type JointFirmware =
-    Module<SimCanPort, SharedPin<ChainInput>, SharedPin<ChainOutput>, SharedFlash, SimActuator, SimEncoder>;
+pub type JointFirmware = Module<
+    SimCanPort,
+    SharedPin<ChainInput>,
+    SharedPin<ChainOutput>,
+    SharedFlash,
+    SimActuator,
+    SimEncoder,
+>;
 /// Firmware of a link module in the simulation.
-pub type LinkFirmware =
-    Module<SimCanPort, SharedPin<ChainInput>, SharedPin<ChainOutput>, SharedFlash, NoJoint, NoJoint>;
+pub type LinkFirmware = Module<
+    SimCanPort,
+    SharedPin<ChainInput>,
+    SharedPin<ChainOutput>,
+    SharedFlash,
+    NoJoint,
+    NoJoint,
+>;
 
 enum Firmware {
     Joint(Box<JointFirmware>),
@@ -266,7 +278,10 @@ impl SimModule {
         self.fw = None;
         let h = &self.handle;
         h.port.abort_pending();
-        h.port.bus().borrow_mut().set_connected(h.port.node(), false);
+        h.port
+            .bus()
+            .borrow_mut()
+            .set_connected(h.port.node(), false);
         let _ = self.chain_out.set_low();
         if let Some(c) = &h.joint {
             // No supply: no current; the holding brake is fail-safe (engages without power).

@@ -10,7 +10,10 @@ use std::process::Command;
 fn canopen_available() -> bool {
     let import = || {
         Command::new("python3")
-            .args(["-c", "import canopen, tomllib; assert canopen.__version__ == '2.4.1'"])
+            .args([
+                "-c",
+                "import canopen, tomllib; assert canopen.__version__ == '2.4.1'",
+            ])
             .status()
             .is_ok_and(|s| s.success())
     };
@@ -26,7 +29,9 @@ fn canopen_available() -> bool {
 #[test]
 fn python_canopen_reads_identity_record_and_eds_of_every_module() {
     if !canopen_available() {
-        eprintln!("SKIPPED: python canopen 2.4.1 is not importable and `pip install canopen==2.4.1` failed");
+        eprintln!(
+            "SKIPPED: python canopen 2.4.1 is not importable and `pip install canopen==2.4.1` failed"
+        );
         return;
     }
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -43,7 +48,10 @@ fn python_canopen_reads_identity_record_and_eds_of_every_module() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     println!("{stdout}");
-    assert!(out.status.success(), "python canopen interop failed:\n{stdout}\n{stderr}");
+    assert!(
+        out.status.success(),
+        "python canopen interop failed:\n{stdout}\n{stderr}"
+    );
     assert!(stdout.contains("OK: 9 modules of assembly I"), "{stdout}");
     assert_eq!(stdout.matches("segmented == block == encode").count(), 9);
     let _ = std::fs::remove_dir_all(&work);

@@ -70,7 +70,10 @@ fn power_cycle_mid_transfer_times_out_cleanly_and_the_module_answers_again() {
     asm.set_power(k, true);
     run_for(&mut asm, Duration::from_millis(5), &mut seen);
     let s = asm.module(k).snapshot();
-    assert!(s.powered && s.boots == 2 && s.node_id == Some(node), "{s:?}");
+    assert!(
+        s.powered && s.boots == 2 && s.node_id == Some(node),
+        "{s:?}"
+    );
     assert_eq!(seen.bootups(), vec![node]);
     let blk = upload(&mut asm, node, 0x2000, 0, Mode::Block, &mut seen).unwrap();
     assert_eq!(blk, encoded(&records[k]));
@@ -103,7 +106,10 @@ fn power_cycled_unstored_module_is_readdressed_at_its_position() {
     asm.set_power(2, true);
     run_for(&mut asm, Duration::from_millis(2), &mut seen);
     assert_eq!(asm.module(2).snapshot().node_id, None);
-    assert!(!asm.chain_lines()[3].level(), "its output is low until it has a node-ID again");
+    assert!(
+        !asm.chain_lines()[3].level(),
+        "its output is low until it has a node-ID again"
+    );
     // Modules 4 and 5 keep their node-IDs; a scan from position 3 finds only module 3.
     let mut m = protocol::lss::ChainMaster::new(Duration::from_millis(20));
     m.start(asm.now(), NodeId::new(3).unwrap());
@@ -148,20 +154,41 @@ fn rx_fifo_overrun_is_flagged_and_the_module_keeps_running() {
     asm.module(k).stall_until(until);
     // Frames no module acts on (heartbeats of a node 0x70 that nobody watches).
     for i in 0..40u8 {
-        asm.client().send(&CanFrame::new_standard(0x770, &[i]).unwrap()).unwrap();
+        asm.client()
+            .send(&CanFrame::new_standard(0x770, &[i]).unwrap())
+            .unwrap();
     }
     seen.frames.clear();
     run_for(&mut asm, Duration::from_millis(40), &mut seen);
     let node = k as u8 + 1;
-    let e: Vec<_> = seen.emcys().into_iter().filter(|(n, _)| n.get() == node).collect();
+    let e: Vec<_> = seen
+        .emcys()
+        .into_iter()
+        .filter(|(n, _)| n.get() == node)
+        .collect();
     assert_eq!(e.len(), 1, "{e:?}");
     assert_eq!(e[0].1.error_code, emcy::code::CAN_OVERRUN);
     assert_ne!(e[0].1.error_register & emcy::register::COMMUNICATION, 0);
-    assert!(seen.emcys().iter().all(|(n, _)| n.get() == node), "only the stalled module overran");
-    assert_eq!(read_u32(&mut asm, node, fod::RX_OVERRUNS, 0, &mut seen).unwrap(), 1);
+    assert!(
+        seen.emcys().iter().all(|(n, _)| n.get() == node),
+        "only the stalled module overran"
+    );
+    assert_eq!(
+        read_u32(&mut asm, node, fod::RX_OVERRUNS, 0, &mut seen).unwrap(),
+        1
+    );
     let st = read_u32(&mut asm, node, fod::STATUS, 0, &mut seen).unwrap();
     assert_ne!(st & status::RX_OVERRUN, 0);
-    assert_eq!(asm.client_ref().world().bus().borrow().node_stats(asm.module(k).port.node()).rx_overruns > 0, true);
+    let node_stats = asm
+        .client_ref()
+        .world()
+        .bus()
+        .borrow()
+        .node_stats(asm.module(k).port.node());
+    assert!(
+        node_stats.rx_overruns > 0,
+        "the controller itself saw the overrun"
+    );
     let r = upload(&mut asm, node, 0x2000, 0, Mode::Block, &mut seen).unwrap();
     assert_eq!(r, encoded(&records[k]));
     assert_eq!(asm.module(k).snapshot().boots, 1, "no reboot");
@@ -199,7 +226,10 @@ fn corrupt_record_boots_reports_and_refuses_torque() {
     assert_eq!(e.len(), 1, "{e:?}");
     assert_eq!(e[0].0.get(), 2);
     assert_eq!(e[0].1.error_code, emcy::code::DATA_SET);
-    assert_eq!(e[0].1.error_register, emcy::register::GENERIC | emcy::register::MANUFACTURER);
+    assert_eq!(
+        e[0].1.error_register,
+        emcy::register::GENERIC | emcy::register::MANUFACTURER
+    );
     assert_eq!(e[0].1.vendor[0] as u32, status::RECORD_UNDECODABLE);
     assert_eq!(read_u32(&mut asm, 2, 0x1001, 0, &mut seen).unwrap(), 0x81);
     let st = read_u32(&mut asm, 2, fod::STATUS, 0, &mut seen).unwrap();
@@ -209,10 +239,21 @@ fn corrupt_record_boots_reports_and_refuses_torque() {
     let served = upload(&mut asm, 2, 0x2000, 0, Mode::Block, &mut seen).unwrap();
     assert_eq!(served, bad);
     // Identity falls back to the factory identity (here: the characterization's).
-    assert_eq!(read_u32(&mut asm, 2, 0x1018, 4, &mut seen).unwrap(), records[1].identity.serial);
+    assert_eq!(
+        read_u32(&mut asm, 2, 0x1018, 4, &mut seen).unwrap(),
+        records[1].identity.serial
+    );
 
     let cw = |asm: &mut SimAssembly, node: u8, v: u16, seen: &mut Seen| {
-        download(asm, node, 0x6040, 0, &v.to_le_bytes(), Mode::Segmented, seen)
+        download(
+            asm,
+            node,
+            0x6040,
+            0,
+            &v.to_le_bytes(),
+            Mode::Segmented,
+            seen,
+        )
     };
     download(&mut asm, 2, 0x6060, 0, &[10], Mode::Segmented, &mut seen).unwrap();
     cw(&mut asm, 2, 0x0006, &mut seen).unwrap(); // shutdown: allowed
@@ -238,7 +279,11 @@ fn corrupt_record_boots_reports_and_refuses_torque() {
     assert_eq!(sw & 0x6F, 0x27, "operation enabled: {sw:#x}");
     assert!(asm.module(0).joint.as_ref().unwrap().get().enabled);
     run_for(&mut asm, Duration::from_millis(20), &mut seen);
-    let e: Vec<_> = seen.emcys().into_iter().filter(|(n, _)| n.get() == 1).collect();
+    let e: Vec<_> = seen
+        .emcys()
+        .into_iter()
+        .filter(|(n, _)| n.get() == 1)
+        .collect();
     assert_eq!(e.len(), 1, "{e:?}");
     assert_eq!(e[0].1.error_code, firmware::app::EMCY_RPDO_TIMEOUT);
     let sw = read_u32(&mut asm, 1, 0x6041, 0, &mut seen).unwrap() as u16;
@@ -273,7 +318,9 @@ fn duplicate_serials_are_visible_to_the_host() {
     let (a, end) = assign_chain(&mut asm, &mut seen);
     assert_eq!(end, ChainEvent::Finished { count: 9 });
     assert_eq!(a[1].1, a[2].1, "same LSS address at positions 2 and 3");
-    let dups = (0..a.len()).filter(|&i| (0..a.len()).any(|j| j != i && a[i].1 == a[j].1)).count();
+    let dups = (0..a.len())
+        .filter(|&i| (0..a.len()).any(|j| j != i && a[i].1 == a[j].1))
+        .count();
     assert_eq!(dups, 2);
     assert_eq!(seen.bootups(), (1..=9).collect::<Vec<u8>>());
 
@@ -290,19 +337,43 @@ fn duplicate_serials_are_visible_to_the_host() {
     let (a, end) = assign_chain(&mut asm, &mut seen);
     assert_eq!(end, ChainEvent::Finished { count: 8 });
     assert_eq!(a[1].0.get(), 2);
-    assert_eq!(a[2].1.serial, records[3].identity.serial, "position 3 is the 4th module");
+    assert_eq!(
+        a[2].1.serial, records[3].identity.serial,
+        "position 3 is the 4th module"
+    );
     let b = seen.bootups();
-    assert_eq!(b.iter().filter(|&&n| n == 2).count(), 2, "two boot-ups of node 2: {b:?}");
+    assert_eq!(
+        b.iter().filter(|&&n| n == 2).count(),
+        2,
+        "two boot-ups of node 2: {b:?}"
+    );
     assert_eq!(asm.module(1).snapshot().node_id, Some(2));
     assert_eq!(asm.module(2).snapshot().node_id, Some(2));
 }
 
 fn unlock(asm: &mut SimAssembly, node: u8, seen: &mut Seen) {
-    download(asm, node, fod::UNLOCK, 0, &fod::UNLOCK_KEY.to_le_bytes(), Mode::Segmented, seen).unwrap();
+    download(
+        asm,
+        node,
+        fod::UNLOCK,
+        0,
+        &fod::UNLOCK_KEY.to_le_bytes(),
+        Mode::Segmented,
+        seen,
+    )
+    .unwrap();
 }
 
 fn save(asm: &mut SimAssembly, node: u8, seen: &mut Seen) -> Result<(), ClientError> {
-    download(asm, node, fod::STORE, 1, &fod::SAVE_SIGNATURE.to_le_bytes(), Mode::Segmented, seen)
+    download(
+        asm,
+        node,
+        fod::STORE,
+        1,
+        &fod::SAVE_SIGNATURE.to_le_bytes(),
+        Mode::Segmented,
+        seen,
+    )
 }
 
 fn power_cycle(asm: &mut SimAssembly, k: usize, seen: &mut Seen) {
@@ -342,20 +413,37 @@ fn record_write_over_can_needs_unlock_validation_and_save() {
         Err(ClientError::ServerAbort(AbortCode::InvalidValue))
     );
     save(&mut asm, 1, &mut seen).unwrap(); // nothing staged: no-op
-    assert_eq!(upload(&mut asm, 1, 0x2000, 0, Mode::Block, &mut seen).unwrap(), old);
+    assert_eq!(
+        upload(&mut asm, 1, 0x2000, 0, Mode::Block, &mut seen).unwrap(),
+        old
+    );
     download(&mut asm, 1, 0x2000, 0, &new, Mode::Block, &mut seen).unwrap();
     let st = read_u32(&mut asm, 1, fod::STATUS, 0, &mut seen).unwrap();
     assert_ne!(st & status::STAGED, 0);
     assert_eq!(
-        download(&mut asm, 1, fod::STORE, 1, &0x1234_5678u32.to_le_bytes(), Mode::Segmented, &mut seen),
+        download(
+            &mut asm,
+            1,
+            fod::STORE,
+            1,
+            &0x1234_5678u32.to_le_bytes(),
+            Mode::Segmented,
+            &mut seen
+        ),
         Err(ClientError::ServerAbort(AbortCode::CannotStore)),
         "wrong signature"
     );
     save(&mut asm, 1, &mut seen).unwrap();
-    assert_eq!(upload(&mut asm, 1, 0x2000, 0, Mode::Block, &mut seen).unwrap(), new);
+    assert_eq!(
+        upload(&mut asm, 1, 0x2000, 0, Mode::Block, &mut seen).unwrap(),
+        new
+    );
     power_cycle(&mut asm, 0, &mut seen);
     assert_eq!(asm.module(0).snapshot().boots, 2);
-    assert_eq!(upload(&mut asm, 1, 0x2000, 0, Mode::Segmented, &mut seen).unwrap(), new);
+    assert_eq!(
+        upload(&mut asm, 1, 0x2000, 0, Mode::Segmented, &mut seen).unwrap(),
+        new
+    );
 }
 
 /// A "save" interrupted by power loss after every possible number of flash operations (clean
@@ -383,6 +471,7 @@ fn flash_write_interrupted_by_power_loss_keeps_the_old_record() {
         asm.module(0).flash.0.borrow().ops() - before
     };
     assert!(total > 4, "a save is several flash operations ({total})");
+    println!("a save takes {total} flash operations; cutting power after each, clean and garbage");
 
     for cut in 0..total {
         for mode in [CutMode::Clean, CutMode::Garbage { seed: seed ^ cut }] {
@@ -391,7 +480,11 @@ fn flash_write_interrupted_by_power_loss_keeps_the_old_record() {
             run_for(&mut asm, Duration::from_millis(5), &mut seen);
             unlock(&mut asm, 1, &mut seen);
             download(&mut asm, 1, 0x2000, 0, &new, Mode::Segmented, &mut seen).unwrap();
-            asm.module(0).flash.0.borrow_mut().cut_power_after(cut, mode);
+            asm.module(0)
+                .flash
+                .0
+                .borrow_mut()
+                .cut_power_after(cut, mode);
             assert_eq!(
                 save(&mut asm, 1, &mut seen),
                 Err(ClientError::ServerAbort(AbortCode::HardwareError)),
@@ -399,7 +492,11 @@ fn flash_write_interrupted_by_power_loss_keeps_the_old_record() {
             );
             power_cycle(&mut asm, 0, &mut seen);
             let s = asm.module(0).snapshot();
-            assert_eq!(s.status & status::RECORD_MASK, status::RECORD_VALID, "cut {cut} {mode:?}");
+            assert_eq!(
+                s.status & status::RECORD_MASK,
+                status::RECORD_VALID,
+                "cut {cut} {mode:?}"
+            );
             assert_eq!(
                 upload(&mut asm, 1, 0x2000, 0, Mode::Block, &mut seen).unwrap(),
                 old,

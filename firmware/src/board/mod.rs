@@ -13,10 +13,8 @@ use panic_probe as _;
 use embassy_stm32::flash::Flash;
 use embassy_stm32::gpio::{Input, Level, Output, Pull, Speed};
 use embassy_stm32::{bind_interrupts, can as fdcan, peripherals};
-use embedded_can::nb::Can as _;
-use firmware::boot::{RecordStatus, load_record};
-use firmware::storage::RecordStore;
-use protocol::record::MAX_ENCODED_LEN;
+use firmware::app::{FlashLayout, Module, ModuleConfig, NoJoint};
+use protocol::record::Identity;
 use protocol::time::Instant;
 
 bind_interrupts!(struct Irqs {
@@ -27,6 +25,9 @@ bind_interrupts!(struct Irqs {
 /// Record region, offset from the flash base (0x0807C000 − 0x08000000), and slot size, bytes.
 const RECORD_OFFSET: u32 = 0x7_C000;
 const RECORD_SLOT: u32 = 8 * 1024;
+
+/// Vendor-ID of the factory identity (modrob's, as in the characterization files).
+const FACTORY_VENDOR: u32 = 0xA1D;
 
 /// CAN bit rate, bit/s.
 const BITRATE: u32 = 1_000_000;
@@ -43,57 +44,52 @@ fn main() -> ! {
     // Peripherals → hal trait implementations.
     let mut cfg = fdcan::CanConfigurator::new(p.FDCAN1, p.PA11, p.PA12, Irqs);
     cfg.set_bitrate(BITRATE);
-    let mut can = can::BoardCan::new(cfg.into_normal_mode());
+    let can = can::BoardCan::new(cfg.into_normal_mode());
     let chain_in = Input::new(p.PB0, Pull::Down);
-    let _chain_out = Output::new(p.PB1, Level::Low, Speed::Low);
+    let chain_out = Output::new(p.PB1, Level::Low, Speed::Low);
     let flash = Flash::new_blocking(p.FLASH);
 
-    // Boot: load, decode and validate the stored record. A module without a valid record still
-    // runs (it must answer SDO and report the problem), but never enables torque.
-    let mut record = [0u8; MAX_ENCODED_LEN];
-    let (status, record_len) = match RecordStore::new(flash, RECORD_OFFSET, RECORD_SLOT) {
-        Ok(mut store) => load_record(&mut store, &mut record),
-        Err(e) => (RecordStatus::Unreadable(e), 0),
-    };
-    match &status {
-        RecordStatus::Valid(r) => defmt::info!(
-            "record: serial {=u32}, {=usize} bytes",
-            r.identity.serial,
-            record_len
-        ),
-        RecordStatus::Missing => defmt::warn!("no record stored: torque disabled"),
-        RecordStatus::Unreadable(_) => defmt::error!("record storage unreadable: torque disabled"),
-        RecordStatus::Undecodable(_) => {
-            defmt::error!("stored record does not decode: torque disabled")
-        }
-        RecordStatus::Invalid(e) => defmt::error!(
-            "stored record invalid (field {=str}): torque disabled",
-            e.field
-        ),
+    // The factory identity (LSS address and 0x1018 while no valid record is stored): the MCU's
+    // 96-bit unique ID folded into the serial number.
+    let uid = embassy_stm32::uid::uid();
+    let mut serial = 0u32;
+    for c in uid.chunks(4) {
+        let mut w = [0u8; 4];
+        w[..c.len()].copy_from_slice(c);
+        serial ^= u32::from_le_bytes(w);
     }
-    let drive_limits = status.drive_limits();
+    let factory = Identity {
+        vendor_id: FACTORY_VENDOR,
+        product_code: 0,
+        revision: 0,
+        serial,
+    };
+    let layout = FlashLayout {
+        record_base: RECORD_OFFSET,
+        record_slot: RECORD_SLOT,
+        // The 16 KiB region is all record slots: LSS "store configuration" is refused.
+        config: None,
+    };
+    // Boot: the application loads, decodes and validates the stored record. A module without a
+    // valid record still runs (answers SDO, reports the problem) but never enables torque. This
+    // board has no power stage yet: it runs as a module without joint hardware.
+    let mut module: Module<_, _, _, _, NoJoint, NoJoint> = Module::new(
+        can,
+        chain_in,
+        chain_out,
+        flash,
+        None,
+        ModuleConfig::new(layout, factory),
+        now(),
+    );
+    defmt::info!(
+        "record status {=u32:#x}, {=usize} record bytes",
+        module.status(),
+        module.record_bytes().len()
+    );
 
-    let mut rx_frames: u32 = 0;
+    // The loop busy-polls (no WFE) so the drive watchdog and the heartbeat run every iteration.
     loop {
-        let t = now();
-        // INTEGRATION POINT (CANopen node, next step): build the node (NMT, LSS over
-        // chain_in/_chain_out, SDO server with `record[..record_len]` at 0x2000, heartbeat, PDOs,
-        // CiA 402) and, on a joint module, a `firmware::drive::Drive::new(actuator, encoder,
-        // drive_limits, deadline)` over the board's actuator/encoder (none on this board yet);
-        // then hand every frame received here to the node and poll node and drive with `t`.
-        // The loop busy-polls (no WFE) so the watchdog runs every iteration.
-        while let Ok(frame) = can.receive() {
-            rx_frames = rx_frames.wrapping_add(1);
-            defmt::trace!("rx {:x} len {}", frame.raw_id(), frame.payload().len());
-        }
-        let enabled = chain_in.is_high();
-        defmt::trace!(
-            "t = {} us, chain in = {}, record = {} bytes, torque allowed = {}, rx = {}",
-            t.as_micros(),
-            enabled,
-            record_len,
-            drive_limits.is_some(),
-            rx_frames
-        );
+        let _next_wakeup = module.poll(now());
     }
 }

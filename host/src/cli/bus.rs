@@ -147,9 +147,6 @@ pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
     a.rt.apply();
     let stop = AtomicBool::new(false);
     let report = bus_cycle::run_bus(&opts, &mut arm, &stop)?;
-    println!(
-        "{}",
-        serde_json::json!({ "summary": report })
-    );
+    println!("{}", serde_json::json!({ "summary": report }));
     Ok(ExitCode::SUCCESS)
 }

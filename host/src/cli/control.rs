@@ -47,7 +47,10 @@ pub struct ControlArgs {
 }
 
 pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
-    let path = a.modules.clone().unwrap_or_else(crate::cli::model::default_modules);
+    let path = a
+        .modules
+        .clone()
+        .unwrap_or_else(crate::cli::model::default_modules);
     let records = crate::characterization::load_assembly(&path, &a.assembly)
         .with_context(|| format!("loading assembly {} from {}", a.assembly, path.display()))?;
     let opts = ControlOptions {

@@ -33,7 +33,10 @@ pub fn device_info(rec: &ModuleRecord) -> EdsDeviceInfo {
     };
     EdsDeviceInfo {
         file_name: format!("{}.eds", rec.name),
-        description: format!("modrob {kind} {} (serial {})", rec.name, rec.identity.serial),
+        description: format!(
+            "modrob {kind} {} (serial {})",
+            rec.name, rec.identity.serial
+        ),
         created_by: "modrob eds".into(),
         creation_date: "01-01-2026".into(),
         creation_time: "12:00PM".into(),
@@ -67,8 +70,9 @@ pub fn eds_text(file: &Path, module: &str) -> anyhow::Result<String> {
 pub fn run(args: EdsArgs) -> anyhow::Result<ExitCode> {
     let text = eds_text(&args.modules, &args.module)?;
     match &args.output {
-        Some(p) => std::fs::write(p, &text)
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?,
+        Some(p) => {
+            std::fs::write(p, &text).map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?
+        }
         None => print!("{text}"),
     }
     Ok(ExitCode::SUCCESS)

@@ -5,9 +5,12 @@ use std::process::ExitCode;
 
 pub mod bench;
 pub mod bus;
+pub mod commission;
 pub mod control;
+pub mod demo;
 pub mod dynamics;
 pub mod eds;
+pub mod experiment;
 pub mod model;
 pub mod record;
 pub mod sim;
@@ -43,6 +46,12 @@ pub enum Command {
     Bus(bus::BusArgs),
     /// Run the controller process of one arm (real-time loop over iceoryx2).
     Control(control::ControlArgs),
+    /// Find the modules on a bus, upload their records, synthesize the model.
+    Commission(commission::CommissionArgs),
+    /// Run the paper's experiments on the simulated arm (direct plant mode).
+    Experiment(experiment::ExperimentArgs),
+    /// The README's main job: assembly I commissioned on the fly, PBAFC, table and plots.
+    Demo(demo::DemoArgs),
 }
 
 /// Parse the command line, run, and map errors to a non-zero exit with a message on stderr.
@@ -58,6 +67,9 @@ pub fn main() -> ExitCode {
         Command::Eds(a) => eds::run(a),
         Command::Bus(a) => bus::run(a),
         Command::Control(a) => control::run(a),
+        Command::Commission(a) => commission::run(a),
+        Command::Experiment(a) => experiment::run(a),
+        Command::Demo(a) => demo::run(a),
     };
     match result {
         Ok(code) => code,

@@ -160,7 +160,12 @@ pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
         while asm.now() < end {
             let t = (asm.now() + chunk).min(end);
             // Frames reaching the host endpoint are not consumed by anyone: drop them.
-            while asm.client().recv(t).map_err(|e| anyhow::anyhow!("simulated bus: {e}"))?.is_some() {}
+            while asm
+                .client()
+                .recv(t)
+                .map_err(|e| anyhow::anyhow!("simulated bus: {e}"))?
+                .is_some()
+            {}
             if let Some(tr) = trace.as_mut() {
                 tr.drain(&asm)?;
             }
@@ -181,7 +186,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
     if let Some(mut t) = trace {
         t.w.flush()
             .with_context(|| format!("writing {}", t.path.display()))?;
-        println!("modrob sim: {} frames written to {}", t.frames, t.path.display());
+        println!(
+            "modrob sim: {} frames written to {}",
+            t.frames,
+            t.path.display()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -12,9 +12,7 @@ use protocol::record::ModuleRecord;
 use sim::plant::{Plant, PlantConfig};
 
 use super::gate::Actuation;
-use super::payload::{
-    JOINT_BEYOND_LIMITS, JOINT_BRAKED, JOINT_SATURATED, JointState, MAX_JOINTS,
-};
+use super::payload::{JOINT_BEYOND_LIMITS, JOINT_BRAKED, JOINT_SATURATED, JointState, MAX_JOINTS};
 
 /// Where the bus-cycle process finds its arm (`--bus`).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -206,7 +204,10 @@ mod tests {
                 assembly: "II".into()
             }
         );
-        assert!(matches!(BusSpec::parse("sim:x.toml#I"), Ok(BusSpec::SimPlant { .. })));
+        assert!(matches!(
+            BusSpec::parse("sim:x.toml#I"),
+            Ok(BusSpec::SimPlant { .. })
+        ));
         assert_eq!(
             BusSpec::parse("socketcan:can0").unwrap(),
             BusSpec::SocketCan("can0".into())
@@ -220,9 +221,21 @@ mod tests {
 
     #[test]
     fn plant_steps_divide_the_period() {
-        assert_eq!(plant_step(Duration::from_millis(1)), Duration::from_micros(200));
-        assert_eq!(plant_step(Duration::from_micros(250)), Duration::from_micros(125));
-        assert_eq!(plant_step(Duration::from_millis(2)), Duration::from_micros(200));
-        assert_eq!(plant_step(Duration::from_micros(100)), Duration::from_micros(100));
+        assert_eq!(
+            plant_step(Duration::from_millis(1)),
+            Duration::from_micros(200)
+        );
+        assert_eq!(
+            plant_step(Duration::from_micros(250)),
+            Duration::from_micros(125)
+        );
+        assert_eq!(
+            plant_step(Duration::from_millis(2)),
+            Duration::from_micros(200)
+        );
+        assert_eq!(
+            plant_step(Duration::from_micros(100)),
+            Duration::from_micros(100)
+        );
     }
 }

@@ -17,6 +17,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use anyhow::anyhow;
+use iceoryx2::port::listener::ListenerWaitError;
 use serde::Serialize;
 
 use super::arm::ArmSide;
@@ -70,7 +71,8 @@ pub struct BusReport {
     pub invalid_commands: u64,
     /// Safe stops.
     pub safe_stops: u64,
-    /// State publish → command sent, µs, over fresh commands: p50, p99, p99.9, max.
+    /// State publish → command sent, µs, over every command answering the last state (late
+    /// ones included): p50, p99, p99.9, max.
     pub round_trip_us: [f64; 4],
     /// |actual period − T|, µs: p50, p99, max.
     pub period_jitter_us: [f64; 3],
@@ -133,7 +135,10 @@ pub fn run_bus(
     }
     let n = arm_side.dof();
     if n > MAX_JOINTS {
-        anyhow::bail!("{} joints, the real-time services carry at most {MAX_JOINTS}", n);
+        anyhow::bail!(
+            "{} joints, the real-time services carry at most {MAX_JOINTS}",
+            n
+        );
     }
     let period_ns = 1_000_000_000u64 / u64::from(opts.rate_hz);
     let (node, cleaned) = services::create_node(&services::bus_node_name(&opts.arm))?;
@@ -156,13 +161,15 @@ pub fn run_bus(
     let watch_stop = Arc::new(AtomicBool::new(false));
     let watcher = {
         let (count, list, wstop) = (dead_count.clone(), dead_list.clone(), watch_stop.clone());
-        let prefix = services::control_node_name(&opts.arm);
+        let controller_node = services::control_node_name(&opts.arm);
         let every = std::time::Duration::from_millis(opts.watchdog_ms.max(1));
         std::thread::Builder::new()
             .name("dead-node-watch".into())
             .spawn(move || {
+                // Not real-time: the node listing must not compete with the cycle.
+                super::realtime::demote_current_thread();
                 while !wstop.load(Ordering::Relaxed) {
-                    if let Ok(found) = services::find_dead_nodes(&prefix)
+                    if let Ok(found) = services::find_dead_nodes(&controller_node)
                         && !found.is_empty()
                     {
                         if let Ok(mut l) = list.lock() {
@@ -170,7 +177,11 @@ pub fn run_bus(
                         }
                         count.fetch_add(found.len() as u64, Ordering::Relaxed);
                     }
-                    std::thread::sleep(every);
+                    // Sleep in slices so a stop is noticed within 10 ms.
+                    let until = std::time::Instant::now() + every;
+                    while !wstop.load(Ordering::Relaxed) && std::time::Instant::now() < until {
+                        std::thread::sleep(every.min(std::time::Duration::from_millis(10)));
+                    }
                 }
             })
             .map_err(|e| anyhow!("spawning the dead-node watch thread: {e}"))?
@@ -199,9 +210,9 @@ pub fn run_bus(
 
     let buckets = 100_000;
     let mut stats = Stats {
-        rtt: Histogram::new(100, buckets),           // 0.1 µs buckets up to 10 ms
-        jitter: Histogram::new(100, buckets),        // 0.1 µs buckets up to 10 ms
-        control: Histogram::new(10, buckets),        // 10 ns buckets up to 1 ms
+        rtt: Histogram::new(100, buckets),    // 0.1 µs buckets up to 10 ms
+        jitter: Histogram::new(100, buckets), // 0.1 µs buckets up to 10 ms
+        control: Histogram::new(10, buckets), // 10 ns buckets up to 1 ms
     };
     let mut st = JointState::ZERO;
     let mut tau = [0.0; MAX_JOINTS];
@@ -226,13 +237,17 @@ pub fn run_bus(
             break Ok(());
         }
         if k > 0 {
-            stats.jitter.record((start - prev_start).abs_diff(period_ns));
+            stats
+                .jitter
+                .record((start - prev_start).abs_diff(period_ns));
         }
         prev_start = start;
 
         let mut enable = false;
-        if let Err(e) = ports.enable.try_wait(|_| enable = true) {
-            break Err(anyhow!("enable listener: {e:?}"));
+        match ports.enable.try_wait(|_| enable = true) {
+            // A signal interrupted the read: the stop flag is checked next cycle.
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+            Err(e) => break Err(anyhow!("enable listener: {e:?}")),
         }
         if auto_enable {
             enable = true;
@@ -265,13 +280,19 @@ pub fn run_bus(
                 deadline_misses += 1;
             }
         }
+        if let Some(c) = &command
+            && expected == Some(c.answers_seq)
+            && c.mode == super::payload::MODE_TORQUE
+        {
+            // Every answer to the last state, late ones included.
+            stats.rtt.record(c.sent_mono_ns.saturating_sub(stamp));
+            stats.control.record(c.compute_ns);
+        }
         if out.actuation == Actuation::Apply
             && let Some(c) = &command
         {
             tau = c.tau;
             last_fresh = Some(k);
-            stats.rtt.record(c.sent_mono_ns.saturating_sub(stamp));
-            stats.control.record(c.compute_ns);
         }
         if controller_died && gate.state() == ArmState::Running {
             gate.force_safe_stop();
@@ -322,7 +343,11 @@ pub fn run_bus(
             dead_seen = dead_now;
             let nodes: Vec<String> = dead_list
                 .lock()
-                .map(|mut l| l.drain(..).map(|d| format!("\"{}:{}\"", d.name, d.pid)).collect())
+                .map(|mut l| {
+                    l.drain(..)
+                        .map(|d| format!("\"{}:{}\"", d.name, d.pid))
+                        .collect()
+                })
                 .unwrap_or_default();
             status.last_event = ArmEvent::ControllerDead as u32;
             status.event_cycle = k;
@@ -332,10 +357,14 @@ pub fn run_bus(
                 &opts.arm,
                 k,
                 ArmEvent::ControllerDead,
-                &format!(",\"nodes\":[{}],\"state\":\"{}\"", nodes.join(","), gate.state().name()),
+                &format!(
+                    ",\"nodes\":[{}],\"state\":\"{}\"",
+                    nodes.join(","),
+                    gate.state().name()
+                ),
             );
         }
-        if (changed || k % status_every == 0)
+        if (changed || k.is_multiple_of(status_every))
             && let Err(e) = publish_status(&mut status, &gate, k + 1)
         {
             break Err(anyhow!("status: {e:?}"));

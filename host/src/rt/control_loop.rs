@@ -8,6 +8,7 @@
 use std::sync::Arc;
 
 use anyhow::{Context, anyhow, bail};
+use iceoryx2::port::listener::ListenerWaitError;
 use protocol::record::ModuleRecord;
 use serde::Serialize;
 
@@ -137,8 +138,8 @@ impl ControlCycle {
             bail!("the assembly has {n} joints, the real-time services carry at most {MAX_JOINTS}");
         }
         let joints = model.joint_params();
-        let controller =
-            build_controller(kind, &joints).map_err(|e| anyhow!("building the {kind:?} controller: {e}"))?;
+        let controller = build_controller(kind, &joints)
+            .map_err(|e| anyhow!("building the {kind:?} controller: {e}"))?;
         Ok(ControlCycle {
             kind,
             controller,
@@ -206,8 +207,12 @@ impl ControlCycle {
         let restart = !self.running;
         let t0 = if restart { state.t_ns } else { self.t0_ns };
         let t = state.t_ns.saturating_sub(t0) as f64 * 1e-9;
-        self.trajectory
-            .sample(t, &mut self.qd[..n], &mut self.dqd[..n], &mut self.ddqd[..n]);
+        self.trajectory.sample(
+            t,
+            &mut self.qd[..n],
+            &mut self.dqd[..n],
+            &mut self.ddqd[..n],
+        );
         let q0 = if restart { &state.q } else { &self.q0 };
         for (qd, q0) in self.qd[..n].iter_mut().zip(q0) {
             *qd += q0;
@@ -348,7 +353,11 @@ pub fn run_controller(
     // Wait for the bus's status and check it runs our model.
     let start = clock::now_ns();
     let status = loop {
-        if let Some(s) = ports.status.receive().map_err(|e| anyhow!("status: {e:?}"))? {
+        if let Some(s) = ports
+            .status
+            .receive()
+            .map_err(|e| anyhow!("status: {e:?}"))?
+        {
             break *s.payload();
         }
         if clock::now_ns() - start > opts.connect_timeout_ms * 1_000_000 {
@@ -361,7 +370,10 @@ pub fn run_controller(
         }
         std::thread::sleep(std::time::Duration::from_millis(5));
     };
-    if status.assembly() != opts.assembly || status.dof as usize != cycle.dof() || status.model_hash != hash {
+    if status.assembly() != opts.assembly
+        || status.dof as usize != cycle.dof()
+        || status.model_hash != hash
+    {
         bail!(
             "arm {:?} runs assembly {:?} ({} joints, model hash {:016x}); this controller has {:?} \
              ({} joints, model hash {:016x}) — refusing to command another arm",
@@ -390,16 +402,27 @@ pub fn run_controller(
     let mut enable_sent_ns = 0u64;
     let mut seen_running = false;
     let stall_ns = opts.stall_timeout_ms * 1_000_000;
-    let pacing = if opts.busy_wait { Pacing::BusyWait } else { Pacing::Sleep };
+    let pacing = if opts.busy_wait {
+        Pacing::BusyWait
+    } else {
+        Pacing::Sleep
+    };
     let (exit, detail) = loop {
         if stop.load(Ordering::Relaxed) {
             break (ControlExit::Signal, "stopped by signal".to_string());
         }
         // Status: shutdown / safe stop of the bus.
-        if let Some(s) = ports.status.receive().map_err(|e| anyhow!("status: {e:?}"))? {
+        if let Some(s) = ports
+            .status
+            .receive()
+            .map_err(|e| anyhow!("status: {e:?}"))?
+        {
             let s = *s.payload();
             if s.event() == ArmEvent::Shutdown {
-                break (ControlExit::BusShutdown, format!("bus shut down at cycle {}", s.event_cycle));
+                break (
+                    ControlExit::BusShutdown,
+                    format!("bus shut down at cycle {}", s.event_cycle),
+                );
             }
             if seen_running && s.state() == ArmState::SafeStop {
                 break (
@@ -441,10 +464,12 @@ pub fn run_controller(
                 Pacing::BusyWait => core::hint::spin_loop(),
                 Pacing::Sleep => {
                     let remaining = stall_ns.saturating_sub(now - last_state_ns).max(1_000_000);
-                    ports
-                        .wake
-                        .timed_wait(|_| {}, core::time::Duration::from_nanos(remaining.min(20_000_000)))
-                        .map_err(|e| anyhow!("waiting for state: {e:?}"))?;
+                    let wait = core::time::Duration::from_nanos(remaining.min(20_000_000));
+                    match ports.wake.timed_wait(|_| {}, wait) {
+                        // A signal interrupted the wait: the stop flag is checked next.
+                        Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                        Err(e) => bail!("waiting for state: {e:?}"),
+                    }
                 }
             }
             continue;
@@ -454,23 +479,34 @@ pub fn run_controller(
         last_state_ns = clock::now_ns();
         if !opts.busy_wait {
             // Drain the wake-ups that belong to this (and older) states.
-            ports.wake.try_wait(|_| {}).map_err(|e| anyhow!("wake: {e:?}"))?;
+            match ports.wake.try_wait(|_| {}) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => bail!("wake: {e:?}"),
+            }
         }
         if st.state() == ArmState::Running {
             seen_running = true;
         } else if opts.enable && !seen_running && last_state_ns - enable_sent_ns > 50_000_000 {
-            ports.enable.notify().map_err(|e| anyhow!("enable: {e:?}"))?;
+            ports
+                .enable
+                .notify()
+                .map_err(|e| anyhow!("enable: {e:?}"))?;
             enable_sent_ns = last_state_ns;
             eprintln!("control: enable requested (arm {})", st.state().name());
         }
         let t_start = clock::now_ns();
-        cycle.step(&st, &mut cmd).map_err(|e| anyhow!("control cycle: {e}"))?;
+        cycle
+            .step(&st, &mut cmd)
+            .map_err(|e| anyhow!("control cycle: {e}"))?;
         let t_end = clock::now_ns();
         commands += 1;
         cmd.seq = commands;
         cmd.compute_ns = t_end - t_start;
         cmd.sent_mono_ns = t_end;
-        ports.command.send_copy(cmd).map_err(|e| anyhow!("sending command: {e:?}"))?;
+        ports
+            .command
+            .send_copy(cmd)
+            .map_err(|e| anyhow!("sending command: {e:?}"))?;
         if cmd.mode == MODE_TORQUE {
             control_hist.record(cmd.compute_ns);
         }
@@ -486,6 +522,10 @@ pub fn run_controller(
         detail,
         commands,
         tracking: cycle.summary(),
-        control_ns: [control_hist.quantile(0.5), control_hist.quantile(0.99), control_hist.max()],
+        control_ns: [
+            control_hist.quantile(0.5),
+            control_hist.quantile(0.99),
+            control_hist.max(),
+        ],
     })
 }

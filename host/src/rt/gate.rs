@@ -197,10 +197,16 @@ mod tests {
     fn braked_until_enabled_then_applies() {
         let mut g = CommandGate::new(3);
         let c = cmd(0, 10);
-        assert_eq!(g.cycle(Some(0), 100, Some(&c), false).actuation, Actuation::Brake);
+        assert_eq!(
+            g.cycle(Some(0), 100, Some(&c), false).actuation,
+            Actuation::Brake
+        );
         assert_eq!(g.state(), ArmState::Ready);
         let o = g.cycle(Some(1), 100, None, true);
-        assert_eq!((o.actuation, o.event), (Actuation::Brake, Some(ArmEvent::Enabled)));
+        assert_eq!(
+            (o.actuation, o.event),
+            (Actuation::Brake, Some(ArmEvent::Enabled))
+        );
         assert_eq!(g.state(), ArmState::Running);
         let o = g.cycle(Some(2), 100, Some(&cmd(2, 50)), false);
         assert_eq!((o.actuation, o.miss), (Actuation::Apply, None));
@@ -210,28 +216,56 @@ mod tests {
     fn safe_stop_on_the_nth_consecutive_miss_and_resume_only_on_enable() {
         let mut g = CommandGate::new(3);
         g.cycle(Some(0), 100, None, true);
-        assert_eq!(g.cycle(Some(1), 100, Some(&cmd(1, 1)), false).actuation, Actuation::Apply);
+        assert_eq!(
+            g.cycle(Some(1), 100, Some(&cmd(1, 1)), false).actuation,
+            Actuation::Apply
+        );
         // Miss, miss, fresh: counter resets.
-        assert_eq!(g.cycle(Some(2), 100, None, false).actuation, Actuation::Hold);
-        assert_eq!(g.cycle(Some(3), 100, Some(&cmd(1, 1)), false).miss, Some(Miss::Stale));
-        assert_eq!(g.cycle(Some(4), 100, Some(&cmd(4, 1)), false).actuation, Actuation::Apply);
+        assert_eq!(
+            g.cycle(Some(2), 100, None, false).actuation,
+            Actuation::Hold
+        );
+        assert_eq!(
+            g.cycle(Some(3), 100, Some(&cmd(1, 1)), false).miss,
+            Some(Miss::Stale)
+        );
+        assert_eq!(
+            g.cycle(Some(4), 100, Some(&cmd(4, 1)), false).actuation,
+            Actuation::Apply
+        );
         // Three consecutive misses of mixed kinds → safe stop on the third.
-        assert_eq!(g.cycle(Some(5), 100, Some(&cmd(5, 101)), false).miss, Some(Miss::Late));
+        assert_eq!(
+            g.cycle(Some(5), 100, Some(&cmd(5, 101)), false).miss,
+            Some(Miss::Late)
+        );
         assert_eq!(g.cycle(Some(6), 100, None, false).miss, Some(Miss::Absent));
         let o = g.cycle(Some(7), 100, Some(&cmd(3, 1)), false);
         assert_eq!(
             (o.actuation, o.miss, o.event),
-            (Actuation::Brake, Some(Miss::Stale), Some(ArmEvent::SafeStopStale))
+            (
+                Actuation::Brake,
+                Some(Miss::Stale),
+                Some(ArmEvent::SafeStopStale)
+            )
         );
         assert_eq!(g.state(), ArmState::SafeStop);
         assert_eq!((g.missed_total(), g.safe_stops()), (5, 1));
         // Fresh commands do not resume by themselves.
         for k in 8..20 {
-            assert_eq!(g.cycle(Some(k), 100, Some(&cmd(k, 1)), false).actuation, Actuation::Brake);
+            assert_eq!(
+                g.cycle(Some(k), 100, Some(&cmd(k, 1)), false).actuation,
+                Actuation::Brake
+            );
         }
         assert_eq!(g.state(), ArmState::SafeStop);
-        assert_eq!(g.cycle(Some(20), 100, None, true).event, Some(ArmEvent::Enabled));
-        assert_eq!(g.cycle(Some(21), 100, Some(&cmd(21, 1)), false).actuation, Actuation::Apply);
+        assert_eq!(
+            g.cycle(Some(20), 100, None, true).event,
+            Some(ArmEvent::Enabled)
+        );
+        assert_eq!(
+            g.cycle(Some(21), 100, Some(&cmd(21, 1)), false).actuation,
+            Actuation::Apply
+        );
     }
 
     #[test]
@@ -243,7 +277,10 @@ mod tests {
             ..TorqueCommand::ZERO
         };
         let o = g.cycle(Some(1), 100, Some(&idle), false);
-        assert_eq!((o.actuation, o.miss), (Actuation::Brake, Some(Miss::Absent)));
+        assert_eq!(
+            (o.actuation, o.miss),
+            (Actuation::Brake, Some(Miss::Absent))
+        );
         let o = g.cycle(Some(2), 100, None, false);
         assert_eq!(o.event, Some(ArmEvent::SafeStopAbsent));
     }
@@ -252,6 +289,9 @@ mod tests {
     fn max_missed_one_stops_at_the_first_miss() {
         let mut g = CommandGate::new(1);
         g.cycle(Some(0), 100, None, true);
-        assert_eq!(g.cycle(Some(1), 100, None, false).event, Some(ArmEvent::SafeStopAbsent));
+        assert_eq!(
+            g.cycle(Some(1), 100, None, false).event,
+            Some(ArmEvent::SafeStopAbsent)
+        );
     }
 }

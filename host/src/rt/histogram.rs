@@ -1,7 +1,8 @@
 //! Fixed-bucket histogram for per-cycle figures: recording allocates nothing.
 
 /// Values `0..buckets*unit` in buckets of `unit`; larger ones count in an overflow bucket.
-/// The exact maximum is kept, percentiles are bucket upper edges (resolution `unit`).
+/// The exact maximum is kept; a percentile is the largest value its bucket can hold, capped at
+/// the maximum (exact for `unit` 1, at most `unit − 1` high otherwise).
 #[derive(Clone, Debug)]
 pub struct Histogram {
     unit: u64,
@@ -44,7 +45,7 @@ impl Histogram {
         self.max
     }
 
-    /// The `p`-quantile (0 < p ≤ 1) as the upper edge of its bucket, capped at the maximum;
+    /// The `p`-quantile (0 < p ≤ 1): the largest value of its bucket, capped at the maximum;
     /// values in the overflow bucket report the maximum. 0 if nothing was recorded.
     pub fn quantile(&self, p: f64) -> u64 {
         if self.total == 0 {
@@ -55,7 +56,7 @@ impl Histogram {
         for (i, c) in self.counts.iter().enumerate() {
             seen += c;
             if seen >= rank {
-                return ((i as u64 + 1) * self.unit).min(self.max);
+                return ((i as u64 + 1) * self.unit - 1).min(self.max);
             }
         }
         self.max
@@ -86,8 +87,8 @@ mod tests {
         h.record(3);
         h.record(17);
         h.record(5000);
-        assert_eq!(h.quantile(0.34), 10);
-        assert_eq!(h.quantile(0.5), 20); // upper edge of 17's bucket
+        assert_eq!(h.quantile(0.33), 9); // largest value of 3's bucket [0, 10)
+        assert_eq!(h.quantile(0.5), 19); // largest value of 17's bucket [10, 20)
         assert_eq!(h.quantile(1.0), 5000); // overflow → exact max
     }
 }

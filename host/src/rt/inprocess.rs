@@ -33,7 +33,11 @@ pub fn track(
     let mut cmd = TorqueCommand::ZERO;
     let mut k = 0u64;
     loop {
-        let act = if k == 0 { Actuation::Brake } else { Actuation::Apply };
+        let act = if k == 0 {
+            Actuation::Brake
+        } else {
+            Actuation::Apply
+        };
         arm.exchange(act, &cmd.tau, &mut st)?;
         st.seq = k;
         st.t_ns = k * period_ns;

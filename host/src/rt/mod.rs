@@ -28,17 +28,16 @@ pub mod payload;
 pub mod realtime;
 pub mod services;
 
-pub use payload::{
-    ArmEvent, ArmState, ArmStatus, JointState, MAX_JOINTS, TorqueCommand,
-};
+pub use payload::{ArmEvent, ArmState, ArmStatus, JointState, MAX_JOINTS, TorqueCommand};
 
 /// FNV-1a 64 over the postcard encoding of every record, in chain order: the identity of an
 /// assembly's model shared by the bus and the controller ([`ArmStatus::model_hash`]).
 pub fn model_hash(records: &[protocol::record::ModuleRecord]) -> anyhow::Result<u64> {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for (i, r) in records.iter().enumerate() {
-        let bytes = postcard::to_allocvec(r)
-            .map_err(|e| anyhow::anyhow!("encoding record {i} (serial {}): {e}", r.identity.serial))?;
+        let bytes = postcard::to_allocvec(r).map_err(|e| {
+            anyhow::anyhow!("encoding record {i} (serial {}): {e}", r.identity.serial)
+        })?;
         for b in bytes {
             h ^= u64::from(b);
             h = h.wrapping_mul(0x0000_0100_0000_01b3);

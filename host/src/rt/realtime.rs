@@ -102,3 +102,21 @@ pub fn apply_and_report(s: &RtSettings) {
         }
     }
 }
+
+/// Puts the calling thread back on the default scheduler (SCHED_OTHER) and every CPU: for
+/// helper threads spawned by a real-time thread (they inherit its policy and pinning). Lowering
+/// the priority is always permitted; failures are ignored (the thread merely stays real-time).
+pub fn demote_current_thread() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: `param` is a valid sched_param; pid 0 = the calling thread.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+    // SAFETY: an all-zero cpu_set_t is the empty set; CPU_SET indices are below CPU_SETSIZE.
+    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for c in 0..cpus.min(libc::CPU_SETSIZE as usize) {
+        // SAFETY: `c` < CPU_SETSIZE; `set` is valid.
+        unsafe { libc::CPU_SET(c, &mut set) };
+    }
+    // SAFETY: `set` is a valid cpu_set_t of the given size; pid 0 = the calling thread.
+    unsafe { libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) };
+}

@@ -89,18 +89,21 @@ pub struct DeadNode {
     pub cleaned: bool,
 }
 
-/// Lists the nodes whose process died (iceoryx2 dead-node detection) and whose name starts
-/// with `prefix`, removing their stale resources. Allocates: call it off the real-time path.
-pub fn find_dead_nodes(prefix: &str) -> anyhow::Result<Vec<DeadNode>> {
+/// Lists the nodes named exactly `wanted` whose process died (iceoryx2 dead-node detection),
+/// removing their stale resources. Allocates: call it off the real-time path.
+pub fn find_dead_nodes(wanted: &str) -> anyhow::Result<Vec<DeadNode>> {
     use iceoryx2::node::NodeView;
     let mut found = Vec::new();
     Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {
             let (name, pid) = match view.details() {
-                Some(d) => (d.name().as_str().to_string(), i64::from(d.process_id().value())),
+                Some(d) => (
+                    d.name().as_str().to_string(),
+                    i64::from(d.process_id().value()),
+                ),
                 None => (String::new(), -1),
             };
-            if name.starts_with(prefix) {
+            if name == wanted {
                 let cleaned = view.try_remove_stale_resources().is_ok();
                 found.push(DeadNode { name, pid, cleaned });
             }
@@ -117,7 +120,10 @@ pub fn alive_count(name: &str) -> anyhow::Result<usize> {
     let mut count = 0;
     Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::Alive(view) = &state
-            && view.details().as_ref().is_some_and(|d| d.name().as_str() == name)
+            && view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == name)
         {
             count += 1;
         }
@@ -134,7 +140,10 @@ pub fn node_alive(name: &str) -> anyhow::Result<bool> {
 
 /// Retries `f` for up to ~1 s: opening a service races with a peer creating it or with the
 /// cleanup of a dead node (iceoryx2 #1578, `ServiceInCorruptedState`/`IsMarkedForDestruction`).
-fn retry<T, E: core::fmt::Debug>(what: &str, mut f: impl FnMut() -> Result<T, E>) -> anyhow::Result<T> {
+fn retry<T, E: core::fmt::Debug>(
+    what: &str,
+    mut f: impl FnMut() -> Result<T, E>,
+) -> anyhow::Result<T> {
     let mut last = None;
     for _ in 0..50 {
         match f() {
@@ -153,8 +162,9 @@ fn pubsub<T: ZeroCopySend + core::fmt::Debug + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
     history: usize,
-) -> anyhow::Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>>
-{
+) -> anyhow::Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+> {
     let sn: ServiceName = name
         .try_into()
         .map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;

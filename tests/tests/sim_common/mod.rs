@@ -30,14 +30,20 @@ pub struct SeedGuard(pub u64, pub &'static str);
 impl Drop for SeedGuard {
     fn drop(&mut self) {
         if std::thread::panicking() {
-            eprintln!("{} failed with seed {} (re-run with MODROB_SEED={})", self.1, self.0, self.0);
+            eprintln!(
+                "{} failed with seed {} (re-run with MODROB_SEED={})",
+                self.1, self.0, self.0
+            );
         }
     }
 }
 
 /// The seed: `MODROB_SEED` if set, else `default`.
 pub fn seed(default: u64) -> u64 {
-    std::env::var("MODROB_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+    std::env::var("MODROB_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
 }
 
 /// Every frame the host received while a helper waited (EMCY, heartbeats, boot-ups …).
@@ -52,7 +58,10 @@ pub struct Seen {
 
 impl Seen {
     pub fn emcys(&self) -> Vec<(NodeId, Emcy)> {
-        self.frames.iter().filter_map(|(_, f)| Emcy::parse(f)).collect()
+        self.frames
+            .iter()
+            .filter_map(|(_, f)| Emcy::parse(f))
+            .collect()
     }
     pub fn bootups(&self) -> Vec<u8> {
         self.frames
@@ -84,7 +93,10 @@ pub fn run_for(asm: &mut SimAssembly, d: Duration, seen: &mut Seen) {
 
 /// Chain-order LSS addressing from node-ID 1 with the protocol's [`ChainMaster`]; returns the
 /// assignments in order and the final event.
-pub fn assign_chain(asm: &mut SimAssembly, seen: &mut Seen) -> (Vec<(NodeId, LssAddress)>, ChainEvent) {
+pub fn assign_chain(
+    asm: &mut SimAssembly,
+    seen: &mut Seen,
+) -> (Vec<(NodeId, LssAddress)>, ChainEvent) {
     let mut m = ChainMaster::new(Duration::from_millis(20));
     let now = asm.now();
     m.start(now, NodeId::new(1).unwrap());
@@ -100,7 +112,9 @@ pub fn assign_chain(asm: &mut SimAssembly, seen: &mut Seen) -> (Vec<(NodeId, Lss
                 e => return (out, e),
             }
         }
-        let deadline = m.poll_timeout().unwrap_or(asm.now() + Duration::from_millis(100));
+        let deadline = m
+            .poll_timeout()
+            .unwrap_or(asm.now() + Duration::from_millis(100));
         assert!(asm.now() < limit, "chain addressing did not finish");
         match asm.client().recv_timed(deadline).unwrap() {
             Some((t, f)) => {
@@ -152,7 +166,13 @@ pub fn download(
 }
 
 /// U32 upload helper.
-pub fn read_u32(asm: &mut SimAssembly, node: u8, index: u16, sub: u8, seen: &mut Seen) -> Result<u32, ClientError> {
+pub fn read_u32(
+    asm: &mut SimAssembly,
+    node: u8,
+    index: u16,
+    sub: u8,
+    seen: &mut Seen,
+) -> Result<u32, ClientError> {
     let b = upload(asm, node, index, sub, Mode::Segmented, seen)?;
     let mut w = [0u8; 4];
     w[..b.len().min(4)].copy_from_slice(&b[..b.len().min(4)]);
@@ -192,7 +212,9 @@ pub fn run_client_with(
             }
         }
         assert!(asm.now() < limit, "SDO transfer did not end");
-        let deadline = c.poll_timeout().unwrap_or(asm.now() + Duration::from_millis(100));
+        let deadline = c
+            .poll_timeout()
+            .unwrap_or(asm.now() + Duration::from_millis(100));
         match asm.client().recv_timed(deadline).unwrap() {
             Some((t, f)) => {
                 if f.cob_id() == Some(sdo_tx) {

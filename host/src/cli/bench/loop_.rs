@@ -84,6 +84,8 @@ struct LoopFigures {
     safe_stops: u64,
     busy_wait: bool,
     rt: bool,
+    /// 1-minute load average when the run started (`/proc/loadavg`; this is a shared machine).
+    loadavg_1m: Option<f64>,
     assembly: String,
     controller: ControllerKind,
     release_build: bool,
@@ -108,18 +110,29 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
     let running_cycles = (a.duration * f64::from(a.rate)).round() as u64;
     let exe = std::env::current_exe()?;
     let mut cmd = Command::new(exe);
-    cmd.args(["control", "--arm", &arm_name, "--assembly", &a.assembly, "--enable"])
-        .arg("--modules")
-        .arg(&modules)
-        .args(["--controller", &format!("{:?}", a.controller).to_lowercase()])
-        .args(["--duration", &format!("{}", a.duration + 10.0)])
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit());
+    cmd.args([
+        "control",
+        "--arm",
+        &arm_name,
+        "--assembly",
+        &a.assembly,
+        "--enable",
+    ])
+    .arg("--modules")
+    .arg(&modules)
+    .args([
+        "--controller",
+        &format!("{:?}", a.controller).to_lowercase(),
+    ])
+    .args(["--duration", &format!("{}", a.duration + 10.0)])
+    .stdout(Stdio::null())
+    .stderr(Stdio::inherit());
     if a.busy_wait {
         cmd.arg("--busy-wait");
     }
     if a.rt.rt {
-        cmd.arg("--rt").args(["--rt-priority", &a.rt.rt_priority.to_string()]);
+        cmd.arg("--rt")
+            .args(["--rt-priority", &a.rt.rt_priority.to_string()]);
         if let Some(c) = a.rt.cpu {
             // Controller on the other core of a 2-core machine.
             cmd.args(["--cpu", &(c ^ 1).to_string()]);
@@ -144,6 +157,9 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
     };
     bus_cycle::install_signal_handlers();
     a.rt.apply();
+    let loadavg_1m = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse().ok()));
     let (cpu0, child0) = clock::cpu_time_ns();
     let wall0 = clock::now_ns();
     let mut child = cmd.spawn()?;
@@ -184,6 +200,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
         safe_stops: report.safe_stops,
         busy_wait: a.busy_wait,
         rt: a.rt.rt,
+        loadavg_1m,
         assembly: a.assembly.clone(),
         controller: a.controller,
         release_build: !cfg!(debug_assertions),

@@ -1,0 +1,190 @@
+//! `modrob commission --bus ADDR [--json] [--trace FILE] [--seed N] [--watch]`: find the modules,
+//! upload their records, synthesize the model (see `host::commission`).
+
+use std::fs::File;
+use std::io::{BufWriter, Write as _};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use protocol::time::Duration;
+use sim::assembly::{AssemblyOptions, SimAssembly};
+use sim::trace::CandumpWriter;
+
+use crate::bus::socketcand::SocketcandBus;
+use crate::bus::{BusAddr, CanBus};
+use crate::characterization::CharacterizationFile;
+use crate::commission::report::{CommissionJson, text};
+use crate::commission::script::{self, ScriptedAssembly};
+use crate::commission::{
+    Addressing, CommissionOptions, Commissioned, WatchOptions, commission, watch,
+};
+
+#[derive(Debug, clap::Args)]
+pub struct CommissionArgs {
+    /// Bus: `sim:FILE.toml#ASSEMBLY` (in-process, virtual time), `socketcan:IFACE`,
+    /// `socketcand:HOST:PORT/CHANNEL`.
+    #[arg(long)]
+    pub bus: String,
+    /// Machine-readable output: {"modules","model","timing"}.
+    #[arg(long)]
+    pub json: bool,
+    /// Simulated bus only: write every frame to FILE (candump log format).
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+    /// Simulated bus only: seed of the simulation.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// After commissioning, watch for modules added, removed or swapped; stop the arm and
+    /// re-commission on a change.
+    #[arg(long)]
+    pub watch: bool,
+    /// Stop watching after this many seconds of bus time (default: watch forever).
+    #[arg(long)]
+    pub watch_for: Option<f64>,
+    /// Simulated bus only: physical changes, `SECONDS:off|on:K,…` (K = chain index from 0).
+    #[arg(long)]
+    pub script: Option<String>,
+    /// No chain lines: Fastscan, and node-IDs in this order of serials (base first), e.g. 1001,1002.
+    #[arg(long, value_delimiter = ',')]
+    pub order: Option<Vec<u32>>,
+    /// Number of modules expected (fewer found is an error naming the gap).
+    #[arg(long)]
+    pub expect: Option<usize>,
+    /// Characterization file whose module types (vendor, product, revision) are tried first
+    /// during addressing (a product catalogue; speeds up Fastscan).
+    #[arg(long)]
+    pub known: Option<PathBuf>,
+}
+
+/// (vendor, product, revision) of every module type in a characterization file.
+pub fn known_types(path: &Path) -> anyhow::Result<Vec<[u32; 3]>> {
+    let f = CharacterizationFile::load(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out: Vec<[u32; 3]> = Vec::new();
+    let names: Vec<String> = f.assembly_names().map(str::to_string).collect();
+    for n in names {
+        for r in f.assembly(&n)? {
+            let i = r.identity;
+            let t = [i.vendor_id, i.product_code, i.revision];
+            if !out.contains(&t) {
+                out.push(t);
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn options(args: &CommissionArgs, virtual_time: bool) -> anyhow::Result<CommissionOptions> {
+    let mut o = if virtual_time {
+        CommissionOptions::virtual_time()
+    } else {
+        CommissionOptions::real_bus()
+    };
+    if let Some(order) = &args.order {
+        o.addressing = Addressing::Ordered(order.clone());
+    }
+    o.expected_modules = args.expect;
+    if let Some(k) = &args.known {
+        o.lss.hints = known_types(k)?;
+    }
+    Ok(o)
+}
+
+fn print(assembly: &str, c: &Commissioned, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(&CommissionJson::new(assembly, c))?);
+    } else {
+        print!("{}", text(c));
+    }
+    Ok(())
+}
+
+fn run_on<B: CanBus + ?Sized>(
+    bus: &mut B,
+    args: &CommissionArgs,
+    opts: &CommissionOptions,
+    assembly: &str,
+) -> anyhow::Result<ExitCode> {
+    let c = commission(bus, opts)?;
+    print(assembly, &c, args.json)?;
+    if args.watch {
+        let period = opts.heartbeat_period.unwrap_or(Duration::from_millis(100));
+        let w = WatchOptions {
+            heartbeat_timeout: period * 3,
+            probe_period: period,
+            probe_window: opts.lss.window,
+            until: args
+                .watch_for
+                .map(|s| bus.now() + Duration::from_secs_f64(s.max(0.0))),
+            max_recommissions: usize::MAX,
+        };
+        let out = watch(bus, opts, &w, &c, &mut |ev| {
+            let t = ev.at.as_micros() as f64 / 1e6;
+            eprintln!("watch {t:.3} s: {}; arm stopped, re-commissioning", ev.change);
+            match &ev.result {
+                Ok(c) => {
+                    let (removed, added) = ev.diff();
+                    eprintln!("  removed serials {removed:?}, added serials {added:?}");
+                    let _ = print(assembly, c, args.json);
+                }
+                Err(e) => eprintln!("  re-commissioning failed: {e}"),
+            }
+        });
+        if let Some(e) = out.bus_error {
+            anyhow::bail!("watch: bus failure: {e}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
+    let addr: BusAddr = args.bus.parse().with_context(|| format!("--bus {}", args.bus))?;
+    if !matches!(addr, BusAddr::Sim { .. }) && (args.trace.is_some() || args.script.is_some()) {
+        anyhow::bail!("--trace and --script need the simulated bus (--bus sim:FILE.toml#ASSEMBLY)");
+    }
+    match &addr {
+        BusAddr::Sim { file, assembly } => {
+            let opts = options(&args, true)?;
+            let records = crate::characterization::load_assembly(file, assembly)?;
+            let asm = SimAssembly::new(
+                &records,
+                AssemblyOptions {
+                    seed: args.seed,
+                    ..AssemblyOptions::default()
+                },
+            )
+            .with_context(|| format!("building simulated assembly {assembly}"))?;
+            let steps = match &args.script {
+                Some(s) => script::parse(s, records.len()).map_err(anyhow::Error::msg)?,
+                None => Vec::new(),
+            };
+            let mut bus = ScriptedAssembly::new(asm, steps);
+            if args.trace.is_some() {
+                bus.asm.client().world().bus().borrow_mut().enable_trace();
+            }
+            let r = run_on(&mut bus, &args, &opts, assembly);
+            if let Some(path) = &args.trace {
+                let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+                let mut w = CandumpWriter::new(BufWriter::new(file), "can0");
+                for f in bus.asm.client().world().bus().borrow_mut().take_trace() {
+                    w.write(f.time, &f.frame)
+                        .with_context(|| format!("writing {}", path.display()))?;
+                }
+                w.flush().with_context(|| format!("writing {}", path.display()))?;
+                let mut inner = w.into_inner();
+                inner.flush().ok();
+            }
+            r
+        }
+        BusAddr::SocketCan { iface } => {
+            let opts = options(&args, false)?;
+            let mut bus = crate::bus::socketcan::SocketCanBus::open(iface)?;
+            run_on(&mut bus, &args, &opts, iface)
+        }
+        BusAddr::Socketcand { host, port, channel } => {
+            let opts = options(&args, false)?;
+            let mut bus = SocketcandBus::connect(host, *port, channel)?;
+            run_on(&mut bus, &args, &opts, channel)
+        }
+    }
+}

@@ -1,0 +1,60 @@
+//! `modrob demo`: the README's main job. Simulated assembly I of the bundled LWA-4P modules is
+//! commissioned on the fly over the simulated CAN bus (the firmware in `sim::assembly`, the
+//! master `host::commission`: chain-order LSS addressing, SDO upload of every record,
+//! synthesis), then tracks the paper's 20 s test trajectory with PBAFC in the direct plant mode
+//! ([`crate::experiment`]: control at 500 Hz on the physics plant, not yet over SYNC/PDO);
+//! prints the result table and writes the SVG plots and `run.csv`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use crate::experiment::{self, ControllerChoice, ExperimentSpec, figures};
+
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Directory for the SVG plots and run.csv.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Simulated duration, s.
+    #[arg(long, default_value_t = 20.0)]
+    pub duration: f64,
+}
+
+pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
+    let path = crate::cli::model::default_modules();
+    let mut spec = ExperimentSpec::from_file(&path, "I", ControllerChoice::Pbafc)?;
+    spec.duration_s = a.duration;
+    spec.record_trace = true;
+    spec.commission_over_sim_bus = true;
+    println!(
+        "modrob demo: assembly I ({} modules from {}), commissioned over the simulated CAN bus, \
+         PBAFC at {} Hz, {} s of the paper's trajectory (direct plant mode)",
+        spec.records.len(),
+        path.display(),
+        spec.rate_hz,
+        spec.duration_s
+    );
+    let r = experiment::run(&spec)?;
+    if let Some(c) = &r.commissioning {
+        let names: Vec<String> = c
+            .modules
+            .iter()
+            .map(|(node, serial, name)| format!("{node}:{name}({serial})"))
+            .collect();
+        println!(
+            "commissioned {} modules [{}] in {:.1} ms bus time, {} frames, {:.1} ms wall",
+            c.modules.len(),
+            names.join(" "),
+            c.bus_ms,
+            c.frames,
+            c.wall_ms
+        );
+    }
+    print!("{}", figures::torque_table(&r));
+    crate::cli::experiment::report(&r, Some(&a.out))?;
+    Ok(if r.stable {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}

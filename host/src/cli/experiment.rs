@@ -1,0 +1,242 @@
+//! `modrob experiment`: the paper's test trajectory on the simulated arm (direct plant mode,
+//! see [`crate::experiment`]), or one of the paper's figures (`--figure 6|7|8`).
+//!
+//! `--json` prints `{"assembly", "controller", "rate_hz", "duration_s", "stable", "rms_error",
+//! "rms_error_final", "max_error", "max_torque", "saturation_s", "friction_estimate",
+//! "friction_true"}` (per-joint lists in rad / N·m / s; friction as `[β_v, β_c]` per joint);
+//! `--out DIR` writes SVG plots and `run.csv`. Exit status 0 for a stable run, 2 for an
+//! unstable one.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+
+use crate::control::{FrictionInit, FrictionVelocity};
+use crate::experiment::{
+    self, ControllerChoice, ExperimentResult, ExperimentSpec, PlantFriction, Sensing,
+    VelocitySource, figures, plot,
+};
+
+/// `--friction-init`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FrictionInitArg {
+    /// The records' nominal β_v, β_c.
+    Nominal,
+    /// Zero (paper Fig. 7).
+    Zero,
+}
+
+/// `--friction-velocity`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FrictionVelocityArg {
+    /// Desired velocity q̇_d (paper §V).
+    Desired,
+    /// Measured / estimated velocity.
+    Measured,
+}
+
+/// `--figure`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FigureArg {
+    /// Fig. 6: model-predicted vs applied torque, ID on assembly I.
+    #[value(name = "6")]
+    Fig6,
+    /// Fig. 7: PB vs PBAFC with zero initial friction on assembly I.
+    #[value(name = "7")]
+    Fig7,
+    /// Fig. 8: ID, PBAFC, PID on assemblies III, II, I without retuning.
+    #[value(name = "8")]
+    Fig8,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ExperimentArgs {
+    /// Characterization file (TOML); default: the bundled data/modules/schunk-lwa4p.toml.
+    #[arg(long)]
+    pub modules: Option<PathBuf>,
+    /// Assembly name in that file (required unless --figure).
+    #[arg(long)]
+    pub assembly: Option<String>,
+    /// Control law (required unless --figure).
+    #[arg(long, value_enum)]
+    pub controller: Option<ControllerChoice>,
+    /// Control rate, Hz.
+    #[arg(long, default_value_t = 500.0)]
+    pub rate: f64,
+    /// Simulated duration, s.
+    #[arg(long, default_value_t = 20.0)]
+    pub duration: f64,
+    /// Initial friction coefficients of the controller.
+    #[arg(long, value_enum, default_value_t = FrictionInitArg::Nominal)]
+    pub friction_init: FrictionInitArg,
+    /// Velocity the friction compensation is evaluated at.
+    #[arg(long, value_enum, default_value_t = FrictionVelocityArg::Desired)]
+    pub friction_velocity: FrictionVelocityArg,
+    /// Joint velocity source of the controller.
+    #[arg(long, value_enum, default_value_t = VelocitySource::Kalman)]
+    pub velocity: VelocitySource,
+    /// Encoder noise σ (rad) added before quantization.
+    #[arg(long, default_value_t = 0.0)]
+    pub encoder_noise: f64,
+    /// True plant friction: assembly-dependent (seeded factors in [0.7, 1.4) of nominal),
+    /// nominal, or zero.
+    #[arg(long, value_enum, default_value_t = PlantFriction::AssemblyDependent)]
+    pub plant_friction: PlantFriction,
+    /// Obtain the model by commissioning the simulated modules over the simulated CAN bus
+    /// (default: the records through encode → decode).
+    #[arg(long)]
+    pub commission: bool,
+    /// Extra actuation delay in control periods (1 ≈ a SYNC/PDO bus cycle).
+    #[arg(long, default_value_t = 0)]
+    pub delay_cycles: u32,
+    /// Seed of the encoder noise and of the assembly-dependent true friction.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// ID/PID natural frequency ω_n, rad/s (default: paper's 55; Fig. 8 uses 50).
+    #[arg(long)]
+    pub omega_n: Option<f64>,
+    /// ID/PID damping ratio ζ (default 0.65).
+    #[arg(long)]
+    pub zeta: Option<f64>,
+    /// PB/PBAFC K = K_V (default 30).
+    #[arg(long)]
+    pub pb_gain: Option<f64>,
+    /// PBAFC K_Δβ (default 1).
+    #[arg(long)]
+    pub k_delta_beta: Option<f64>,
+    /// Reproduce one of the paper's figures instead of a single run (prints its table).
+    #[arg(long, value_enum)]
+    pub figure: Option<FigureArg>,
+    /// Write SVG plots and run.csv into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Prints the summary of one run, and writes its plots into `out` if given.
+pub fn report(r: &ExperimentResult, out: Option<&Path>) -> anyhow::Result<()> {
+    print!("{}", figures::table(std::slice::from_ref(r)));
+    print!("{}", figures::friction_table(r));
+    println!(
+        "simulated {:.2} s in {:.3} s wall ({:.1}× real time, {} plant steps)",
+        r.duration_s,
+        r.wall_s,
+        r.duration_s / r.wall_s.max(1e-9),
+        r.plant_steps
+    );
+    if let Some(dir) = out {
+        for p in plot::write_outputs(dir, r)? {
+            println!("wrote {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result<ExitCode> {
+    let sub = |name: &str| a.out.as_ref().map(|d| d.join(name));
+    let o = figures::FigureOptions {
+        duration_s: a.duration,
+        seed: a.seed,
+        actuation_delay_cycles: a.delay_cycles,
+    };
+    if a.delay_cycles > 0 && !a.json {
+        println!("(actuation delay: {} control period(s))", a.delay_cycles);
+    }
+    match fig {
+        FigureArg::Fig6 => {
+            let r = figures::fig6(path, &o)?;
+            if a.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("Fig. 6 — ID (ω_n = 55, ζ = 0.65) on assembly I");
+                print!("{}", figures::torque_table(&r));
+                report(&r, sub("fig6").as_deref())?;
+            }
+        }
+        FigureArg::Fig7 => {
+            let (pb, pbafc) = figures::fig7(path, &o)?;
+            if a.json {
+                println!("{}", serde_json::to_string(&[&pb, &pbafc])?);
+            } else {
+                println!("Fig. 7 — PB vs PBAFC, friction initialised to zero, K_V = K = 30 I, K_Δβ = I");
+                print!("{}", figures::window_table(&[&pb, &pbafc]));
+                report(&pb, sub("fig7-pb").as_deref())?;
+                report(&pbafc, sub("fig7-pbafc").as_deref())?;
+            }
+        }
+        FigureArg::Fig8 => {
+            let rs = figures::fig8(path, &o)?;
+            if a.json {
+                println!("{}", serde_json::to_string(&rs)?);
+            } else {
+                println!("Fig. 8 — no retuning across assemblies (ω_n = 50, ζ = 0.65; PBAFC K = K_V = 50 I)");
+                print!("{}", figures::table(&rs));
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
+    let path = a
+        .modules
+        .clone()
+        .unwrap_or_else(crate::cli::model::default_modules);
+    if let Some(fig) = a.figure {
+        return run_figure(&a, &path, fig);
+    }
+    let (Some(assembly), Some(controller)) = (a.assembly.as_deref(), a.controller) else {
+        bail!("--assembly and --controller are required (unless --figure is given)");
+    };
+    let mut spec = ExperimentSpec::from_file(&path, assembly, controller)
+        .with_context(|| format!("loading assembly {assembly} from {}", path.display()))?;
+    spec.rate_hz = a.rate;
+    spec.duration_s = a.duration;
+    spec.seed = a.seed;
+    spec.friction_init = match a.friction_init {
+        FrictionInitArg::Nominal => FrictionInit::Nominal,
+        FrictionInitArg::Zero => FrictionInit::Zero,
+    };
+    spec.friction_velocity = match a.friction_velocity {
+        FrictionVelocityArg::Desired => FrictionVelocity::Desired,
+        FrictionVelocityArg::Measured => FrictionVelocity::Measured,
+    };
+    spec.velocity = a.velocity;
+    spec.plant_friction = a.plant_friction;
+    spec.actuation_delay_cycles = a.delay_cycles;
+    spec.commission_over_sim_bus = a.commission;
+    spec.sensing = Sensing::Encoder {
+        noise_std: a.encoder_noise,
+    };
+    if let Some(w) = a.omega_n {
+        spec.gains.omega_n = w;
+    }
+    if let Some(z) = a.zeta {
+        spec.gains.zeta = z;
+    }
+    if let Some(k) = a.pb_gain {
+        spec.gains.pb_k = k;
+        spec.gains.pb_kv = k;
+    }
+    if let Some(k) = a.k_delta_beta {
+        spec.gains.k_delta_beta = k;
+    }
+    spec.record_trace = a.out.is_some();
+    let r = experiment::run(&spec)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+        if let Some(dir) = &a.out {
+            plot::write_outputs(dir, &r)?;
+        }
+    } else {
+        report(&r, a.out.as_deref())?;
+    }
+    Ok(if r.stable {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}

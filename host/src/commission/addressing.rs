@@ -1,0 +1,485 @@
+//! Chain-order addressing (and Fastscan addressing by a user-given order) with LSS, CiA 305.
+//!
+//! The protocol is the one of `protocol::lss` (see its module docs: a module takes part in LSS
+//! only while its daisy-chain enable input is asserted, and asserts its output once it has a
+//! node-ID). This master drives the same frames with a faster schedule:
+//!
+//! * **Act on answers at once.** A probe that is answered is decided the moment the answer
+//!   arrives; only a probe nobody answers costs a full window ([`LssTiming::window`]).
+//! * **The Fastscan reset probe is the "anybody left?" question** (every unconfigured enabled
+//!   slave answers it), so no separate *identify non-configured* exchange is needed.
+//! * **Guesses.** Modules of one arm share vendor, product and often revision, and serials are
+//!   often consecutive: each address part is first confirmed against a guess (the previous
+//!   module's part, its serial + 1) with one probe; only a wrong guess falls back to the 32-bit
+//!   scan, whose candidates also follow the guess bit by bit (so silent windows occur only where
+//!   the new part differs from the guess).
+//! * **Stuck-high check.** With the found slave in configuration state (it no longer answers
+//!   Fastscan), one more reset probe must stay silent: an answer means a second unconfigured
+//!   module is enabled, i.e. a chain line is stuck high — the order would be wrong, so the scan
+//!   is refused.
+
+use protocol::cob::{self, NodeId};
+use protocol::time::{Duration, Instant};
+use protocol::wire::CanFrame;
+use protocol::wire::lss::{LssAddress, LssRequest, LssResponse};
+
+use super::link::Link;
+use crate::bus::{BusError, CanBus};
+
+/// Timing of the LSS exchanges.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LssTiming {
+    /// How long a probe waits for an answer before it counts as unanswered (from the moment it
+    /// is queued). Must cover the probe's and the answer's frame time and the slave's latency.
+    pub window: Duration,
+    /// Longest wait for a confirmation (configure node-ID).
+    pub confirm_timeout: Duration,
+    /// Wait after a module got its node-ID before the next round (enable line settling).
+    pub settle: Duration,
+    /// Fastscans repeated for one position after a lost confirmation.
+    pub retries: u8,
+    /// Run the stuck-high check (see the module docs).
+    pub verify_single_enabled: bool,
+    /// (vendor, product, revision) of known module types, tried as guesses.
+    pub hints: Vec<[u32; 3]>,
+    /// Decide a probe at its first answer (chain mode, first attempt: only one unconfigured
+    /// module is enabled). Set per scan by the master; the value given here is ignored.
+    pub fast: bool,
+}
+
+/// One module addressed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Assigned {
+    /// Its node-ID (= chain position in chain mode).
+    pub node: NodeId,
+    /// Its LSS address (vendor, product, revision, serial = its 0x1018 identity).
+    pub address: LssAddress,
+    /// Bus time it was switched to waiting with its node-ID (its boot-up follows).
+    pub at: Instant,
+}
+
+/// Why addressing failed.
+#[derive(Debug, thiserror::Error)]
+pub enum AddressingError {
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// A slave stopped answering during Fastscan, `attempts` times in a row.
+    #[error(
+        "chain position {position}: a module answered the scan but was lost while its address was read ({attempts} attempts; address so far {partial})"
+    )]
+    Lost {
+        /// Position (node-ID) being assigned.
+        position: u8,
+        /// Fastscan runs tried.
+        attempts: u8,
+        /// Parts found before it was lost, `vendor/product/revision/serial` hex, `?` unknown.
+        partial: String,
+    },
+    /// The slave refused the node-ID or did not confirm it.
+    #[error("chain position {position}: module serial {serial} did not confirm node-ID {position} ({why})")]
+    NotConfirmed {
+        /// Position.
+        position: u8,
+        /// Its serial.
+        serial: u32,
+        /// "no answer" or the error code.
+        why: String,
+    },
+    /// Two unconfigured modules were enabled at once.
+    #[error(
+        "chain position {position}: module serial {serial} was found, but another unconfigured module answered too — a chain enable line after position {position} is stuck high (or an enable output is shorted); the physical order cannot be trusted"
+    )]
+    SeveralEnabled {
+        /// Position.
+        position: u8,
+        /// The serial found at that position.
+        serial: u32,
+    },
+    /// Fastscan mode: a module whose serial is not in the given order.
+    #[error("module serial {serial} (vendor {vendor:#x}, product {product:#x}) answered LSS but is not in the given module order")]
+    NotInOrder {
+        /// Its serial.
+        serial: u32,
+        /// Vendor.
+        vendor: u32,
+        /// Product.
+        product: u32,
+    },
+    /// More than 127 modules.
+    #[error("more than 127 modules answered LSS")]
+    TooMany,
+}
+
+fn frame(r: LssRequest) -> Option<CanFrame> {
+    let mut b = [0u8; 8];
+    r.emit(&mut b);
+    CanFrame::new_standard(cob::LSS_MASTER_TO_SLAVE, &b)
+}
+
+fn send<B: CanBus + ?Sized>(link: &mut Link<'_, B>, r: LssRequest) -> Result<(), BusError> {
+    match frame(r) {
+        Some(f) => link.send(&f),
+        None => Ok(()),
+    }
+}
+
+fn lss_response(f: &CanFrame) -> Option<LssResponse> {
+    (f.cob_id() == Some(cob::LSS_SLAVE_TO_MASTER)).then(|| LssResponse::parse(f.payload()))
+}
+
+/// Sends a probe. Fast (`t.fast`): `true` as soon as an "identify slave" answer arrives.
+/// Otherwise (several slaves may answer, one after the other) it waits until no answer came for
+/// a window, and any answer counts. A frame that is not an answer (a boot-up, a late frame) may have
+/// delayed the probe on the wire, so it restarts the window (at most 3 times).
+fn probe<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    r: LssRequest,
+) -> Result<bool, BusError> {
+    send(link, r)?;
+    let mut deadline = link.tx_done() + t.window;
+    let mut extensions = 0;
+    let mut answered = false;
+    while let Some(f) = link.recv(deadline)? {
+        if lss_response(&f) == Some(LssResponse::IdentifySlave) {
+            if t.fast {
+                return Ok(true);
+            }
+            // Several slaves' answers may follow one another: wait until they stop.
+            answered = true;
+            deadline = link.now() + t.window;
+        } else if extensions < 3 && !answered {
+            extensions += 1;
+            deadline = link.now() + t.window;
+        }
+    }
+    Ok(answered)
+}
+
+/// Receives until nothing arrived for one window (at most 4096 frames).
+pub fn drain_quiet<B: CanBus + ?Sized>(link: &mut Link<'_, B>, window: Duration) -> Result<(), BusError> {
+    for _ in 0..4096 {
+        let deadline = link.tx_done() + window;
+        if link.recv(deadline)?.is_none() {
+            break;
+        }
+    }
+    Ok(())
+}
+
+fn fastscan(id_number: u32, bit_checked: u8, sub: u8, next: u8) -> LssRequest {
+    LssRequest::Fastscan {
+        id_number,
+        bit_checked,
+        sub,
+        next,
+    }
+}
+
+/// Outcome of one Fastscan.
+enum Scan {
+    Nobody,
+    Found(LssAddress),
+    Lost([Option<u32>; 4]),
+}
+
+/// Candidate values per address part, most likely first.
+pub type Guesses = [Vec<u32>; 4];
+
+/// Finds one address part (slave at `LSSPos == sub`) given candidates. Returns `None` if the
+/// slave stopped answering. On success the slave has moved on to `next`.
+fn scan_part<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    sub: u8,
+    cands: &[u32],
+) -> Result<Option<u32>, BusError> {
+    let next = (sub + 1) % 4;
+    // Whole-value confirmations first: one probe each.
+    for &g in cands {
+        if probe(link, t, fastscan(g, 0, sub, next))? {
+            return Ok(Some(g));
+        }
+    }
+    match cands.first() {
+        // With a prior: bits 31..hi of `v` are known right; binary-search the highest wrong bit,
+        // flip it, repeat. A wrong bit costs ~log2(hi) probes, a run of right bits nothing.
+        Some(&prior) => {
+            let mut v = prior;
+            let mut hi: u8 = 32;
+            let mut confirmed_fail = true; // the confirmation of `prior` just failed
+            for _ in 0..33 {
+                if !confirmed_fail && probe(link, t, fastscan(v, 0, sub, next))? {
+                    return Ok(Some(v));
+                }
+                // Smallest b in [1, hi] with bits 31..b right (b = hi is right by invariant).
+                let (mut lo, mut up) = (1u8, hi);
+                while lo < up {
+                    let mid = lo + (up - lo) / 2;
+                    if probe(link, t, fastscan(v, mid, sub, sub))? {
+                        up = mid;
+                    } else {
+                        lo = mid + 1;
+                    }
+                }
+                if up == 0 {
+                    return Ok(None);
+                }
+                v ^= 1u32 << (up - 1);
+                hi = up - 1;
+                confirmed_fail = false;
+                if hi == 0 {
+                    return Ok(probe(link, t, fastscan(v, 0, sub, next))?.then_some(v));
+                }
+            }
+            Ok(None)
+        }
+        // No prior: the plain bit-by-bit scan, a "0" candidate per bit.
+        None => {
+            let mut v = 0u32;
+            for bit in (0..32u8).rev() {
+                let above = u32::MAX.checked_shl(u32::from(bit) + 1).unwrap_or(0);
+                let nx = if bit == 0 { next } else { sub };
+                if probe(link, t, fastscan(v & above, bit, sub, nx))? {
+                    if bit == 0 {
+                        return Ok(Some(v & above));
+                    }
+                } else {
+                    v |= 1u32 << bit;
+                }
+            }
+            Ok(probe(link, t, fastscan(v, 0, sub, next))?.then_some(v))
+        }
+    }
+}
+
+/// One Fastscan with guesses (see the module docs). On `Found`, the slave is in configuration.
+fn fastscan_one<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    guess: &Guesses,
+) -> Result<Scan, BusError> {
+    if !probe(link, t, fastscan(0, 0x80, 0, 0))? {
+        return Ok(Scan::Nobody);
+    }
+    let mut parts = [None; 4];
+    for sub in 0..4u8 {
+        match scan_part(link, t, sub, &guess[usize::from(sub)])? {
+            Some(v) => parts[usize::from(sub)] = Some(v),
+            None => return Ok(Scan::Lost(parts)),
+        }
+    }
+    match parts {
+        [Some(a), Some(b), Some(c), Some(d)] => Ok(Scan::Found(LssAddress::from_parts([a, b, c, d]))),
+        _ => Ok(Scan::Lost(parts)),
+    }
+}
+
+fn partial(p: &[Option<u32>; 4]) -> String {
+    p.iter()
+        .map(|x| x.map_or("?".to_string(), |v| format!("{v:#x}")))
+        .collect::<Vec<_>>()
+        .join("/")
+}
+
+/// Candidates from the modules found so far (most recent first) and the `hints`
+/// (vendor, product, revision of known module types); serial: last + 1, the lowest gap, max + 1.
+fn guesses(found: &[Assigned], hints: &[[u32; 3]]) -> Guesses {
+    let mut g: Guesses = Default::default();
+    let mut push = |i: usize, v: u32| {
+        if !g[i].contains(&v) {
+            g[i].push(v);
+        }
+    };
+    for a in found.iter().rev() {
+        push(0, a.address.vendor);
+        push(1, a.address.product);
+        push(2, a.address.revision);
+    }
+    for h in hints {
+        for i in 0..3 {
+            push(i, h[i]);
+        }
+    }
+    if let Some(last) = found.last() {
+        push(3, last.address.serial.wrapping_add(1));
+    }
+    // The smallest serial above the first one not seen yet (kits of consecutive serials
+    // plugged in any order), then the largest + 1.
+    if let Some(min) = found.iter().map(|a| a.address.serial).min() {
+        let mut s = min.wrapping_add(1);
+        while found.iter().any(|a| a.address.serial == s) {
+            s = s.wrapping_add(1);
+        }
+        push(3, s);
+    }
+    if let Some(m) = found.iter().map(|a| a.address.serial).max() {
+        push(3, m.wrapping_add(1));
+    }
+    g
+}
+
+/// Un-configures every enabled slave (switch global configuration, node-ID 0xFF, switch global
+/// waiting), so that the chain is learned from the base again.
+pub fn unconfigure_all<B: CanBus + ?Sized>(link: &mut Link<'_, B>, t: &LssTiming) -> Result<(), BusError> {
+    send(link, LssRequest::SwitchGlobal { configuration: true })?;
+    send(link, LssRequest::ConfigureNodeId { node_id: 0xFF })?;
+    send(link, LssRequest::SwitchGlobal { configuration: false })?;
+    // Three frames queued at once, confirmations from every configured slave: wait for quiet.
+    drain_quiet(link, t.window)
+}
+
+/// Configures `node` on the slave in configuration state and switches it to waiting; with
+/// `check`, first probes for a second enabled unconfigured slave. Returns whether one answered.
+fn assign<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    node: NodeId,
+    address: &LssAddress,
+    check: bool,
+) -> Result<bool, AddressingError> {
+    send(link, LssRequest::ConfigureNodeId { node_id: node.get() })?;
+    let deadline = link.tx_done() + t.confirm_timeout;
+    let mut confirmed: Option<u8> = None;
+    while confirmed.is_none() {
+        let Some(f) = link.recv(deadline)? else { break };
+        if let Some(LssResponse::Confirm { cs: 0x11, error, .. }) = lss_response(&f) {
+            confirmed = Some(error);
+        }
+    }
+    match confirmed {
+        Some(0) => {}
+        c => {
+            return Err(AddressingError::NotConfirmed {
+                position: node.get(),
+                serial: address.serial,
+                why: c.map_or("no answer".into(), |e| format!("error code {e}")),
+            });
+        }
+    }
+    // The found slave is in configuration state and ignores Fastscan: any answer now comes from
+    // a second enabled unconfigured module.
+    let other = check && probe(link, t, fastscan(0, 0x80, 0, 0))?;
+    send(link, LssRequest::SwitchGlobal { configuration: false })?;
+    // The slave activates its node-ID and sends its boot-up; waiting for it also makes sure the
+    // switch frame is off the bus before the next probe's window starts.
+    let deadline = link.tx_done() + t.confirm_timeout;
+    while !link.boot_ups().any(|n| n == node) {
+        if link.recv(deadline)?.is_none() {
+            break;
+        }
+    }
+    Ok(other)
+}
+
+/// Chain-order addressing: node-IDs 1, 2, … from the base; ends when nobody answers.
+pub fn chain_scan<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+) -> Result<Vec<Assigned>, AddressingError> {
+    let mut out: Vec<Assigned> = Vec::with_capacity(16);
+    loop {
+        let position = u8::try_from(out.len() + 1).map_err(|_| AddressingError::TooMany)?;
+        let Some(node) = NodeId::new(position) else {
+            return Err(AddressingError::TooMany);
+        };
+        let mut attempts = 0u8;
+        let address = loop {
+            attempts += 1;
+            // After a lost scan, the slow (standard) scan: several answering slaves (a chain
+            // line stuck high) then still give one address, and the check below names the fault.
+            let tt = LssTiming {
+                fast: attempts == 1,
+                ..t.clone()
+            };
+            match fastscan_one(link, &tt, &guesses(&out, &t.hints))? {
+                Scan::Nobody => return Ok(out),
+                Scan::Found(a) => break a,
+                Scan::Lost(p) if attempts > t.retries => {
+                    return Err(AddressingError::Lost {
+                        position,
+                        attempts,
+                        partial: partial(&p),
+                    });
+                }
+                Scan::Lost(_) => {}
+            }
+        };
+        let tt = LssTiming {
+            fast: false,
+            ..t.clone()
+        };
+        if assign(link, &tt, node, &address, t.verify_single_enabled)? {
+            return Err(AddressingError::SeveralEnabled {
+                position,
+                serial: address.serial,
+            });
+        }
+        out.push(Assigned {
+            node,
+            address,
+            at: link.now(),
+        });
+        if t.settle > Duration::ZERO {
+            let until = link.now() + t.settle;
+            link.drain_until(until)?;
+        }
+    }
+}
+
+/// Fastscan addressing without chain lines: every module answering is given the node-ID of its
+/// serial's position in `order` (base first). Modules missing from the bus are the caller's check.
+pub fn ordered_scan<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    order: &[u32],
+) -> Result<Vec<Assigned>, AddressingError> {
+    let mut out: Vec<Assigned> = Vec::with_capacity(order.len());
+    loop {
+        let mut attempts = 0u8;
+        let position = u8::try_from(out.len() + 1).map_err(|_| AddressingError::TooMany)?;
+        let address = loop {
+            attempts += 1;
+            // Every module is enabled at once: several may answer each probe.
+            let tt = LssTiming {
+                fast: false,
+                ..t.clone()
+            };
+            match fastscan_one(link, &tt, &guesses(&out, &t.hints))? {
+                Scan::Nobody => {
+                    out.sort_by_key(|a| a.node);
+                    return Ok(out);
+                }
+                Scan::Found(a) => break a,
+                Scan::Lost(p) if attempts > t.retries => {
+                    return Err(AddressingError::Lost {
+                        position,
+                        attempts,
+                        partial: partial(&p),
+                    });
+                }
+                Scan::Lost(_) => {}
+            }
+        };
+        let Some(k) = order.iter().position(|s| *s == address.serial) else {
+            // Leave it unconfigured and out of configuration state.
+            send(link, LssRequest::SwitchGlobal { configuration: false })?;
+            return Err(AddressingError::NotInOrder {
+                serial: address.serial,
+                vendor: address.vendor,
+                product: address.product,
+            });
+        };
+        let node = u8::try_from(k + 1)
+            .ok()
+            .and_then(NodeId::new)
+            .ok_or(AddressingError::TooMany)?;
+        assign(link, t, node, &address, false)?;
+        out.push(Assigned {
+            node,
+            address,
+            at: link.now(),
+        });
+    }
+}

@@ -1,0 +1,129 @@
+//! Lower bound of the bus time of commissioning: the frames that must cross the bus, at their
+//! exact bit length (stuffing included, `protocol::wire::bit_time`), back to back.
+//!
+//! Frames counted (everything else — windows nobody answers, SDO protocol overhead beyond one
+//! request per record, wrong guesses — is what a real run adds):
+//! * NMT: *reset communication* (1 frame);
+//! * addressing: the un-configure sequence (3), per module the ideal Fastscan of a master that
+//!   guesses every address part right — reset probe + answer, 4 confirmations + answers — then
+//!   configure node-ID + confirmation, switch to waiting, the boot-up (12 frames), and the final
+//!   unanswered reset probe (1);
+//! * records: per module one upload request and ⌈len/7⌉ 8-byte data frames carrying the bytes.
+
+use protocol::cob::{self, NodeId};
+use protocol::wire::CanFrame;
+use protocol::wire::bit_time::frame_time_ns;
+use protocol::wire::lss::{LssAddress, LssRequest, LssResponse};
+
+/// The bound, split as in the issue.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Bound {
+    /// Frames.
+    pub frames: u64,
+    /// NMT, ns.
+    pub nmt_ns: u64,
+    /// Addressing (incl. boot-ups), ns.
+    pub addressing_ns: u64,
+    /// Record bytes, ns.
+    pub records_ns: u64,
+}
+
+impl Bound {
+    /// Total, ms.
+    pub fn total_ms(&self) -> f64 {
+        (self.nmt_ns + self.addressing_ns + self.records_ns) as f64 / 1e6
+    }
+}
+
+struct Acc {
+    bitrate: u32,
+    frames: u64,
+    ns: u64,
+}
+
+impl Acc {
+    fn add(&mut self, id: u16, data: &[u8]) {
+        if let Some(f) = CanFrame::new_standard(id, data) {
+            self.frames += 1;
+            self.ns += frame_time_ns(&f, self.bitrate, false);
+        }
+    }
+    fn req(&mut self, r: LssRequest) {
+        let mut b = [0u8; 8];
+        r.emit(&mut b);
+        self.add(cob::LSS_MASTER_TO_SLAVE, &b);
+    }
+    fn resp(&mut self, r: LssResponse) {
+        let mut b = [0u8; 8];
+        r.emit(&mut b);
+        self.add(cob::LSS_SLAVE_TO_MASTER, &b);
+    }
+    fn take(&mut self) -> u64 {
+        std::mem::take(&mut self.ns)
+    }
+}
+
+/// The bound for modules with these LSS addresses and encoded records (chain order) at `bitrate`.
+pub fn lower_bound(modules: &[(LssAddress, &[u8])], bitrate: u32) -> Bound {
+    let mut a = Acc {
+        bitrate,
+        frames: 0,
+        ns: 0,
+    };
+    a.add(cob::NMT, &[0x82, 0]);
+    let nmt_ns = a.take();
+    let reset = LssRequest::Fastscan {
+        id_number: 0,
+        bit_checked: 0x80,
+        sub: 0,
+        next: 0,
+    };
+    a.req(LssRequest::SwitchGlobal { configuration: true });
+    a.req(LssRequest::ConfigureNodeId { node_id: 0xFF });
+    a.req(LssRequest::SwitchGlobal { configuration: false });
+    for (k, (addr, _)) in modules.iter().enumerate() {
+        let node = u8::try_from(k + 1).unwrap_or(127);
+        a.req(reset);
+        a.resp(LssResponse::IdentifySlave);
+        for sub in 0..4u8 {
+            a.req(LssRequest::Fastscan {
+                id_number: addr.part(sub).unwrap_or(0),
+                bit_checked: 0,
+                sub,
+                next: (sub + 1) % 4,
+            });
+            a.resp(LssResponse::IdentifySlave);
+        }
+        a.req(LssRequest::ConfigureNodeId { node_id: node });
+        a.resp(LssResponse::Confirm {
+            cs: 0x11,
+            error: 0,
+            spec: 0,
+        });
+        a.req(LssRequest::SwitchGlobal { configuration: false });
+        if let Some(n) = NodeId::new(node) {
+            a.add(cob::heartbeat(n), &[0]);
+        }
+    }
+    a.req(reset);
+    let addressing_ns = a.take();
+    for (k, (_, bytes)) in modules.iter().enumerate() {
+        let Some(n) = u8::try_from(k + 1).ok().and_then(NodeId::new) else {
+            continue;
+        };
+        a.add(cob::sdo_rx(n), &[0xA4, 0x00, 0x20, 0x00, 0x7F, 0, 0, 0]);
+        for (i, chunk) in bytes.chunks(7).enumerate() {
+            let mut d = [0u8; 8];
+            d[0] = u8::try_from(i + 1).unwrap_or(0x7F);
+            d[1..1 + chunk.len()].copy_from_slice(chunk);
+            a.add(cob::sdo_tx(n), &d);
+        }
+    }
+    let records_ns = a.take();
+    Bound {
+        frames: a.frames,
+        nmt_ns,
+        addressing_ns,
+        records_ns,
+    }
+}

@@ -1,0 +1,169 @@
+//! The commissioning master's view of the bus: a [`CanBus`] plus frame counting, host-CPU
+//! accounting and the bookkeeping of frames no exchange asked for (boot-ups, heartbeats).
+//!
+//! Host CPU time is the calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`) minus the time
+//! spent inside the backend's `send`/`recv`: for the in-process simulated bus those calls run the
+//! simulated modules, which is not host work.
+
+use std::time::Duration as StdDuration;
+
+use protocol::cob::{self, Cob, NodeId};
+use protocol::time::Instant;
+use protocol::wire::CanFrame;
+use protocol::wire::bit_time::frame_time_ns;
+
+use crate::bus::{BusError, CanBus};
+
+/// CPU time of the calling thread.
+pub fn thread_cpu() -> StdDuration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is supported on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return StdDuration::ZERO;
+    }
+    StdDuration::new(
+        u64::try_from(ts.tv_sec).unwrap_or(0),
+        u32::try_from(ts.tv_nsec).unwrap_or(0),
+    )
+}
+
+/// Something a node announced on its own while the master was busy with something else.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Unsolicited {
+    /// NMT boot-up (0x700 + node, one byte 0x00) at this bus time.
+    BootUp(NodeId, Instant),
+    /// Heartbeat with this NMT state code.
+    Heartbeat(NodeId, u8, Instant),
+}
+
+/// The bus with counters. See the module documentation.
+pub struct Link<'a, B: CanBus + ?Sized> {
+    bus: &'a mut B,
+    /// Frames sent by the host.
+    pub sent: u64,
+    /// Frames received by the host.
+    pub received: u64,
+    io_cpu: StdDuration,
+    unsolicited: Vec<Unsolicited>,
+    bitrate: u32,
+    tx_done: Instant,
+}
+
+impl<'a, B: CanBus + ?Sized> Link<'a, B> {
+    /// Wraps `bus`, whose bit rate is assumed to be 1 Mbit/s (see [`Link::with_bitrate`]).
+    pub fn new(bus: &'a mut B) -> Self {
+        Self::with_bitrate(bus, 1_000_000)
+    }
+
+    /// Wraps `bus` running at `bitrate` bit/s (used to estimate when queued frames are sent).
+    pub fn with_bitrate(bus: &'a mut B, bitrate: u32) -> Self {
+        let now = bus.now();
+        Link {
+            bus,
+            sent: 0,
+            received: 0,
+            io_cpu: StdDuration::ZERO,
+            unsolicited: Vec::with_capacity(256),
+            bitrate: bitrate.max(1),
+            tx_done: now,
+        }
+    }
+
+    fn frame_time(&self, f: &CanFrame) -> protocol::time::Duration {
+        protocol::time::Duration::from_nanos(frame_time_ns(f, self.bitrate, true))
+    }
+
+    /// Estimated end of transmission of everything the host queued: own frames back to back
+    /// (worst-case stuffing), pushed back by every frame received while they waited. Own frames
+    /// are not echoed, so windows that wait for an answer start here.
+    pub fn tx_done(&self) -> Instant {
+        self.tx_done.max(self.bus.now())
+    }
+
+    /// The bus clock.
+    pub fn now(&self) -> Instant {
+        self.bus.now()
+    }
+
+    /// CPU time spent inside the backend so far.
+    pub fn io_cpu(&self) -> StdDuration {
+        self.io_cpu
+    }
+
+    /// Queues a frame.
+    pub fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
+        let t0 = thread_cpu();
+        let r = self.bus.send(f);
+        self.io_cpu += thread_cpu().saturating_sub(t0);
+        if r.is_ok() {
+            self.sent += 1;
+            self.tx_done = self.tx_done() + self.frame_time(f);
+        }
+        r
+    }
+
+    /// The next frame until `deadline`; boot-ups and heartbeats are also noted (see
+    /// [`Link::take_unsolicited`]) and still returned.
+    pub fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
+        let t0 = thread_cpu();
+        let r = self.bus.recv(deadline);
+        self.io_cpu += thread_cpu().saturating_sub(t0);
+        let f = r?;
+        if let Some(f) = &f {
+            self.received += 1;
+            let now = self.bus.now();
+            if self.tx_done > now {
+                // It took the bus while our frames waited.
+                self.tx_done = self.tx_done + self.frame_time(f);
+            }
+            self.note(f);
+        }
+        Ok(f)
+    }
+
+    fn note(&mut self, f: &CanFrame) {
+        let Some(id) = f.cob_id() else { return };
+        if let Cob::Heartbeat(node) = Cob::classify(id)
+            && let [state] = f.payload()
+        {
+            let now = self.bus.now();
+            self.unsolicited.push(if *state == 0 {
+                Unsolicited::BootUp(node, now)
+            } else {
+                Unsolicited::Heartbeat(node, *state, now)
+            });
+        }
+    }
+
+    /// Boot-ups and heartbeats noted since the last call.
+    pub fn take_unsolicited(&mut self) -> Vec<Unsolicited> {
+        std::mem::take(&mut self.unsolicited)
+    }
+
+    /// Boot-ups noted and not yet taken (without taking them).
+    pub fn boot_ups(&self) -> impl Iterator<Item = NodeId> + '_ {
+        self.unsolicited.iter().filter_map(|u| match u {
+            Unsolicited::BootUp(n, _) => Some(*n),
+            Unsolicited::Heartbeat(..) => None,
+        })
+    }
+
+    /// Receives and discards frames until the bus has been silent until `deadline`.
+    pub fn drain_until(&mut self, deadline: Instant) -> Result<(), BusError> {
+        while self.recv(deadline)?.is_some() {}
+        Ok(())
+    }
+
+    /// Sends an NMT command to `node` (`None` = all nodes).
+    pub fn nmt(&mut self, command: u8, node: Option<NodeId>) -> Result<(), BusError> {
+        let data = [command, node.map_or(0, NodeId::get)];
+        match CanFrame::new_standard(cob::NMT, &data) {
+            Some(f) => self.send(&f),
+            None => Ok(()),
+        }
+    }
+}

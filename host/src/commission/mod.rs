@@ -1,0 +1,527 @@
+//! The host's commissioning service: from power-up to a validated model, over any [`CanBus`].
+//!
+//! [`commission`] runs the CANopen master sequence:
+//!
+//! 1. **reset** — NMT *reset communication* to all nodes;
+//! 2. **addressing** — LSS un-configure everybody, then chain-order addressing
+//!    ([`addressing::chain_scan`]: node-ID k = k-th module from the base) or, without chain lines,
+//!    Fastscan with the order given by the user as a list of serials
+//!    ([`addressing::ordered_scan`]); the LSS address *is* the module's 0x1018 identity (CiA 305),
+//!    so identities need no extra SDO reads;
+//! 3. **boot-up** — every addressed node must send its NMT boot-up;
+//! 4. **upload** — block upload of every record (0x2000; the SDO client falls back to segmented
+//!    when a module refuses block transfer), then decode (version, CRC-32), validate, and check
+//!    the record's identity against the LSS address;
+//! 5. **synthesis** — [`Model::from_records`] (paper §III);
+//! 6. **configure** — heartbeat producer time (0x1017) and, if asked, the consumer time of the
+//!    host's heartbeat (0x1016:1) on every module. The PDO mappings are left at the firmware
+//!    defaults, which already are the mapping the real-time loop uses (RPDO1 = the torque group
+//!    frame of `protocol::pdo`, TPDO1 = position + velocity).
+//!
+//! Every wait has a timeout and every exchange bounded retries (LSS: [`LssTiming`], SDO:
+//! `protocol::sdo::client::ClientConfig`, the whole sequence: [`CommissionOptions::attempts`] for
+//! the faults a restart can cure — a node that reset, a module lost during Fastscan, a missing
+//! boot-up). Errors ([`CommissionError`]) name the node, the serial when known, and the phase.
+//! **Nothing half-applied:** a [`Commissioned`] (with its model) exists only if every record
+//! decoded, validated and synthesized.
+//!
+//! [`watch`] then supervises the assembly (heartbeats, boot-ups, a periodic "anybody new?" LSS
+//! probe) and re-commissions after a module was added, removed or swapped.
+
+pub mod addressing;
+pub mod bound;
+mod error;
+pub mod link;
+pub mod report;
+pub mod script;
+pub mod sdo;
+pub mod watch;
+
+use std::time::Instant as WallInstant;
+
+use protocol::cob::NodeId;
+use protocol::record::{self, MAX_ENCODED_LEN, ModuleKind, ModuleRecord};
+use protocol::sdo::client::{ClientConfig, Mode};
+use protocol::time::Duration;
+
+pub use addressing::{Assigned, LssTiming};
+pub use error::{CommissionError, Phase};
+pub use link::Link;
+pub use watch::{Change, WatchOptions, WatchOutcome, watch};
+
+use crate::bus::CanBus;
+use crate::model::{Model, SynthesisOptions};
+
+/// Object indices the master uses.
+pub mod objects {
+    /// Consumer heartbeat time (sub 1: `node << 16 | ms`).
+    pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
+    /// Producer heartbeat time, ms (U16).
+    pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
+    /// The module record (DOMAIN).
+    pub const RECORD: u16 = 0x2000;
+}
+
+/// How node-IDs are assigned.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Addressing {
+    /// Chain-order addressing over the daisy-chain enable lines.
+    Chain,
+    /// No chain lines: Fastscan, node-ID k for the k-th serial of this list (base first).
+    Ordered(Vec<u32>),
+}
+
+/// Options of [`commission`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct CommissionOptions {
+    /// Chain order or a user-given order.
+    pub addressing: Addressing,
+    /// Number of modules the user expects; fewer found is an error naming the gap.
+    pub expected_modules: Option<usize>,
+    /// LSS timing.
+    pub lss: LssTiming,
+    /// SDO client settings (timeout per frame, retries, block size).
+    pub sdo: ClientConfig,
+    /// Wait for boot-ups after addressing.
+    pub boot_up_timeout: Duration,
+    /// Heartbeat producer period written to every module's 0x1017 (`None`: left as is).
+    pub heartbeat_period: Option<Duration>,
+    /// The host's heartbeat as every module's consumer entry 0x1016:1 (host node-ID, timeout).
+    /// Only set this if the host then produces that heartbeat (modules fault without it).
+    pub host_heartbeat: Option<(u8, Duration)>,
+    /// Runs of the whole sequence for faults a restart can cure (≥ 1).
+    pub attempts: u8,
+    /// Model synthesis options.
+    pub synthesis: SynthesisOptions,
+}
+
+impl CommissionOptions {
+    /// For a real bus (SocketCAN, socketcand): LSS windows of 10 ms, SDO timeout 100 ms.
+    pub fn real_bus() -> Self {
+        CommissionOptions {
+            addressing: Addressing::Chain,
+            expected_modules: None,
+            lss: LssTiming {
+                window: Duration::from_millis(10),
+                confirm_timeout: Duration::from_millis(50),
+                settle: Duration::from_millis(2),
+                retries: 2,
+                verify_single_enabled: true,
+                hints: Vec::new(),
+                fast: true,
+            },
+            sdo: ClientConfig {
+                timeout: Duration::from_millis(100),
+                retries: 2,
+                blksize: 127,
+                crc: true,
+            },
+            boot_up_timeout: Duration::from_millis(200),
+            heartbeat_period: Some(Duration::from_millis(100)),
+            host_heartbeat: None,
+            attempts: 2,
+            synthesis: SynthesisOptions::default(),
+        }
+    }
+
+    /// For the in-process simulated bus at 1 Mbit/s (virtual time, firmware answers within the
+    /// frame time): LSS window 300 µs (two 8-byte frames ≈ 260 µs + margin), SDO timeout 5 ms.
+    pub fn virtual_time() -> Self {
+        CommissionOptions {
+            lss: LssTiming {
+                window: Duration::from_micros(300),
+                confirm_timeout: Duration::from_millis(2),
+                settle: Duration::ZERO,
+                retries: 2,
+                verify_single_enabled: true,
+                hints: Vec::new(),
+                fast: true,
+            },
+            sdo: ClientConfig {
+                timeout: Duration::from_millis(5),
+                retries: 2,
+                blksize: 127,
+                crc: true,
+            },
+            boot_up_timeout: Duration::from_millis(5),
+            ..Self::real_bus()
+        }
+    }
+}
+
+impl Default for CommissionOptions {
+    fn default() -> Self {
+        Self::real_bus()
+    }
+}
+
+/// One commissioned module.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ModuleInfo {
+    /// Node-ID (chain position from the base, 1-based).
+    pub node_id: u8,
+    /// Serial (0x1018:4).
+    pub serial: u32,
+    /// Name from the record.
+    pub name: String,
+    /// Kind from the record.
+    pub kind: ModuleKind,
+    /// Version byte of the served record.
+    pub record_version: u8,
+    /// Vendor id (0x1018:1).
+    pub vendor_id: u32,
+    /// Product code (0x1018:2).
+    pub product_code: u32,
+    /// Revision (0x1018:3).
+    pub revision: u32,
+    /// Encoded record length, bytes.
+    pub record_len: usize,
+}
+
+/// Where the time went.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Timing {
+    /// Bus time from the first frame of the successful attempt to the end, ms (virtual time on the
+    /// simulated bus).
+    pub bus_ms: f64,
+    /// Frames sent and received by the host in the successful attempt.
+    pub frames: u64,
+    /// Wall-clock time of the whole call, ms.
+    pub wall_ms: f64,
+    /// Host CPU time of the successful attempt, ms, excluding time inside the bus backend (which,
+    /// for the simulated bus, runs the simulated modules). Synthesis included.
+    pub cpu_ms: f64,
+    /// Bus time per phase, ms, in order: reset, addressing, boot-up, upload, synthesis, configure.
+    pub phases: Vec<(String, f64)>,
+    /// Attempts made (1 = no restart).
+    pub attempts: u8,
+}
+
+/// A commissioned assembly: modules in chain order, their records, the model.
+#[derive(Clone, Debug)]
+pub struct Commissioned {
+    /// Modules, base first.
+    pub modules: Vec<ModuleInfo>,
+    /// Decoded, validated records, base first.
+    pub records: Vec<ModuleRecord>,
+    /// The synthesized model.
+    pub model: Model,
+    /// Timing.
+    pub timing: Timing,
+    /// Retries and fallbacks that happened on the way (each names node and serial).
+    pub notes: Vec<String>,
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+/// Runs the commissioning sequence (see the module docs) on `bus`.
+pub fn commission<B: CanBus + ?Sized>(
+    bus: &mut B,
+    opts: &CommissionOptions,
+) -> Result<Commissioned, CommissionError> {
+    let wall = WallInstant::now();
+    let mut notes = Vec::new();
+    let attempts = opts.attempts.max(1);
+    let mut attempt = 0u8;
+    loop {
+        attempt += 1;
+        match attempt_once(bus, opts, &mut notes) {
+            Ok(mut c) => {
+                c.timing.wall_ms = wall.elapsed().as_secs_f64() * 1e3;
+                c.timing.attempts = attempt;
+                c.notes = notes;
+                return Ok(c);
+            }
+            Err(e) if e.is_retryable() && attempt < attempts => {
+                log::warn!("commissioning attempt {attempt} failed, restarting: {e}");
+                notes.push(format!("attempt {attempt} restarted: {e}"));
+            }
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+fn attempt_once<B: CanBus + ?Sized>(
+    bus: &mut B,
+    opts: &CommissionOptions,
+    notes: &mut Vec<String>,
+) -> Result<Commissioned, CommissionError> {
+    let cpu0 = link::thread_cpu();
+    let mut link = Link::new(bus);
+    let t0 = link.now();
+    let mut phases: Vec<(String, f64)> = Vec::with_capacity(6);
+    let mut mark = t0;
+    let mut phase_done = |name: &str, link: &Link<'_, B>, phases: &mut Vec<(String, f64)>| {
+        let now = link.now();
+        phases.push((name.to_string(), ms(now - mark)));
+        mark = now;
+    };
+    let bus_err = |phase: Phase| move |source| CommissionError::Bus { phase, source };
+
+    // 1. + 2. LSS un-configure everybody reachable, NMT reset communication; a node that still
+    // boots with a node-ID now sits behind an unconfigured module (its enable input was low):
+    // scan, then un-configure again through the modules just addressed, and rescan.
+    let mut stale_rounds = 0u8;
+    let assigned = loop {
+        addressing::unconfigure_all(&mut link, &opts.lss).map_err(bus_err(Phase::Addressing))?;
+        link.take_unsolicited();
+        link.nmt(0x82, None).map_err(bus_err(Phase::Reset))?;
+        addressing::drain_quiet(&mut link, opts.lss.window).map_err(bus_err(Phase::Reset))?;
+        let stale: Vec<u8> = link.boot_ups().map(NodeId::get).collect();
+        link.take_unsolicited();
+        if stale_rounds == 0 {
+            phase_done("reset", &link, &mut phases);
+        }
+        let assigned = match &opts.addressing {
+            Addressing::Chain => addressing::chain_scan(&mut link, &opts.lss),
+            Addressing::Ordered(order) => addressing::ordered_scan(&mut link, &opts.lss, order),
+        }
+        .map_err(CommissionError::from_addressing)?;
+        if stale.is_empty() || stale_rounds >= 3 || !matches!(opts.addressing, Addressing::Chain) {
+            break assigned;
+        }
+        stale_rounds += 1;
+        notes.push(format!(
+            "nodes {stale:?} kept node-IDs behind an unconfigured module; addressing repeated"
+        ));
+    };
+    check_assigned(&assigned, opts)?;
+    phase_done("addressing", &link, &mut phases);
+    let chain_end = assigned.len();
+
+    // 3. boot-ups
+    wait_boot_ups(&mut link, &assigned, opts)?;
+    phase_done("boot-up", &link, &mut phases);
+
+    // 4. records
+    let mut records = Vec::with_capacity(assigned.len());
+    let mut modules = Vec::with_capacity(assigned.len());
+    let mut buf = vec![0u8; MAX_ENCODED_LEN];
+    for a in &assigned {
+        let serial = a.address.serial;
+        let (len, n) = sdo::upload(
+            &mut link,
+            a.node,
+            opts.sdo,
+            objects::RECORD,
+            0,
+            Mode::Block,
+            &mut buf,
+        )
+        .map_err(|e| CommissionError::sdo(Phase::Upload, a, objects::RECORD, 0, e))?;
+        check_resets(&mut link, &assigned, Phase::Upload)?;
+        if n.retries > 0 {
+            notes.push(format!(
+                "node {} (serial {serial}): record upload retried {} time(s)",
+                a.node.get(),
+                n.retries
+            ));
+        }
+        if n.fell_back {
+            notes.push(format!(
+                "node {} (serial {serial}): block upload refused, segmented upload used",
+                a.node.get()
+            ));
+        }
+        let bytes = &buf[..len];
+        let rec = record::decode(bytes).map_err(|reason| CommissionError::Record {
+            node: a.node.get(),
+            serial,
+            len,
+            reason,
+        })?;
+        record::validate(&rec).map_err(|error| CommissionError::Invalid {
+            node: a.node.get(),
+            serial,
+            error,
+        })?;
+        let id = rec.identity;
+        let lss = a.address;
+        if (id.vendor_id, id.product_code, id.revision, id.serial)
+            != (lss.vendor, lss.product, lss.revision, lss.serial)
+        {
+            return Err(CommissionError::IdentityMismatch {
+                node: a.node.get(),
+                lss: format!(
+                    "{:#x}/{:#x}/{:#x}/{}",
+                    lss.vendor, lss.product, lss.revision, lss.serial
+                ),
+                record: format!(
+                    "{:#x}/{:#x}/{:#x}/{}",
+                    id.vendor_id, id.product_code, id.revision, id.serial
+                ),
+            });
+        }
+        modules.push(ModuleInfo {
+            node_id: a.node.get(),
+            serial,
+            name: rec.name.to_string(),
+            kind: rec.kind(),
+            record_version: bytes.first().copied().unwrap_or(0),
+            vendor_id: id.vendor_id,
+            product_code: id.product_code,
+            revision: id.revision,
+            record_len: len,
+        });
+        records.push(rec);
+    }
+    phase_done("upload", &link, &mut phases);
+
+    if opts.addressing == Addressing::Chain
+        && opts.expected_modules.is_none()
+        && records.last().is_some_and(|r| r.kind() != ModuleKind::EndEffector)
+    {
+        notes.push(format!(
+            "the chain ends at node {chain_end}, which is not an end-effector: if more modules are attached, the chain line after node {chain_end} is broken or stuck low (pass the expected module count to refuse such an arm)"
+        ));
+    }
+
+    // 5. synthesis
+    let model = Model::from_records(&records, &opts.synthesis)?;
+    phase_done("synthesis", &link, &mut phases);
+
+    // 6. configuration
+    for a in &assigned {
+        if let Some(p) = opts.heartbeat_period {
+            let v = u16::try_from(p.as_millis()).unwrap_or(u16::MAX);
+            sdo::download(&mut link, a.node, opts.sdo, objects::PRODUCER_HEARTBEAT, 0, &v.to_le_bytes())
+                .map_err(|e| CommissionError::sdo(Phase::Configure, a, objects::PRODUCER_HEARTBEAT, 0, e))?;
+        }
+        if let Some((host, t)) = opts.host_heartbeat {
+            let v = (u32::from(host) << 16) | u32::try_from(t.as_millis()).unwrap_or(0xFFFF).min(0xFFFF);
+            sdo::download(&mut link, a.node, opts.sdo, objects::CONSUMER_HEARTBEAT, 1, &v.to_le_bytes())
+                .map_err(|e| CommissionError::sdo(Phase::Configure, a, objects::CONSUMER_HEARTBEAT, 1, e))?;
+        }
+    }
+    check_resets(&mut link, &assigned, Phase::Configure)?;
+    phase_done("configure", &link, &mut phases);
+
+    let frames = link.sent + link.received;
+    let bus_ms = ms(link.now() - t0);
+    let cpu = link::thread_cpu().saturating_sub(cpu0).saturating_sub(link.io_cpu());
+    Ok(Commissioned {
+        modules,
+        records,
+        model,
+        timing: Timing {
+            bus_ms,
+            frames,
+            wall_ms: 0.0,
+            cpu_ms: cpu.as_secs_f64() * 1e3,
+            phases,
+            attempts: 1,
+        },
+        notes: Vec::new(),
+    })
+}
+
+fn check_assigned(assigned: &[Assigned], opts: &CommissionOptions) -> Result<(), CommissionError> {
+    if assigned.is_empty() {
+        return Err(CommissionError::NoModules);
+    }
+    for (i, a) in assigned.iter().enumerate() {
+        if let Some(b) = assigned[..i].iter().find(|b| b.address.serial == a.address.serial) {
+            return Err(CommissionError::DuplicateSerial {
+                serial: a.address.serial,
+                nodes: (b.node.get(), a.node.get()),
+            });
+        }
+    }
+    if let Addressing::Ordered(order) = &opts.addressing {
+        let missing: Vec<u32> = order
+            .iter()
+            .filter(|s| !assigned.iter().any(|a| a.address.serial == **s))
+            .copied()
+            .collect();
+        if !missing.is_empty() {
+            return Err(CommissionError::MissingSerials {
+                missing,
+                found: assigned.len(),
+            });
+        }
+    }
+    if let Some(n) = opts.expected_modules
+        && assigned.len() != n
+    {
+        let last = assigned.last().map(|a| (a.node.get(), a.address.serial));
+        return Err(CommissionError::Missing {
+            found: assigned.len(),
+            expected: n,
+            last,
+        });
+    }
+    Ok(())
+}
+
+fn wait_boot_ups<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    assigned: &[Assigned],
+    opts: &CommissionOptions,
+) -> Result<(), CommissionError> {
+    let mut booted = vec![false; assigned.len()];
+    let deadline = link.now() + opts.boot_up_timeout;
+    loop {
+        for u in link.take_unsolicited() {
+            if let link::Unsolicited::BootUp(n, t) = u
+                && let Some(k) = assigned.iter().position(|a| a.node == n)
+            {
+                // A boot-up before the node got its ID belongs to an earlier life.
+                if t >= assigned[k].at || !booted[k] {
+                    booted[k] = true;
+                }
+            }
+        }
+        if booted.iter().all(|b| *b) {
+            return Ok(());
+        }
+        if link.now() >= deadline {
+            break;
+        }
+        link.recv(deadline).map_err(|source| CommissionError::Bus {
+            phase: Phase::BootUp,
+            source,
+        })?;
+    }
+    for u in link.take_unsolicited() {
+        if let link::Unsolicited::BootUp(n, _) = u
+            && let Some(k) = assigned.iter().position(|a| a.node == n)
+        {
+            booted[k] = true;
+        }
+    }
+    match booted.iter().position(|b| !b) {
+        None => Ok(()),
+        Some(k) => Err(CommissionError::NoBootUp {
+            node: assigned[k].node.get(),
+            serial: assigned[k].address.serial,
+        }),
+    }
+}
+
+/// A boot-up from an addressed node after its addressing means it reset (lost its node-ID
+/// assignment or restarted its communication).
+fn check_resets<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    assigned: &[Assigned],
+    phase: Phase,
+) -> Result<(), CommissionError> {
+    for u in link.take_unsolicited() {
+        if let link::Unsolicited::BootUp(n, _) = u
+            && let Some(a) = assigned.iter().find(|a| a.node == n)
+        {
+            return Err(CommissionError::NodeReset {
+                node: n.get(),
+                serial: a.address.serial,
+                phase,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The node-ID as `NodeId` (for callers holding `ModuleInfo`).
+pub fn node_id(m: &ModuleInfo) -> Option<NodeId> {
+    NodeId::new(m.node_id)
+}

@@ -1,0 +1,114 @@
+//! A simulated assembly with a script of physical changes (modules unplugged / plugged at given
+//! virtual times), as a [`CanBus`] — how `modrob commission --watch --script` and the tests
+//! exercise re-commissioning. Script syntax (`--script`): comma-separated `SECONDS:off:K` /
+//! `SECONDS:on:K`, K = chain index from 0 (base), e.g. `0.5:off:8,1.0:on:8`.
+
+use protocol::time::{Duration, Instant};
+use protocol::wire::CanFrame;
+use sim::assembly::SimAssembly;
+
+use crate::bus::{BusError, CanBus};
+
+/// A scripted physical change.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Action {
+    /// Module k loses power (unplugged).
+    PowerOff(usize),
+    /// Module k gets power (plugged back; it boots without node-ID).
+    PowerOn(usize),
+}
+
+/// One step: at `at` (virtual time), do `action`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Step {
+    /// When.
+    pub at: Instant,
+    /// What.
+    pub action: Action,
+}
+
+/// Parses the `--script` syntax (see the module docs); `modules` bounds K.
+pub fn parse(s: &str, modules: usize) -> Result<Vec<Step>, String> {
+    let mut out = Vec::new();
+    for (i, item) in s.split(',').map(str::trim).filter(|x| !x.is_empty()).enumerate() {
+        let bad = |why: &str| format!("--script item {} `{item}`: {why} (expected SECONDS:off|on:K)", i + 1);
+        let f: Vec<&str> = item.split(':').collect();
+        let [t, what, k] = f[..] else {
+            return Err(bad("three fields separated by ':'"));
+        };
+        let t: f64 = t.parse().map_err(|_| bad("SECONDS is not a number"))?;
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(bad("SECONDS must be ≥ 0"));
+        }
+        let k: usize = k.parse().map_err(|_| bad("K is not a module index"))?;
+        if k >= modules {
+            return Err(bad(&format!("K must be below {modules}, the number of modules")));
+        }
+        let action = match what {
+            "off" => Action::PowerOff(k),
+            "on" => Action::PowerOn(k),
+            _ => return Err(bad("the action must be `off` or `on`")),
+        };
+        out.push(Step {
+            at: Instant::ZERO + Duration::from_secs_f64(t),
+            action,
+        });
+    }
+    out.sort_by_key(|s| s.at);
+    Ok(out)
+}
+
+/// The assembly plus its script; steps run when virtual time reaches them.
+pub struct ScriptedAssembly {
+    /// The assembly.
+    pub asm: SimAssembly,
+    steps: Vec<Step>,
+    next: usize,
+}
+
+impl ScriptedAssembly {
+    /// Wraps `asm` with `steps` (sorted by time).
+    pub fn new(asm: SimAssembly, mut steps: Vec<Step>) -> Self {
+        steps.sort_by_key(|s| s.at);
+        ScriptedAssembly { asm, steps, next: 0 }
+    }
+
+    fn apply_due(&mut self) {
+        let now = self.asm.now();
+        while let Some(s) = self.steps.get(self.next)
+            && s.at <= now
+        {
+            match s.action {
+                Action::PowerOff(k) => self.asm.set_power(k, false),
+                Action::PowerOn(k) => self.asm.set_power(k, true),
+            }
+            self.next += 1;
+        }
+    }
+}
+
+impl CanBus for ScriptedAssembly {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        self.apply_due();
+        CanBus::send(&mut self.asm, frame)
+    }
+
+    fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
+        loop {
+            self.apply_due();
+            let step = self.steps.get(self.next).map(|s| s.at);
+            match step {
+                Some(at) if at < deadline => {
+                    if let Some(f) = CanBus::recv(&mut self.asm, at)? {
+                        return Ok(Some(f));
+                    }
+                }
+                _ => return CanBus::recv(&mut self.asm, deadline),
+            }
+        }
+    }
+
+    fn now(&self) -> Instant {
+        self.asm.now()
+    }
+}

@@ -1,0 +1,278 @@
+//! Supervision after commissioning — the paper's on-the-fly promise: notice a module added,
+//! removed or swapped, stop the arm, and re-commission.
+//!
+//! Signals watched:
+//! * heartbeats of every commissioned node (producer time set by commissioning): none within
+//!   [`WatchOptions::heartbeat_timeout`] → [`Change::Lost`] (module removed or unpowered);
+//! * boot-ups: of a commissioned node → [`Change::Reset`]; of any other node → [`Change::Unknown`];
+//! * every [`WatchOptions::probe_period`], one LSS Fastscan reset probe: an answer means an
+//!   unconfigured module is enabled on the chain → [`Change::NewModule`] (a module was plugged in
+//!   or swapped; a fresh module has no node-ID and is otherwise silent).
+//!
+//! On a change the arm is stopped — NMT *stop* to all nodes (CiA 402 drives leave operational,
+//! which the firmware treats as a fault: zero current, brake) — and [`commission`] runs again.
+//! The new module list is compared with the old one ([`WatchEvent::diff`]).
+
+use protocol::cob::NodeId;
+use protocol::time::{Duration, Instant};
+use protocol::wire::CanFrame;
+use protocol::wire::lss::{LssRequest, LssResponse};
+
+use super::link::{Link, Unsolicited};
+use super::{CommissionError, CommissionOptions, Commissioned, commission};
+use crate::bus::{BusError, CanBus};
+
+/// Options of [`watch`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WatchOptions {
+    /// A commissioned node whose heartbeat is not seen for this long is lost.
+    pub heartbeat_timeout: Duration,
+    /// Period of the "new unconfigured module?" LSS probe.
+    pub probe_period: Duration,
+    /// Window of that probe.
+    pub probe_window: Duration,
+    /// Stop watching at this bus time (`None`: forever, or until `max_recommissions`).
+    pub until: Option<Instant>,
+    /// Stop after this many re-commissionings.
+    pub max_recommissions: usize,
+}
+
+/// What changed on the bus.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Change {
+    /// No heartbeat from this node within the timeout.
+    Lost {
+        /// Node.
+        node: u8,
+        /// Its serial.
+        serial: u32,
+    },
+    /// A commissioned node booted again.
+    Reset {
+        /// Node.
+        node: u8,
+        /// Its serial (as commissioned).
+        serial: u32,
+    },
+    /// A node that was not commissioned booted.
+    Unknown {
+        /// Node.
+        node: u8,
+    },
+    /// An unconfigured module answered the LSS probe.
+    NewModule,
+}
+
+impl std::fmt::Display for Change {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Change::Lost { node, serial } => write!(f, "node {node} (serial {serial}): heartbeat lost"),
+            Change::Reset { node, serial } => write!(f, "node {node} (serial {serial}): booted again"),
+            Change::Unknown { node } => write!(f, "node {node}: boot-up of a node that was not commissioned"),
+            Change::NewModule => write!(f, "an unconfigured module is enabled on the chain"),
+        }
+    }
+}
+
+/// One detected change and what re-commissioning gave.
+#[derive(Debug)]
+pub struct WatchEvent {
+    /// Bus time of the detection.
+    pub at: Instant,
+    /// What was seen.
+    pub change: Change,
+    /// Serials before, base first.
+    pub before: Vec<u32>,
+    /// The re-commissioning.
+    pub result: Result<Commissioned, CommissionError>,
+}
+
+impl WatchEvent {
+    /// `(removed serials, added serials)` between before and after (empty after a failure).
+    pub fn diff(&self) -> (Vec<u32>, Vec<u32>) {
+        let after: Vec<u32> = match &self.result {
+            Ok(c) => c.modules.iter().map(|m| m.serial).collect(),
+            Err(_) => return (Vec::new(), Vec::new()),
+        };
+        let removed = self.before.iter().filter(|s| !after.contains(s)).copied().collect();
+        let added = after.iter().filter(|s| !self.before.contains(s)).copied().collect();
+        (removed, added)
+    }
+}
+
+/// Why watching ended.
+#[derive(Debug)]
+pub struct WatchOutcome {
+    /// Every change and its re-commissioning, in order.
+    pub events: Vec<WatchEvent>,
+    /// The bus failed (watching stopped).
+    pub bus_error: Option<BusError>,
+}
+
+fn serials(c: &Commissioned) -> Vec<(u8, u32)> {
+    c.modules.iter().map(|m| (m.node_id, m.serial)).collect()
+}
+
+enum Seen {
+    Change(Change),
+    Quiet,
+}
+
+fn observe<B: CanBus + ?Sized>(
+    bus: &mut B,
+    nodes: &[(u8, u32)],
+    w: &WatchOptions,
+    stop_at: Option<Instant>,
+) -> Result<Option<(Instant, Change)>, BusError> {
+    let mut link = Link::new(bus);
+    let start = link.now();
+    let mut last: Vec<Instant> = vec![start; nodes.len()];
+    let mut next_probe = start + w.probe_period;
+    loop {
+        let hb_deadline = last.iter().map(|t| *t + w.heartbeat_timeout).min();
+        let mut deadline = hb_deadline.map_or(next_probe, |d| d.min(next_probe));
+        if let Some(u) = stop_at {
+            if link.now() >= u {
+                return Ok(None);
+            }
+            deadline = deadline.min(u);
+        }
+        let f = link.recv(deadline)?;
+        for u in link.take_unsolicited() {
+            let seen = match u {
+                Unsolicited::Heartbeat(n, _, t) => {
+                    if let Some(k) = nodes.iter().position(|(m, _)| *m == n.get()) {
+                        last[k] = t;
+                    }
+                    Seen::Quiet
+                }
+                Unsolicited::BootUp(n, _) => match nodes.iter().find(|(m, _)| *m == n.get()) {
+                    Some((node, serial)) => Seen::Change(Change::Reset {
+                        node: *node,
+                        serial: *serial,
+                    }),
+                    None => Seen::Change(Change::Unknown { node: n.get() }),
+                },
+            };
+            if let Seen::Change(c) = seen {
+                return Ok(Some((link.now(), c)));
+            }
+        }
+        if f.is_some() {
+            continue;
+        }
+        let now = link.now();
+        if let Some(k) = last.iter().position(|t| *t + w.heartbeat_timeout <= now) {
+            let (node, serial) = nodes[k];
+            return Ok(Some((now, Change::Lost { node, serial })));
+        }
+        if now >= next_probe {
+            if probe_new(&mut link, w.probe_window)? {
+                return Ok(Some((link.now(), Change::NewModule)));
+            }
+            next_probe = link.now() + w.probe_period;
+        }
+    }
+}
+
+fn probe_new<B: CanBus + ?Sized>(link: &mut Link<'_, B>, window: Duration) -> Result<bool, BusError> {
+    let mut b = [0u8; 8];
+    LssRequest::Fastscan {
+        id_number: 0,
+        bit_checked: 0x80,
+        sub: 0,
+        next: 0,
+    }
+    .emit(&mut b);
+    if let Some(f) = CanFrame::new_standard(protocol::cob::LSS_MASTER_TO_SLAVE, &b) {
+        link.send(&f)?;
+    }
+    let deadline = link.now() + window;
+    let mut answered = false;
+    while let Some(f) = link.recv(deadline)? {
+        if f.cob_id() == Some(protocol::cob::LSS_SLAVE_TO_MASTER)
+            && LssResponse::parse(f.payload()) == LssResponse::IdentifySlave
+        {
+            answered = true;
+        }
+    }
+    Ok(answered)
+}
+
+/// Stops every node: NMT stop (0x02) to all.
+pub fn stop_all<B: CanBus + ?Sized>(bus: &mut B) -> Result<(), BusError> {
+    Link::new(bus).nmt(0x02, None)
+}
+
+/// Watches `bus` after `current` was commissioned (see the module docs), re-commissioning with
+/// `opts` after each change; `on_event` sees every event as it happens. The re-commissionings
+/// keep `opts` except `expected_modules` (the assembly is allowed to change).
+pub fn watch<B: CanBus + ?Sized>(
+    bus: &mut B,
+    opts: &CommissionOptions,
+    w: &WatchOptions,
+    current: &Commissioned,
+    on_event: &mut dyn FnMut(&WatchEvent),
+) -> WatchOutcome {
+    let mut nodes = serials(current);
+    let mut events = Vec::new();
+    let reopts = CommissionOptions {
+        expected_modules: None,
+        ..opts.clone()
+    };
+    loop {
+        if events.len() >= w.max_recommissions {
+            return WatchOutcome {
+                events,
+                bus_error: None,
+            };
+        }
+        let seen = match observe(bus, &nodes, w, w.until) {
+            Ok(s) => s,
+            Err(e) => {
+                return WatchOutcome {
+                    events,
+                    bus_error: Some(e),
+                };
+            }
+        };
+        let Some((at, change)) = seen else {
+            return WatchOutcome {
+                events,
+                bus_error: None,
+            };
+        };
+        log::warn!("watch: {change}; stopping the arm and re-commissioning");
+        if let Err(e) = stop_all(bus) {
+            return WatchOutcome {
+                events,
+                bus_error: Some(e),
+            };
+        }
+        let result = commission(bus, &reopts);
+        if let Ok(c) = &result {
+            nodes = serials(c);
+        } else {
+            nodes.clear();
+        }
+        let ev = WatchEvent {
+            at,
+            change,
+            before: events
+                .last()
+                .and_then(|e: &WatchEvent| e.result.as_ref().ok())
+                .map_or_else(
+                    || current.modules.iter().map(|m| m.serial).collect(),
+                    |c| c.modules.iter().map(|m| m.serial).collect(),
+                ),
+            result,
+        };
+        on_event(&ev);
+        events.push(ev);
+    }
+}
+
+/// Node-ID helper.
+pub fn node(n: u8) -> Option<NodeId> {
+    NodeId::new(n)
+}

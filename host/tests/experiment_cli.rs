@@ -1,0 +1,128 @@
+//! `modrob experiment` and `modrob demo` as a user runs them: the exact JSON keys, the files of
+//! `--out`, clear errors.
+
+use std::process::Command;
+
+fn modrob() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_modrob"))
+}
+
+const KEYS: [&str; 12] = [
+    "assembly",
+    "controller",
+    "rate_hz",
+    "duration_s",
+    "stable",
+    "rms_error",
+    "rms_error_final",
+    "max_error",
+    "max_torque",
+    "saturation_s",
+    "friction_estimate",
+    "friction_true",
+];
+
+#[test]
+fn json_has_exactly_the_issue_keys_and_per_joint_lists() {
+    let out = modrob()
+        .args(["experiment", "--assembly", "III", "--controller", "pbafc"])
+        .args(["--duration", "0.5", "--friction-init", "zero", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let obj = v.as_object().unwrap();
+    let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    let mut want = KEYS.to_vec();
+    want.sort_unstable();
+    assert_eq!(keys, want);
+    assert_eq!(v["assembly"], "III");
+    assert_eq!(v["controller"], "pbafc");
+    assert_eq!(v["rate_hz"], 500.0);
+    assert_eq!(v["duration_s"], 0.5);
+    assert_eq!(v["stable"], true);
+    for k in ["rms_error", "rms_error_final", "max_error", "max_torque", "saturation_s"] {
+        assert_eq!(v[k].as_array().unwrap().len(), 4, "{k}");
+    }
+    let est = v["friction_estimate"].as_array().unwrap();
+    assert_eq!(est.len(), 4);
+    assert_eq!(est[0].as_array().unwrap().len(), 2);
+    // Zero init and a moving arm: the estimate has left zero.
+    assert!(est[0][0].as_f64().unwrap() != 0.0);
+    assert_eq!(v["friction_true"].as_array().unwrap().len(), 4);
+}
+
+#[test]
+fn non_adaptive_law_has_null_friction_estimate() {
+    let out = modrob()
+        .args(["experiment", "--assembly", "III", "--controller", "id"])
+        .args(["--duration", "0.2", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["friction_estimate"].is_null());
+}
+
+#[test]
+fn out_writes_svg_plots_and_csv() {
+    let dir = std::env::temp_dir().join(format!("modrob-exp-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = modrob()
+        .args(["experiment", "--assembly", "III", "--controller", "pbafc"])
+        .args(["--duration", "0.4", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["tracking.svg", "error.svg", "torque.svg", "friction.svg"] {
+        let text = std::fs::read_to_string(dir.join(f)).unwrap();
+        assert!(text.starts_with("<svg"), "{f}");
+        assert!(text.contains("<polyline"), "{f} has no curve");
+    }
+    let csv = std::fs::read_to_string(dir.join("run.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    // 0.4 s at 500 Hz = 200 cycles, plus the header.
+    assert_eq!(lines.len(), 201);
+    assert!(lines[0].starts_with("t,q_d0,q_d1,q_d2,q_d3,q0,"));
+    let cols = lines[0].split(',').count();
+    assert_eq!(cols, 1 + 9 * 4);
+    assert!(lines[1..].iter().all(|l| l.split(',').count() == cols));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn missing_or_unknown_assembly_is_a_clear_error() {
+    let out = modrob()
+        .args(["experiment", "--controller", "id"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--assembly"));
+    let out = modrob()
+        .args(["experiment", "--assembly", "IV", "--controller", "id"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("IV"));
+}
+
+#[test]
+fn demo_prints_the_table_and_writes_the_plots() {
+    let dir = std::env::temp_dir().join(format!("modrob-demo-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = modrob()
+        .args(["demo", "--duration", "1", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("pbafc"), "{stdout}");
+    assert!(stdout.contains("estimate"), "{stdout}");
+    for f in ["tracking.svg", "error.svg", "torque.svg", "friction.svg", "run.csv"] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,105 @@
+//! `modrob sim --trace` writes a candump log that the trace parser reads back, and `modrob eds`
+//! prints the EDS of the firmware's object dictionary with the module's identity.
+
+use std::process::Command;
+
+fn modrob() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_modrob_for_tests"))
+}
+
+#[test]
+fn sim_trace_is_a_candump_log_of_the_boot_ups() {
+    let path = std::env::temp_dir().join(format!("modrob-sim-trace-{}.log", std::process::id()));
+    let out = modrob()
+        .args(["sim", "--modules"])
+        .arg(tests::lwa4p_path())
+        .args([
+            "--assembly",
+            "I",
+            "--node-ids",
+            "stored",
+            "--duration",
+            "0.05",
+            "--no-plant",
+            "--trace",
+        ])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&path).unwrap();
+    let log = sim::trace::parse_log(&text).unwrap();
+    let ids: Vec<u32> = log.iter().map(|e| e.frame.raw_id()).collect();
+    assert_eq!(ids, (0x701..=0x709).collect::<Vec<u32>>(), "{text}");
+    assert!(
+        log.iter()
+            .all(|e| e.channel == "can0" && e.frame.payload() == [0])
+    );
+    assert!(
+        text.lines().next().unwrap().ends_with(" can0 701#00"),
+        "{text}"
+    );
+    let _ = std::fs::remove_file(&path);
+}
+
+#[test]
+fn eds_names_the_module_and_describes_the_record_domain() {
+    let out = modrob()
+        .args(["eds", "--modules"])
+        .arg(tests::lwa4p_path())
+        .args(["--module", "PB2.1"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let eds = String::from_utf8(out.stdout).unwrap();
+    let section = |name: &str| -> Vec<String> {
+        let head = format!("[{name}]");
+        eds.split("\r\n\r\n")
+            .find(|s| s.starts_with(&head))
+            .unwrap_or_else(|| panic!("no {head}"))
+            .lines()
+            .map(str::to_string)
+            .collect()
+    };
+    assert!(section("2000").contains(&"DataType=0x000F".to_string()));
+    assert!(section("2000").contains(&"AccessType=rw".to_string()));
+    assert!(section("1018").contains(&"ParameterName=Identity".to_string()));
+    assert!(section("DeviceInfo").contains(&"VendorNumber=0xA1D".to_string()));
+    assert!(
+        section("FileInfo")
+            .iter()
+            .any(|l| l.contains("serial 1003"))
+    );
+    // Every object of the firmware's table is in the EDS.
+    for o in firmware::od::OBJECTS {
+        let name = if o.sub == 0
+            && !firmware::od::OBJECTS
+                .iter()
+                .any(|p| p.index == o.index && p.sub > 0)
+        {
+            format!("{:04X}", o.index)
+        } else {
+            format!("{:04X}sub{:X}", o.index, o.sub)
+        };
+        assert!(
+            section(&name).contains(&format!("ParameterName={}", o.name)),
+            "{name}"
+        );
+    }
+    let bad = modrob()
+        .args(["eds", "--modules"])
+        .arg(tests::lwa4p_path())
+        .args(["--module", "NOPE"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("no module named \"NOPE\""));
+}
