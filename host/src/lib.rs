@@ -10,8 +10,9 @@
 pub mod bus;
 pub mod characterization;
 pub mod cli;
-pub mod control;
 pub mod commission;
+pub mod control;
+pub mod cyclic;
 pub mod eds;
 pub mod experiment;
 pub mod model;

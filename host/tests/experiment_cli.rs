@@ -29,7 +29,11 @@ fn json_has_exactly_the_issue_keys_and_per_joint_lists() {
         .args(["--duration", "0.5", "--friction-init", "zero", "--json"])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let obj = v.as_object().unwrap();
     let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
@@ -42,7 +46,13 @@ fn json_has_exactly_the_issue_keys_and_per_joint_lists() {
     assert_eq!(v["rate_hz"], 500.0);
     assert_eq!(v["duration_s"], 0.5);
     assert_eq!(v["stable"], true);
-    for k in ["rms_error", "rms_error_final", "max_error", "max_torque", "saturation_s"] {
+    for k in [
+        "rms_error",
+        "rms_error_final",
+        "max_error",
+        "max_torque",
+        "saturation_s",
+    ] {
         assert_eq!(v[k].as_array().unwrap().len(), 4, "{k}");
     }
     let est = v["friction_estimate"].as_array().unwrap();
@@ -75,7 +85,11 @@ fn out_writes_svg_plots_and_csv() {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for f in ["tracking.svg", "error.svg", "torque.svg", "friction.svg"] {
         let text = std::fs::read_to_string(dir.join(f)).unwrap();
         assert!(text.starts_with("<svg"), "{f}");
@@ -117,11 +131,21 @@ fn demo_prints_the_table_and_writes_the_plots() {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("pbafc"), "{stdout}");
     assert!(stdout.contains("estimate"), "{stdout}");
-    for f in ["tracking.svg", "error.svg", "torque.svg", "friction.svg", "run.csv"] {
+    for f in [
+        "tracking.svg",
+        "error.svg",
+        "torque.svg",
+        "friction.svg",
+        "run.csv",
+    ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
     let _ = std::fs::remove_dir_all(&dir);

@@ -57,7 +57,11 @@ fn exact_model_id_follows_the_designed_error_dynamics_and_converges() {
     s.record_trace = true;
     let r = experiment::run(&s).unwrap();
     assert!(r.stable, "{:?}", r.stop_reason);
-    assert!(r.saturation_s.iter().all(|s| *s == 0.0), "{:?}", r.saturation_s);
+    assert!(
+        r.saturation_s.iter().all(|s| *s == 0.0),
+        "{:?}",
+        r.saturation_s
+    );
     let tr = r.trace.as_ref().unwrap();
     let (w, z) = (s.gains.omega_n, s.gains.zeta);
     let mut worst = 0.0_f64;
@@ -71,7 +75,10 @@ fn exact_model_id_follows_the_designed_error_dynamics_and_converges() {
     // Zero-order hold at 1 kHz with ω_n = 55 rad/s (ω_n T = 0.055) perturbs the continuous
     // response by a few per cent of e0.
     eprintln!("max deviation from the linear error dynamics: {worst} of e0");
-    assert!(worst < 0.03, "max deviation from the linear error dynamics: {worst} of e0");
+    assert!(
+        worst < 0.03,
+        "max deviation from the linear error dynamics: {worst} of e0"
+    );
     // After 1 s the designed response is e0·e^{−35.75} ≈ 0: what remains is the ZOH error.
     for (j, e) in r.rms_error_final.iter().enumerate() {
         assert!(*e < 1e-5, "joint {j}: final RMS error {e} rad");
@@ -116,7 +123,10 @@ fn pbafc_beats_pb_with_zero_initial_friction_and_beta_moves_towards_truth() {
             after += (b[c] - t[c]).abs();
         }
     }
-    assert!(after < 0.9 * before, "total |β̂ − β|: {after} (from {before})");
+    assert!(
+        after < 0.9 * before,
+        "total |β̂ − β|: {after} (from {before})"
+    );
 }
 
 #[test]
@@ -192,4 +202,70 @@ fn bad_specs_are_refused_naming_the_field() {
         experiment::run(&s),
         Err(ExperimentError::Plant(_))
     ));
+}
+
+#[test]
+fn commissioning_over_the_simulated_bus_gives_the_same_run() {
+    let direct = spec("III", ControllerChoice::Pbafc, 0.5);
+    let mut bus = direct.clone();
+    bus.commission_over_sim_bus = true;
+    let (a, b) = (
+        experiment::run(&direct).unwrap(),
+        experiment::run(&bus).unwrap(),
+    );
+    assert!(a.commissioning.is_none());
+    let c = b.commissioning.as_ref().unwrap();
+    let serials: Vec<u32> = c.modules.iter().map(|m| m.1).collect();
+    let want: Vec<u32> = direct.records.iter().map(|r| r.identity.serial).collect();
+    assert_eq!(serials, want);
+    assert!(c.frames > 0 && c.bus_ms > 0.0);
+    // The uploaded records are the served ones, so the model and the run are identical.
+    assert_eq!(
+        serde_json::to_string(&a).unwrap(),
+        serde_json::to_string(&b).unwrap()
+    );
+}
+
+#[test]
+fn actuation_delay_changes_the_run_but_not_the_reference() {
+    let mut s = spec("III", ControllerChoice::Id, 1.0);
+    s.record_trace = true;
+    let a = experiment::run(&s).unwrap();
+    s.actuation_delay_cycles = 1;
+    let b = experiment::run(&s).unwrap();
+    assert!(a.stable && b.stable);
+    assert_ne!(a.rms_error, b.rms_error);
+    let (ta, tb) = (a.trace.unwrap(), b.trace.unwrap());
+    // With one period of delay the torque applied in cycle k+1 is the command of cycle k; the
+    // first command is applied in the first two cycles.
+    for j in 0..ta.dof() {
+        assert_eq!(
+            tb.value(0, Column::Torque, j),
+            tb.value(1, Column::Torque, j)
+        );
+    }
+    assert_eq!(
+        ta.value(10, Column::DesiredQ, 2),
+        tb.value(10, Column::DesiredQ, 2)
+    );
+}
+
+#[test]
+fn clamped_commands_are_counted_as_saturation_time() {
+    // A 0.1 rad start error on the shoulder asks for far more than its torque limit.
+    let mut s = spec("III", ControllerChoice::Id, 0.5);
+    s.initial_q = Some(vec![0.0, 0.1, 0.0, 0.0]);
+    let r = experiment::run(&s).unwrap();
+    assert!(r.stable, "{:?}", r.stop_reason);
+    assert!(r.saturation_s[1] > 0.0, "{:?}", r.saturation_s);
+    assert!(r.saturation_s[1] < 0.5);
+    // Sustained saturation beyond the limit stops the run.
+    s.limits.max_saturation_s = 0.002;
+    let r = experiment::run(&s).unwrap();
+    assert!(!r.stable);
+    assert!(
+        r.stop_reason.as_deref().unwrap().contains("saturated"),
+        "{:?}",
+        r.stop_reason
+    );
 }

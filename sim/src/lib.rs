@@ -6,16 +6,16 @@
 //!
 //! `sim` does not depend on `host`: the plant cannot borrow the host's model code, so agreement
 //! between the two is evidence, not a tautology.
-pub mod plant;
-pub mod rng;
+pub mod assembly;
+pub mod bus;
+pub mod fault;
 pub mod flash;
 pub mod gpio;
 pub mod hw;
-pub mod bus;
-pub mod fault;
+pub mod module;
+pub mod plant;
 pub mod port;
+pub mod rng;
 pub mod socketcand;
 pub mod trace;
 pub mod world;
-pub mod module;
-pub mod assembly;

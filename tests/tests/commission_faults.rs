@@ -73,7 +73,9 @@ impl<F: FnMut(&mut SimAssembly, &CanFrame) -> Vec<(Instant, usize, bool)>> CanBu
 
 fn is_record_request(f: &CanFrame, node: u8) -> bool {
     let n = NodeId::new(node).unwrap();
-    f.cob_id() == Some(cob::sdo_rx(n)) && f.payload()[0] & 0xE0 == 0xA0 && f.payload()[1..3] == [0x00, 0x20]
+    f.cob_id() == Some(cob::sdo_rx(n))
+        && f.payload()[0] & 0xE0 == 0xA0
+        && f.payload()[1..3] == [0x00, 0x20]
 }
 
 fn opts() -> CommissionOptions {
@@ -105,7 +107,10 @@ fn missing_module_is_named_by_the_gap() {
         ),
         "{msg}"
     );
-    assert!(msg.contains("node 4 (serial 1003)") && msg.contains("module 5 is missing"), "{msg}");
+    assert!(
+        msg.contains("node 4 (serial 1003)") && msg.contains("module 5 is missing"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -117,7 +122,8 @@ fn short_stall_mid_transfer_is_retried() {
             if !stalled && is_record_request(f, 2) {
                 stalled = true;
                 // Longer than one SDO timeout (5 ms), shorter than the three attempts.
-                asm.module(1).stall_until(asm.now() + Duration::from_millis(7));
+                asm.module(1)
+                    .stall_until(asm.now() + Duration::from_millis(7));
             }
             Vec::new()
         },
@@ -127,7 +133,9 @@ fn short_stall_mid_transfer_is_retried() {
     assert_eq!(c.modules.len(), 9);
     assert_eq!(c.timing.attempts, 1);
     assert!(
-        c.notes.iter().any(|n| n.contains("node 2 (serial 1002): record upload retried")),
+        c.notes
+            .iter()
+            .any(|n| n.contains("node 2 (serial 1002): record upload retried")),
         "{:?}",
         c.notes
     );
@@ -141,17 +149,30 @@ fn module_that_stops_answering_mid_transfer_is_named() {
             // Stall module 2 once its block upload has started (the host's "start" request).
             let n = NodeId::new(2).unwrap();
             if f.cob_id() == Some(cob::sdo_rx(n)) && f.payload()[0] == 0xA3 {
-                asm.module(1).stall_until(asm.now() + Duration::from_secs(10));
+                asm.module(1)
+                    .stall_until(asm.now() + Duration::from_secs(10));
             }
             Vec::new()
         },
         timed: Vec::new(),
     };
-    let o = CommissionOptions { attempts: 1, ..opts() };
+    let o = CommissionOptions {
+        attempts: 1,
+        ..opts()
+    };
     let e = commission(&mut bus, &o).unwrap_err();
     let msg = e.to_string();
     assert!(
-        matches!(e, CommissionError::Sdo { phase: Phase::Upload, node: 2, serial: 1002, index: 0x2000, .. }),
+        matches!(
+            e,
+            CommissionError::Sdo {
+                phase: Phase::Upload,
+                node: 2,
+                serial: 1002,
+                index: 0x2000,
+                ..
+            }
+        ),
         "{msg}"
     );
     assert!(msg.contains("0x05040000"), "{msg}");
@@ -205,10 +226,17 @@ fn invalid_record_is_refused_naming_the_field() {
     let e = commission(&mut asm, &opts()).unwrap_err();
     let msg = e.to_string();
     match &e {
-        CommissionError::Invalid { node: 6, serial: 1008, error } => assert!(error.field.contains("mass"), "{msg}"),
+        CommissionError::Invalid {
+            node: 6,
+            serial: 1008,
+            error,
+        } => assert!(error.field.contains("mass"), "{msg}"),
         _ => panic!("{msg}"),
     }
-    assert!(msg.contains("node 6") && msg.contains("serial 1008"), "{msg}");
+    assert!(
+        msg.contains("node 6") && msg.contains("serial 1008"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -218,7 +246,13 @@ fn duplicate_serial_is_refused() {
     let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
     let e = commission(&mut asm, &opts()).unwrap_err();
     assert!(
-        matches!(e, CommissionError::DuplicateSerial { serial: 1003, nodes: (4, 5) }),
+        matches!(
+            e,
+            CommissionError::DuplicateSerial {
+                serial: 1003,
+                nodes: (4, 5)
+            }
+        ),
         "{e}"
     );
 }
@@ -229,7 +263,10 @@ fn chain_line_stuck_high_is_refused() {
     asm.chain_lines()[5].set_stuck(Some(Stuck::High));
     let e = commission(&mut asm, &opts()).unwrap_err();
     assert!(
-        matches!(e, CommissionError::Addressing(AddressingError::SeveralEnabled { position: 1, .. })),
+        matches!(
+            e,
+            CommissionError::Addressing(AddressingError::SeveralEnabled { position: 1, .. })
+        ),
         "{e}"
     );
     assert!(e.to_string().contains("stuck high"), "{e}");
@@ -245,7 +282,14 @@ fn chain_line_stuck_low_ends_the_chain_and_is_named_with_expected_count() {
     };
     let e = commission(&mut asm, &o).unwrap_err();
     assert!(
-        matches!(e, CommissionError::Missing { found: 3, last: Some((3, 1007)), .. }),
+        matches!(
+            e,
+            CommissionError::Missing {
+                found: 3,
+                last: Some((3, 1007)),
+                ..
+            }
+        ),
         "{e}"
     );
     // Without an expected count the three modules are what is on the chain: the arm found is
@@ -254,7 +298,11 @@ fn chain_line_stuck_low_ends_the_chain_and_is_named_with_expected_count() {
     asm.chain_lines()[3].set_stuck(Some(Stuck::Low));
     let c = commission(&mut asm, &opts()).unwrap();
     assert_eq!(c.modules.len(), 3);
-    assert!(c.notes.iter().any(|n| n.contains("not an end-effector")), "{:?}", c.notes);
+    assert!(
+        c.notes.iter().any(|n| n.contains("not an end-effector")),
+        "{:?}",
+        c.notes
+    );
 }
 
 #[test]
@@ -275,8 +323,20 @@ fn node_reset_during_upload_restarts_and_succeeds() {
     let c = commission(&mut bus, &opts()).unwrap();
     assert_eq!(c.timing.attempts, 2);
     let serials: Vec<u32> = c.modules.iter().map(|m| m.serial).collect();
-    assert_eq!(serials, lwa4p("I").iter().map(|r| r.identity.serial).collect::<Vec<_>>());
-    assert!(c.notes.iter().any(|n| n.contains("attempt 1 restarted") && n.contains("node 3")), "{:?}", c.notes);
+    assert_eq!(
+        serials,
+        lwa4p("I")
+            .iter()
+            .map(|r| r.identity.serial)
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        c.notes
+            .iter()
+            .any(|n| n.contains("attempt 1 restarted") && n.contains("node 3")),
+        "{:?}",
+        c.notes
+    );
 }
 
 #[test]
@@ -294,7 +354,13 @@ fn host_bus_off_is_reported_with_the_phase() {
     };
     let e = commission(&mut bus, &opts()).unwrap_err();
     assert!(
-        matches!(e, CommissionError::Bus { phase: Phase::Upload, source: BusError::BusOff }),
+        matches!(
+            e,
+            CommissionError::Bus {
+                phase: Phase::Upload,
+                source: BusError::BusOff
+            }
+        ),
         "{e}"
     );
 }

@@ -45,7 +45,10 @@ fn fastscan_without_chain_lines_uses_the_given_order() {
         ..CommissionOptions::virtual_time()
     };
     let c = commission(&mut asm, &opts).unwrap();
-    assert_eq!(c.modules.iter().map(|m| m.serial).collect::<Vec<_>>(), order);
+    assert_eq!(
+        c.modules.iter().map(|m| m.serial).collect::<Vec<_>>(),
+        order
+    );
     for k in 0..recs.len() {
         assert_eq!(asm.module(k).snapshot().node_id, Some(k as u8 + 1));
     }
@@ -77,8 +80,14 @@ fn stored_node_ids_and_a_second_run_are_relearned_in_chain_order() {
     let a = commission(&mut asm, &opts).unwrap();
     let b = commission(&mut asm, &opts).unwrap();
     let expected: Vec<u32> = recs.iter().map(|r| r.identity.serial).collect();
-    assert_eq!(a.modules.iter().map(|m| m.serial).collect::<Vec<_>>(), expected);
-    assert_eq!(b.modules.iter().map(|m| m.serial).collect::<Vec<_>>(), expected);
+    assert_eq!(
+        a.modules.iter().map(|m| m.serial).collect::<Vec<_>>(),
+        expected
+    );
+    assert_eq!(
+        b.modules.iter().map(|m| m.serial).collect::<Vec<_>>(),
+        expected
+    );
     assert_eq!(a.records, recs);
 }
 
@@ -89,8 +98,12 @@ fn every_assembly_of_the_file_commissions_with_its_own_model() {
         let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
         let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
         assert_eq!(c.records, recs, "assembly {name}");
-        assert_eq!(c.model.dof(), recs.iter().filter(|r| r.joint().is_some()).count());
-        let j = serde_json::to_value(host::commission::report::CommissionJson::new(name, &c)).unwrap();
+        assert_eq!(
+            c.model.dof(),
+            recs.iter().filter(|r| r.joint().is_some()).count()
+        );
+        let j =
+            serde_json::to_value(host::commission::report::CommissionJson::new(name, &c)).unwrap();
         let keys: Vec<&str> = j.as_object().unwrap().keys().map(String::as_str).collect();
         assert_eq!(keys.len(), 3);
         for k in ["node_id", "serial", "name", "kind", "record_version"] {

@@ -40,13 +40,20 @@ fn removal_and_replug_are_recommissioned() {
         max_recommissions: 10,
     };
     let mut seen = Vec::new();
-    let out = watch(&mut bus, &opts, &w, &first, &mut |e| seen.push(e.change.clone()));
+    let out = watch(&mut bus, &opts, &w, &first, &mut |e| {
+        seen.push(e.change.clone())
+    });
     assert!(out.bus_error.is_none());
-    eprintln!("now {:?} snap9 {:?} snap8 {:?} line {}", bus.asm.now(), bus.asm.module(8).snapshot(), bus.asm.module(7).snapshot(), bus.asm.chain_lines()[8].level());
     assert_eq!(out.events.len(), 2, "{seen:?}");
     // 1: heartbeat of node 9 lost within 0.5 s + timeout (+ one heartbeat period).
     let e = &out.events[0];
-    assert_eq!(e.change, Change::Lost { node: 9, serial: 1009 });
+    assert_eq!(
+        e.change,
+        Change::Lost {
+            node: 9,
+            serial: 1009
+        }
+    );
     assert!(e.at >= at(500) && e.at <= at(500 + 300 + 100), "{:?}", e.at);
     let c = e.result.as_ref().unwrap();
     assert_eq!(c.modules.len(), 8);
@@ -62,6 +69,10 @@ fn removal_and_replug_are_recommissioned() {
     // The arm was stopped before re-commissioning: right after a change every node is stopped,
     // and re-commissioning leaves them pre-operational.
     for k in 0..9 {
-        assert_eq!(bus.asm.module(k).snapshot().nmt, NmtState::PreOperational, "module {k}");
+        assert_eq!(
+            bus.asm.module(k).snapshot().nmt,
+            NmtState::PreOperational,
+            "module {k}"
+        );
     }
 }

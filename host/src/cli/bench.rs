@@ -3,11 +3,11 @@
 use clap::Subcommand;
 use std::process::ExitCode;
 
-pub mod control;
 pub mod commission;
+pub mod control;
 pub mod dynamics;
-pub mod sim;
 pub mod loop_;
+pub mod sim;
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCmd {

@@ -59,7 +59,8 @@ pub struct CommissionArgs {
 
 /// (vendor, product, revision) of every module type in a characterization file.
 pub fn known_types(path: &Path) -> anyhow::Result<Vec<[u32; 3]>> {
-    let f = CharacterizationFile::load(path).with_context(|| format!("reading {}", path.display()))?;
+    let f =
+        CharacterizationFile::load(path).with_context(|| format!("reading {}", path.display()))?;
     let mut out: Vec<[u32; 3]> = Vec::new();
     let names: Vec<String> = f.assembly_names().map(str::to_string).collect();
     for n in names {
@@ -92,7 +93,10 @@ fn options(args: &CommissionArgs, virtual_time: bool) -> anyhow::Result<Commissi
 
 fn print(assembly: &str, c: &Commissioned, json: bool) -> anyhow::Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(&CommissionJson::new(assembly, c))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&CommissionJson::new(assembly, c))?
+        );
     } else {
         print!("{}", text(c));
     }
@@ -120,7 +124,10 @@ fn run_on<B: CanBus + ?Sized>(
         };
         let out = watch(bus, opts, &w, &c, &mut |ev| {
             let t = ev.at.as_micros() as f64 / 1e6;
-            eprintln!("watch {t:.3} s: {}; arm stopped, re-commissioning", ev.change);
+            eprintln!(
+                "watch {t:.3} s: {}; arm stopped, re-commissioning",
+                ev.change
+            );
             match &ev.result {
                 Ok(c) => {
                     let (removed, added) = ev.diff();
@@ -138,7 +145,10 @@ fn run_on<B: CanBus + ?Sized>(
 }
 
 pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
-    let addr: BusAddr = args.bus.parse().with_context(|| format!("--bus {}", args.bus))?;
+    let addr: BusAddr = args
+        .bus
+        .parse()
+        .with_context(|| format!("--bus {}", args.bus))?;
     if !matches!(addr, BusAddr::Sim { .. }) && (args.trace.is_some() || args.script.is_some()) {
         anyhow::bail!("--trace and --script need the simulated bus (--bus sim:FILE.toml#ASSEMBLY)");
     }
@@ -164,13 +174,15 @@ pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
             }
             let r = run_on(&mut bus, &args, &opts, assembly);
             if let Some(path) = &args.trace {
-                let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+                let file =
+                    File::create(path).with_context(|| format!("creating {}", path.display()))?;
                 let mut w = CandumpWriter::new(BufWriter::new(file), "can0");
                 for f in bus.asm.client().world().bus().borrow_mut().take_trace() {
                     w.write(f.time, &f.frame)
                         .with_context(|| format!("writing {}", path.display()))?;
                 }
-                w.flush().with_context(|| format!("writing {}", path.display()))?;
+                w.flush()
+                    .with_context(|| format!("writing {}", path.display()))?;
                 let mut inner = w.into_inner();
                 inner.flush().ok();
             }
@@ -181,7 +193,11 @@ pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
             let mut bus = crate::bus::socketcan::SocketCanBus::open(iface)?;
             run_on(&mut bus, &args, &opts, iface)
         }
-        BusAddr::Socketcand { host, port, channel } => {
+        BusAddr::Socketcand {
+            host,
+            port,
+            channel,
+        } => {
             let opts = options(&args, false)?;
             let mut bus = SocketcandBus::connect(host, *port, channel)?;
             run_on(&mut bus, &args, &opts, channel)

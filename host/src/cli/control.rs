@@ -2,22 +2,23 @@
 //!
 //! Prints a JSON report on stdout at the end (`exit`, `detail`, `commands`, `tracking`,
 //! `control_ns`). Exit status 0 when the run ended by duration, bus shutdown or signal; 2 when
-//! the bus died or stalled or the arm went to safe stop.
+//! the bus died or stalled or the arm went to safe stop. With `--in-process` the same
+//! controller runs on the simulated plant in this process, without IPC (the reference run).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 
-use crate::cli::bus::RtArgs;
+use crate::cli::bus::{PlantArgs, RtArgs};
 use crate::rt::bus_cycle;
 use crate::rt::control_loop::{self, ControlExit, ControlOptions, ControllerKind};
 
 #[derive(Debug, clap::Args)]
 pub struct ControlArgs {
-    /// Arm name: the iceoryx2 services are modrob/<arm>/….
-    #[arg(long)]
-    pub arm: String,
+    /// Arm name: the iceoryx2 services are modrob/<arm>/… (not needed with --in-process).
+    #[arg(long, required_unless_present = "in_process")]
+    pub arm: Option<String>,
     /// Characterization file (TOML); default: the bundled data/modules/schunk-lwa4p.toml.
     #[arg(long)]
     pub modules: Option<PathBuf>,
@@ -42,6 +43,15 @@ pub struct ControlArgs {
     /// How long to wait for the bus-cycle process at start, ms.
     #[arg(long, default_value_t = 5000)]
     pub connect_timeout_ms: u64,
+    /// No IPC: run the same controller on the simulated plant in this process (the reference
+    /// for the two-process run) and print its tracking figures.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Cycle rate of the --in-process run, Hz.
+    #[arg(long, default_value_t = 1000)]
+    pub rate: u32,
+    #[command(flatten)]
+    pub plant: PlantArgs,
     #[command(flatten)]
     pub rt: RtArgs,
 }
@@ -53,8 +63,25 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(crate::cli::model::default_modules);
     let records = crate::characterization::load_assembly(&path, &a.assembly)
         .with_context(|| format!("loading assembly {} from {}", a.assembly, path.display()))?;
+    if a.in_process {
+        let duration = a.duration.unwrap_or(20.0);
+        let summary = crate::rt::inprocess::track(
+            &records,
+            &a.assembly,
+            a.controller,
+            a.plant.config(&records),
+            1,
+            a.rate,
+            duration,
+        )?;
+        println!(
+            "{}",
+            serde_json::json!({ "exit": "in-process", "tracking": summary })
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     let opts = ControlOptions {
-        arm: a.arm.clone(),
+        arm: a.arm.clone().unwrap_or_default(),
         assembly: a.assembly.clone(),
         enable: a.enable,
         duration_s: a.duration,

@@ -8,7 +8,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::experiment::{self, ControllerChoice, ExperimentSpec, figures};
+use crate::experiment::{self, ControllerChoice, ExperimentSpec};
 
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
@@ -50,7 +50,6 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
             c.wall_ms
         );
     }
-    print!("{}", figures::torque_table(&r));
     crate::cli::experiment::report(&r, Some(&a.out))?;
     Ok(if r.stable {
         ExitCode::SUCCESS

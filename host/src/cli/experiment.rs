@@ -120,6 +120,8 @@ pub struct ExperimentArgs {
 pub fn report(r: &ExperimentResult, out: Option<&Path>) -> anyhow::Result<()> {
     print!("{}", figures::table(std::slice::from_ref(r)));
     print!("{}", figures::friction_table(r));
+    println!("on-the-fly model torque along the reference vs applied torque (Fig. 6):");
+    print!("{}", figures::torque_table(r));
     println!(
         "simulated {:.2} s in {:.3} s wall ({:.1}× real time, {} plant steps)",
         r.duration_s,
@@ -152,7 +154,6 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!("Fig. 6 — ID (ω_n = 55, ζ = 0.65) on assembly I");
-                print!("{}", figures::torque_table(&r));
                 report(&r, sub("fig6").as_deref())?;
             }
         }
@@ -161,7 +162,9 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
             if a.json {
                 println!("{}", serde_json::to_string(&[&pb, &pbafc])?);
             } else {
-                println!("Fig. 7 — PB vs PBAFC, friction initialised to zero, K_V = K = 30 I, K_Δβ = I");
+                println!(
+                    "Fig. 7 — PB vs PBAFC, friction initialised to zero, K_V = K = 30 I, K_Δβ = I"
+                );
                 print!("{}", figures::window_table(&[&pb, &pbafc]));
                 report(&pb, sub("fig7-pb").as_deref())?;
                 report(&pbafc, sub("fig7-pbafc").as_deref())?;
@@ -172,7 +175,9 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
             if a.json {
                 println!("{}", serde_json::to_string(&rs)?);
             } else {
-                println!("Fig. 8 — no retuning across assemblies (ω_n = 50, ζ = 0.65; PBAFC K = K_V = 50 I)");
+                println!(
+                    "Fig. 8 — no retuning across assemblies (ω_n = 50, ζ = 0.65; PBAFC K = K_V = 50 I)"
+                );
                 print!("{}", figures::table(&rs));
             }
         }

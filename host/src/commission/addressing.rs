@@ -77,7 +77,9 @@ pub enum AddressingError {
         partial: String,
     },
     /// The slave refused the node-ID or did not confirm it.
-    #[error("chain position {position}: module serial {serial} did not confirm node-ID {position} ({why})")]
+    #[error(
+        "chain position {position}: module serial {serial} did not confirm node-ID {position} ({why})"
+    )]
     NotConfirmed {
         /// Position.
         position: u8,
@@ -97,7 +99,9 @@ pub enum AddressingError {
         serial: u32,
     },
     /// Fastscan mode: a module whose serial is not in the given order.
-    #[error("module serial {serial} (vendor {vendor:#x}, product {product:#x}) answered LSS but is not in the given module order")]
+    #[error(
+        "module serial {serial} (vendor {vendor:#x}, product {product:#x}) answered LSS but is not in the given module order"
+    )]
     NotInOrder {
         /// Its serial.
         serial: u32,
@@ -131,7 +135,7 @@ fn lss_response(f: &CanFrame) -> Option<LssResponse> {
 /// Sends a probe. Fast (`t.fast`): `true` as soon as an "identify slave" answer arrives.
 /// Otherwise (several slaves may answer, one after the other) it waits until no answer came for
 /// a window, and any answer counts. A frame that is not an answer (a boot-up, a late frame) may have
-/// delayed the probe on the wire, so it restarts the window (at most 3 times).
+/// delayed the probe on the wire, so it restarts the window (at most 16 times).
 fn probe<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     t: &LssTiming,
@@ -149,7 +153,7 @@ fn probe<B: CanBus + ?Sized>(
             // Several slaves' answers may follow one another: wait until they stop.
             answered = true;
             deadline = link.now() + t.window;
-        } else if extensions < 3 && !answered {
+        } else if extensions < 16 && !answered {
             extensions += 1;
             deadline = link.now() + t.window;
         }
@@ -158,7 +162,10 @@ fn probe<B: CanBus + ?Sized>(
 }
 
 /// Receives until nothing arrived for one window (at most 4096 frames).
-pub fn drain_quiet<B: CanBus + ?Sized>(link: &mut Link<'_, B>, window: Duration) -> Result<(), BusError> {
+pub fn drain_quiet<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    window: Duration,
+) -> Result<(), BusError> {
     for _ in 0..4096 {
         let deadline = link.tx_done() + window;
         if link.recv(deadline)?.is_none() {
@@ -271,7 +278,9 @@ fn fastscan_one<B: CanBus + ?Sized>(
         }
     }
     match parts {
-        [Some(a), Some(b), Some(c), Some(d)] => Ok(Scan::Found(LssAddress::from_parts([a, b, c, d]))),
+        [Some(a), Some(b), Some(c), Some(d)] => {
+            Ok(Scan::Found(LssAddress::from_parts([a, b, c, d])))
+        }
         _ => Ok(Scan::Lost(parts)),
     }
 }
@@ -298,8 +307,8 @@ fn guesses(found: &[Assigned], hints: &[[u32; 3]]) -> Guesses {
         push(2, a.address.revision);
     }
     for h in hints {
-        for i in 0..3 {
-            push(i, h[i]);
+        for (i, v) in h.iter().enumerate() {
+            push(i, *v);
         }
     }
     if let Some(last) = found.last() {
@@ -322,12 +331,73 @@ fn guesses(found: &[Assigned], hints: &[[u32; 3]]) -> Guesses {
 
 /// Un-configures every enabled slave (switch global configuration, node-ID 0xFF, switch global
 /// waiting), so that the chain is learned from the base again.
-pub fn unconfigure_all<B: CanBus + ?Sized>(link: &mut Link<'_, B>, t: &LssTiming) -> Result<(), BusError> {
-    send(link, LssRequest::SwitchGlobal { configuration: true })?;
+pub fn unconfigure_all<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+) -> Result<(), BusError> {
+    send(
+        link,
+        LssRequest::SwitchGlobal {
+            configuration: true,
+        },
+    )?;
     send(link, LssRequest::ConfigureNodeId { node_id: 0xFF })?;
-    send(link, LssRequest::SwitchGlobal { configuration: false })?;
+    send(
+        link,
+        LssRequest::SwitchGlobal {
+            configuration: false,
+        },
+    )?;
     // Three frames queued at once, confirmations from every configured slave: wait for quiet.
     drain_quiet(link, t.window)
+}
+
+/// Un-configures the one module with LSS `address` (switch state selective, node-ID 0xFF, switch
+/// to waiting). Returns whether it confirmed.
+pub fn unconfigure_one<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    address: &LssAddress,
+) -> Result<bool, BusError> {
+    for part in 0..4u8 {
+        send(
+            link,
+            LssRequest::SwitchSelective {
+                part,
+                value: address.part(part).unwrap_or(0),
+            },
+        )?;
+    }
+    let deadline = link.tx_done() + t.confirm_timeout;
+    let mut selected = false;
+    while !selected {
+        let Some(f) = link.recv(deadline)? else { break };
+        selected = lss_response(&f) == Some(LssResponse::SwitchSelective);
+    }
+    if !selected {
+        return Ok(false);
+    }
+    send(link, LssRequest::ConfigureNodeId { node_id: 0xFF })?;
+    let deadline = link.tx_done() + t.confirm_timeout;
+    let mut ok = false;
+    while !ok {
+        let Some(f) = link.recv(deadline)? else { break };
+        ok = matches!(
+            lss_response(&f),
+            Some(LssResponse::Confirm {
+                cs: 0x11,
+                error: 0,
+                ..
+            })
+        );
+    }
+    send(
+        link,
+        LssRequest::SwitchGlobal {
+            configuration: false,
+        },
+    )?;
+    Ok(ok)
 }
 
 /// Configures `node` on the slave in configuration state and switches it to waiting; with
@@ -339,12 +409,20 @@ fn assign<B: CanBus + ?Sized>(
     address: &LssAddress,
     check: bool,
 ) -> Result<bool, AddressingError> {
-    send(link, LssRequest::ConfigureNodeId { node_id: node.get() })?;
+    send(
+        link,
+        LssRequest::ConfigureNodeId {
+            node_id: node.get(),
+        },
+    )?;
     let deadline = link.tx_done() + t.confirm_timeout;
     let mut confirmed: Option<u8> = None;
     while confirmed.is_none() {
         let Some(f) = link.recv(deadline)? else { break };
-        if let Some(LssResponse::Confirm { cs: 0x11, error, .. }) = lss_response(&f) {
+        if let Some(LssResponse::Confirm {
+            cs: 0x11, error, ..
+        }) = lss_response(&f)
+        {
             confirmed = Some(error);
         }
     }
@@ -361,7 +439,12 @@ fn assign<B: CanBus + ?Sized>(
     // The found slave is in configuration state and ignores Fastscan: any answer now comes from
     // a second enabled unconfigured module.
     let other = check && probe(link, t, fastscan(0, 0x80, 0, 0))?;
-    send(link, LssRequest::SwitchGlobal { configuration: false })?;
+    send(
+        link,
+        LssRequest::SwitchGlobal {
+            configuration: false,
+        },
+    )?;
     // The slave activates its node-ID and sends its boot-up; waiting for it also makes sure the
     // switch frame is off the bus before the next probe's window starts.
     let deadline = link.tx_done() + t.confirm_timeout;
@@ -464,7 +547,12 @@ pub fn ordered_scan<B: CanBus + ?Sized>(
         };
         let Some(k) = order.iter().position(|s| *s == address.serial) else {
             // Leave it unconfigured and out of configuration state.
-            send(link, LssRequest::SwitchGlobal { configuration: false })?;
+            send(
+                link,
+                LssRequest::SwitchGlobal {
+                    configuration: false,
+                },
+            )?;
             return Err(AddressingError::NotInOrder {
                 serial: address.serial,
                 vendor: address.vendor,

@@ -6,7 +6,7 @@
 //! * NMT: *reset communication* (1 frame);
 //! * addressing: the un-configure sequence (3), per module the ideal Fastscan of a master that
 //!   guesses every address part right — reset probe + answer, 4 confirmations + answers — then
-//!   configure node-ID + confirmation, switch to waiting, the boot-up (12 frames), and the final
+//!   configure node-ID + confirmation, switch to waiting, the boot-up (14 frames), and the final
 //!   unanswered reset probe (1);
 //! * records: per module one upload request and ⌈len/7⌉ 8-byte data frames carrying the bytes.
 
@@ -78,9 +78,13 @@ pub fn lower_bound(modules: &[(LssAddress, &[u8])], bitrate: u32) -> Bound {
         sub: 0,
         next: 0,
     };
-    a.req(LssRequest::SwitchGlobal { configuration: true });
+    a.req(LssRequest::SwitchGlobal {
+        configuration: true,
+    });
     a.req(LssRequest::ConfigureNodeId { node_id: 0xFF });
-    a.req(LssRequest::SwitchGlobal { configuration: false });
+    a.req(LssRequest::SwitchGlobal {
+        configuration: false,
+    });
     for (k, (addr, _)) in modules.iter().enumerate() {
         let node = u8::try_from(k + 1).unwrap_or(127);
         a.req(reset);
@@ -100,7 +104,9 @@ pub fn lower_bound(modules: &[(LssAddress, &[u8])], bitrate: u32) -> Bound {
             error: 0,
             spec: 0,
         });
-        a.req(LssRequest::SwitchGlobal { configuration: false });
+        a.req(LssRequest::SwitchGlobal {
+            configuration: false,
+        });
         if let Some(n) = NodeId::new(node) {
             a.add(cob::heartbeat(n), &[0]);
         }
@@ -125,5 +131,23 @@ pub fn lower_bound(modules: &[(LssAddress, &[u8])], bitrate: u32) -> Bound {
         nmt_ns,
         addressing_ns,
         records_ns,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_count_follows_the_definition() {
+        let a = LssAddress::from_parts([1, 2, 3, 4]);
+        let r1 = [0u8; 187];
+        let r2 = [0u8; 79];
+        let b = lower_bound(&[(a, &r1[..]), (a, &r2[..])], 1_000_000);
+        // NMT 1, un-configure 3, 14 per module, final probe 1, records 1 + ⌈len/7⌉ each.
+        assert_eq!(b.frames, 1 + 3 + 2 * 14 + 1 + (1 + 27) + (1 + 12));
+        // An 8-byte standard frame is at least 44 + 64 + 3 (IFS) bits = 111 µs at 1 Mbit/s.
+        assert!(b.records_ns >= (28 + 13) * 111_000, "{}", b.records_ns);
+        assert!(b.nmt_ns >= 44_000 + 16_000, "{}", b.nmt_ns);
     }
 }

@@ -73,7 +73,9 @@ pub enum CommissionError {
         last: Option<(u8, u32)>,
     },
     /// Fastscan mode: serials of the given order that did not answer.
-    #[error("addressing: module(s) with serial {missing:?} of the given order did not answer LSS ({found} found)")]
+    #[error(
+        "addressing: module(s) with serial {missing:?} of the given order did not answer LSS ({found} found)"
+    )]
     MissingSerials {
         /// The serials.
         missing: Vec<u32>,
@@ -113,7 +115,9 @@ pub enum CommissionError {
         failure: SdoFailure,
     },
     /// A record does not decode (length, version, CRC, layout).
-    #[error("record upload: node {node} (serial {serial}): record of {len} bytes does not decode: {reason}")]
+    #[error(
+        "record upload: node {node} (serial {serial}): record of {len} bytes does not decode: {reason}"
+    )]
     Record {
         /// Node.
         node: u8,
@@ -135,7 +139,9 @@ pub enum CommissionError {
         error: ValidationError,
     },
     /// The record's identity differs from the module's LSS address.
-    #[error("record upload: node {node}: record identity {record} differs from the module's LSS address {lss} (vendor/product/revision/serial)")]
+    #[error(
+        "record upload: node {node}: record identity {record} differs from the module's LSS address {lss} (vendor/product/revision/serial)"
+    )]
     IdentityMismatch {
         /// Node.
         node: u8,
@@ -145,7 +151,9 @@ pub enum CommissionError {
         record: String,
     },
     /// A node reset (boot-up) after it was addressed.
-    #[error("{phase}: node {node} (serial {serial}) reset during commissioning (unexpected boot-up)")]
+    #[error(
+        "{phase}: node {node} (serial {serial}) reset during commissioning (unexpected boot-up)"
+    )]
     NodeReset {
         /// Node.
         node: u8,

@@ -118,7 +118,7 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
             let now = self.bus.now();
             if self.tx_done > now {
                 // It took the bus while our frames waited.
-                self.tx_done = self.tx_done + self.frame_time(f);
+                self.tx_done += self.frame_time(f);
             }
             self.note(f);
         }

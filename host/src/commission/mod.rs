@@ -2,8 +2,10 @@
 //!
 //! [`commission`] runs the CANopen master sequence:
 //!
-//! 1. **reset** — NMT *reset communication* to all nodes;
-//! 2. **addressing** — LSS un-configure everybody, then chain-order addressing
+//! 1. **reset** — NMT *reset communication* to all nodes; nodes that still have a node-ID boot up;
+//! 2. **addressing** — those are un-configured one by one (LSS address read from 0x1018, switch
+//!    state selective, node-ID 0xFF; most distal first), then every enabled slave globally, then
+//!    chain-order addressing
 //!    ([`addressing::chain_scan`]: node-ID k = k-th module from the base) or, without chain lines,
 //!    Fastscan with the order given by the user as a list of serials
 //!    ([`addressing::ordered_scan`]); the LSS address *is* the module's 0x1018 identity (CiA 305),
@@ -125,7 +127,7 @@ impl CommissionOptions {
     }
 
     /// For the in-process simulated bus at 1 Mbit/s (virtual time, firmware answers within the
-    /// frame time): LSS window 300 µs (two 8-byte frames ≈ 260 µs + margin), SDO timeout 5 ms.
+    /// frame time): LSS window 300 µs after the probe is estimated to be sent (one worst-case 8-byte answer = 135 µs + margin for traffic), SDO timeout 5 ms.
     pub fn virtual_time() -> Self {
         CommissionOptions {
             lss: LssTiming {
@@ -260,31 +262,57 @@ fn attempt_once<B: CanBus + ?Sized>(
     };
     let bus_err = |phase: Phase| move |source| CommissionError::Bus { phase, source };
 
-    // 1. + 2. LSS un-configure everybody reachable, NMT reset communication; a node that still
-    // boots with a node-ID now sits behind an unconfigured module (its enable input was low):
-    // scan, then un-configure again through the modules just addressed, and rescan.
+    // 1. + 2. NMT reset communication: nodes that still have a node-ID (an earlier
+    // commissioning, stored IDs) boot up. Un-configure them one by one by LSS address (read from
+    // 0x1018), most distal (highest node-ID) first — a global un-configure would race with the
+    // enable lines dropping from the base outwards — then scan. A node that still boots with a
+    // node-ID sat behind an unconfigured module (enable input low); after the scan its input is
+    // high again: repeat (at most 3 times).
     let mut stale_rounds = 0u8;
     let assigned = loop {
-        addressing::unconfigure_all(&mut link, &opts.lss).map_err(bus_err(Phase::Addressing))?;
         link.take_unsolicited();
         link.nmt(0x82, None).map_err(bus_err(Phase::Reset))?;
         addressing::drain_quiet(&mut link, opts.lss.window).map_err(bus_err(Phase::Reset))?;
-        let stale: Vec<u8> = link.boot_ups().map(NodeId::get).collect();
+        let mut stale: Vec<NodeId> = link.boot_ups().collect();
         link.take_unsolicited();
+        stale.sort();
+        stale.dedup();
         if stale_rounds == 0 {
             phase_done("reset", &link, &mut phases);
         }
+        for n in stale.iter().rev() {
+            match read_identity(&mut link, *n, opts.sdo) {
+                Ok(Some(a)) => {
+                    addressing::unconfigure_one(&mut link, &opts.lss, &a)
+                        .map_err(bus_err(Phase::Addressing))?;
+                }
+                Ok(None) => {}
+                Err(source) => {
+                    return Err(CommissionError::Bus {
+                        phase: Phase::Addressing,
+                        source,
+                    });
+                }
+            }
+        }
+        addressing::unconfigure_all(&mut link, &opts.lss).map_err(bus_err(Phase::Addressing))?;
         let assigned = match &opts.addressing {
             Addressing::Chain => addressing::chain_scan(&mut link, &opts.lss),
             Addressing::Ordered(order) => addressing::ordered_scan(&mut link, &opts.lss, order),
         }
         .map_err(CommissionError::from_addressing)?;
-        if stale.is_empty() || stale_rounds >= 3 || !matches!(opts.addressing, Addressing::Chain) {
+        // Still-configured nodes that were not reached?
+        let reached = |n: &NodeId| assigned.iter().any(|a| a.node == *n);
+        if stale.iter().all(reached)
+            || stale_rounds >= 3
+            || !matches!(opts.addressing, Addressing::Chain)
+        {
             break assigned;
         }
         stale_rounds += 1;
         notes.push(format!(
-            "nodes {stale:?} kept node-IDs behind an unconfigured module; addressing repeated"
+            "nodes {:?} kept node-IDs behind an unconfigured module; addressing repeated",
+            stale.iter().map(|n| n.get()).collect::<Vec<_>>()
         ));
     };
     check_assigned(&assigned, opts)?;
@@ -371,7 +399,9 @@ fn attempt_once<B: CanBus + ?Sized>(
 
     if opts.addressing == Addressing::Chain
         && opts.expected_modules.is_none()
-        && records.last().is_some_and(|r| r.kind() != ModuleKind::EndEffector)
+        && records
+            .last()
+            .is_some_and(|r| r.kind() != ModuleKind::EndEffector)
     {
         notes.push(format!(
             "the chain ends at node {chain_end}, which is not an end-effector: if more modules are attached, the chain line after node {chain_end} is broken or stuck low (pass the expected module count to refuse such an arm)"
@@ -386,13 +416,32 @@ fn attempt_once<B: CanBus + ?Sized>(
     for a in &assigned {
         if let Some(p) = opts.heartbeat_period {
             let v = u16::try_from(p.as_millis()).unwrap_or(u16::MAX);
-            sdo::download(&mut link, a.node, opts.sdo, objects::PRODUCER_HEARTBEAT, 0, &v.to_le_bytes())
-                .map_err(|e| CommissionError::sdo(Phase::Configure, a, objects::PRODUCER_HEARTBEAT, 0, e))?;
+            sdo::download(
+                &mut link,
+                a.node,
+                opts.sdo,
+                objects::PRODUCER_HEARTBEAT,
+                0,
+                &v.to_le_bytes(),
+            )
+            .map_err(|e| {
+                CommissionError::sdo(Phase::Configure, a, objects::PRODUCER_HEARTBEAT, 0, e)
+            })?;
         }
         if let Some((host, t)) = opts.host_heartbeat {
-            let v = (u32::from(host) << 16) | u32::try_from(t.as_millis()).unwrap_or(0xFFFF).min(0xFFFF);
-            sdo::download(&mut link, a.node, opts.sdo, objects::CONSUMER_HEARTBEAT, 1, &v.to_le_bytes())
-                .map_err(|e| CommissionError::sdo(Phase::Configure, a, objects::CONSUMER_HEARTBEAT, 1, e))?;
+            let v = (u32::from(host) << 16)
+                | u32::try_from(t.as_millis()).unwrap_or(0xFFFF).min(0xFFFF);
+            sdo::download(
+                &mut link,
+                a.node,
+                opts.sdo,
+                objects::CONSUMER_HEARTBEAT,
+                1,
+                &v.to_le_bytes(),
+            )
+            .map_err(|e| {
+                CommissionError::sdo(Phase::Configure, a, objects::CONSUMER_HEARTBEAT, 1, e)
+            })?;
         }
     }
     check_resets(&mut link, &assigned, Phase::Configure)?;
@@ -400,7 +449,9 @@ fn attempt_once<B: CanBus + ?Sized>(
 
     let frames = link.sent + link.received;
     let bus_ms = ms(link.now() - t0);
-    let cpu = link::thread_cpu().saturating_sub(cpu0).saturating_sub(link.io_cpu());
+    let cpu = link::thread_cpu()
+        .saturating_sub(cpu0)
+        .saturating_sub(link.io_cpu());
     Ok(Commissioned {
         modules,
         records,
@@ -417,12 +468,42 @@ fn attempt_once<B: CanBus + ?Sized>(
     })
 }
 
+/// The LSS address of a configured node from its 0x1018 (`None` if it does not answer).
+fn read_identity<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    node: NodeId,
+    cfg: ClientConfig,
+) -> Result<Option<protocol::wire::lss::LssAddress>, crate::bus::BusError> {
+    let mut parts = [0u32; 4];
+    for (i, p) in parts.iter_mut().enumerate() {
+        let mut b = [0u8; 4];
+        match sdo::upload(
+            link,
+            node,
+            cfg,
+            0x1018,
+            i as u8 + 1,
+            Mode::Segmented,
+            &mut b,
+        ) {
+            Ok((4, _)) => *p = u32::from_le_bytes(b),
+            Ok(_) => return Ok(None),
+            Err(sdo::SdoFailure::Bus(e)) => return Err(e),
+            Err(_) => return Ok(None),
+        }
+    }
+    Ok(Some(protocol::wire::lss::LssAddress::from_parts(parts)))
+}
+
 fn check_assigned(assigned: &[Assigned], opts: &CommissionOptions) -> Result<(), CommissionError> {
     if assigned.is_empty() {
         return Err(CommissionError::NoModules);
     }
     for (i, a) in assigned.iter().enumerate() {
-        if let Some(b) = assigned[..i].iter().find(|b| b.address.serial == a.address.serial) {
+        if let Some(b) = assigned[..i]
+            .iter()
+            .find(|b| b.address.serial == a.address.serial)
+        {
             return Err(CommissionError::DuplicateSerial {
                 serial: a.address.serial,
                 nodes: (b.node.get(), a.node.get()),
@@ -519,9 +600,4 @@ fn check_resets<B: CanBus + ?Sized>(
         }
     }
     Ok(())
-}
-
-/// The node-ID as `NodeId` (for callers holding `ModuleInfo`).
-pub fn node_id(m: &ModuleInfo) -> Option<NodeId> {
-    NodeId::new(m.node_id)
 }

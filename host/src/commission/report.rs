@@ -119,7 +119,10 @@ pub fn text(c: &Commissioned) -> String {
         c.modules.len(),
         c.model.dof()
     );
-    let _ = writeln!(s, "  node  serial      name              kind          record");
+    let _ = writeln!(
+        s,
+        "  node  serial      name              kind          record"
+    );
     for m in &c.modules {
         let _ = writeln!(
             s,
@@ -138,7 +141,11 @@ pub fn text(c: &Commissioned) -> String {
         "bus {:.3} ms, {} frames, host CPU {:.3} ms, wall {:.1} ms, {} attempt(s)",
         t.bus_ms, t.frames, t.cpu_ms, t.wall_ms, t.attempts
     );
-    let phases: Vec<String> = t.phases.iter().map(|(k, v)| format!("{k} {v:.3}")).collect();
+    let phases: Vec<String> = t
+        .phases
+        .iter()
+        .map(|(k, v)| format!("{k} {v:.3}"))
+        .collect();
     let _ = writeln!(s, "phases (bus ms): {}", phases.join(", "));
     for n in &c.notes {
         let _ = writeln!(s, "note: {n}");

@@ -30,8 +30,18 @@ pub struct Step {
 /// Parses the `--script` syntax (see the module docs); `modules` bounds K.
 pub fn parse(s: &str, modules: usize) -> Result<Vec<Step>, String> {
     let mut out = Vec::new();
-    for (i, item) in s.split(',').map(str::trim).filter(|x| !x.is_empty()).enumerate() {
-        let bad = |why: &str| format!("--script item {} `{item}`: {why} (expected SECONDS:off|on:K)", i + 1);
+    for (i, item) in s
+        .split(',')
+        .map(str::trim)
+        .filter(|x| !x.is_empty())
+        .enumerate()
+    {
+        let bad = |why: &str| {
+            format!(
+                "--script item {} `{item}`: {why} (expected SECONDS:off|on:K)",
+                i + 1
+            )
+        };
         let f: Vec<&str> = item.split(':').collect();
         let [t, what, k] = f[..] else {
             return Err(bad("three fields separated by ':'"));
@@ -42,7 +52,9 @@ pub fn parse(s: &str, modules: usize) -> Result<Vec<Step>, String> {
         }
         let k: usize = k.parse().map_err(|_| bad("K is not a module index"))?;
         if k >= modules {
-            return Err(bad(&format!("K must be below {modules}, the number of modules")));
+            return Err(bad(&format!(
+                "K must be below {modules}, the number of modules"
+            )));
         }
         let action = match what {
             "off" => Action::PowerOff(k),
@@ -70,7 +82,11 @@ impl ScriptedAssembly {
     /// Wraps `asm` with `steps` (sorted by time).
     pub fn new(asm: SimAssembly, mut steps: Vec<Step>) -> Self {
         steps.sort_by_key(|s| s.at);
-        ScriptedAssembly { asm, steps, next: 0 }
+        ScriptedAssembly {
+            asm,
+            steps,
+            next: 0,
+        }
     }
 
     fn apply_due(&mut self) {
@@ -110,5 +126,38 @@ impl CanBus for ScriptedAssembly {
 
     fn now(&self) -> Instant {
         self.asm.now()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_and_sorts_steps() {
+        let s = parse("1.0:on:8, 0.5:off:8", 9).unwrap();
+        assert_eq!(
+            s,
+            vec![
+                Step {
+                    at: Instant::from_micros(500_000),
+                    action: Action::PowerOff(8)
+                },
+                Step {
+                    at: Instant::from_micros(1_000_000),
+                    action: Action::PowerOn(8)
+                },
+            ]
+        );
+    }
+
+    #[test]
+    fn errors_name_the_item() {
+        let e = parse("0.5:off:9", 9).unwrap_err();
+        assert!(e.contains("item 1") && e.contains("below 9"), "{e}");
+        let e = parse("0.5:off:1,x:on:1", 9).unwrap_err();
+        assert!(e.contains("item 2") && e.contains("SECONDS"), "{e}");
+        let e = parse("0.5:blink:1", 9).unwrap_err();
+        assert!(e.contains("`off` or `on`"), "{e}");
     }
 }

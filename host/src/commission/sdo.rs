@@ -120,7 +120,9 @@ pub fn download<B: CanBus + ?Sized>(
     data: &[u8],
 ) -> Result<TransferNotes, SdoFailure> {
     let mut c = SdoClient::new(node, cfg);
-    if c.download(link.now(), index, sub, data, Mode::Segmented).is_err() {
+    if c.download(link.now(), index, sub, data, Mode::Segmented)
+        .is_err()
+    {
         return Err(SdoFailure::Local {
             code: AbortCode::General,
             attempts: 0,

@@ -13,7 +13,6 @@
 //! which the firmware treats as a fault: zero current, brake) — and [`commission`] runs again.
 //! The new module list is compared with the old one ([`WatchEvent::diff`]).
 
-use protocol::cob::NodeId;
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use protocol::wire::lss::{LssRequest, LssResponse};
@@ -66,9 +65,16 @@ pub enum Change {
 impl std::fmt::Display for Change {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Change::Lost { node, serial } => write!(f, "node {node} (serial {serial}): heartbeat lost"),
-            Change::Reset { node, serial } => write!(f, "node {node} (serial {serial}): booted again"),
-            Change::Unknown { node } => write!(f, "node {node}: boot-up of a node that was not commissioned"),
+            Change::Lost { node, serial } => {
+                write!(f, "node {node} (serial {serial}): heartbeat lost")
+            }
+            Change::Reset { node, serial } => {
+                write!(f, "node {node} (serial {serial}): booted again")
+            }
+            Change::Unknown { node } => write!(
+                f,
+                "node {node}: boot-up of a node that was not commissioned"
+            ),
             Change::NewModule => write!(f, "an unconfigured module is enabled on the chain"),
         }
     }
@@ -94,8 +100,17 @@ impl WatchEvent {
             Ok(c) => c.modules.iter().map(|m| m.serial).collect(),
             Err(_) => return (Vec::new(), Vec::new()),
         };
-        let removed = self.before.iter().filter(|s| !after.contains(s)).copied().collect();
-        let added = after.iter().filter(|s| !self.before.contains(s)).copied().collect();
+        let removed = self
+            .before
+            .iter()
+            .filter(|s| !after.contains(s))
+            .copied()
+            .collect();
+        let added = after
+            .iter()
+            .filter(|s| !self.before.contains(s))
+            .copied()
+            .collect();
         (removed, added)
     }
 }
@@ -175,7 +190,10 @@ fn observe<B: CanBus + ?Sized>(
     }
 }
 
-fn probe_new<B: CanBus + ?Sized>(link: &mut Link<'_, B>, window: Duration) -> Result<bool, BusError> {
+fn probe_new<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    window: Duration,
+) -> Result<bool, BusError> {
     let mut b = [0u8; 8];
     LssRequest::Fastscan {
         id_number: 0,
@@ -270,9 +288,4 @@ pub fn watch<B: CanBus + ?Sized>(
         on_event(&ev);
         events.push(ev);
     }
-}
-
-/// Node-ID helper.
-pub fn node(n: u8) -> Option<NodeId> {
-    NodeId::new(n)
 }

@@ -7,6 +7,10 @@
 //! * [`fig8`] — ID, PBAFC, PID on assemblies III, II, I without retuning (ω_n = 50, ζ = 0.65;
 //!   PBAFC K = K_V = 50 I).
 //!
+//! Commands (release build): `modrob experiment --figure 6|7|8 [--duration S] [--seed N]
+//! [--delay-cycles D] [--out DIR] [--json]`; `--out` writes each run's plots into a
+//! sub-directory (`fig6/`, `fig7-pb/`, `fig7-pbafc/`).
+//!
 //! All use the defaults of [`ExperimentSpec::new`] otherwise (500 Hz, encoder quantization,
 //! Kalman velocity, friction from desired velocity, assembly-dependent true friction).
 
@@ -70,7 +74,9 @@ pub fn fig7(
         s.gains = Gains::default();
         out.push(run(&s)?);
     }
-    let pbafc = out.pop().ok_or_else(|| anyhow::anyhow!("missing PBAFC run"))?;
+    let pbafc = out
+        .pop()
+        .ok_or_else(|| anyhow::anyhow!("missing PBAFC run"))?;
     let pb = out.pop().ok_or_else(|| anyhow::anyhow!("missing PB run"))?;
     Ok((pb, pbafc))
 }
@@ -144,7 +150,12 @@ pub fn torque_table(r: &ExperimentResult) -> String {
         "{:<6} {:>14} {:>18} {:>9}",
         "joint", "rms τ (N·m)", "rms Δτ (N·m)", "Δ/τ (%)"
     );
-    for (j, (t, d)) in r.torque_rms.iter().zip(&r.model_torque_rms_diff).enumerate() {
+    for (j, (t, d)) in r
+        .torque_rms
+        .iter()
+        .zip(&r.model_torque_rms_diff)
+        .enumerate()
+    {
         let _ = writeln!(
             s,
             "{:<6} {:>14.3} {:>18.3} {:>9.1}",

@@ -147,7 +147,8 @@ pub struct ExperimentResult {
     pub max_error: Vec<f64>,
     /// Max |applied torque| per joint, N·m.
     pub max_torque: Vec<f64>,
-    /// Simulated time each joint's command was clamped, s.
+    /// Simulated time each joint's command was clamped (by the law's torque limit or the
+    /// plant's actuator limit, whichever is lower), s.
     pub saturation_s: Vec<f64>,
     /// PBAFC's final `[β̂_v, β̂_c]` per joint (N·m·s/rad, N·m); `null` for other laws.
     pub friction_estimate: Option<Vec<[f64; 2]>>,
@@ -363,10 +364,10 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
     let mut windows = Vec::with_capacity(WINDOWS);
     let window_len = cycles.div_ceil(WINDOWS).max(1);
     let mut window_sq = 0.0;
-    let mut trace = spec
-        .record_trace
-        .then(|| Trace::with_capacity(n, cycles));
+    let mut trace = spec.record_trace.then(|| Trace::with_capacity(n, cycles));
     let mut sat_run_s = 0.0;
+    let mut sat_cycles = vec![0u64; n];
+    let mut law_sat_prev = vec![0u64; n];
     let mut stop_reason: Option<String> = None;
     let mut done = 0usize;
 
@@ -379,7 +380,9 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
         }
         dq_meas.copy_from_slice(plant.dq());
         if let Err(e) = ctl.step(t, &q_meas, Some(&dq_meas), &mut tau) {
-            stop_reason = Some(format!("t = {t:.4} s: the controller refused its input: {e}"));
+            stop_reason = Some(format!(
+                "t = {t:.4} s: the controller refused its input: {e}"
+            ));
             break;
         }
         ctl.predicted_torque(&mut tau_model);
@@ -402,7 +405,34 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
             done = k + 1;
             break;
         }
-        if ctl.controller().saturation().last_saturated_joints() > 0 {
+        // Actuation delay: the command of cycle k takes effect at cycle k + d.
+        if k == 0 {
+            pending.iter_mut().for_each(|p| p.copy_from_slice(&tau));
+        } else {
+            pending[k % (delay + 1)].copy_from_slice(&tau);
+        }
+        let command = &pending[(k + 1) % (delay + 1)];
+        let plant_clamped = match plant.set_torque(if delay == 0 { &tau } else { command }) {
+            Ok(set) => set,
+            Err(e) => {
+                stop_reason = Some(format!("t = {t:.4} s: the plant refused the torque: {e}"));
+                done = k + 1;
+                break;
+            }
+        };
+        // Saturation: clamped by the law (its torque limits) or by the plant's actuators
+        // (which may be lower: k_τ k_r I_max).
+        let law = ctl.controller().saturation().saturated_cycles_per_joint();
+        let mut any = false;
+        for j in 0..n {
+            let clamped = law[j] > law_sat_prev[j] || plant_clamped.contains(j);
+            law_sat_prev[j] = law[j];
+            if clamped {
+                sat_cycles[j] += 1;
+                any = true;
+            }
+        }
+        if any {
             sat_run_s += dt;
             if sat_run_s > spec.limits.max_saturation_s {
                 stop_reason = Some(format!(
@@ -413,18 +443,6 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
             }
         } else {
             sat_run_s = 0.0;
-        }
-        // Actuation delay: the command of cycle k takes effect at cycle k + d.
-        if k == 0 {
-            pending.iter_mut().for_each(|p| p.copy_from_slice(&tau));
-        } else {
-            pending[k % (delay + 1)].copy_from_slice(&tau);
-        }
-        let command = &pending[(k + 1) % (delay + 1)];
-        if let Err(e) = plant.set_torque(if delay == 0 { &tau } else { command }) {
-            stop_reason = Some(format!("t = {t:.4} s: the plant refused the torque: {e}"));
-            done = k + 1;
-            break;
         }
         let applied = plant.applied_torque();
         for j in 0..n {
@@ -491,7 +509,7 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
         rms_error_final: rms_over(rows - rows / 4),
         max_error,
         max_torque,
-        saturation_s: plant.saturation_time().to_vec(),
+        saturation_s: sat_cycles.iter().map(|&c| c as f64 * dt).collect(),
         friction_estimate: if adaptive {
             ctl.controller().friction_estimate().map(<[_]>::to_vec)
         } else {
@@ -505,7 +523,10 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
             .iter()
             .map(|j| [j.viscous, j.coulomb])
             .collect(),
-        model_torque_rms_diff: diff_sq.iter().map(|s| (s / applied_cycles).sqrt()).collect(),
+        model_torque_rms_diff: diff_sq
+            .iter()
+            .map(|s| (s / applied_cycles).sqrt())
+            .collect(),
         torque_rms: tau_sq.iter().map(|s| (s / applied_cycles).sqrt()).collect(),
         windows,
         cycles: done as u64,

@@ -120,7 +120,11 @@ pub fn write_outputs(dir: &Path, result: &ExperimentResult) -> anyhow::Result<Ve
     };
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let n = tr.dof();
-    let tag = format!("assembly {}, {}", result.assembly, result.controller.to_uppercase());
+    let tag = format!(
+        "assembly {}, {}",
+        result.assembly,
+        result.controller.to_uppercase()
+    );
     let mut written = Vec::new();
 
     let csv = dir.join("run.csv");
@@ -143,7 +147,12 @@ pub fn write_outputs(dir: &Path, result: &ExperimentResult) -> anyhow::Result<Ve
         })
         .collect();
     let p = dir.join("tracking.svg");
-    draw_panels(&p, &format!("Desired vs actual — {tag}"), "q (rad)", &tracking)?;
+    draw_panels(
+        &p,
+        &format!("Desired vs actual — {tag}"),
+        "q (rad)",
+        &tracking,
+    )?;
     written.push(p);
 
     let error = vec![(
@@ -192,9 +201,12 @@ pub fn write_outputs(dir: &Path, result: &ExperimentResult) -> anyhow::Result<Ve
         ] {
             let mut curves = Vec::new();
             for j in 0..n {
-                curves.push(series(tr, format!("{name} joint {}", j + 1), color(j), |k| {
-                    tr.value(k, col, j)
-                }));
+                curves.push(series(
+                    tr,
+                    format!("{name} joint {}", j + 1),
+                    color(j),
+                    |k| tr.value(k, col, j),
+                ));
                 let truth = result.friction_true[j][c];
                 let (t0, t1) = (tr.time(0), tr.time(tr.len().saturating_sub(1)));
                 let mut s = series(tr, format!("true j{}", j + 1), color(j), |_| truth);

@@ -6,9 +6,7 @@ use std::path::Path;
 use protocol::record::ModuleRecord;
 use serde::Serialize;
 
-use crate::control::{
-    FrictionInit, FrictionVelocity, PAPER_OMEGA_N, PAPER_PB_GAIN, PAPER_ZETA,
-};
+use crate::control::{FrictionInit, FrictionVelocity, PAPER_OMEGA_N, PAPER_PB_GAIN, PAPER_ZETA};
 
 /// The control law of a run (`--controller`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]

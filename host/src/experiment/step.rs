@@ -138,6 +138,8 @@ impl ControlStep {
     /// positions (rad); `dq_meas` the measured velocities (rad/s) — used only when the velocity
     /// source is [`VelocitySource::Measured`], otherwise the Kalman filter estimates them from
     /// `q_meas`. Writes the saturated torque command (N·m) into `tau_out`. Allocates nothing.
+    /// On an error `tau_out` and the law are unchanged, but a Kalman filter that accepted
+    /// `q_meas` has advanced (the caller stops the run on any error).
     pub fn step(
         &mut self,
         t: f64,

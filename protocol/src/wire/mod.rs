@@ -3,8 +3,8 @@
 //! [`CanFrame`] is the one frame type every crate exchanges (firmware, host, simulator, transports).
 //! It implements [`embedded_can::Frame`], so any HAL or SocketCAN frame converts through that trait.
 
-pub mod frame;
 pub mod bit_time;
+pub mod frame;
 pub mod lss;
 pub mod sdo;
 

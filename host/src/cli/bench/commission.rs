@@ -145,9 +145,20 @@ pub fn run(a: BenchCommissionArgs) -> anyhow::Result<ExitCode> {
     for r in &rows {
         println!(
             "{:<24} bus {:.3} ms (bounded phases {:.3} ms = {:.2}x bound), {} frames; host CPU median {:.3} ms, max {:.3} ms; wall median {:.2} ms",
-            r.config, r.bus_ms, r.bus_ms_bounded_phases, r.ratio, r.frames, r.cpu_ms_median, r.cpu_ms_max, r.wall_ms_median
+            r.config,
+            r.bus_ms,
+            r.bus_ms_bounded_phases,
+            r.ratio,
+            r.frames,
+            r.cpu_ms_median,
+            r.cpu_ms_max,
+            r.wall_ms_median
         );
-        let p: Vec<String> = r.phases.iter().map(|(k, v)| format!("{k} {v:.3}")).collect();
+        let p: Vec<String> = r
+            .phases
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.3}"))
+            .collect();
         println!("{:<24} phases (bus ms): {}", "", p.join(", "));
     }
     Ok(ExitCode::SUCCESS)

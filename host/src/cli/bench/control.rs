@@ -19,7 +19,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::control::{JointState, PaperTrajectory, Reference};
-use crate::experiment::{self, ControllerChoice, ExperimentSpec, ControlStep, step};
+use crate::experiment::{self, ControlStep, ControllerChoice, ExperimentSpec, step};
 use crate::model::{Model, ModelDynamics, SynthesisOptions};
 
 #[derive(Debug, clap::Args)]
@@ -125,7 +125,10 @@ pub fn run(a: BenchControlArgs) -> anyhow::Result<ExitCode> {
         s.controller = c;
         let mut ctl = step::build_controller(&s, &joints)?;
         figures.push(time(|i| {
-            let state = JointState { q: &q[i], dq: &dq[i] };
+            let state = JointState {
+                q: &q[i],
+                dq: &dq[i],
+            };
             let r = Reference {
                 q: &qd[i],
                 dq: &dqd[i],

@@ -125,6 +125,8 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
         &format!("{:?}", a.controller).to_lowercase(),
     ])
     .args(["--duration", &format!("{}", a.duration + 10.0)])
+    // A measuring run rides out stalls of the machine instead of stopping at 100 ms.
+    .args(["--stall-timeout-ms", "5000"])
     .stdout(Stdio::null())
     .stderr(Stdio::inherit());
     if a.busy_wait {

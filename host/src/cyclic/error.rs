@@ -1,0 +1,163 @@
+//! [`CyclicError`]: why configuring or running the cyclic torque master failed. Every variant
+//! that concerns one module names its node-ID and serial, and the object where one is involved.
+
+use crate::bus::BusError;
+use crate::commission::sdo::SdoFailure;
+
+/// A failure of [`super::configure`], [`super::CyclicMaster::cycle`] or
+/// [`super::CyclicMaster::stop`].
+#[derive(Debug, thiserror::Error)]
+pub enum CyclicError {
+    /// The bus backend failed.
+    #[error("bus: {0}")]
+    Bus(#[from] BusError),
+    /// An option is out of range.
+    #[error("cyclic options: `{field}` = {value}: {requirement}")]
+    Options {
+        /// The option.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+        /// What it must satisfy.
+        requirement: &'static str,
+    },
+    /// The commissioned assembly has no joint module.
+    #[error("the commissioned assembly has no joint module: nothing to control")]
+    NoJoints,
+    /// Even the compact position-only TPDO does not fit the bus at this rate.
+    #[error(
+        "bus budget: {frames} frames = {bits} bits per cycle at {rate_hz} Hz is {:.1} % of {bitrate} bit/s (limit {:.0} %)",
+        load * 100.0,
+        limit * 100.0
+    )]
+    BusBudget {
+        /// Control rate, Hz.
+        rate_hz: f64,
+        /// Frames per cycle.
+        frames: u32,
+        /// Bits per cycle (worst-case stuffing).
+        bits: u32,
+        /// Bit rate.
+        bitrate: u32,
+        /// Load of the cheapest mapping.
+        load: f64,
+        /// Allowed load.
+        limit: f64,
+    },
+    /// An SDO transfer with a module failed.
+    #[error("node {node} (serial {serial}): {action} 0x{index:04X}:{sub}: {source}")]
+    Sdo {
+        /// Node-ID.
+        node: u8,
+        /// Serial.
+        serial: u32,
+        /// What was being done (`"write"`, `"read"`).
+        action: &'static str,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// The failure.
+        source: SdoFailure,
+    },
+    /// A read-back value has the wrong size.
+    #[error("node {node} (serial {serial}): 0x{index:04X}:{sub}: expected {expected} bytes, got {got}")]
+    Length {
+        /// Node-ID.
+        node: u8,
+        /// Serial.
+        serial: u32,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// Expected bytes.
+        expected: usize,
+        /// Received bytes.
+        got: usize,
+    },
+    /// The module's own record status (0x2004) says it will not enable torque.
+    #[error(
+        "node {node} (serial {serial}): module refuses torque: 0x2004 module status = {status:#010x} ({reason}); no joint was enabled"
+    )]
+    RecordRefused {
+        /// Node-ID.
+        node: u8,
+        /// Serial (the commissioned one).
+        serial: u32,
+        /// 0x2004 value.
+        status: u32,
+        /// Decoded reason.
+        reason: &'static str,
+    },
+    /// The module at this node-ID is not the commissioned one (swapped since commissioning).
+    #[error("node {node}: serial 0x1018:4 = {found}, commissioned serial {expected}: re-commission")]
+    SerialMismatch {
+        /// Node-ID.
+        node: u8,
+        /// Commissioned serial.
+        expected: u32,
+        /// Serial the module reports now.
+        found: u32,
+    },
+    /// The CiA 402 enable sequence did not reach *Operation enabled*.
+    #[error(
+        "node {node} (serial {serial}): statusword 0x6041 = {statusword:#06x} after enable, not Operation enabled; every joint was disabled again"
+    )]
+    NotEnabled {
+        /// Node-ID.
+        node: u8,
+        /// Serial.
+        serial: u32,
+        /// Statusword read back.
+        statusword: u16,
+    },
+    /// `tau` passed to `cycle` has the wrong length.
+    #[error("torque command: {got} values for {expected} joints")]
+    TorqueLength {
+        /// Joints.
+        expected: usize,
+        /// Values given.
+        got: usize,
+    },
+    /// A torque value is NaN or infinite; nothing was sent.
+    #[error("torque command for joint {joint} (node {node}): {value} is not finite; nothing sent")]
+    NonFiniteTorque {
+        /// Joint index.
+        joint: usize,
+        /// Node-ID.
+        node: u8,
+        /// The value.
+        value: f64,
+    },
+    /// `out` was not built by [`super::CyclicMaster::sample_buffer`] for this master.
+    #[error("joint sample sized for {got} joints, the master has {expected}")]
+    SampleSize {
+        /// Joints.
+        expected: usize,
+        /// Sample size.
+        got: usize,
+    },
+    /// A joint's TPDO was missing too many cycles in a row.
+    #[error("node {node} (serial {serial}): no TPDO for {misses} consecutive cycles")]
+    MissedTpdos {
+        /// Node-ID.
+        node: u8,
+        /// Serial.
+        serial: u32,
+        /// Consecutive misses.
+        misses: u32,
+    },
+    /// A joint sent an emergency message (fault) during the cycle.
+    #[error("node {node} (serial {serial}): EMCY {code:#06x} (error register {register:#04x})")]
+    Emcy {
+        /// Node-ID.
+        node: u8,
+        /// Serial.
+        serial: u32,
+        /// Emergency error code.
+        code: u16,
+        /// Error register.
+        register: u8,
+    },
+}
