@@ -4,43 +4,10 @@
 mod control_common;
 use control_common::*;
 use host::control::*;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    /// Only this test's thread counts: the harness allocates on its own threads meanwhile.
-    static ARMED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-fn count() {
-    if ARMED.with(|a| a.get()) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::Counter;
 
 #[test]
 fn cycles_do_not_allocate() {
@@ -61,8 +28,7 @@ fn cycles_do_not_allocate() {
     let (mut qd, mut dqd, mut ddqd) = ([0.0; 2], [0.0; 2], [0.0; 2]);
     let mut tau = [0.0; 2];
     let q = [0.1, -0.2];
-    let before = ALLOCS.load(Ordering::Relaxed);
-    ARMED.with(|a| a.set(true));
+    let counter = Counter::start();
     for k in 0..100 {
         traj.sample(k as f64 * 2e-3, &mut qd, &mut dqd, &mut ddqd);
         kf.update(&q).unwrap();
@@ -79,12 +45,6 @@ fn cycles_do_not_allocate() {
             c.update(&mut arm, &state, &r, 2e-3, &mut tau).unwrap();
         }
     }
-    ARMED.with(|a| a.set(false));
-    let after = ALLOCS.load(Ordering::Relaxed);
-    assert_eq!(
-        after - before,
-        0,
-        "{} allocations in 100 cycles",
-        after - before
-    );
+    let n = counter.stop();
+    assert_eq!(n, 0, "{n} allocations in 100 cycles");
 }

@@ -2,48 +2,15 @@
 //! velocity) and the plant's step-and-measure allocate nothing after setup: counted with a
 //! global allocator wrapper (this test binary only).
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use host::experiment::{self, ControlStep, ControllerChoice, ExperimentSpec};
 use host::model::{Model, SynthesisOptions};
 
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    /// Only this test's thread counts: the harness allocates on its own threads meanwhile.
-    static ARMED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-fn count() {
-    if ARMED.with(|a| a.get()) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::Counter;
 
 #[test]
 fn the_host_cycle_and_the_plant_step_do_not_allocate() {
@@ -66,8 +33,7 @@ fn the_host_cycle_and_the_plant_step_do_not_allocate() {
         let mut step = ControlStep::new(&spec, model, &res, 0.0).unwrap();
         let (mut q, mut tau, mut tau_model) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         let period = Duration::from_millis(2);
-        ALLOCS.store(0, Ordering::Relaxed);
-        ARMED.with(|a| a.set(true));
+        let counter = Counter::start();
         for k in 0..200 {
             plant.measure_q_into(&mut q);
             step.step(k as f64 * 2e-3, &q, None, &mut tau).unwrap();
@@ -75,8 +41,7 @@ fn the_host_cycle_and_the_plant_step_do_not_allocate() {
             plant.set_torque(&tau).unwrap();
             plant.advance(period).unwrap();
         }
-        ARMED.with(|a| a.set(false));
-        assert_eq!(ALLOCS.load(Ordering::Relaxed), 0, "{c:?}");
+        assert_eq!(counter.stop(), 0, "{c:?}");
         assert!(tau.iter().any(|t| *t != 0.0));
     }
 }

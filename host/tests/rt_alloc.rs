@@ -2,8 +2,6 @@
 //! law, through a restart), the command gate, and the simulated arm's exchange. Counted with a
 //! global allocator wrapper (this test binary only, this thread only).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use host::rt::arm::{ArmSide, SimPlantArm};
@@ -11,39 +9,9 @@ use host::rt::control_loop::{ControlCycle, ControllerKind};
 use host::rt::gate::{Actuation, CommandGate};
 use host::rt::payload::{ArmState, JointState, MAX_JOINTS, TorqueCommand};
 
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    static ARMED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-fn count() {
-    if ARMED.with(|a| a.get()) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::{Counter, count};
 
 fn records() -> Vec<protocol::record::ModuleRecord> {
     let path = host::cli::model::default_modules();
@@ -51,11 +19,7 @@ fn records() -> Vec<protocol::record::ModuleRecord> {
 }
 
 fn counted(f: impl FnOnce()) -> usize {
-    let before = ALLOCS.load(Ordering::Relaxed);
-    ARMED.with(|a| a.set(true));
-    f();
-    ARMED.with(|a| a.set(false));
-    ALLOCS.load(Ordering::Relaxed) - before
+    count(f).0
 }
 
 #[test]
@@ -112,8 +76,7 @@ fn gate_and_sim_arm_allocate_nothing() {
     let mut c = TorqueCommand::ZERO;
     c.mode = host::rt::payload::MODE_TORQUE;
     // Not a closure: rustc 1.95 ICEs on a closure capturing these payloads (broken MIR).
-    let before = ALLOCS.load(Ordering::Relaxed);
-    ARMED.with(|a| a.set(true));
+    let counter = Counter::start();
     for k in 0..200u64 {
         c.answers_seq = k.wrapping_sub(1);
         let out = gate.cycle(k.checked_sub(1), u64::MAX, Some(&c), k == 0);
@@ -125,8 +88,7 @@ fn gate_and_sim_arm_allocate_nothing() {
         };
         arm.exchange(act, &tau, &mut st).unwrap();
     }
-    ARMED.with(|a| a.set(false));
-    let n = ALLOCS.load(Ordering::Relaxed) - before;
+    let n = counter.stop();
     assert_eq!(n, 0, "{n} allocations in 200 bus cycles");
     assert_eq!(gate.state(), ArmState::Running);
 }

@@ -1,5 +1,5 @@
 //! The host's `CanBus` trait over two backends with the same generic code: the in-process
-//! simulated bus (virtual time, through a newtype over `sim::world::SimBusClient`) and the
+//! simulated bus (virtual time, `sim::world::SimBusClient` through `host::bus::sim`) and the
 //! socketcand TCP client talking to `sim::socketcand` (real time).
 
 use std::sync::Arc;
@@ -8,37 +8,13 @@ use std::sync::mpsc;
 
 use embedded_can::nb::Can;
 use host::bus::socketcand::SocketcandBus;
-use host::bus::{BusError, CanBus};
+use host::bus::CanBus;
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use sim::bus::{BusConfig, NodeConfig};
 use sim::port::SimCanPort;
 use sim::socketcand::{RealtimeOptions, SocketcandServer, serve_realtime};
-use sim::world::{ClientError, Device, DeviceCtx, SimBusClient, World};
-
-/// The adapter `host` will carry once it depends on `sim`.
-struct Sim(SimBusClient);
-
-fn map(e: ClientError) -> BusError {
-    match e {
-        ClientError::BusOff => BusError::BusOff,
-        ClientError::Overrun => BusError::Overrun,
-        ClientError::SendQueueFull(_) => BusError::TxFull,
-        ClientError::Disconnected => BusError::Closed("simulated bus".into()),
-    }
-}
-
-impl CanBus for Sim {
-    fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
-        self.0.send(f).map_err(map)
-    }
-    fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
-        self.0.recv(deadline).map_err(map)
-    }
-    fn now(&self) -> Instant {
-        self.0.now()
-    }
-}
+use sim::world::{Device, DeviceCtx, SimBusClient, World};
 
 /// Node 5: answers 0x605 with 0x585 (same data), heartbeat 0x705 every 50 ms.
 struct Node5 {
@@ -105,8 +81,8 @@ fn request_response<B: CanBus>(bus: &mut B) -> Duration {
 
 #[test]
 fn simulated_backend_in_virtual_time() {
-    let mut bus = Sim(node5_client(1));
-    bus.0.advance_until(Instant::from_millis(10));
+    let mut bus = node5_client(1); // `host::bus::sim` implements `CanBus` for it
+    bus.advance_until(Instant::from_millis(10));
     let rt = request_response(&mut bus);
     // Two 8-byte frames at 1 Mbit/s: well under 300 µs of bus time.
     assert!(
