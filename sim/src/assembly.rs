@@ -12,8 +12,9 @@
 //!   `modrob record encode` + flashing leaves behind) unless overridden by [`FlashImage`]; with
 //!   [`NodeIds::Stored`] the config region holds node-ID k + 1 (as after LSS store);
 //! * plant ([`AssemblyOptions::plant`]): every joint module's [`SimActuator`]/[`SimEncoder`] share a
-//!   [`JointCell`] with the plant device, which every [`PLANT_PERIOD`] converts the effective motor
-//!   current to joint torque `τ = k_τ k_r i` (record values), integrates, and writes q, q̇ back.
+//!   [`JointCell`] with the plant device, which at every plant step (at most [`PLANT_PERIOD`])
+//!   integrates up to the current time, writes q, q̇ of that time back, then converts the effective
+//!   motor current to the joint torque `τ = k_τ k_r i` (record values) held until the next step.
 //!   An engaged brake holds its joint (velocity zeroed, position kept). Without a plant the joints
 //!   stay at rest at q = 0.
 //!
@@ -44,7 +45,9 @@ pub const SIM_LAYOUT: FlashLayout = FlashLayout {
 };
 /// Sectors of a simulated module's flash.
 pub const SIM_FLASH_SECTORS: usize = 8;
-/// The plant device's period: torque is held over it and the state written back after it.
+/// The longest period of the plant device: it runs at the plant's integration step
+/// (`PlantConfig::step`) but at most this; torque is held over one period, the state written
+/// back at its start.
 pub const PLANT_PERIOD: Duration = Duration::from_millis(1);
 
 /// How the modules get their node-IDs.
@@ -156,6 +159,10 @@ struct PlantDevice {
     tau: Vec<f64>,
     q: Vec<f64>,
     dq: Vec<f64>,
+    /// Device period: the plant's integration step, at most [`PLANT_PERIOD`].
+    period: Duration,
+    /// The instant the plant state corresponds to.
+    last: Instant,
     next: Instant,
     failed: bool,
 }
@@ -173,6 +180,11 @@ impl PlantDevice {
 }
 
 impl Device for PlantDevice {
+    /// At every device instant `now`: integrate from the previous instant to `now` with the
+    /// torque held since then, write back q(now), q̇(now) (so an encoder read at `t` sees the state
+    /// at the last device instant ≤ `t`, never a later one), then sample the motor currents as the
+    /// torque held until the next instant (a current set at `s` acts from the first instant ≥ `s`,
+    /// at most one plant step later).
     fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
         if self.failed {
             return None;
@@ -180,13 +192,9 @@ impl Device for PlantDevice {
         if now < self.next {
             return Some(self.next);
         }
-        for (j, (cell, k)) in self.joints.iter().enumerate() {
-            self.tau[j] = f64::from(cell.get().effective_current()) * k;
-        }
         let mut p = self.plant.borrow_mut();
-        let r = p
-            .set_torque(&self.tau)
-            .and_then(|_| p.advance(PLANT_PERIOD));
+        let r = p.advance(now - self.last);
+        self.last = now;
         // Brakes: an engaged brake holds the joint where it engaged.
         let mut held_any = false;
         self.q.copy_from_slice(p.q());
@@ -208,6 +216,10 @@ impl Device for PlantDevice {
                 Ok(())
             }
         });
+        for (j, (cell, k)) in self.joints.iter().enumerate() {
+            self.tau[j] = f64::from(cell.get().effective_current()) * k;
+        }
+        let r = r.and_then(|_| p.set_torque(&self.tau));
         drop(p);
         if let Err(e) = r {
             log::error!("plant stopped at {} us: {e}", now.as_micros());
@@ -215,7 +227,7 @@ impl Device for PlantDevice {
             return None;
         }
         self.write_back();
-        self.next = now + PLANT_PERIOD;
+        self.next = now + self.period;
         Some(self.next)
     }
 }
@@ -297,6 +309,8 @@ impl SimAssembly {
                     tau: vec![0.0; n],
                     q: vec![0.0; n],
                     dq: vec![0.0; n],
+                    period: cfg.step.min(PLANT_PERIOD),
+                    last: Instant::ZERO,
                     next: Instant::ZERO,
                     failed: false,
                 };

@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 
 use embedded_can::nb::Can;
-use host::bus::socketcand::SocketcandBus;
 use host::bus::CanBus;
+use host::bus::socketcand::SocketcandBus;
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use sim::bus::{BusConfig, NodeConfig};

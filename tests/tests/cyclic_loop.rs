@@ -3,6 +3,8 @@
 //! trajectory, torques reaching the plant, the position convention, the modules' reaction to a
 //! stopped cycle, refusal of a module with a corrupt record, and the bus budget per cycle.
 
+#![allow(clippy::needless_range_loop)] // joint-indexed loops over parallel arrays
+
 mod sim_common;
 
 use host::commission::{CommissionOptions, Commissioned, commission};
@@ -88,11 +90,11 @@ fn id_controller_tracks_the_paper_trajectory_over_sync_pdo_on_assembly_iii() {
     );
     assert!(direct0.stable && direct1.stable);
     // Bound: the error budget of the direct mode with one period of delay (friction mismatch of
-    // the assembly-dependent plant, 2^19-count encoder, Kalman velocity) plus what the bus adds:
-    // another ½–1 period of latency from the plant device's 1 ms hold (module docs of
-    // `host::cyclic::tracking`) and the ‰ quantization (½ ‰ = 0.024 N·m, i.e. ≲ 1e-5 rad at
-    // ω_n² ≈ 2500 /s² on ≥ 1 kg·m²). Measured: the full stack stays within 2× the delayed
-    // direct run per joint, and below 5 mrad.
+    // the assembly-dependent plant, 2^19-count encoder, Kalman velocity) plus what the stack
+    // adds: the ‰ quantization (½ ‰ = 0.024 N·m, ≲ 1e-5 rad at ω_n² ≈ 2500 /s²) and the
+    // simulated plant device's 1 ms look-ahead of the reported state (module docs of
+    // `host::cyclic::tracking`: the arm lags the reference by ≈ 1 ms, ≈ |q̇_d| · 1 ms ≤ 1.5 mrad
+    // on this trajectory). Measured: within 2× the delayed direct run per joint, below 5 mrad.
     for j in 0..4 {
         assert!(
             r.max_error[j] <= 2.0 * direct1.max_error[j] + 1e-4,
@@ -154,7 +156,12 @@ fn sampled_q_is_the_raw_joint_coordinate_at_a_non_zero_pose_with_joint_offsets()
             s.q[j],
             plant.q()[j]
         );
-        assert!((s.q[j] - q0[j]).abs() < 0.01, "joint {j}: {} vs {}", s.q[j], q0[j]);
+        assert!(
+            (s.q[j] - q0[j]).abs() < 0.01,
+            "joint {j}: {} vs {}",
+            s.q[j],
+            q0[j]
+        );
     }
     let host_tool = tool_pose(&c.model, &mut ws, &s.q);
     let plant_tool = plant.chain().tool_pose(plant.q()).to_homogeneous();
@@ -185,7 +192,14 @@ fn modules_fault_within_their_deadline_when_the_cycle_stops() {
         .cycle(&mut asm, &[0.0, f64::NAN, 0.0, 0.0], &mut s)
         .unwrap_err();
     assert!(
-        matches!(e, CyclicError::NonFiniteTorque { joint: 1, node: 2, .. }),
+        matches!(
+            e,
+            CyclicError::NonFiniteTorque {
+                joint: 1,
+                node: 2,
+                ..
+            }
+        ),
         "{e}"
     );
     assert_eq!(m.stats().frames_sent, sent);
@@ -206,7 +220,7 @@ fn modules_fault_within_their_deadline_when_the_cycle_stops() {
         asm.client()
             .send(&CanFrame::new_standard(0x080, &[]).unwrap())
             .unwrap();
-        t = t + Duration::from_millis(2);
+        t += Duration::from_millis(2);
         while let Some((at, f)) = asm.client().recv_timed(t).unwrap() {
             if let Some((n, e)) = Emcy::parse(&f) {
                 emcys.push((at, n.get(), e.error_code));
@@ -227,7 +241,10 @@ fn modules_fault_within_their_deadline_when_the_cycle_stops() {
         );
         let module = [0usize, 1, 3, 4][k];
         let io = asm.module(module).joint.as_ref().unwrap().get();
-        assert!(!io.enabled && io.brake && io.current == 0.0, "node {node}: {io:?}");
+        assert!(
+            !io.enabled && io.brake && io.current == 0.0,
+            "node {node}: {io:?}"
+        );
     }
 }
 
@@ -312,5 +329,76 @@ fn bus_budget_per_cycle_on_assembly_i_at_500_hz_and_1_khz() {
         assert!(bits <= f64::from(worst.bits) + 14.0 * extra + 1.0, "{bits}");
         assert!(r.stats.max_collect_us < (1e6 / rate) as u64);
         assert!(max(&r.max_error) < 0.05);
+    }
+}
+
+#[test]
+fn a_joint_that_stops_answering_is_marked_stale_then_named() {
+    let spec = spec("III", ControllerChoice::Id, 1.0);
+    let mut asm = assembly(&spec);
+    let (c, mut m) = commissioned(&mut asm, 500.0);
+    let mut s = m.sample_buffer();
+    let mut ws = Workspace::new(&c.model);
+    let mut g = vec![0.0; 4];
+    for _ in 0..10 {
+        m.cycle(&mut asm, &g, &mut s).unwrap();
+        host::model::gravity(&c.model, &mut ws, &s.q, &mut g);
+    }
+    // Joint 3 (node 4, module index 3) loses power.
+    asm.set_power(3, false);
+    let misses = CyclicOptions::virtual_time(500.0).max_consecutive_misses;
+    for k in 1..=misses {
+        m.cycle(&mut asm, &g, &mut s).unwrap();
+        assert!(s.stale[2], "cycle {k}: joint 2 stale");
+        assert!(!s.stale[0] && !s.stale[1] && !s.stale[3]);
+        assert_eq!(m.stats().missed_tpdos, u64::from(k));
+    }
+    let e = m.cycle(&mut asm, &g, &mut s).unwrap_err();
+    let serial = spec.records[3].identity.serial;
+    assert!(
+        matches!(e, CyclicError::MissedTpdos { node: 4, serial: s, misses: 4 } if s == serial),
+        "{e}"
+    );
+}
+
+#[test]
+fn stop_disables_every_drive_and_silences_the_heartbeat_consumer() {
+    let spec = spec("III", ControllerChoice::Id, 1.0);
+    let mut asm = assembly(&spec);
+    let (c, mut m) = commissioned(&mut asm, 500.0);
+    let mut s = m.sample_buffer();
+    let mut ws = Workspace::new(&c.model);
+    let mut g = vec![0.0; 4];
+    for _ in 0..10 {
+        m.cycle(&mut asm, &g, &mut s).unwrap();
+        host::model::gravity(&c.model, &mut ws, &s.q, &mut g);
+    }
+    m.stop(&mut asm).unwrap();
+    // No host heartbeat from now on: 200 ms (4× the consumer time) without any EMCY.
+    let mut seen = Seen::default();
+    run_for(&mut asm, Duration::from_millis(200), &mut seen);
+    assert!(seen.emcys().is_empty(), "{:?}", seen.emcys());
+    for (k, node) in [(0usize, 1u8), (1, 2), (3, 4), (4, 5)] {
+        let io = asm.module(k).joint.as_ref().unwrap().get();
+        assert!(
+            !io.enabled && io.brake && io.current == 0.0,
+            "node {node}: {io:?}"
+        );
+        assert_eq!(read_u32(&mut asm, node, 0x1016, 1, &mut seen).unwrap(), 0);
+        let sw = read_u32(&mut asm, node, 0x6041, 0, &mut seen).unwrap();
+        assert_eq!(
+            sw & 0x4F,
+            0x40,
+            "node {node}: switch on disabled, sw {sw:#x}"
+        );
+    }
+    // Pre-operational: SYNC gets no TPDO.
+    asm.client()
+        .send(&CanFrame::new_standard(0x080, &[]).unwrap())
+        .unwrap();
+    let t = asm.now() + Duration::from_millis(2);
+    while let Some(f) = asm.client().recv(t).unwrap() {
+        let id = f.cob_id().unwrap();
+        assert!(!(0x181..=0x1FF).contains(&id), "TPDO {id:#x} after stop");
     }
 }

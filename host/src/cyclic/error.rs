@@ -61,7 +61,9 @@ pub enum CyclicError {
         source: SdoFailure,
     },
     /// A read-back value has the wrong size.
-    #[error("node {node} (serial {serial}): 0x{index:04X}:{sub}: expected {expected} bytes, got {got}")]
+    #[error(
+        "node {node} (serial {serial}): 0x{index:04X}:{sub}: expected {expected} bytes, got {got}"
+    )]
     Length {
         /// Node-ID.
         node: u8,
@@ -91,7 +93,9 @@ pub enum CyclicError {
         reason: &'static str,
     },
     /// The module at this node-ID is not the commissioned one (swapped since commissioning).
-    #[error("node {node}: serial 0x1018:4 = {found}, commissioned serial {expected}: re-commission")]
+    #[error(
+        "node {node}: serial 0x1018:4 = {found}, commissioned serial {expected}: re-commission"
+    )]
     SerialMismatch {
         /// Node-ID.
         node: u8,

@@ -13,7 +13,11 @@
 //! frame has crossed the bus): `T + 1 ms` from SYNC k, i.e. 3 ms at 500 Hz, 2 ms at 1 kHz. The
 //! plant device also writes back, at each boundary, the state one plant period ahead, so the
 //! TPDO of SYNC k reports the plant state at `t_k + 1 ms`; errors are therefore taken at the
-//! plant's own time. After call k returns, the plant acts on the torque computed after call
+//! plant's own time. The controller is (correctly for real hardware) given the SYNC time
+//! `t_k`, so in this simulation it compares `q(t_k + 1 ms)` with `q_d(t_k)` and the arm lags
+//! the reference by ≈ 1 ms: measured, this is the *whole* difference to the direct mode —
+//! evaluating the reference at `t_k + 1 ms` instead reproduces the direct run with one period
+//! of delay to 3 digits (ID on III and PBAFC on I, 20 s at 500 Hz). After call k returns, the plant acts on the torque computed after call
 //! k − 2 (checked per joint as `max_applied_vs_permille`).
 
 use std::sync::Arc;
@@ -149,7 +153,9 @@ pub fn run_tracking(
                     max_applied[j] = max_applied[j].max((p.applied_torque()[j] - cmd).abs());
                 }
             }
-            if let Some(j) = (0..n).find(|&j| max_error[j].is_nan() || max_error[j] > spec.limits.max_error) {
+            if let Some(j) =
+                (0..n).find(|&j| max_error[j].is_nan() || max_error[j] > spec.limits.max_error)
+            {
                 stop_reason = Some(format!(
                     "joint {j}: |q_d − q| = {} rad > {} rad at t = {t:.3} s",
                     max_error[j], spec.limits.max_error

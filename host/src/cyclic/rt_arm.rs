@@ -1,0 +1,150 @@
+//! [`CanopenArm`]: the cyclic CANopen master as the arm side ([`ArmSide`]) of the real-time
+//! bus-cycle process (`host::rt`): one [`ArmSide::exchange`] = one [`CyclicMaster::cycle`].
+//!
+//! * `Apply`: the torque goes out in this cycle's RPDOs (applied by the modules at the next
+//!   SYNC, see [`super`]); a drive that was quick-stopped is re-enabled first
+//!   ([`CyclicMaster::enable`], SDO — a non-real-time transition).
+//! * `Hold`: the last applied torque again.
+//! * `Brake`: on the first `Brake` after torque, [`CyclicMaster::quick_stop`] (zero torque,
+//!   CiA 402 quick stop → the drives disable and brake); SYNC/TPDO sampling goes on.
+//!
+//! State out: `q` from the TPDOs (rad); `dq` from the TPDO velocity when mapped, else the
+//! backward difference of the sampled positions over the period (rad/s); status bits
+//! `JOINT_BRAKED` while braked, `JOINT_SATURATED` when the ‰ command hit the record's torque
+//! limit, `JOINT_FAULT` for a joint whose TPDO is stale this cycle. No allocation per cycle.
+
+use anyhow::Context;
+
+use super::{CyclicMaster, JointSample};
+use crate::bus::CanBus;
+use crate::rt::arm::ArmSide;
+use crate::rt::gate::Actuation;
+use crate::rt::payload::{JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED, JointState, MAX_JOINTS};
+
+/// A configured CANopen arm on bus `B`.
+pub struct CanopenArm<B: CanBus> {
+    bus: B,
+    master: CyclicMaster,
+    sample: JointSample,
+    name: String,
+    tau: [f64; MAX_JOINTS],
+    q_prev: [f64; MAX_JOINTS],
+    started: bool,
+    braked: bool,
+}
+
+impl<B: CanBus> CanopenArm<B> {
+    /// Wraps a master from [`super::configure`] on `bus` (the drives are enabled; the first
+    /// `exchange` decides whether they get torque or a quick stop). At most [`MAX_JOINTS`] joints.
+    pub fn new(name: &str, bus: B, master: CyclicMaster) -> anyhow::Result<Self> {
+        if master.dof() > MAX_JOINTS {
+            anyhow::bail!(
+                "{name}: {} joints, the real-time services carry at most {MAX_JOINTS}",
+                master.dof()
+            );
+        }
+        let sample = master.sample_buffer();
+        Ok(CanopenArm {
+            bus,
+            master,
+            sample,
+            name: name.to_string(),
+            tau: [0.0; MAX_JOINTS],
+            q_prev: [0.0; MAX_JOINTS],
+            started: false,
+            braked: false,
+        })
+    }
+
+    /// The master (statistics, layout).
+    pub fn master(&self) -> &CyclicMaster {
+        &self.master
+    }
+
+    /// The bus (e.g. the simulated assembly, for its plant).
+    pub fn bus(&self) -> &B {
+        &self.bus
+    }
+
+    /// Stops the arm (zero torque, quick stop, disable, NMT pre-operational) and returns the bus.
+    pub fn shutdown(mut self) -> anyhow::Result<B> {
+        self.master
+            .stop(&mut self.bus)
+            .with_context(|| format!("stopping {}", self.name))?;
+        Ok(self.bus)
+    }
+}
+
+impl<B: CanBus> ArmSide for CanopenArm<B> {
+    fn dof(&self) -> usize {
+        self.master.dof()
+    }
+
+    fn describe(&self) -> String {
+        format!("canopen {}", self.name)
+    }
+
+    fn exchange(
+        &mut self,
+        actuation: Actuation,
+        tau: &[f64],
+        out: &mut JointState,
+    ) -> anyhow::Result<()> {
+        let n = self.master.dof();
+        match actuation {
+            Actuation::Apply => {
+                if tau.len() < n {
+                    anyhow::bail!("{}: {} torques for {n} joints", self.name, tau.len());
+                }
+                if self.braked {
+                    self.master
+                        .enable(&mut self.bus)
+                        .with_context(|| format!("re-enabling {}", self.name))?;
+                    self.braked = false;
+                }
+                self.tau[..n].copy_from_slice(&tau[..n]);
+            }
+            Actuation::Hold => {}
+            Actuation::Brake => {
+                if !self.braked {
+                    self.master
+                        .quick_stop(&mut self.bus)
+                        .with_context(|| format!("quick stop of {}", self.name))?;
+                    self.braked = true;
+                }
+                self.tau[..n].iter_mut().for_each(|t| *t = 0.0);
+            }
+        }
+        self.master
+            .cycle(&mut self.bus, &self.tau[..n], &mut self.sample)
+            .with_context(|| format!("bus cycle of {}", self.name))?;
+        let dt = self.master.period().as_secs_f64();
+        for j in 0..n {
+            out.q[j] = self.sample.q[j];
+            out.dq[j] = if self.sample.has_velocity {
+                self.sample.dq[j]
+            } else if self.started {
+                (self.sample.q[j] - self.q_prev[j]) / dt
+            } else {
+                0.0
+            };
+            self.q_prev[j] = self.sample.q[j];
+            let mut s = 0;
+            if self.braked {
+                s |= JOINT_BRAKED;
+            }
+            if self.sample.stale[j] {
+                s |= JOINT_FAULT;
+            }
+            let p = self.master.permille(j, self.tau[j]);
+            if !self.braked && p.unsigned_abs() >= self.master.max_permille(j).unsigned_abs() {
+                s |= JOINT_SATURATED;
+            }
+            out.status[j] = s;
+        }
+        self.started = true;
+        out.n = n as u32;
+        out.t_ns = self.sample.time.as_micros() * 1000;
+        Ok(())
+    }
+}
