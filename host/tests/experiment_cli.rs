@@ -150,3 +150,64 @@ fn demo_prints_the_table_and_writes_the_plots() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--stack full` (commissioning + SYNC/PDO, firmware in the loop) gives the same JSON keys and
+/// behaves as the direct mode with one period of actuation delay (2 % + 5 µrad per joint; the
+/// full comparison over 20 s is `tests/tests/cyclic_vs_direct.rs`).
+#[test]
+fn full_stack_json_has_the_same_keys_and_matches_direct_with_one_period_of_delay() {
+    let run = |extra: &[&str]| -> serde_json::Value {
+        let out = modrob()
+            .args(["experiment", "--assembly", "III", "--controller", "pbafc"])
+            .args(["--duration", "2", "--friction-init", "zero", "--json"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let full = run(&["--stack", "full"]);
+    let direct1 = run(&["--delay-cycles", "1"]);
+    let mut keys: Vec<&str> = full
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    keys.sort_unstable();
+    let mut want = KEYS.to_vec();
+    want.sort_unstable();
+    assert_eq!(keys, want);
+    assert_eq!(full["stable"], true);
+    assert_eq!(full["duration_s"], 2.0);
+    assert_eq!(full["friction_true"], direct1["friction_true"]);
+    for k in ["rms_error", "rms_error_final"] {
+        let f = full[k].as_array().unwrap();
+        let d = direct1[k].as_array().unwrap();
+        assert_eq!(f.len(), 4);
+        for j in 0..4 {
+            let (f, d) = (f[j].as_f64().unwrap(), d[j].as_f64().unwrap());
+            assert!(
+                (f - d).abs() <= 0.02 * d + 5e-6,
+                "{k} joint {j}: full {f} vs direct d=1 {d}"
+            );
+        }
+    }
+    let est = full["friction_estimate"].as_array().unwrap();
+    assert_eq!(est.len(), 4);
+}
+
+#[test]
+fn figure_6_with_full_stack_is_refused_with_a_clear_error() {
+    let out = modrob()
+        .args(["experiment", "--figure", "6", "--stack", "full"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--stack full"), "{err}");
+}

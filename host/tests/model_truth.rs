@@ -84,9 +84,13 @@ fn check_assembly(seed: u64) -> Result<(), TestCaseError> {
         let mut gq = vec![0.0; n];
         model::gravity(&model, &mut ws, &q, &mut gq);
         let g_true = t.gravity();
+        // Same f32 tilt, seen by gravity: joint axes may sit up to 1e-6·L off (the §4 bound), so a
+        // gravity torque may differ by that lever times the arm's weight W = 9.81 Σm — scale the
+        // relative 1e-6 by W·L, not only by |g| (which can be small where the arm is balanced).
+        let weight_moment = 9.81 * model.bodies().iter().map(|b| b.mass).sum::<f64>() * len;
         prop_assert!(
             (DVector::from_vec(gq.clone()) - &g_true).abs().max()
-                < 1e-6 * (1.0 + g_true.abs().max()),
+                < 1e-6 * (1.0 + g_true.abs().max().max(weight_moment)),
             "g {gq:?} vs {g_true}"
         );
 
@@ -98,7 +102,7 @@ fn check_assembly(seed: u64) -> Result<(), TestCaseError> {
         let tau_true = truth_torque(&recs, &q, &dq, &ddq);
         let err = (DVector::from_vec(tau.clone()) - &tau_true).abs().max();
         prop_assert!(
-            err < 1e-6 * (1.0 + tau_true.abs().max()),
+            err < 1e-6 * (1.0 + tau_true.abs().max().max(weight_moment)),
             "tau {tau:?} vs {tau_true} (err {err:e})"
         );
 

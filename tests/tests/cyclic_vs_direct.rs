@@ -1,7 +1,8 @@
 //! Full stack (commissioning + SYNC/PDO with the firmware in the loop, `host::cyclic`) against
 //! the same law on the plant directly (`host::experiment::run`), one full period of the paper's
 //! trajectory (20 s) at 500 Hz: ID on assembly III, PBAFC on assembly I. Prints the table of the
-//! README's "full stack vs direct" comparison.
+//! README's "full stack vs direct" comparison and asserts that the full stack is the direct mode
+//! with one period of actuation delay.
 
 #![allow(clippy::needless_range_loop)] // joint-indexed loops over parallel arrays
 
@@ -80,17 +81,23 @@ fn compare(assembly: &str, controller: ControllerChoice) {
         full.stop_reason
     );
     assert_eq!(full.stats.missed_tpdos, 0);
-    // Same order of magnitude as the direct run (module docs of `host::cyclic::tracking` for
-    // the extra latency of the stack); a broken loop (wrong sign, wrong joint order, torques
-    // not arriving) is off by orders of magnitude or unstable.
-    for j in 0..full.max_error.len() {
-        assert!(
-            full.rms_error[j] <= 4.0 * direct1.rms_error[j] + 2e-4,
-            "joint {j}: full stack rms {} vs direct {}",
-            full.rms_error[j],
-            direct1.rms_error[j]
-        );
-    }
+    // The full stack is the direct mode with one period of actuation delay: the TPDO of SYNC k
+    // reports q(t_k), the torque computed from it acts from SYNC k+1 (plus the bus time of the
+    // SYNC/RPDO frames, under one plant step). Tolerance: 2 % of the direct d=1 figure + 5 µrad
+    // per joint (measured differences ≤ 0.4 % rms, ≤ 0.7 % max); a broken loop (wrong sign,
+    // wrong joint order, torques late by a period, a state sampled ahead) misses it.
+    let close = |what: &str, full: &[f64], direct: &[f64]| {
+        for j in 0..full.len() {
+            assert!(
+                (full[j] - direct[j]).abs() <= 0.02 * direct[j] + 5e-6,
+                "joint {j}: full stack {what} {} vs direct (delay 1) {}",
+                full[j],
+                direct[j]
+            );
+        }
+    };
+    close("rms", &full.rms_error, &direct1.rms_error);
+    close("final rms", &full.rms_error_final, &direct1.rms_error_final);
 }
 
 #[test]

@@ -1,13 +1,15 @@
 //! `modrob demo`: the README's main job. Simulated assembly I of the bundled LWA-4P modules is
 //! commissioned on the fly over the simulated CAN bus (the firmware in `sim::assembly`, the
 //! master `host::commission`: chain-order LSS addressing, SDO upload of every record,
-//! synthesis), then tracks the paper's 20 s test trajectory with PBAFC in the direct plant mode
-//! ([`crate::experiment`]: control at 500 Hz on the physics plant, not yet over SYNC/PDO);
-//! prints the result table and writes the SVG plots and `run.csv`.
+//! synthesis), then tracks the paper's 20 s test trajectory with PBAFC at 500 Hz over SYNC/PDO
+//! with every module's firmware in the loop ([`crate::experiment::full::run_full`]; `--stack
+//! direct`: the controller on the plant directly, [`crate::experiment::run`]); prints the result
+//! table and writes the SVG plots and `run.csv`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::cli::experiment::StackArg;
 use crate::experiment::{self, ControllerChoice, ExperimentSpec};
 
 #[derive(Debug, clap::Args)]
@@ -18,6 +20,9 @@ pub struct DemoArgs {
     /// Simulated duration, s.
     #[arg(long, default_value_t = 20.0)]
     pub duration: f64,
+    /// Full stack (default) or direct plant mode.
+    #[arg(long, value_enum, default_value_t = StackArg::Full)]
+    pub stack: StackArg,
 }
 
 pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
@@ -28,13 +33,20 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
     spec.commission_over_sim_bus = true;
     println!(
         "modrob demo: assembly I ({} modules from {}), commissioned over the simulated CAN bus, \
-         PBAFC at {} Hz, {} s of the paper's trajectory (direct plant mode)",
+         PBAFC at {} Hz, {} s of the paper's trajectory ({})",
         spec.records.len(),
         path.display(),
         spec.rate_hz,
-        spec.duration_s
+        spec.duration_s,
+        match a.stack {
+            StackArg::Full => "full stack: SYNC/PDO over the simulated bus, firmware in the loop",
+            StackArg::Direct => "direct plant mode",
+        }
     );
-    let r = experiment::run(&spec)?;
+    let r = match a.stack {
+        StackArg::Full => experiment::full::run_full(&spec)?,
+        StackArg::Direct => experiment::run(&spec)?,
+    };
     if let Some(c) = &r.commissioning {
         let names: Vec<String> = c
             .modules

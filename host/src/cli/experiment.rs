@@ -1,5 +1,7 @@
-//! `modrob experiment`: the paper's test trajectory on the simulated arm (direct plant mode,
-//! see [`crate::experiment`]), or one of the paper's figures (`--figure 6|7|8`).
+//! `modrob experiment`: the paper's test trajectory on the simulated arm — in the direct plant
+//! mode ([`crate::experiment::run`], default) or over the full stack (`--stack full`:
+//! [`crate::experiment::full::run_full`], commissioning + SYNC/PDO with the firmware in the
+//! loop) — or one of the paper's figures (`--figure 6|7|8`; 7 and 8 also with `--stack full`).
 //!
 //! `--json` prints `{"assembly", "controller", "rate_hz", "duration_s", "stable", "rms_error",
 //! "rms_error_final", "max_error", "max_torque", "saturation_s", "friction_estimate",
@@ -34,6 +36,16 @@ pub enum FrictionVelocityArg {
     Desired,
     /// Measured / estimated velocity.
     Measured,
+}
+
+/// `--stack`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StackArg {
+    /// Controller on the plant directly (`experiment::run`).
+    Direct,
+    /// Commissioning over the simulated CAN bus, then SYNC/PDO control with every module's
+    /// firmware in the loop (`experiment::full::run_full`).
+    Full,
 }
 
 /// `--figure`.
@@ -105,6 +117,10 @@ pub struct ExperimentArgs {
     /// PBAFC K_Δβ (default 1).
     #[arg(long)]
     pub k_delta_beta: Option<f64>,
+    /// Where the controller runs: on the plant directly, or over the full stack (simulated bus,
+    /// firmware, SYNC/PDO).
+    #[arg(long, value_enum, default_value_t = StackArg::Direct)]
+    pub stack: StackArg,
     /// Reproduce one of the paper's figures instead of a single run (prints its table).
     #[arg(long, value_enum)]
     pub figure: Option<FigureArg>,
@@ -120,8 +136,10 @@ pub struct ExperimentArgs {
 pub fn report(r: &ExperimentResult, out: Option<&Path>) -> anyhow::Result<()> {
     print!("{}", figures::table(std::slice::from_ref(r)));
     print!("{}", figures::friction_table(r));
-    println!("on-the-fly model torque along the reference vs applied torque (Fig. 6):");
-    print!("{}", figures::torque_table(r));
+    if !r.model_torque_rms_diff.is_empty() {
+        println!("on-the-fly model torque along the reference vs applied torque (Fig. 6):");
+        print!("{}", figures::torque_table(r));
+    }
     println!(
         "simulated {:.2} s in {:.3} s wall ({:.1}× real time, {} plant steps)",
         r.duration_s,
@@ -143,7 +161,13 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
         duration_s: a.duration,
         seed: a.seed,
         actuation_delay_cycles: a.delay_cycles,
+        full_stack: a.stack == StackArg::Full,
     };
+    if o.full_stack && !a.json {
+        println!(
+            "(full stack: commissioning + SYNC/PDO over the simulated bus, firmware in the loop)"
+        );
+    }
     if a.delay_cycles > 0 && !a.json {
         println!("(actuation delay: {} control period(s))", a.delay_cycles);
     }
@@ -191,6 +215,12 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
         .clone()
         .unwrap_or_else(crate::cli::model::default_modules);
     if let Some(fig) = a.figure {
+        if a.stack == StackArg::Full && fig == FigureArg::Fig6 {
+            bail!(
+                "--figure 6 (model vs applied torque) runs in the direct mode only; \
+                 --stack full is for --figure 7 and 8"
+            );
+        }
         return run_figure(&a, &path, fig);
     }
     let (Some(assembly), Some(controller)) = (a.assembly.as_deref(), a.controller) else {
@@ -230,7 +260,10 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
         spec.gains.k_delta_beta = k;
     }
     spec.record_trace = a.out.is_some();
-    let r = experiment::run(&spec)?;
+    let r = match a.stack {
+        StackArg::Direct => experiment::run(&spec)?,
+        StackArg::Full => experiment::full::run_full(&spec)?,
+    };
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
         if let Some(dir) = &a.out {

@@ -4,21 +4,17 @@
 //! [`sim::assembly::SimAssembly`] with its physics plant (firmware of every module in the loop).
 //!
 //! Errors are the **true** tracking errors `q_d(t) − q(t)` with `q` the plant's state and `t` the
-//! plant's time at the sample (the plant writes its state back every
-//! `sim::assembly::PLANT_PERIOD` = 1 ms, SYNCs fall on those instants, so `t` = the SYNC time).
+//! plant's time at the sample (the plant device of `sim::assembly` runs at the plant's
+//! integration step, integrates up to the current time before anything is sampled and never
+//! ahead, so `t` = the SYNC time and the TPDO of SYNC k reports q(t_k)).
 //!
-//! Latency of this loop: the torque computed from the sample of SYNC k is sent at once, applied
-//! by the firmware at SYNC k+1 (one period), and picked up by the plant device at its first 1 ms
-//! boundary after that SYNC (the device polls at the SYNC instant itself just before the SYNC
-//! frame has crossed the bus): `T + 1 ms` from SYNC k, i.e. 3 ms at 500 Hz, 2 ms at 1 kHz. The
-//! plant device also writes back, at each boundary, the state one plant period ahead, so the
-//! TPDO of SYNC k reports the plant state at `t_k + 1 ms`; errors are therefore taken at the
-//! plant's own time. The controller is (correctly for real hardware) given the SYNC time
-//! `t_k`, so in this simulation it compares `q(t_k + 1 ms)` with `q_d(t_k)` and the arm lags
-//! the reference by ≈ 1 ms: measured, this is the *whole* difference to the direct mode —
-//! evaluating the reference at `t_k + 1 ms` instead reproduces the direct run with one period
-//! of delay to 3 digits (ID on III and PBAFC on I, 20 s at 500 Hz). After call k returns, the plant acts on the torque computed after call
-//! k − 2 (checked per joint as `max_applied_vs_permille`).
+//! Latency of this loop: the torque computed from the sample of SYNC k goes out with the next
+//! call, is applied by the firmware at SYNC k+1 and picked up by the plant at its next step
+//! (≤ one plant step, 200 µs at 500 Hz, after the SYNC frame): one control period plus the
+//! SYNC/RPDO bus time. Measured (`tests/tests/cyclic_vs_direct.rs`, 20 s at 500 Hz, ID on III
+//! and PBAFC on I): the full stack equals the direct mode with one period of actuation delay
+//! within 0.4 % rms per joint. After call k returns, the plant acts on the torque computed
+//! after call k − 1 (checked per joint as `max_applied_vs_permille`).
 
 use std::sync::Arc;
 use std::time::Instant as WallInstant;
@@ -84,8 +80,26 @@ pub struct TrackingResult {
     pub stats: CycleStats,
     /// Commissioning bus time, ms.
     pub commission_bus_ms: f64,
+    /// Commissioning: CAN frames exchanged.
+    pub commission_frames: u64,
+    /// Commissioning: wall-clock time, ms.
+    pub commission_wall_ms: f64,
+    /// Modules commissioned, base first: (node-ID, serial, name).
+    pub modules: Vec<(u8, u32, String)>,
     /// Wall-clock time of the loop, s.
     pub wall_s: f64,
+    /// Simulated time each joint's command was clamped, s: by the law's torque limit, or by the
+    /// plant's actuators (|applied| below the ‰ command it acts on by more than 1 ‰).
+    pub saturation_s: Vec<f64>,
+    /// PBAFC's final `[β̂_v, β̂_c]` per joint; `None` for other laws.
+    pub friction_estimate: Option<Vec<[f64; 2]>>,
+    /// The plant's true `[β_v, β_c]` per joint.
+    pub friction_true: Vec<[f64; 2]>,
+    /// The records' nominal `[β_v, β_c]` per joint (the controller's joint parameters).
+    pub friction_nominal: Vec<[f64; 2]>,
+    /// Per-cycle trace (plant state at the sample, the plant's applied torque) when
+    /// `spec.record_trace`.
+    pub trace: Option<crate::experiment::Trace>,
 }
 
 /// Runs `spec`'s controller on `asm` through the full stack at `opts.rate_hz` for
@@ -110,7 +124,6 @@ pub fn run_tracking(
     let mut sample = master.sample_buffer();
     let mut tau = vec![0.0; n];
     let mut sent = vec![0.0; n];
-    let mut sent_q = vec![0.0; n];
     let (mut qd, mut dqd, mut ddqd) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     let traj = crate::control::PaperTrajectory::new(n);
     let cycles = (spec.duration_s * opts.rate_hz).round() as u64;
@@ -122,6 +135,13 @@ pub fn run_tracking(
     let mut max_applied = vec![0.0f64; n];
     let mut max_quant = vec![0.0f64; n];
     let permille_nm: Vec<f64> = (0..n).map(|j| master.rated_torque(j) / 1000.0).collect();
+    let mut sat_cycles = vec![0u64; n];
+    let mut law_sat_prev = vec![0u64; n];
+    let mut tau_model = vec![0.0; n];
+    let mut trace = spec
+        .record_trace
+        .then(|| crate::experiment::Trace::with_capacity(n, cycles as usize));
+    let mut plant_clamped = vec![false; n];
     let mut stop_reason = None;
     let mut t0: Option<f64> = None;
     let wall = WallInstant::now();
@@ -147,10 +167,16 @@ pub fn run_tracking(
                     sum_final[j] += e * e;
                 }
                 max_error[j] = max_error[j].max(e.abs());
-                if k >= 2 {
-                    // After call k the plant acts on the torque computed after call k − 2.
-                    let cmd = f64::from(master.permille(j, sent_q[j])) * permille_nm[j];
-                    max_applied[j] = max_applied[j].max((p.applied_torque()[j] - cmd).abs());
+                if k >= 1 {
+                    // After call k the plant acts on the torque computed after call k − 1
+                    // (received by the firmware with SYNC k, picked up by the plant at its
+                    // next step, before the TPDOs of SYNC k are in).
+                    let cmd = f64::from(master.permille(j, sent[j])) * permille_nm[j];
+                    let applied = p.applied_torque()[j];
+                    max_applied[j] = max_applied[j].max((applied - cmd).abs());
+                    if applied.abs() < cmd.abs() - permille_nm[j] {
+                        plant_clamped[j] = true;
+                    }
                 }
             }
             if let Some(j) =
@@ -164,24 +190,57 @@ pub fn run_tracking(
                 break;
             }
         }
-        // `sent` (computed after call k − 1) becomes "computed after call k − 2" next round.
-        sent_q.copy_from_slice(&sent);
         let dq = sample.has_velocity.then_some(&sample.dq[..]);
         if let Err(e) = step.step(t, &sample.q, dq, &mut tau) {
             stop_reason = Some(format!("control law: {e}"));
             k += 1;
             break;
         }
+        let law = step.controller().saturation().saturated_cycles_per_joint();
         for j in 0..n {
             let cmd = f64::from(master.permille(j, tau[j])) * permille_nm[j];
             max_quant[j] = max_quant[j].max((cmd - tau[j]).abs());
             max_torque[j] = max_torque[j].max(tau[j].abs());
+            if law[j] > law_sat_prev[j] || plant_clamped[j] {
+                sat_cycles[j] += 1;
+            }
+            law_sat_prev[j] = law[j];
+            plant_clamped[j] = false;
+        }
+        if let Some(tr) = trace.as_mut() {
+            step.predicted_torque(&mut tau_model);
+            let (q_d, dq_d, _) = step.reference();
+            let p = plant.borrow();
+            tr.push(&crate::experiment::trace::Row {
+                t,
+                q_d,
+                q: p.q(),
+                dq_d,
+                dq: p.dq(),
+                dq_used: step.velocity(),
+                tau: p.applied_torque(),
+                tau_model: &tau_model,
+                beta: step.controller().friction_estimate(),
+            });
         }
         k += 1;
     }
     let wall_s = wall.elapsed().as_secs_f64();
     let _ = master.stop(&mut asm);
     let kf = (k.saturating_sub(final_from)).max(1) as f64;
+    let dt = 1.0 / opts.rate_hz;
+    let friction_true = plant
+        .borrow()
+        .config()
+        .friction
+        .iter()
+        .map(|f| [f.viscous, f.coulomb])
+        .collect();
+    let friction_estimate = if spec.controller == crate::experiment::ControllerChoice::Pbafc {
+        step.controller().friction_estimate().map(<[_]>::to_vec)
+    } else {
+        None
+    };
     Ok(TrackingResult {
         controller: step.controller().name().to_string(),
         rate_hz: opts.rate_hz,
@@ -200,6 +259,22 @@ pub fn run_tracking(
         budget: master.budget(),
         stats: master.stats(),
         commission_bus_ms: c.timing.bus_ms,
+        commission_frames: c.timing.frames,
+        commission_wall_ms: c.timing.wall_ms,
+        modules: c
+            .modules
+            .iter()
+            .map(|m| (m.node_id, m.serial, m.name.clone()))
+            .collect(),
         wall_s,
+        saturation_s: sat_cycles.iter().map(|&c| c as f64 * dt).collect(),
+        friction_estimate,
+        friction_true,
+        friction_nominal: step
+            .joints()
+            .iter()
+            .map(|j| [j.viscous, j.coulomb])
+            .collect(),
+        trace,
     })
 }

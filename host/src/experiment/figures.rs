@@ -30,6 +30,16 @@ pub struct FigureOptions {
     pub seed: u64,
     /// [`ExperimentSpec::actuation_delay_cycles`].
     pub actuation_delay_cycles: u32,
+    /// Fig. 7 and 8 over the full stack ([`super::full::run_full`]) instead of the direct mode.
+    pub full_stack: bool,
+}
+
+fn go(s: &ExperimentSpec, o: &FigureOptions) -> Result<ExperimentResult, super::ExperimentError> {
+    if o.full_stack {
+        super::full::run_full(s)
+    } else {
+        run(s)
+    }
 }
 
 impl Default for FigureOptions {
@@ -39,6 +49,7 @@ impl Default for FigureOptions {
             duration_s: 20.0,
             seed: 1,
             actuation_delay_cycles: 0,
+            full_stack: false,
         }
     }
 }
@@ -72,7 +83,7 @@ pub fn fig7(
         let mut s = base(path, "I", c, o)?;
         s.friction_init = FrictionInit::Zero;
         s.gains = Gains::default();
-        out.push(run(&s)?);
+        out.push(go(&s, o)?);
     }
     let pbafc = out
         .pop()
@@ -93,7 +104,7 @@ pub fn fig8(path: &Path, o: &FigureOptions) -> anyhow::Result<Vec<ExperimentResu
             let mut s = base(path, a, c, o)?;
             s.gains = Gains::fig8();
             s.record_trace = false;
-            out.push(run(&s)?);
+            out.push(go(&s, o)?);
         }
     }
     Ok(out)

@@ -34,6 +34,7 @@
 //! record, CSV), [`plot`] (SVG figures), [`figures`] (Fig. 6–8 as functions).
 
 pub mod figures;
+pub mod full;
 pub mod plot;
 pub mod spec;
 pub mod step;

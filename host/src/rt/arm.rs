@@ -1,9 +1,8 @@
 //! The arm side of the bus cycle: what `modrob bus` drives once per period.
 //!
 //! [`ArmSide`] is the seam between the bus-cycle loop and the hardware: the simulated plant
-//! ([`SimPlantArm`], in-process, `--bus sim-plant:FILE.toml#ASSEMBLY`) and the CANopen backend
-//! (`crate::cyclic::rt_arm::CanopenArm`: SYNC → TPDO in, RPDO out over `host::bus`,
-//! `--bus socketcan:IFACE` / `socketcand:HOST:PORT/CHANNEL`).
+//! ([`SimPlantArm`], in-process, `--bus sim-plant:FILE.toml#ASSEMBLY`) now; the CANopen backend
+//! (SYNC → TPDO in, RPDO out over `host::bus`, `socketcan:`/`socketcand:`) plugs in later.
 
 use core::time::Duration;
 use std::path::PathBuf;
@@ -26,18 +25,10 @@ pub enum BusSpec {
         /// Assembly name in it.
         assembly: String,
     },
-    /// `socketcan:IFACE` — CANopen over a Linux SocketCAN interface.
+    /// `socketcan:IFACE` — CANopen over SocketCAN (not yet wired).
     SocketCan(String),
-    /// `socketcand:HOST:PORT/CHANNEL` — CANopen over a socketcand server (e.g.
-    /// `modrob sim --socketcand`).
-    Socketcand {
-        /// Host name or IP address.
-        host: String,
-        /// TCP port.
-        port: u16,
-        /// Bus name on the server (`can0`).
-        channel: String,
-    },
+    /// `socketcand:HOST:PORT[/IFACE]` — CANopen over socketcand (not yet wired).
+    Socketcand(String),
 }
 
 impl BusSpec {
@@ -45,7 +36,7 @@ impl BusSpec {
     pub fn parse(s: &str) -> anyhow::Result<BusSpec> {
         let (scheme, rest) = s
             .split_once(':')
-            .with_context(|| format!("--bus {s:?}: expected SCHEME:ADDRESS (sim-plant:FILE.toml#ASSEMBLY, socketcan:IFACE, socketcand:HOST:PORT/CHANNEL)"))?;
+            .with_context(|| format!("--bus {s:?}: expected SCHEME:ADDRESS (sim-plant:FILE.toml#ASSEMBLY, socketcan:IFACE, socketcand:HOST:PORT)"))?;
         match scheme {
             "sim-plant" | "sim" => {
                 let (file, assembly) = rest.rsplit_once('#').with_context(|| {
@@ -59,25 +50,8 @@ impl BusSpec {
                     assembly: assembly.to_string(),
                 })
             }
-            "socketcan" | "socketcand" => {
-                let addr: crate::bus::BusAddr =
-                    s.parse().with_context(|| format!("--bus {s:?}"))?;
-                match addr {
-                    crate::bus::BusAddr::SocketCan { iface } => Ok(BusSpec::SocketCan(iface)),
-                    crate::bus::BusAddr::Socketcand {
-                        host,
-                        port,
-                        channel,
-                    } => Ok(BusSpec::Socketcand {
-                        host,
-                        port,
-                        channel,
-                    }),
-                    crate::bus::BusAddr::Sim { .. } => {
-                        bail!("--bus {s:?}: not a CAN address")
-                    }
-                }
-            }
+            "socketcan" => Ok(BusSpec::SocketCan(rest.to_string())),
+            "socketcand" => Ok(BusSpec::Socketcand(rest.to_string())),
             other => bail!(
                 "--bus {s:?}: unknown scheme {other:?} (known: sim-plant, sim, socketcan, socketcand)"
             ),
@@ -238,23 +212,6 @@ mod tests {
             BusSpec::parse("socketcan:can0").unwrap(),
             BusSpec::SocketCan("can0".into())
         );
-        assert_eq!(
-            BusSpec::parse("socketcand:127.0.0.1:29536/can0").unwrap(),
-            BusSpec::Socketcand {
-                host: "127.0.0.1".into(),
-                port: 29536,
-                channel: "can0".into()
-            }
-        );
-        let e = format!(
-            "{:#}",
-            BusSpec::parse("socketcand:127.0.0.1:29536").unwrap_err()
-        );
-        assert!(e.contains("missing '/CHANNEL'"), "{e}");
-        let e = format!("{:#}", BusSpec::parse("socketcand:h:0/can0").unwrap_err());
-        assert!(e.contains("port '0'"), "{e}");
-        let e = format!("{:#}", BusSpec::parse("socketcan:").unwrap_err());
-        assert!(e.contains("empty interface name"), "{e}");
         let e = BusSpec::parse("sim-plant:x.toml").unwrap_err().to_string();
         assert!(e.contains("#ASSEMBLY"), "{e}");
         let e = BusSpec::parse("tcp:x").unwrap_err().to_string();

@@ -1,0 +1,71 @@
+//! The full-stack mode of an experiment: the spec's plant behind a [`sim::assembly::SimAssembly`]
+//! (every module's firmware on the simulated CAN bus), commissioned on the fly
+//! ([`crate::commission`]), then controlled over SYNC/PDO at `spec.rate_hz` by
+//! [`crate::cyclic::tracking::run_tracking`] with the same [`super::ControlStep`] as the direct
+//! mode ([`super::run`]). The result has the same fields as the direct mode's.
+//!
+//! Measured difference to the direct mode: the full stack behaves as the direct mode with one
+//! period of actuation delay (`tests/tests/cyclic_vs_direct.rs`).
+
+use sim::assembly::{AssemblyOptions, SimAssembly};
+
+use super::{CommissionSummary, ExperimentError, ExperimentResult, ExperimentSpec, build_plant};
+use crate::cyclic::CyclicOptions;
+use crate::cyclic::tracking::run_tracking;
+
+/// Runs `spec` through the full stack (module doc). The plant is configured exactly as in the
+/// direct mode ([`build_plant`]: friction, integration step, encoder noise); `spec.initial_q`
+/// and `spec.actuation_delay_cycles` are not supported here (the delay is the stack's own).
+/// Errors for a spec, assembly, commissioning or bus set-up that fails; an unstable run returns
+/// `stable: false`.
+pub fn run_full(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
+    if spec.initial_q.is_some() || spec.actuation_delay_cycles != 0 {
+        return Err(ExperimentError::Commission(
+            "the full stack starts at rest at q = 0 with its own latency: \
+             initial_q and actuation_delay_cycles are for the direct mode only"
+                .into(),
+        ));
+    }
+    let plant_cfg = build_plant(spec)?.config().clone();
+    let plant_step_ns = plant_cfg.step.as_nanos().max(1);
+    let asm = SimAssembly::new(
+        &spec.records,
+        AssemblyOptions {
+            seed: spec.seed,
+            plant: Some(plant_cfg),
+            ..AssemblyOptions::default()
+        },
+    )
+    .map_err(|e| ExperimentError::Commission(e.to_string()))?;
+    let r = run_tracking(asm, spec, &CyclicOptions::virtual_time(spec.rate_hz))
+        .map_err(|e| ExperimentError::Commission(e.to_string()))?;
+    Ok(ExperimentResult {
+        assembly: spec.assembly.clone(),
+        controller: r.controller,
+        rate_hz: r.rate_hz,
+        duration_s: r.duration_s,
+        stable: r.stable,
+        rms_error: r.rms_error,
+        rms_error_final: r.rms_error_final,
+        max_error: r.max_error,
+        max_torque: r.max_torque,
+        saturation_s: r.saturation_s,
+        friction_estimate: r.friction_estimate,
+        friction_true: r.friction_true,
+        commissioning: Some(CommissionSummary {
+            modules: r.modules,
+            bus_ms: r.commission_bus_ms,
+            frames: r.commission_frames,
+            wall_ms: r.commission_wall_ms,
+        }),
+        stop_reason: r.stop_reason,
+        friction_nominal: r.friction_nominal,
+        model_torque_rms_diff: Vec::new(),
+        torque_rms: Vec::new(),
+        windows: Vec::new(),
+        cycles: r.cycles,
+        plant_steps: (r.duration_s * 1e9 / plant_step_ns as f64).round() as u64,
+        wall_s: r.wall_s,
+        trace: r.trace,
+    })
+}
