@@ -20,14 +20,7 @@ fn assembly_i_addresses_in_chain_order_and_serves_records() {
     );
     let records = lwa4p("I");
     assert_eq!(records.len(), 9);
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            seed,
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = seeded_assembly(&records, seed);
     let mut seen = Seen::default();
     run_for(&mut asm, Duration::from_millis(5), &mut seen);
     // Booted, unconfigured: nobody has a node-ID, so nothing was sent; only module 1's chain
@@ -147,14 +140,7 @@ fn lss_store_keeps_the_node_id_across_a_power_cycle() {
     let seed = seed(0x570E);
     let _g = SeedGuard(seed, "lss_store_keeps_the_node_id");
     let records = lwa4p("III");
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            seed,
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = seeded_assembly(&records, seed);
     let mut seen = Seen::default();
     let (a, _) = assign_chain(&mut asm, &mut seen);
     assert_eq!(a.len(), 5);

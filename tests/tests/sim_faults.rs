@@ -89,14 +89,7 @@ fn power_cycled_unstored_module_is_readdressed_at_its_position() {
     let seed = seed(0xC1C2);
     let _g = SeedGuard(seed, "power_cycled_unstored_module_is_readdressed");
     let records = lwa4p("III");
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            seed,
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = seeded_assembly(&records, seed);
     let mut seen = Seen::default();
     let (a, end) = assign_chain(&mut asm, &mut seen);
     assert_eq!(end, ChainEvent::Finished { count: 5 });
@@ -306,14 +299,7 @@ fn duplicate_serials_are_visible_to_the_host() {
     let _g = SeedGuard(seed, "duplicate_serials");
     let mut records = lwa4p("I");
     records[2].identity = records[1].identity;
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            seed,
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = seeded_assembly(&records, seed);
     let mut seen = Seen::default();
     let (a, end) = assign_chain(&mut asm, &mut seen);
     assert_eq!(end, ChainEvent::Finished { count: 9 });
@@ -324,14 +310,7 @@ fn duplicate_serials_are_visible_to_the_host() {
     assert_eq!(dups, 2);
     assert_eq!(seen.bootups(), (1..=9).collect::<Vec<u8>>());
 
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            seed,
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = seeded_assembly(&records, seed);
     asm.chain_lines()[2].set_stuck(Some(Stuck::High));
     let mut seen = Seen::default();
     let (a, end) = assign_chain(&mut asm, &mut seen);

@@ -10,7 +10,7 @@ use protocol::sdo::client::{ClientConfig, ClientError, ClientEvent, Mode, SdoCli
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use protocol::wire::lss::LssAddress;
-use sim::assembly::SimAssembly;
+use sim::assembly::{AssemblyOptions, SimAssembly};
 
 /// Records of an assembly of the bundled LWA-4P file, chain order.
 pub fn lwa4p(assembly: &str) -> Vec<ModuleRecord> {
@@ -39,6 +39,19 @@ impl Drop for SeedGuard {
 }
 
 /// The seed: `MODROB_SEED` if set, else `default`.
+/// The simulated assembly of `records` with default options and the given seed.
+#[allow(dead_code)]
+pub fn seeded_assembly(records: &[ModuleRecord], seed: u64) -> SimAssembly {
+    SimAssembly::new(
+        records,
+        AssemblyOptions {
+            seed,
+            ..AssemblyOptions::default()
+        },
+    )
+    .unwrap()
+}
+
 pub fn seed(default: u64) -> u64 {
     std::env::var("MODROB_SEED")
         .ok()
