@@ -2,19 +2,19 @@
 //! logs: runs `tests/py/test_socketcand.py`. Skips with a message only if python-can can neither
 //! be imported nor installed with pip.
 
+#[path = "support/echo_node.rs"]
+mod echo_node;
+
 use std::path::PathBuf;
 use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use embedded_can::nb::Can;
-use protocol::time::{Duration, Instant};
-use protocol::wire::CanFrame;
-use sim::bus::{BusConfig, NodeConfig};
-use sim::port::SimCanPort;
+use protocol::time::Duration;
+use sim::bus::NodeConfig;
 use sim::socketcand::{RealtimeOptions, SocketcandServer, serve_realtime};
 use sim::trace::CandumpWriter;
-use sim::world::{Device, DeviceCtx, SimBusClient, World};
+use sim::world::SimBusClient;
 
 fn script() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/py/test_socketcand.py")
@@ -36,46 +36,13 @@ fn python_can_available() -> bool {
     import()
 }
 
-struct Node5 {
-    port: SimCanPort,
-    next_hb: Instant,
-}
-
-impl Device for Node5 {
-    fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
-        while let Ok(rx) = self.port.receive() {
-            if rx.cob_id() == Some(0x605) {
-                let _ = self
-                    .port
-                    .transmit(&CanFrame::new_standard(0x585, rx.payload()).unwrap());
-            }
-        }
-        if now >= self.next_hb {
-            let _ = self
-                .port
-                .transmit(&CanFrame::new_standard(0x705, &[0x05]).unwrap());
-            self.next_hb = now + Duration::from_millis(50);
-        }
-        Some(self.next_hb)
-    }
-}
-
 #[test]
 fn python_can_talks_through_the_server_and_reads_our_candump_log() {
     if !python_can_available() {
         eprintln!("SKIPPED: python-can is not importable and `pip install python-can` failed");
         return;
     }
-    let mut w = World::new(21, BusConfig::default());
-    let port = w.attach_port(NodeConfig::named("node5"));
-    let node = port.node();
-    w.add_device(
-        Box::new(Node5 {
-            port,
-            next_hb: Instant::ZERO,
-        }),
-        Some(node),
-    );
+    let w = echo_node::world_with_node5(21);
     w.bus().borrow_mut().enable_trace();
     let mut client = SimBusClient::attach(w, NodeConfig::named("socketcand"));
     let server = SocketcandServer::bind("127.0.0.1:0", "can0").unwrap();

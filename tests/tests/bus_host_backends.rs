@@ -2,57 +2,23 @@
 //! simulated bus (virtual time, `sim::world::SimBusClient` through `host::bus::sim`) and the
 //! socketcand TCP client talking to `sim::socketcand` (real time).
 
+#[path = "../../sim/tests/support/echo_node.rs"]
+mod echo_node;
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 
-use embedded_can::nb::Can;
 use host::bus::CanBus;
 use host::bus::socketcand::SocketcandBus;
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
-use sim::bus::{BusConfig, NodeConfig};
-use sim::port::SimCanPort;
+use sim::bus::NodeConfig;
 use sim::socketcand::{RealtimeOptions, SocketcandServer, serve_realtime};
-use sim::world::{Device, DeviceCtx, SimBusClient, World};
-
-/// Node 5: answers 0x605 with 0x585 (same data), heartbeat 0x705 every 50 ms.
-struct Node5 {
-    port: SimCanPort,
-    next_hb: Instant,
-}
-
-impl Device for Node5 {
-    fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
-        while let Ok(rx) = self.port.receive() {
-            if rx.cob_id() == Some(0x605) {
-                let _ = self
-                    .port
-                    .transmit(&CanFrame::new_standard(0x585, rx.payload()).unwrap());
-            }
-        }
-        if now >= self.next_hb {
-            let _ = self
-                .port
-                .transmit(&CanFrame::new_standard(0x705, &[0x05]).unwrap());
-            self.next_hb = now + Duration::from_millis(50);
-        }
-        Some(self.next_hb)
-    }
-}
+use sim::world::SimBusClient;
 
 fn node5_client(seed: u64) -> SimBusClient {
-    let mut w = World::new(seed, BusConfig::default());
-    let port = w.attach_port(NodeConfig::named("node5"));
-    let node = port.node();
-    w.add_device(
-        Box::new(Node5 {
-            port,
-            next_hb: Instant::ZERO,
-        }),
-        Some(node),
-    );
-    SimBusClient::attach(w, NodeConfig::named("host"))
+    SimBusClient::attach(echo_node::world_with_node5(seed), NodeConfig::named("host"))
 }
 
 /// Generic master-side code: request, wait for the answer (skipping heartbeats), return the
