@@ -5,13 +5,9 @@
 //! The test binary is a debug build on a shared 2-core VM: rates are kept low (250 Hz) so a
 //! cycle fits its period with room to spare; speed is measured by `modrob bench loop`, not here.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
 use host::rt::control_loop::ControllerKind;
-use serde_json::Value;
 
 const RATE: u32 = 250;
 
@@ -31,37 +27,17 @@ fn arm(name: &str) -> String {
     format!("t{}-{name}", std::process::id())
 }
 
-/// A spawned `modrob` process whose stdout lines arrive on a channel.
-struct Proc {
-    child: Child,
-    lines: Receiver<String>,
-    seen: Vec<String>,
+#[path = "support/procs.rs"]
+mod procs;
+use procs::Proc;
+
+/// `modrob bus` on the simulated plant of assembly II, `modrob control` on the same.
+trait RtProcs {
+    fn bus(arm: &str, extra: &[&str]) -> Proc;
+    fn control(arm: &str, extra: &[&str]) -> Proc;
 }
 
-impl Proc {
-    fn spawn(args: &[&str]) -> Proc {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_modrob"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let out = child.stdout.take().unwrap();
-        let (tx, rx) = channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        Proc {
-            child,
-            lines: rx,
-            seen: Vec::new(),
-        }
-    }
-
+impl RtProcs for Proc {
     fn bus(arm: &str, extra: &[&str]) -> Proc {
         let spec = format!("sim-plant:{}#II", modules());
         let rate = RATE.to_string();
@@ -75,63 +51,6 @@ impl Proc {
         let mut args = vec!["control", "--arm", arm, "--modules", &m, "--assembly", "II"];
         args.extend_from_slice(extra);
         Proc::spawn(&args)
-    }
-
-    /// Waits for a JSON line with `"event": event`; panics after `timeout`.
-    fn wait_event(&mut self, event: &str, timeout: Duration) -> Value {
-        let end = Instant::now() + timeout;
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            let line = self.lines.recv_timeout(left).unwrap_or_else(|_| {
-                panic!("no {event:?} event within {timeout:?}; saw {:?}", self.seen)
-            });
-            self.seen.push(line.clone());
-            let v: Value = serde_json::from_str(&line).unwrap();
-            if v["event"] == event {
-                return v;
-            }
-        }
-    }
-
-    /// All remaining stdout lines until the process exits (bounded by `timeout`).
-    fn finish(&mut self, timeout: Duration) -> (i32, Vec<Value>) {
-        let end = Instant::now() + timeout;
-        let status = loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                break s;
-            }
-            assert!(
-                Instant::now() < end,
-                "process did not exit within {timeout:?}"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        };
-        let mut out: Vec<Value> = self
-            .seen
-            .drain(..)
-            .map(|l| serde_json::from_str(&l).unwrap())
-            .collect();
-        while let Ok(l) = self.lines.recv_timeout(Duration::from_millis(500)) {
-            out.push(serde_json::from_str(&l).unwrap());
-        }
-        (status.code().unwrap_or(-1), out)
-    }
-
-    fn kill9(&mut self) {
-        self.child.kill().unwrap(); // SIGKILL
-        self.child.wait().unwrap();
-    }
-
-    fn sigterm(&self) {
-        // SAFETY: plain kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 

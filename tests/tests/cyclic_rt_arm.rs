@@ -7,7 +7,7 @@
 mod sim_common;
 
 use host::commission::{CommissionOptions, commission};
-use host::cyclic::rt_arm::CanopenArm;
+use host::cyclic::rt_arm::{CanopenArm, MasterPacing};
 use host::cyclic::{CyclicOptions, configure};
 use host::model::Workspace;
 use host::rt::JointState;
@@ -46,7 +46,7 @@ fn canopen_arm_applies_brakes_and_re_enables() {
     .unwrap();
     let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
     let m = configure(&mut asm, &c, &CyclicOptions::virtual_time(1000.0)).unwrap();
-    let mut arm = CanopenArm::new("III", asm, m).unwrap();
+    let mut arm = CanopenArm::new("III", asm, m, MasterPacing::OwnGrid).unwrap();
     assert_eq!(arm.dof(), 4);
     let mut out = state();
     let mut ws = Workspace::new(&c.model);
@@ -103,4 +103,125 @@ fn canopen_arm_applies_brakes_and_re_enables() {
     for &k in &joints {
         assert!(!asm.module(k).joint.as_ref().unwrap().get().enabled);
     }
+}
+
+/// Caller-paced exchanges (the real-time bus process on a wall-clock bus): the test plays the
+/// caller that sleeps until its absolute deadlines (here: lets the simulated bus run until the
+/// next period start). SYNC then follows the caller's grid exactly, the torques precede it, and
+/// a gravity hold over these exchanges behaves like the one on the master's own grid.
+#[test]
+fn caller_paced_exchanges_sync_on_the_callers_grid() {
+    use host::bus::CanBus;
+    use protocol::time::{Duration, Instant};
+    let records = lwa4p("III");
+    let mut asm = SimAssembly::new(
+        &records,
+        AssemblyOptions {
+            plant: Some(PlantConfig::nominal(&records)),
+            ..AssemblyOptions::default()
+        },
+    )
+    .unwrap();
+    let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
+    let m = configure(&mut asm, &c, &CyclicOptions::virtual_time(1000.0)).unwrap();
+    let period = Duration::from_millis(1);
+    let mut arm = CanopenArm::new(
+        "III",
+        asm,
+        m,
+        MasterPacing::Caller {
+            collect: Duration::from_micros(700),
+        },
+    )
+    .unwrap();
+    let mut out = state();
+    let mut ws = Workspace::new(&c.model);
+    let mut g = [0.0; 4];
+    // The arm starts braked; the first `Apply` enables the drives (SDO, with zero-torque
+    // feeds of its own) — the caller-paced cycles are traced from then on.
+    arm.exchange(Actuation::Apply, &g, &mut out).unwrap();
+    arm.bus()
+        .client_ref()
+        .world()
+        .bus()
+        .borrow_mut()
+        .enable_trace();
+    let t0 = arm.bus().now() + period;
+    let cycles = 200u64;
+    for k in 0..cycles {
+        // The caller sleeps until its k-th deadline.
+        let start = t0 + period * k as u32;
+        while arm.bus_mut().recv(start).unwrap().is_some() {}
+        arm.exchange(Actuation::Apply, &g, &mut out).unwrap();
+        host::model::gravity(&c.model, &mut ws, &out.q[..4], &mut g);
+        for j in 0..4 {
+            assert_eq!(
+                out.status[j] & JOINT_FAULT,
+                0,
+                "cycle {k} joint {j}: stale TPDO"
+            );
+        }
+    }
+    for j in 0..4 {
+        assert!(
+            out.q[j].abs() < 0.02,
+            "gravity hold, joint {j}: {}",
+            out.q[j]
+        );
+    }
+    let stats = arm.master().stats();
+    assert_eq!(stats.missed_tpdos, 0);
+    assert_eq!(stats.late_tpdos, 0);
+    // SYNCs on the wire: one per exchange, spaced by the caller's period (the bus clock is in
+    // µs; the torque frames' fixed bit time keeps every SYNC at the same offset from the start).
+    let trace = arm
+        .bus()
+        .client_ref()
+        .world()
+        .bus()
+        .borrow_mut()
+        .take_trace();
+    let syncs: Vec<Instant> = trace
+        .iter()
+        .filter(|f| f.frame.cob_id() == Some(0x080))
+        .map(|f| f.time)
+        .collect();
+    let in_loop: Vec<Instant> = syncs.into_iter().filter(|t| *t >= t0).collect();
+    assert_eq!(in_loop.len() as u64, cycles);
+    // SYNC k goes out after the torque frames of cycle k (≈ 270 µs at 1 Mbit/s) and, when
+    // due, the host heartbeat, or after a frame that already holds the bus: within 400 µs of
+    // the caller's k-th deadline, never before it, and not drifting.
+    for (k, t) in in_loop.iter().enumerate() {
+        let start = t0 + period * k as u32;
+        let off = (*t - start).as_micros();
+        assert!(
+            *t >= start && off <= 400,
+            "SYNC {k}: {off} µs after its start"
+        );
+    }
+    let mut spacing: Vec<u64> = in_loop
+        .windows(2)
+        .map(|w| (w[1] - w[0]).as_micros() as u64)
+        .collect();
+    spacing.sort_unstable();
+    let median = spacing[spacing.len() / 2];
+    assert!(
+        median.abs_diff(1000) <= 2,
+        "median SYNC spacing {median} µs"
+    );
+    // Every SYNC comes after the torque frames of its cycle (COB-IDs 0x200 + node).
+    let mut last_rpdo = None;
+    let mut checked = 0;
+    for f in &trace {
+        match f.frame.cob_id() {
+            Some(id) if (0x201..=0x27F).contains(&id) => last_rpdo = Some(f.time),
+            Some(0x080) if f.time >= t0 => {
+                let r = last_rpdo.take().expect("torques before every SYNC");
+                assert!(r <= f.time);
+                checked += 1;
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(checked, cycles);
 }

@@ -98,3 +98,52 @@ impl WallClock {
         deadline - self.now()
     }
 }
+
+/// Waits until `fd` is readable or `timeout` passed (`Ok(false)`), with the kernel's
+/// high-resolution timers (`ppoll`): socket receive timeouts (`SO_RCVTIMEO`) are rounded up to
+/// whole jiffies (4 ms at HZ = 250), `poll` to whole milliseconds — both far too coarse for a
+/// bus cycle that waits a few hundred µs for SYNC or a TPDO.
+pub(crate) fn wait_readable(
+    fd: std::os::fd::RawFd,
+    timeout: std::time::Duration,
+) -> std::io::Result<bool> {
+    wait_for(fd, libc::POLLIN, timeout)
+}
+
+/// As [`wait_readable`], for writability.
+pub(crate) fn wait_writable(
+    fd: std::os::fd::RawFd,
+    timeout: std::time::Duration,
+) -> std::io::Result<bool> {
+    wait_for(fd, libc::POLLOUT, timeout)
+}
+
+fn wait_for(
+    fd: std::os::fd::RawFd,
+    events: libc::c_short,
+    timeout: std::time::Duration,
+) -> std::io::Result<bool> {
+    let mut pfd = libc::pollfd {
+        fd,
+        events,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: libc::time_t::try_from(timeout.as_secs()).unwrap_or(libc::time_t::MAX),
+        tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+    };
+    // SAFETY: `pfd` is one valid pollfd, `ts` a valid timespec, no signal mask is passed.
+    let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
+    match rc {
+        0 => Ok(false),
+        n if n > 0 => Ok(true),
+        _ => {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                Ok(false)
+            } else {
+                Err(e)
+            }
+        }
+    }
+}

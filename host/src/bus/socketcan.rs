@@ -93,7 +93,19 @@ impl CanBus for SocketCanBus {
             if left.is_zero() {
                 return Ok(None);
             }
-            match self.sock.read_frame_timeout(left) {
+            // µs-precise wait (`poll`'s ms timeout would overshoot a sub-ms deadline), then a
+            // read that finds the frame ready.
+            match super::wait_readable(std::os::fd::AsRawFd::as_raw_fd(&self.sock), left) {
+                Ok(true) => {}
+                Ok(false) => return Ok(None),
+                Err(e) => {
+                    return Err(BusError::Io {
+                        what: format!("{}: poll", self.what),
+                        source: e,
+                    });
+                }
+            }
+            match self.sock.read_frame() {
                 Ok(f) => {
                     if let Some(f) = from_socketcan(&f) {
                         return Ok(Some(f));

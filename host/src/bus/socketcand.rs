@@ -8,6 +8,7 @@
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
+use std::os::fd::AsRawFd;
 use std::time::Duration;
 
 use embedded_can::{ExtendedId, Frame, Id, StandardId};
@@ -18,6 +19,8 @@ use super::{BusError, CanBus, WallClock};
 
 /// Time allowed for connecting and for each handshake reply.
 const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(3);
+/// Longest wait for room in the TCP send buffer.
+const WRITE_TIMEOUT: Duration = Duration::from_millis(100);
 
 /// A connection to a socketcand server in raw mode.
 pub struct SocketcandBus {
@@ -59,6 +62,9 @@ impl SocketcandBus {
             )
         })?;
         stream.set_nodelay(true).map_err(|e| io("set_nodelay", e))?;
+        stream
+            .set_nonblocking(true)
+            .map_err(|e| io("set_nonblocking", e))?;
         let mut bus = SocketcandBus {
             stream,
             what,
@@ -75,13 +81,30 @@ impl SocketcandBus {
         Ok(bus)
     }
 
+    /// Writes `cmd` whole. The stream is non-blocking: a full send buffer is waited out for at
+    /// most [`WRITE_TIMEOUT`], then [`BusError::TxFull`].
     fn write_cmd(&mut self, cmd: &str) -> Result<(), BusError> {
-        self.stream
-            .write_all(cmd.as_bytes())
-            .map_err(|e| BusError::Io {
-                what: format!("{}: write", self.what),
-                source: e,
-            })
+        let mut rest = cmd.as_bytes();
+        let io = |what: &str, e| BusError::Io {
+            what: format!("{what}: write"),
+            source: e,
+        };
+        while !rest.is_empty() {
+            match self.stream.write(rest) {
+                Ok(0) => return Err(BusError::Closed(self.what.clone())),
+                Ok(n) => rest = &rest[n..],
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                    match super::wait_writable(self.stream.as_raw_fd(), WRITE_TIMEOUT) {
+                        Ok(true) => {}
+                        Ok(false) => return Err(BusError::TxFull),
+                        Err(e) => return Err(io(&self.what, e)),
+                    }
+                }
+                Err(e) => return Err(io(&self.what, e)),
+            }
+        }
+        Ok(())
     }
 
     /// Reads one `< … >` message (handshake phase) and checks it is exactly `want`.
@@ -123,12 +146,17 @@ impl SocketcandBus {
         if left.is_zero() {
             return Ok(false);
         }
-        self.stream
-            .set_read_timeout(Some(left))
-            .map_err(|e| BusError::Io {
-                what: format!("{}: set_read_timeout", self.what),
-                source: e,
-            })?;
+        // The stream is non-blocking; wait with a µs-precise timeout (see `wait_readable`).
+        match super::wait_readable(self.stream.as_raw_fd(), left) {
+            Ok(true) => {}
+            Ok(false) => return Ok(false),
+            Err(e) => {
+                return Err(BusError::Io {
+                    what: format!("{}: poll", self.what),
+                    source: e,
+                });
+            }
+        }
         let mut chunk = [0u8; 2048];
         match self.stream.read(&mut chunk) {
             Ok(0) => Err(BusError::Closed(self.what.clone())),
@@ -145,24 +173,46 @@ impl SocketcandBus {
         }
     }
 
+    /// Moves every complete `< frame … >` message of the buffer into the frame queue, without
+    /// allocating (the bus cycle calls this every period).
     fn parse_pending(&mut self) {
-        while let Some(msg) = self.take_message() {
-            match parse_frame_msg(&msg) {
+        let mut used = 0;
+        while let Some(start) = self.buf[used..].iter().position(|&c| c == b'<') {
+            let from = used + start;
+            let Some(len) = self.buf[from..].iter().position(|&c| c == b'>') else {
+                break;
+            };
+            let inner = &self.buf[from + 1..from + len];
+            match core::str::from_utf8(inner).ok().and_then(parse_frame_words) {
                 Some(f) => self.frames.push_back(f),
-                None => log::warn!("{}: ignoring '{msg}'", self.what),
+                None => log::warn!(
+                    "{}: ignoring '<{}>'",
+                    self.what,
+                    String::from_utf8_lossy(inner)
+                ),
             }
+            used = from + len + 1;
         }
+        self.buf.drain(..used);
     }
 }
 
-/// Parses `< frame ID SEC.USEC DATA >` (normalized spacing); `None` for anything else.
+/// Parses `< frame ID SEC.USEC DATA >` (any spacing); `None` for anything else.
 pub fn parse_frame_msg(msg: &str) -> Option<CanFrame> {
-    let inner = msg.strip_prefix("< frame ")?.strip_suffix(" >")?;
-    let mut parts = inner.split(' ');
+    parse_frame_words(msg.trim().strip_prefix('<')?.strip_suffix('>')?)
+}
+
+/// Parses the inside of a `< frame ID SEC.USEC DATA >` message (`DATA` absent for an empty
+/// frame).
+fn parse_frame_words(inner: &str) -> Option<CanFrame> {
+    let mut parts = inner.split_whitespace();
+    if parts.next()? != "frame" {
+        return None;
+    }
     let id_txt = parts.next()?;
     let _ts = parts.next()?;
     let data_txt = parts.next().unwrap_or("");
-    if parts.next().is_some() || data_txt.len() % 2 != 0 || data_txt.len() > 16 {
+    if parts.next().is_some() || !data_txt.len().is_multiple_of(2) || data_txt.len() > 16 {
         return None;
     }
     let raw = u32::from_str_radix(id_txt, 16).ok()?;
@@ -228,7 +278,7 @@ mod tests {
             f.payload(),
             &[0x43, 0x00, 0x10, 0x00, 0x92, 0x01, 0x02, 0x00]
         );
-        // Empty data: two spaces before '>' on the wire, normalized away by take_message.
+        // Empty data: two spaces before '>' on the wire.
         let f = parse_frame_msg("< frame 000 0.000000 >").unwrap();
         assert_eq!(f.payload(), &[] as &[u8]);
         let f = parse_frame_msg("< frame 1ABCDEF0 1.5 AB >").unwrap();

@@ -1,7 +1,13 @@
 //! `modrob bus`: the bus-cycle process of one arm (see [`crate::rt::bus_cycle`]).
 //!
-//! Prints one JSON line per event (`enabled`, `safe-stop`, `controller-dead`, `shutdown`) and a
-//! final `{"summary": …}` line on stdout; diagnostics on stderr.
+//! Prints one JSON line per event (`commissioned` on a CAN bus, `enabled`, `safe-stop`,
+//! `controller-dead`, `shutdown`) and a final `{"summary": …}` line on stdout (with a `"can"`
+//! object of the cyclic master's counters on a CAN bus); diagnostics on stderr.
+//!
+//! On a CAN bus (`sim:`, `socketcan:`, `socketcand:`) the process first commissions the arm
+//! (`crate::commission`), configures the cyclic exchange (`crate::cyclic::configure`: PDO
+//! mappings, CST mode, host heartbeat, drives enabled) and publishes the uploaded records on
+//! the model service; at the end it brings the arm to rest (`CyclicMaster::stop`).
 
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
@@ -10,6 +16,13 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use sim::plant::PlantConfig;
 
+use protocol::record::ModuleRecord;
+use sim::assembly::{AssemblyOptions, SimAssembly};
+
+use crate::bus::{BusAddr, CanBus};
+use crate::commission::{CommissionOptions, commission};
+use crate::cyclic::rt_arm::{CanopenArm, MasterPacing};
+use crate::cyclic::{CyclicOptions, configure};
 use crate::rt::arm::{BusSpec, SimPlantArm};
 use crate::rt::bus_cycle::{self, BusOptions};
 use crate::rt::clock::Pacing;
@@ -71,7 +84,10 @@ pub struct BusArgs {
     /// Arm name: the iceoryx2 services are modrob/<arm>/… ([A-Za-z0-9_-]).
     #[arg(long)]
     pub arm: String,
-    /// The arm side: sim-plant:FILE.toml#ASSEMBLY (socketcan:IFACE, socketcand:HOST:PORT later).
+    /// The arm side: sim-plant:FILE.toml#ASSEMBLY (the plant alone, no CAN),
+    /// sim:FILE.toml#ASSEMBLY (the simulated CAN bus in-process: firmware of every module +
+    /// plant), socketcan:IFACE, or socketcand:HOST:PORT/CHANNEL (e.g. `modrob sim --socketcand`).
+    /// On a CAN bus the arm is commissioned first and driven over SYNC/PDO.
     #[arg(long)]
     pub bus: String,
     /// Cycle rate, Hz.
@@ -93,9 +109,38 @@ pub struct BusArgs {
     #[arg(long, default_value_t = 10)]
     pub watchdog_ms: u64,
     #[command(flatten)]
+    pub can: CanArgs,
+    #[command(flatten)]
     pub plant: PlantArgs,
     #[command(flatten)]
     pub rt: RtArgs,
+}
+
+/// Options of the CANopen arm side (`sim:`, `socketcan:`, `socketcand:`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct CanArgs {
+    /// Assembly name the status service reports for a commissioned CAN arm (a controller
+    /// started with --assembly must name the same); default: the assembly of a sim: address,
+    /// else "commissioned".
+    #[arg(long)]
+    pub assembly: Option<String>,
+    /// Modules expected on the bus (commissioning refuses another count).
+    #[arg(long)]
+    pub expect: Option<usize>,
+    /// TPDO collection window after SYNC on a wall-clock bus, µs (default: ¾ of the period).
+    /// TPDOs arriving later count as late and mark the joint stale for that cycle.
+    #[arg(long)]
+    pub collect_us: Option<u64>,
+    /// Host heartbeat consumer time written to every joint (0x1016:1), ms: a module that misses
+    /// the host heartbeat this long stops its drive.
+    #[arg(long, default_value_t = 50)]
+    pub consumer_timeout_ms: u64,
+    /// Torque command deadline of the simulated modules' firmware (sim: only), ms.
+    #[arg(long, default_value_t = 10)]
+    pub command_deadline_ms: u64,
+    /// Seed of the simulated bus (sim: only).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
 }
 
 /// Records of a `sim-plant:` spec and the simulated arm.
@@ -116,20 +161,20 @@ pub fn sim_arm(
             let arm = SimPlantArm::new(&name, &records, plant.config(&records), 1, period)?;
             Ok((assembly.clone(), records, arm))
         }
-        BusSpec::SocketCan(a) | BusSpec::Socketcand(a) => bail!(
-            "--bus {a:?}: the CANopen arm side (SYNC/PDO over host::bus) is not wired into the \
-             bus cycle yet; use sim-plant:FILE.toml#ASSEMBLY"
-        ),
+        BusSpec::Can(a) => bail!("--bus {a:?} is a CAN bus, not a sim-plant: arm"),
     }
 }
 
-pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
-    let spec = BusSpec::parse(&a.bus)?;
-    let (assembly, records, mut arm) = sim_arm(&spec, a.rate, &a.plant)?;
-    let opts = BusOptions {
+fn bus_options(
+    a: &BusArgs,
+    assembly: String,
+    records: Vec<ModuleRecord>,
+) -> anyhow::Result<BusOptions> {
+    Ok(BusOptions {
         arm: a.arm.clone(),
         assembly,
         model_hash: crate::rt::model_hash(&records)?,
+        records,
         rate_hz: a.rate,
         max_missed: a.max_missed,
         max_cycles: a.duration.map(|d| (d * f64::from(a.rate)).round() as u64),
@@ -142,7 +187,136 @@ pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
         watchdog_ms: a.watchdog_ms,
         auto_enable: a.auto_enable,
         events_to_stderr: false,
+    })
+}
+
+/// A commissioned, configured CANopen arm on `bus`, ready for [`bus_cycle::run_bus`]
+/// (module docs of [`crate::cyclic::rt_arm`]). Prints a `commissioned` event line.
+pub fn canopen_arm<B: CanBus>(
+    mut bus: B,
+    arm: &str,
+    can: &CanArgs,
+    rate: u32,
+    virtual_time: bool,
+) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>)> {
+    if rate == 0 {
+        bail!("--rate must be > 0 Hz");
+    }
+    let mut copts = if virtual_time {
+        CommissionOptions::virtual_time()
+    } else {
+        CommissionOptions::real_bus()
     };
+    copts.expected_modules = can.expect;
+    let c = commission(&mut bus, &copts).context("commissioning")?;
+    let mut yopts = if virtual_time {
+        CyclicOptions::virtual_time(f64::from(rate))
+    } else {
+        CyclicOptions::real_bus(f64::from(rate))
+    };
+    yopts.consumer_timeout = protocol::time::Duration::from_millis(can.consumer_timeout_ms);
+    let master = configure(&mut bus, &c, &yopts).context("configuring the cyclic exchange")?;
+    let period_us = 1_000_000 / u64::from(rate);
+    let pacing = if virtual_time {
+        MasterPacing::OwnGrid
+    } else {
+        MasterPacing::Caller {
+            collect: protocol::time::Duration::from_micros(
+                can.collect_us.unwrap_or(period_us * 3 / 4),
+            ),
+        }
+    };
+    let serials: Vec<u32> = c.modules.iter().map(|m| m.serial).collect();
+    println!(
+        "{}",
+        serde_json::json!({
+            "arm": arm,
+            "event": "commissioned",
+            "modules": c.modules.len(),
+            "joints": master.dof(),
+            "serials": serials,
+            "bus_ms": c.timing.bus_ms,
+            "tpdo": format!("{:?}", master.layout()),
+        })
+    );
+    let arm = CanopenArm::new(arm, bus, master, pacing)?;
+    Ok((c.records, arm))
+}
+
+fn run_can<B: CanBus>(
+    a: &BusArgs,
+    bus: B,
+    default_assembly: &str,
+    virtual_time: bool,
+) -> anyhow::Result<ExitCode> {
+    let (records, mut arm) = canopen_arm(bus, &a.arm, &a.can, a.rate, virtual_time)?;
+    let assembly = a
+        .can
+        .assembly
+        .clone()
+        .unwrap_or_else(|| default_assembly.to_string());
+    let opts = bus_options(a, assembly, records)?;
+    bus_cycle::install_signal_handlers();
+    a.rt.apply();
+    let stop = AtomicBool::new(false);
+    let report = bus_cycle::run_bus(&opts, &mut arm, &stop);
+    let stats = arm.master().stats();
+    let shutdown = arm.shutdown();
+    let report = report?;
+    shutdown?;
+    println!(
+        "{}",
+        serde_json::json!({ "summary": report, "can": {
+            "cycles": stats.cycles,
+            "missed_tpdos": stats.missed_tpdos,
+            "late_tpdos": stats.late_tpdos,
+            "max_collect_us": stats.max_collect_us,
+            "frames_sent": stats.frames_sent,
+            "frames_received": stats.frames_received,
+        }})
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
+    let spec = BusSpec::parse(&a.bus)?;
+    match &spec {
+        BusSpec::SimPlant { .. } => {}
+        BusSpec::Can(BusAddr::Sim { file, assembly }) => {
+            if a.can.command_deadline_ms == 0 {
+                bail!("--command-deadline-ms must be > 0");
+            }
+            let records = crate::characterization::load_assembly(file, assembly)
+                .with_context(|| format!("loading assembly {assembly} from {}", file.display()))?;
+            let asm = SimAssembly::new(
+                &records,
+                AssemblyOptions {
+                    seed: a.can.seed,
+                    plant: Some(a.plant.config(&records)),
+                    command_deadline: protocol::time::Duration::from_millis(
+                        a.can.command_deadline_ms,
+                    ),
+                    ..AssemblyOptions::default()
+                },
+            )
+            .with_context(|| format!("building simulated assembly {assembly}"))?;
+            return run_can(&a, asm, assembly, true);
+        }
+        BusSpec::Can(BusAddr::SocketCan { iface }) => {
+            let bus = crate::bus::socketcan::SocketCanBus::open(iface)?;
+            return run_can(&a, bus, "commissioned", false);
+        }
+        BusSpec::Can(BusAddr::Socketcand {
+            host,
+            port,
+            channel,
+        }) => {
+            let bus = crate::bus::socketcand::SocketcandBus::connect(host, *port, channel)?;
+            return run_can(&a, bus, "commissioned", false);
+        }
+    }
+    let (assembly, records, mut arm) = sim_arm(&spec, a.rate, &a.plant)?;
+    let opts = bus_options(&a, assembly, records)?;
     bus_cycle::install_signal_handlers();
     a.rt.apply();
     let stop = AtomicBool::new(false);

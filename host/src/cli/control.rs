@@ -12,19 +12,21 @@ use anyhow::Context;
 
 use crate::cli::bus::{PlantArgs, RtArgs};
 use crate::rt::bus_cycle;
-use crate::rt::control_loop::{self, ControlExit, ControlOptions, ControllerKind};
+use crate::rt::control_loop::{self, ControlExit, ControlOptions, ControllerKind, ModelSource};
 
 #[derive(Debug, clap::Args)]
 pub struct ControlArgs {
     /// Arm name: the iceoryx2 services are modrob/<arm>/… (not needed with --in-process).
     #[arg(long, required_unless_present = "in_process")]
     pub arm: Option<String>,
-    /// Characterization file (TOML); default: the bundled data/modules/schunk-lwa4p.toml.
-    #[arg(long)]
+    /// Characterization file (TOML) with --assembly; default: the bundled
+    /// data/modules/schunk-lwa4p.toml.
+    #[arg(long, requires = "assembly")]
     pub modules: Option<PathBuf>,
-    /// Assembly name in that file (must be the one the bus runs).
+    /// Assembly name in that file (must be the one the bus runs). Without it, the model is
+    /// built from the records the bus-cycle process publishes (the commissioned arm's own).
     #[arg(long)]
-    pub assembly: String,
+    pub assembly: Option<String>,
     /// Control law.
     #[arg(long, value_enum, default_value_t = ControllerKind::Id)]
     pub controller: ControllerKind,
@@ -61,15 +63,23 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
         .modules
         .clone()
         .unwrap_or_else(crate::cli::model::default_modules);
-    let records = crate::characterization::load_assembly(&path, &a.assembly)
-        .with_context(|| format!("loading assembly {} from {}", a.assembly, path.display()))?;
+    let records = match &a.assembly {
+        Some(asm) => Some(
+            crate::characterization::load_assembly(&path, asm)
+                .with_context(|| format!("loading assembly {asm} from {}", path.display()))?,
+        ),
+        None => None,
+    };
     if a.in_process {
+        let (Some(records), Some(assembly)) = (&records, &a.assembly) else {
+            anyhow::bail!("--in-process needs --assembly");
+        };
         let duration = a.duration.unwrap_or(20.0);
         let summary = crate::rt::inprocess::track(
-            &records,
-            &a.assembly,
+            records,
+            assembly,
             a.controller,
-            a.plant.config(&records),
+            a.plant.config(records),
             1,
             a.rate,
             duration,
@@ -92,7 +102,11 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
     bus_cycle::install_signal_handlers();
     a.rt.apply();
     let stop = &bus_cycle::SIGNALLED;
-    let report = control_loop::run_controller(&opts, &records, a.controller, stop)?;
+    let source = match &records {
+        Some(r) => ModelSource::Records(r),
+        None => ModelSource::Bus,
+    };
+    let report = control_loop::run_controller(&opts, source, a.controller, stop)?;
     eprintln!("control: {}", report.detail);
     println!("{}", serde_json::to_string(&report)?);
     Ok(match report.exit {

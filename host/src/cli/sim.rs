@@ -58,6 +58,15 @@ pub struct SimArgs {
     /// Leave the joints at rest (no physics plant).
     #[arg(long)]
     pub no_plant: bool,
+    /// Torque command deadline of the modules' firmware, ms: an enabled drive that gets no
+    /// torque at a SYNC for this long stops (EMCY 0x8250). Raise it when the host runs on a
+    /// loaded machine that stalls for longer than the deadline.
+    #[arg(long, default_value_t = 10)]
+    pub command_deadline_ms: u64,
+    /// True friction drawn per joint around the nominal values (factor in [0.7, 1.4)) with this
+    /// seed; default: the records' nominal friction.
+    #[arg(long)]
+    pub plant_seed: Option<u64>,
 }
 
 fn duration_arg(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
@@ -71,7 +80,13 @@ fn duration_arg(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
 /// Builds the assembly of `args`.
 pub fn build(args: &SimArgs) -> anyhow::Result<SimAssembly> {
     let records = load_assembly(&args.modules, &args.assembly)?;
-    let plant = (!args.no_plant).then(|| PlantConfig::nominal(&records));
+    let plant = (!args.no_plant).then(|| match args.plant_seed {
+        Some(seed) => PlantConfig::assembly_dependent(&records, seed),
+        None => PlantConfig::nominal(&records),
+    });
+    if args.command_deadline_ms == 0 {
+        anyhow::bail!("--command-deadline-ms must be > 0");
+    }
     let opts = AssemblyOptions {
         seed: args.seed,
         node_ids: match args.node_ids {
@@ -79,6 +94,7 @@ pub fn build(args: &SimArgs) -> anyhow::Result<SimAssembly> {
             NodeIdsArg::Stored => NodeIds::Stored,
         },
         plant,
+        command_deadline: Duration::from_millis(args.command_deadline_ms),
         ..AssemblyOptions::default()
     };
     SimAssembly::new(&records, opts).with_context(|| {

@@ -122,13 +122,44 @@ impl CyclicMaster {
         Ok(())
     }
 
-    /// One control period (module docs): sends `tau` (N·m, one per joint) and SYNC, writes the
-    /// sampled state into `out`. Validates `tau` before sending anything. Allocates nothing.
+    /// One control period on the master's own SYNC grid (module docs): sends `tau` (N·m, one
+    /// per joint), waits for the period's start `t_k`, sends SYNC, collects the TPDOs until all
+    /// arrived or `t_k + T`, writes the sampled state into `out`. Validates `tau` before
+    /// sending anything. Allocates nothing. For a bus in virtual time (waiting advances the
+    /// simulation) and callers that let the master set the pace.
     pub fn cycle<B: CanBus + ?Sized>(
         &mut self,
         bus: &mut B,
         tau: &[f64],
         out: &mut JointSample,
+    ) -> Result<(), CyclicError> {
+        self.exchange(bus, tau, out, None)
+    }
+
+    /// One control period paced by the caller (the real-time bus-cycle process, which sleeps
+    /// until its own absolute deadlines on `CLOCK_MONOTONIC`): frames already received are
+    /// handled without waiting, `tau` goes out at once, SYNC follows as soon as the torque
+    /// frames can have had the bus (their worst-case bit time, so SYNC — COB-ID 0x080 — cannot
+    /// overtake them in arbitration), and the TPDOs are collected until all arrived or
+    /// `collect` after SYNC. The SYNC period is then the caller's period; its jitter is the
+    /// caller's wake-up jitter. Allocates nothing.
+    pub fn cycle_now<B: CanBus + ?Sized>(
+        &mut self,
+        bus: &mut B,
+        tau: &[f64],
+        out: &mut JointSample,
+        collect: Duration,
+    ) -> Result<(), CyclicError> {
+        self.exchange(bus, tau, out, Some(collect))
+    }
+
+    /// `collect`: `None` = own grid ([`Self::cycle`]), `Some(w)` = SYNC now, collect for `w`.
+    fn exchange<B: CanBus + ?Sized>(
+        &mut self,
+        bus: &mut B,
+        tau: &[f64],
+        out: &mut JointSample,
+        collect: Option<Duration>,
     ) -> Result<(), CyclicError> {
         let n = self.joints.len();
         if tau.len() != n {
@@ -156,6 +187,11 @@ impl CyclicMaster {
         // are on the wire before SYNC (SYNC 0x080 would win arbitration against 0x2xx if both
         // were queued together, and the torques would wait one more period).
         let call = bus.now();
+        if collect.is_some() {
+            // Caller-paced: the period starts now; frames that came in since the last call are
+            // handled by the receive loop below (late TPDOs, EMCY).
+            self.next_sync = call;
+        }
         let mut rpdo_bits = 0u32;
         for g in 0..self.groups.len() {
             let Group { cob_id, first, len } = self.groups[g];
@@ -173,7 +209,9 @@ impl CyclicMaster {
             (u64::from(rpdo_bits) * 1_000_000).div_ceil(u64::from(self.opts.bitrate.max(1)));
         let earliest = call + Duration::from_micros(rpdo_us);
         if earliest > self.next_sync {
-            self.stats.overruns += 1;
+            if collect.is_none() {
+                self.stats.overruns += 1;
+            }
             self.next_sync = earliest;
         }
         // (2) Until the period starts.
@@ -207,7 +245,7 @@ impl CyclicMaster {
         self.send(bus, &sync)?;
         // (4) Collect.
         self.received.iter_mut().for_each(|r| *r = false);
-        let deadline = t_sync + self.period;
+        let deadline = t_sync + collect.unwrap_or(self.period);
         let mut left = n;
         let want = self.layout.bytes();
         while left > 0 {

@@ -2,11 +2,18 @@
 //! bus-cycle process (`host::rt`): one [`ArmSide::exchange`] = one [`CyclicMaster::cycle`].
 //!
 //! * `Apply`: the torque goes out in this cycle's RPDOs (applied by the modules at the next
-//!   SYNC, see [`super`]); a drive that was quick-stopped is re-enabled first
-//!   ([`CyclicMaster::enable`], SDO — a non-real-time transition).
+//!   SYNC, see [`super`]); drives that are quick-stopped (as they are from
+//!   [`CanopenArm::new`] on) are enabled first ([`CyclicMaster::enable`], SDO — a non-real-time
+//!   transition: that one cycle overruns).
 //! * `Hold`: the last applied torque again.
 //! * `Brake`: on the first `Brake` after torque, [`CyclicMaster::quick_stop`] (zero torque,
 //!   CiA 402 quick stop → the drives disable and brake); SYNC/TPDO sampling goes on.
+//!
+//! Pacing ([`MasterPacing`]): on a bus with a wall clock the bus-cycle process owns the pace
+//! (it sleeps until absolute deadlines) and each exchange sends SYNC at once
+//! ([`CyclicMaster::cycle_now`]); on the in-process simulated bus (virtual time) the master's
+//! own SYNC grid ([`CyclicMaster::cycle`]) advances the simulation by exactly one period per
+//! exchange, so simulated time keeps step with the loop's wall-clock cycles.
 //!
 //! State out: `q` from the TPDOs (rad); `dq` from the TPDO velocity when mapped, else the
 //! backward difference of the sampled positions over the period (rad/s); status bits
@@ -21,10 +28,24 @@ use crate::rt::arm::ArmSide;
 use crate::rt::gate::Actuation;
 use crate::rt::payload::{JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED, JointState, MAX_JOINTS};
 
+/// Who sets the SYNC pace of a [`CanopenArm`] (module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MasterPacing {
+    /// The master's SYNC grid on the bus clock: for a bus in virtual time.
+    OwnGrid,
+    /// SYNC at every exchange, TPDOs collected for at most this long after SYNC: for a bus with
+    /// a wall clock, paced by the caller.
+    Caller {
+        /// Collection window after SYNC.
+        collect: protocol::time::Duration,
+    },
+}
+
 /// A configured CANopen arm on bus `B`.
 pub struct CanopenArm<B: CanBus> {
     bus: B,
     master: CyclicMaster,
+    pacing: MasterPacing,
     sample: JointSample,
     name: String,
     tau: [f64; MAX_JOINTS],
@@ -34,9 +55,17 @@ pub struct CanopenArm<B: CanBus> {
 }
 
 impl<B: CanBus> CanopenArm<B> {
-    /// Wraps a master from [`super::configure`] on `bus` (the drives are enabled; the first
-    /// `exchange` decides whether they get torque or a quick stop). At most [`MAX_JOINTS`] joints.
-    pub fn new(name: &str, bus: B, master: CyclicMaster) -> anyhow::Result<Self> {
+    /// Wraps a master from [`super::configure`] on `bus` and quick-stops the drives at once
+    /// ([`CyclicMaster::quick_stop`]: disabled, braked): the arm starts braked, as the bus-cycle
+    /// process's *ready* state says, and no enabled drive waits for torque while the caller
+    /// sets up (an enabled drive without commands faults on its command deadline). The first
+    /// `Apply` enables them. At most [`MAX_JOINTS`] joints.
+    pub fn new(
+        name: &str,
+        mut bus: B,
+        mut master: CyclicMaster,
+        pacing: MasterPacing,
+    ) -> anyhow::Result<Self> {
         if master.dof() > MAX_JOINTS {
             anyhow::bail!(
                 "{name}: {} joints, the real-time services carry at most {MAX_JOINTS}",
@@ -44,15 +73,19 @@ impl<B: CanBus> CanopenArm<B> {
             );
         }
         let sample = master.sample_buffer();
+        master
+            .quick_stop(&mut bus)
+            .with_context(|| format!("braking {name} after configuration"))?;
         Ok(CanopenArm {
             bus,
             master,
+            pacing,
             sample,
             name: name.to_string(),
             tau: [0.0; MAX_JOINTS],
             q_prev: [0.0; MAX_JOINTS],
             started: false,
-            braked: false,
+            braked: true,
         })
     }
 
@@ -64,6 +97,11 @@ impl<B: CanBus> CanopenArm<B> {
     /// The bus (e.g. the simulated assembly, for its plant).
     pub fn bus(&self) -> &B {
         &self.bus
+    }
+
+    /// The bus, mutable (e.g. to script a fault into the simulated assembly).
+    pub fn bus_mut(&mut self) -> &mut B {
+        &mut self.bus
     }
 
     /// Stops the arm (zero torque, quick stop, disable, NMT pre-operational) and returns the bus.
@@ -115,9 +153,17 @@ impl<B: CanBus> ArmSide for CanopenArm<B> {
                 self.tau[..n].iter_mut().for_each(|t| *t = 0.0);
             }
         }
-        self.master
-            .cycle(&mut self.bus, &self.tau[..n], &mut self.sample)
-            .with_context(|| format!("bus cycle of {}", self.name))?;
+        match self.pacing {
+            MasterPacing::OwnGrid => {
+                self.master
+                    .cycle(&mut self.bus, &self.tau[..n], &mut self.sample)
+            }
+            MasterPacing::Caller { collect } => {
+                self.master
+                    .cycle_now(&mut self.bus, &self.tau[..n], &mut self.sample, collect)
+            }
+        }
+        .with_context(|| format!("bus cycle of {}", self.name))?;
         let dt = self.master.period().as_secs_f64();
         for j in 0..n {
             out.q[j] = self.sample.q[j];

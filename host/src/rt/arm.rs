@@ -1,8 +1,11 @@
 //! The arm side of the bus cycle: what `modrob bus` drives once per period.
 //!
-//! [`ArmSide`] is the seam between the bus-cycle loop and the hardware: the simulated plant
-//! ([`SimPlantArm`], in-process, `--bus sim-plant:FILE.toml#ASSEMBLY`) now; the CANopen backend
-//! (SYNC → TPDO in, RPDO out over `host::bus`, `socketcan:`/`socketcand:`) plugs in later.
+//! [`ArmSide`] is the seam between the bus-cycle loop and the hardware: the physics plant alone
+//! ([`SimPlantArm`], in-process, `--bus sim-plant:FILE.toml#ASSEMBLY`), or the CANopen master
+//! over a [`crate::bus::CanBus`] (`crate::cyclic::rt_arm::CanopenArm`): the in-process
+//! simulated bus with the firmware of every module and the plant (`sim:FILE.toml#ASSEMBLY`),
+//! SocketCAN (`socketcan:IFACE`) or socketcand (`socketcand:HOST:PORT/CHANNEL`, e.g. `modrob
+//! sim --socketcand`).
 
 use core::time::Duration;
 use std::path::PathBuf;
@@ -13,49 +16,43 @@ use sim::plant::{Plant, PlantConfig};
 
 use super::gate::Actuation;
 use super::payload::{JOINT_BEYOND_LIMITS, JOINT_BRAKED, JOINT_SATURATED, JointState, MAX_JOINTS};
+use crate::bus::BusAddr;
 
 /// Where the bus-cycle process finds its arm (`--bus`).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum BusSpec {
-    /// `sim-plant:FILE.toml#ASSEMBLY` (alias `sim:`): the physics plant of an assembly of a
-    /// characterization file, in-process.
+    /// `sim-plant:FILE.toml#ASSEMBLY`: the physics plant of an assembly of a characterization
+    /// file, in-process, no CAN bus (the fastest arm side; for the loop's own figures).
     SimPlant {
         /// Characterization file.
         file: PathBuf,
         /// Assembly name in it.
         assembly: String,
     },
-    /// `socketcan:IFACE` — CANopen over SocketCAN (not yet wired).
-    SocketCan(String),
-    /// `socketcand:HOST:PORT[/IFACE]` — CANopen over socketcand (not yet wired).
-    Socketcand(String),
+    /// A CAN bus address (`sim:`, `socketcan:`, `socketcand:` — [`BusAddr`]): the arm is
+    /// commissioned over it and driven by the cyclic CANopen master.
+    Can(BusAddr),
 }
 
 impl BusSpec {
     /// Parses a `--bus` value.
     pub fn parse(s: &str) -> anyhow::Result<BusSpec> {
-        let (scheme, rest) = s
-            .split_once(':')
-            .with_context(|| format!("--bus {s:?}: expected SCHEME:ADDRESS (sim-plant:FILE.toml#ASSEMBLY, socketcan:IFACE, socketcand:HOST:PORT)"))?;
-        match scheme {
-            "sim-plant" | "sim" => {
-                let (file, assembly) = rest.rsplit_once('#').with_context(|| {
-                    format!("--bus {s:?}: expected sim-plant:FILE.toml#ASSEMBLY (no '#ASSEMBLY')")
-                })?;
-                if file.is_empty() || assembly.is_empty() {
-                    bail!("--bus {s:?}: file and assembly must both be non-empty");
-                }
-                Ok(BusSpec::SimPlant {
-                    file: PathBuf::from(file),
-                    assembly: assembly.to_string(),
-                })
+        if let Some(rest) = s.strip_prefix("sim-plant:") {
+            let (file, assembly) = rest.rsplit_once('#').with_context(|| {
+                format!("--bus {s:?}: expected sim-plant:FILE.toml#ASSEMBLY (no '#ASSEMBLY')")
+            })?;
+            if file.is_empty() || assembly.is_empty() {
+                bail!("--bus {s:?}: file and assembly must both be non-empty");
             }
-            "socketcan" => Ok(BusSpec::SocketCan(rest.to_string())),
-            "socketcand" => Ok(BusSpec::Socketcand(rest.to_string())),
-            other => bail!(
-                "--bus {s:?}: unknown scheme {other:?} (known: sim-plant, sim, socketcan, socketcand)"
-            ),
+            return Ok(BusSpec::SimPlant {
+                file: PathBuf::from(file),
+                assembly: assembly.to_string(),
+            });
         }
+        let addr: BusAddr = s.parse().map_err(|e| {
+            anyhow::anyhow!("--bus: {e}; or sim-plant:FILE.toml#ASSEMBLY for the plant without CAN")
+        })?;
+        Ok(BusSpec::Can(addr))
     }
 }
 
@@ -204,18 +201,27 @@ mod tests {
                 assembly: "II".into()
             }
         );
-        assert!(matches!(
-            BusSpec::parse("sim:x.toml#I"),
-            Ok(BusSpec::SimPlant { .. })
-        ));
+        assert_eq!(
+            BusSpec::parse("sim:x.toml#I").unwrap(),
+            BusSpec::Can(BusAddr::Sim {
+                file: "x.toml".into(),
+                assembly: "I".into()
+            })
+        );
         assert_eq!(
             BusSpec::parse("socketcan:can0").unwrap(),
-            BusSpec::SocketCan("can0".into())
+            BusSpec::Can(BusAddr::SocketCan {
+                iface: "can0".into()
+            })
         );
+        assert!(matches!(
+            BusSpec::parse("socketcand:127.0.0.1:29536/can0"),
+            Ok(BusSpec::Can(BusAddr::Socketcand { port: 29536, .. }))
+        ));
         let e = BusSpec::parse("sim-plant:x.toml").unwrap_err().to_string();
         assert!(e.contains("#ASSEMBLY"), "{e}");
         let e = BusSpec::parse("tcp:x").unwrap_err().to_string();
-        assert!(e.contains("unknown scheme \"tcp\""), "{e}");
+        assert!(e.contains("tcp:x") && e.contains("sim-plant:"), "{e}");
         assert!(BusSpec::parse("nothing").is_err());
     }
 

@@ -18,13 +18,16 @@ use std::sync::{Arc, Mutex};
 
 use anyhow::anyhow;
 use iceoryx2::port::listener::ListenerWaitError;
+use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 
 use super::arm::ArmSide;
 use super::clock::{self, Pacing};
 use super::gate::{Actuation, CommandGate};
 use super::histogram::Histogram;
-use super::payload::{ArmEvent, ArmState, ArmStatus, JointState, MAX_JOINTS, TorqueCommand};
+use super::payload::{
+    ArmEvent, ArmModel, ArmState, ArmStatus, JointState, MAX_JOINTS, TorqueCommand,
+};
 use super::services::{self, BusPorts, DeadNode};
 
 /// Options of [`run_bus`].
@@ -36,6 +39,8 @@ pub struct BusOptions {
     pub assembly: String,
     /// Model hash of the assembly (status).
     pub model_hash: u64,
+    /// The records of the assembly, base first (published on the model service).
+    pub records: Vec<protocol::record::ModuleRecord>,
     /// Cycle rate, Hz.
     pub rate_hz: u32,
     /// Consecutive missed commands that trigger safe stop (≥ 1).
@@ -78,11 +83,15 @@ pub struct BusReport {
     pub period_jitter_us: [f64; 3],
     /// Controller's compute time per command, ns: p50, p99.
     pub control_ns: [u64; 2],
+    /// Time the arm side took per cycle (actuate, advance or SYNC + TPDO collection), µs:
+    /// p50, p99, max.
+    pub arm_us: [f64; 3],
     /// Final arm state.
     pub final_state: &'static str,
 }
 
 struct Stats {
+    arm: Histogram,
     rtt: Histogram,
     jitter: Histogram,
     control: Histogram,
@@ -154,6 +163,13 @@ pub fn run_bus(
         );
     }
     let ports = BusPorts::open(&node, &opts.arm)?;
+    // The model's records, once (history 1 hands them to controllers that connect later; the
+    // status period below runs `update_connections` so they get it without a new sample).
+    let model = ArmModel::new(&opts.records, opts.model_hash)?;
+    ports
+        .model
+        .send_copy(*model)
+        .map_err(|e| anyhow!("model: {e:?}"))?;
 
     // Dead-controller watch, off the real-time thread.
     let dead_count = Arc::new(AtomicU64::new(0));
@@ -210,6 +226,7 @@ pub fn run_bus(
 
     let buckets = 100_000;
     let mut stats = Stats {
+        arm: Histogram::new(100, buckets),    // 0.1 µs buckets up to 10 ms
         rtt: Histogram::new(100, buckets),    // 0.1 µs buckets up to 10 ms
         jitter: Histogram::new(100, buckets), // 0.1 µs buckets up to 10 ms
         control: Histogram::new(10, buckets), // 10 ns buckets up to 1 ms
@@ -298,7 +315,10 @@ pub fn run_bus(
             gate.force_safe_stop();
             out.actuation = Actuation::Brake;
         }
-        if let Err(e) = arm_side.exchange(out.actuation, &tau, &mut st) {
+        let arm0 = clock::now_ns();
+        let exchanged = arm_side.exchange(out.actuation, &tau, &mut st);
+        stats.arm.record(clock::now_ns() - arm0);
+        if let Err(e) = exchanged {
             gate.set_state(ArmState::Fault);
             status.last_event = ArmEvent::ArmFault as u32;
             status.event_cycle = k;
@@ -364,10 +384,13 @@ pub fn run_bus(
                 ),
             );
         }
-        if (changed || k.is_multiple_of(status_every))
-            && let Err(e) = publish_status(&mut status, &gate, k + 1)
-        {
-            break Err(anyhow!("status: {e:?}"));
+        if changed || k.is_multiple_of(status_every) {
+            if let Err(e) = publish_status(&mut status, &gate, k + 1) {
+                break Err(anyhow!("status: {e:?}"));
+            }
+            if let Err(e) = ports.model.update_connections() {
+                break Err(anyhow!("model: {e:?}"));
+            }
         }
 
         k += 1;
@@ -418,6 +441,11 @@ pub fn run_bus(
             us(stats.jitter.max()),
         ],
         control_ns: [stats.control.quantile(0.5), stats.control.quantile(0.99)],
+        arm_us: [
+            us(stats.arm.quantile(0.5)),
+            us(stats.arm.quantile(0.99)),
+            us(stats.arm.max()),
+        ],
         final_state: gate.state().name(),
     })
 }

@@ -282,8 +282,8 @@ impl ControlCycle {
 pub struct ControlOptions {
     /// Arm name (service names).
     pub arm: String,
-    /// Assembly name (must match the bus's).
-    pub assembly: String,
+    /// Assembly name (must match the bus's); `None` with the bus's records: accept the bus's.
+    pub assembly: Option<String>,
     /// Send an enable request when the arm is ready or safe-stopped at start.
     pub enable: bool,
     /// Stop after this much arm time running, s.
@@ -329,20 +329,29 @@ pub struct ControlReport {
     pub control_ns: [u64; 3],
 }
 
-/// The controller process: connects to `arm`'s services, checks that the bus runs the same
-/// assembly and model (`model_hash`), optionally enables the arm, then answers every state
-/// until the duration, a bus shutdown/death/stall, a safe stop or a signal.
+/// Where the controller's model comes from.
+#[derive(Clone, Copy, Debug)]
+pub enum ModelSource<'a> {
+    /// Records from a characterization file: the bus must run exactly these (model hash).
+    Records(&'a [ModuleRecord]),
+    /// The records the bus-cycle process publishes on `modrob/<arm>/model` (the commissioned
+    /// arm's own records), decoded and validated here.
+    Bus,
+}
+
+/// The controller process: connects to `arm`'s services, takes the model from `source` and
+/// checks that the bus runs the same assembly and model (`model_hash`), optionally enables the
+/// arm, then answers every state until the duration, a bus shutdown/death/stall, a safe stop
+/// or a signal.
 pub fn run_controller(
     opts: &ControlOptions,
-    records: &[ModuleRecord],
+    source: ModelSource<'_>,
     kind: ControllerKind,
     stop: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<ControlReport> {
     use std::sync::atomic::Ordering;
     services::validate_arm_name(&opts.arm)?;
     services::quiet_iceoryx_log();
-    let mut cycle = ControlCycle::new(kind, records)?;
-    let hash = super::model_hash(records)?;
     let (node, cleaned) = services::create_node(&services::control_node_name(&opts.arm))?;
     if cleaned > 0 {
         eprintln!("control: removed the resources of {cleaned} dead iceoryx2 node(s)");
@@ -370,7 +379,43 @@ pub fn run_controller(
         }
         std::thread::sleep(std::time::Duration::from_millis(5));
     };
-    if status.assembly() != opts.assembly
+    let bus_records;
+    let records = match source {
+        ModelSource::Records(r) => r,
+        ModelSource::Bus => {
+            let m = loop {
+                if let Some(m) = ports.model.receive().map_err(|e| anyhow!("model: {e:?}"))? {
+                    break *m.payload();
+                }
+                if clock::now_ns() - start > opts.connect_timeout_ms * 1_000_000 {
+                    bail!(
+                        "arm {:?}: no model on {} within {} ms",
+                        opts.arm,
+                        services::service_name(&opts.arm, "model"),
+                        opts.connect_timeout_ms
+                    );
+                }
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            };
+            bus_records = m
+                .records()
+                .with_context(|| format!("arm {:?}: the bus's model", opts.arm))?;
+            if super::model_hash(&bus_records)? != m.model_hash {
+                bail!(
+                    "arm {:?}: the model service's records do not match its hash {:016x}",
+                    opts.arm,
+                    m.model_hash
+                );
+            }
+            &bus_records[..]
+        }
+    };
+    let mut cycle = ControlCycle::new(kind, records)?;
+    let hash = super::model_hash(records)?;
+    if opts
+        .assembly
+        .as_deref()
+        .is_some_and(|a| a != status.assembly())
         || status.dof as usize != cycle.dof()
         || status.model_hash != hash
     {
@@ -381,7 +426,7 @@ pub fn run_controller(
             status.assembly(),
             status.dof,
             status.model_hash,
-            opts.assembly,
+            opts.assembly.as_deref().unwrap_or(status.assembly()),
             cycle.dof(),
             hash
         );

@@ -296,3 +296,114 @@ impl ArmStatus {
 pub const EVENT_STATE: usize = 1;
 /// Event id on `modrob/<arm>/enable`: request to (re-)enable the arm.
 pub const EVENT_ENABLE: usize = 1;
+
+/// Largest number of modules (joints and links) one [`ArmModel`] carries.
+pub const MAX_MODULES: usize = 16;
+
+/// The records the active model was synthesized from, published by the bus-cycle process on
+/// `modrob/<arm>/model` (history 1: a controller that connects later gets it), so a controller
+/// can build the same model without a characterization file — the commissioned arm's own
+/// records, exactly as uploaded (`protocol::record` encoding: version, postcard, CRC-32).
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+#[repr(C)]
+#[type_name("modrob::ArmModel")]
+pub struct ArmModel {
+    /// [`super::model_hash`] of the records (equals [`ArmStatus::model_hash`]).
+    pub model_hash: u64,
+    /// Number of records, base first.
+    pub count: u32,
+    /// Bytes used in each entry of `records`.
+    pub lens: [u16; MAX_MODULES],
+    /// Encoded records.
+    pub records: [[u8; protocol::record::MAX_ENCODED_LEN]; MAX_MODULES],
+}
+
+/// Why an [`ArmModel`] could not be built or read.
+#[derive(Debug, thiserror::Error)]
+pub enum ArmModelError {
+    /// More modules than [`MAX_MODULES`].
+    #[error("{0} modules, the model service carries at most {MAX_MODULES}")]
+    TooMany(usize),
+    /// A record could not be encoded.
+    #[error("record {index} (serial {serial}): encoding failed: {detail}")]
+    Encode {
+        /// Chain position, base = 0.
+        index: usize,
+        /// Serial from the record.
+        serial: u32,
+        /// The encoder's message.
+        detail: String,
+    },
+    /// A `count` or `lens` entry out of range.
+    #[error("model service: {0}")]
+    Malformed(String),
+    /// A record did not decode or validate.
+    #[error("model service record {index}: {detail}")]
+    Record {
+        /// Chain position, base = 0.
+        index: usize,
+        /// Decoder / validator message (names the byte offset or field).
+        detail: String,
+    },
+}
+
+impl ArmModel {
+    /// Encodes `records` (base first).
+    pub fn new(
+        records: &[protocol::record::ModuleRecord],
+        model_hash: u64,
+    ) -> Result<Box<ArmModel>, ArmModelError> {
+        if records.len() > MAX_MODULES {
+            return Err(ArmModelError::TooMany(records.len()));
+        }
+        let mut m = Box::new(ArmModel {
+            model_hash,
+            count: records.len() as u32,
+            lens: [0; MAX_MODULES],
+            records: [[0; protocol::record::MAX_ENCODED_LEN]; MAX_MODULES],
+        });
+        for (i, r) in records.iter().enumerate() {
+            let len = protocol::record::encode(r, &mut m.records[i]).map_err(|e| {
+                ArmModelError::Encode {
+                    index: i,
+                    serial: r.identity.serial,
+                    detail: format!("{e}"),
+                }
+            })?;
+            m.lens[i] = len as u16;
+        }
+        Ok(m)
+    }
+
+    /// Decodes and validates every record (CRC, version, postcard, physical consistency).
+    pub fn records(&self) -> Result<Vec<protocol::record::ModuleRecord>, ArmModelError> {
+        let n = self.count as usize;
+        if n == 0 || n > MAX_MODULES {
+            return Err(ArmModelError::Malformed(format!(
+                "count {n} (must be 1..={MAX_MODULES})"
+            )));
+        }
+        let mut out = Vec::with_capacity(n);
+        for i in 0..n {
+            let len = usize::from(self.lens[i]);
+            if len > protocol::record::MAX_ENCODED_LEN {
+                return Err(ArmModelError::Malformed(format!(
+                    "record {i}: length {len} > {}",
+                    protocol::record::MAX_ENCODED_LEN
+                )));
+            }
+            let r = protocol::record::decode(&self.records[i][..len]).map_err(|e| {
+                ArmModelError::Record {
+                    index: i,
+                    detail: format!("{e}"),
+                }
+            })?;
+            protocol::record::validate(&r).map_err(|e| ArmModelError::Record {
+                index: i,
+                detail: format!("serial {}: {e}", r.identity.serial),
+            })?;
+            out.push(r);
+        }
+        Ok(out)
+    }
+}

@@ -7,6 +7,7 @@
 //! | `modrob/<arm>/state` | pub/sub [`JointState`] | bus → controller | buffer 1, safe overflow |
 //! | `modrob/<arm>/command` | pub/sub [`TorqueCommand`] | controller → bus | buffer 1, safe overflow |
 //! | `modrob/<arm>/status` | pub/sub [`ArmStatus`] | bus → anyone | buffer 1, history 1 |
+//! | `modrob/<arm>/model` | pub/sub [`ArmModel`] | bus → anyone | buffer 1, history 1: the records of the active model |
 //! | `modrob/<arm>/wake` | event | bus → controller | "new state" |
 //! | `modrob/<arm>/enable` | event | controller → bus | "re-enable" |
 //!
@@ -22,7 +23,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use super::payload::{ArmStatus, JointState, TorqueCommand};
+use super::payload::{ArmModel, ArmStatus, JointState, TorqueCommand};
 
 /// Longest arm name, bytes.
 pub const MAX_ARM_NAME: usize = 64;
@@ -202,6 +203,8 @@ pub struct BusPorts {
     pub command: Sub<TorqueCommand>,
     /// Status out.
     pub status: Pub<ArmStatus>,
+    /// The active model's records out (history 1).
+    pub model: Pub<ArmModel>,
     /// "New state" wake-up out.
     pub wake: Notifier<ipc::Service>,
     /// Enable requests in.
@@ -214,6 +217,7 @@ impl BusPorts {
         let st = pubsub::<JointState>(node, &service_name(arm, "state"), 0)?;
         let cmd = pubsub::<TorqueCommand>(node, &service_name(arm, "command"), 0)?;
         let status = pubsub::<ArmStatus>(node, &service_name(arm, "status"), 1)?;
+        let model = pubsub::<ArmModel>(node, &service_name(arm, "model"), 1)?;
         let wake = event(node, &service_name(arm, "wake"))?;
         let enable = event(node, &service_name(arm, "enable"))?;
         let ports = BusPorts {
@@ -230,6 +234,10 @@ impl BusPorts {
                 .publisher_builder()
                 .create()
                 .map_err(|e| anyhow!("status publisher: {e:?}"))?,
+            model: model
+                .publisher_builder()
+                .create()
+                .map_err(|e| anyhow!("model publisher: {e:?}"))?,
             wake: wake
                 .notifier_builder()
                 .create()
@@ -251,6 +259,8 @@ pub struct ControlPorts {
     pub command: Pub<TorqueCommand>,
     /// Status in (history 1: the latest on connect).
     pub status: Sub<ArmStatus>,
+    /// The active model's records in (history 1).
+    pub model: Sub<ArmModel>,
     /// "New state" wake-ups in.
     pub wake: Listener<ipc::Service>,
     /// Enable requests out.
@@ -263,6 +273,7 @@ impl ControlPorts {
         let st = pubsub::<JointState>(node, &service_name(arm, "state"), 0)?;
         let cmd = pubsub::<TorqueCommand>(node, &service_name(arm, "command"), 0)?;
         let status = pubsub::<ArmStatus>(node, &service_name(arm, "status"), 1)?;
+        let model = pubsub::<ArmModel>(node, &service_name(arm, "model"), 1)?;
         let wake = event(node, &service_name(arm, "wake"))?;
         let enable = event(node, &service_name(arm, "enable"))?;
         Ok(ControlPorts {
@@ -281,6 +292,12 @@ impl ControlPorts {
                 .history_request(1)
                 .create()
                 .map_err(|e| anyhow!("status subscriber: {e:?}"))?,
+            model: model
+                .subscriber_builder()
+                .buffer_size(1)
+                .history_request(1)
+                .create()
+                .map_err(|e| anyhow!("model subscriber: {e:?}"))?,
             wake: wake
                 .listener_builder()
                 .create()

@@ -144,6 +144,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
         arm: arm_name,
         assembly,
         model_hash: crate::rt::model_hash(&records)?,
+        records: records.clone(),
         rate_hz: a.rate,
         max_missed: u32::MAX,
         max_cycles: Some(running_cycles + 30 * u64::from(a.rate)),

@@ -1,0 +1,123 @@
+//! A spawned `modrob` process (the test crate's own binary) whose stdout lines arrive on a
+//! channel: the process tests' one helper for starting, watching and stopping the real
+//! binaries.
+
+#![allow(dead_code)] // each test file uses its own subset
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// A spawned `modrob` process whose stdout lines arrive on a channel.
+pub struct Proc {
+    child: Child,
+    lines: Receiver<String>,
+    /// Lines read so far and not yet returned by `finish`.
+    pub seen: Vec<String>,
+}
+
+impl Proc {
+    /// Starts `modrob ARGS`, stderr inherited.
+    pub fn spawn(args: &[&str]) -> Proc {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_modrob"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let out = child.stdout.take().unwrap();
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Proc {
+            child,
+            lines: rx,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Waits for a JSON line with `"event": event`; panics after `timeout`.
+    pub fn wait_event(&mut self, event: &str, timeout: Duration) -> Value {
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            let line = self.lines.recv_timeout(left).unwrap_or_else(|_| {
+                panic!("no {event:?} event within {timeout:?}; saw {:?}", self.seen)
+            });
+            self.seen.push(line.clone());
+            let v: Value = serde_json::from_str(&line).unwrap();
+            if v["event"] == event {
+                return v;
+            }
+        }
+    }
+
+    /// All remaining stdout lines until the process exits (bounded by `timeout`).
+    pub fn finish(&mut self, timeout: Duration) -> (i32, Vec<Value>) {
+        let end = Instant::now() + timeout;
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(
+                Instant::now() < end,
+                "process did not exit within {timeout:?}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let mut out: Vec<Value> = self
+            .seen
+            .drain(..)
+            .map(|l| serde_json::from_str(&l).unwrap())
+            .collect();
+        while let Ok(l) = self.lines.recv_timeout(Duration::from_millis(500)) {
+            out.push(serde_json::from_str(&l).unwrap());
+        }
+        (status.code().unwrap_or(-1), out)
+    }
+
+    pub fn kill9(&mut self) {
+        self.child.kill().unwrap(); // SIGKILL
+        self.child.wait().unwrap();
+    }
+
+    pub fn sigterm(&self) {
+        // SAFETY: plain kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+    }
+
+    /// Waits for a stdout line (JSON or not) for which `pred` holds; panics after `timeout`.
+    pub fn wait_line(&mut self, timeout: Duration, pred: impl Fn(&str) -> bool) -> String {
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            let line = self.lines.recv_timeout(left).unwrap_or_else(|_| {
+                panic!("no matching line within {timeout:?}; saw {:?}", self.seen)
+            });
+            if pred(&line) {
+                return line;
+            }
+            self.seen.push(line);
+        }
+    }
+
+    /// The process id.
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
