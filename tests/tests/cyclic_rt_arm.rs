@@ -225,3 +225,87 @@ fn caller_paced_exchanges_sync_on_the_callers_grid() {
     }
     assert_eq!(checked, cycles);
 }
+
+/// The heartbeat watch of the running master: a link module (no TPDO that could go missing)
+/// losing power is noticed within the timeout and named; a joint that loses power is noticed
+/// by its missing TPDOs within `max_consecutive_misses + 1` cycles; a joint reset by someone
+/// else's NMT command is noticed by its boot-up — each time the exchange fails naming the
+/// module's node and serial instead of running on with an arm that changed.
+#[test]
+fn heartbeat_watch_names_a_module_that_vanishes_or_resets() {
+    use host::bus::CanBus;
+    use host::cyclic::CyclicError;
+    use protocol::time::Duration;
+    let records = lwa4p("II");
+    // (module index, what happens to it)
+    for (k, what) in [(2usize, "link off"), (3, "joint off"), (4, "joint reset")] {
+        let mut asm = SimAssembly::new(
+            &records,
+            AssemblyOptions {
+                plant: Some(PlantConfig::nominal(&records)),
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap();
+        let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
+        let mut m = configure(&mut asm, &c, &CyclicOptions::virtual_time(500.0)).unwrap();
+        let watched: Vec<(u8, u32)> = c.modules.iter().map(|x| (x.node_id, x.serial)).collect();
+        let now = asm.now();
+        m.watch_heartbeats(&watched, Duration::from_millis(300), now);
+        let mut s = m.sample_buffer();
+        let tau = vec![0.0; m.dof()];
+        // A second of healthy running: every module's 100 ms heartbeat keeps the watch happy.
+        for _ in 0..500 {
+            m.cycle(&mut asm, &tau, &mut s).unwrap();
+        }
+        let (node, serial) = (c.modules[k].node_id, c.modules[k].serial);
+        let is_link = c.modules[k].kind != protocol::record::ModuleKind::Joint;
+        assert_eq!(is_link, what == "link off");
+        match what {
+            "joint reset" => {
+                let f = protocol::wire::CanFrame::new_standard(0x000, &[0x81, node]).unwrap();
+                asm.send(&f).unwrap();
+            }
+            _ => asm.set_power(k, false),
+        }
+        let t_off = asm.now();
+        let mut cycles = 0;
+        let err = loop {
+            cycles += 1;
+            if let Err(e) = m.cycle(&mut asm, &tau, &mut s) {
+                break e;
+            }
+            assert!(cycles < 500, "{what}: module {k} not noticed within 1 s");
+        };
+        let took = asm.now() - t_off;
+        eprintln!("{what}: module {k} (node {node}): {err} after {took:?}, {cycles} cycles");
+        match (what, err) {
+            (
+                "link off",
+                CyclicError::HeartbeatLost {
+                    node: n, serial: s, ..
+                },
+            ) => {
+                assert_eq!((n, s), (node, serial));
+                assert!(took <= Duration::from_millis(305), "{took:?}");
+            }
+            (
+                "joint off",
+                CyclicError::MissedTpdos {
+                    node: n, serial: s, ..
+                },
+            ) => {
+                assert_eq!((n, s), (node, serial));
+                assert_eq!(cycles, 4, "3 misses allowed, the 4th fails");
+            }
+            ("joint reset", CyclicError::NodeReset { node: n, serial: s }) => {
+                assert_eq!((n, s), (node, serial));
+                assert!(
+                    cycles <= 4,
+                    "boot-up noticed before the TPDO misses: {cycles}"
+                );
+            }
+            (w, e) => panic!("{w}: module {k}: unexpected {e}"),
+        }
+    }
+}

@@ -135,6 +135,10 @@ pub struct CanArgs {
     /// the host heartbeat this long stops its drive.
     #[arg(long, default_value_t = 50)]
     pub consumer_timeout_ms: u64,
+    /// A module whose heartbeat is silent this long stops the arm, ms (default: three
+    /// heartbeat producer periods as commissioning set them).
+    #[arg(long)]
+    pub heartbeat_timeout_ms: Option<u64>,
     /// Torque command deadline of the simulated modules' firmware (sim: only), ms.
     #[arg(long, default_value_t = 10)]
     pub command_deadline_ms: u64,
@@ -215,7 +219,15 @@ pub fn canopen_arm<B: CanBus>(
         CyclicOptions::real_bus(f64::from(rate))
     };
     yopts.consumer_timeout = protocol::time::Duration::from_millis(can.consumer_timeout_ms);
-    let master = configure(&mut bus, &c, &yopts).context("configuring the cyclic exchange")?;
+    let mut master = configure(&mut bus, &c, &yopts).context("configuring the cyclic exchange")?;
+    let producer = copts
+        .heartbeat_period
+        .unwrap_or(protocol::time::Duration::from_millis(100));
+    let hb_timeout = can
+        .heartbeat_timeout_ms
+        .map_or(producer * 3, protocol::time::Duration::from_millis);
+    let watched: Vec<(u8, u32)> = c.modules.iter().map(|m| (m.node_id, m.serial)).collect();
+    master.watch_heartbeats(&watched, hb_timeout, bus.now());
     let period_us = 1_000_000 / u64::from(rate);
     let pacing = if virtual_time {
         MasterPacing::OwnGrid

@@ -258,6 +258,7 @@ pub fn configure<B: CanBus + ?Sized>(
         received: vec![false; n],
         stats: CycleStats::default(),
         opts: opts.clone(),
+        hb_watch: None,
     })
 }
 

@@ -11,6 +11,42 @@ pub enum CyclicError {
     /// The bus backend failed.
     #[error("bus: {0}")]
     Bus(#[from] BusError),
+    /// A module sent its boot-up while the arm was running: it was reset or power-cycled
+    /// (its drive, PDO configuration and node state are gone).
+    #[error("node {node} (serial {serial}): boot-up while running — the module was reset")]
+    NodeReset {
+        /// Node-ID.
+        node: u8,
+        /// Serial.
+        serial: u32,
+    },
+    /// A joint's heartbeat reports an NMT state other than operational.
+    #[error(
+        "node {node} (serial {serial}): heartbeat reports NMT state 0x{state:02X}, not operational (0x05)"
+    )]
+    NodeState {
+        /// Node-ID.
+        node: u8,
+        /// Serial.
+        serial: u32,
+        /// The NMT state byte.
+        state: u8,
+    },
+    /// No heartbeat from a module for longer than the watch's timeout (unplugged, dead, or
+    /// the bus is cut between host and module).
+    #[error(
+        "node {node} (serial {serial}): no heartbeat for {silent_ms} ms (timeout {timeout_ms} ms)"
+    )]
+    HeartbeatLost {
+        /// Node-ID.
+        node: u8,
+        /// Serial.
+        serial: u32,
+        /// Time since the last heartbeat, ms.
+        silent_ms: u64,
+        /// The timeout, ms.
+        timeout_ms: u64,
+    },
     /// An option is out of range.
     #[error("cyclic options: `{field}` = {value}: {requirement}")]
     Options {

@@ -105,9 +105,79 @@ impl CyclicMaster {
         Ok(())
     }
 
+    /// Watches the heartbeats of `modules` (node-ID, serial; every module of the arm, links
+    /// included) from `now` on: module docs, "Heartbeat watch". `timeout` is typically three
+    /// producer periods.
+    pub fn watch_heartbeats(&mut self, modules: &[(u8, u32)], timeout: Duration, now: Instant) {
+        let mut w = super::HeartbeatWatch {
+            timeout,
+            index: [0; 128],
+            nodes: Vec::with_capacity(modules.len()),
+        };
+        for &(node, serial) in modules {
+            if let Some(id) = protocol::cob::NodeId::new(node)
+                && w.index[usize::from(node)] == 0
+                && w.nodes.len() < 255
+            {
+                w.nodes.push((id, serial, now));
+                w.index[usize::from(node)] = w.nodes.len() as u8;
+            }
+        }
+        self.hb_watch = Some(Box::new(w));
+    }
+
+    /// After an SDO phase (heartbeats were consumed by it): the watch starts over at `now`.
+    fn rearm_watch(&mut self, now: Instant) {
+        if let Some(w) = &mut self.hb_watch {
+            w.nodes.iter_mut().for_each(|n| n.2 = now);
+        }
+    }
+
+    /// Silent modules (module docs).
+    fn check_watch(&self, now: Instant) -> Result<(), CyclicError> {
+        let Some(w) = &self.hb_watch else {
+            return Ok(());
+        };
+        for &(node, serial, last) in &w.nodes {
+            let silent = now - last;
+            if silent > w.timeout {
+                return Err(CyclicError::HeartbeatLost {
+                    node: node.get(),
+                    serial,
+                    silent_ms: silent.as_millis() as u64,
+                    timeout_ms: w.timeout.as_millis() as u64,
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// A frame outside the collection window: late TPDOs are counted, an EMCY (error code ≠ 0)
-    /// of a joint is an error, everything else is ignored.
-    fn other_frame(&mut self, f: &CanFrame) -> Result<(), CyclicError> {
+    /// of a joint is an error, a watched module's heartbeat is checked (module docs),
+    /// everything else is ignored.
+    fn other_frame(&mut self, f: &CanFrame, now: Instant) -> Result<(), CyclicError> {
+        if let (Some(w), Some(id)) = (&mut self.hb_watch, f.cob_id())
+            && (0x701..=0x77F).contains(&id)
+            && let [state, ..] = f.payload()
+        {
+            let node = (id - 0x700) as u8;
+            let k = w.index[usize::from(node)];
+            if k != 0 {
+                let entry = &mut w.nodes[usize::from(k - 1)];
+                entry.2 = now;
+                let serial = entry.1;
+                if *state == 0x00 {
+                    return Err(CyclicError::NodeReset { node, serial });
+                }
+                if self.node_joint[usize::from(node)] != 0 && *state != 0x05 {
+                    return Err(CyclicError::NodeState {
+                        node,
+                        serial,
+                        state: *state,
+                    });
+                }
+            }
+        }
         if let Some((node, e)) = Emcy::parse(f) {
             let j = self.node_joint[usize::from(node.get())];
             if j != 0 && e.error_code != 0 {
@@ -227,7 +297,7 @@ impl CyclicMaster {
                     self.stats.late_tpdos += 1;
                 }
             } else {
-                self.other_frame(&f)?;
+                self.other_frame(&f, bus.now())?;
             }
         }
         let t_sync = bus.now().max(self.next_sync);
@@ -259,7 +329,7 @@ impl CyclicMaster {
                 0
             };
             if j == 0 {
-                self.other_frame(&f)?;
+                self.other_frame(&f, bus.now())?;
                 continue;
             }
             let j = usize::from(j - 1);
@@ -285,6 +355,7 @@ impl CyclicMaster {
             let dt = (bus.now() - t_sync).as_micros() as u64;
             self.stats.max_collect_us = self.stats.max_collect_us.max(dt);
         }
+        self.check_watch(bus.now())?;
         out.time = t_sync;
         out.has_velocity = want == 8;
         self.next_sync = t_sync + self.period;
@@ -349,6 +420,8 @@ impl CyclicMaster {
             }
         }
         self.next_heartbeat = s.heartbeat.map_or(self.next_heartbeat, |h| h.2);
+        let now = s.link.now();
+        self.rearm_watch(now);
         first.map_or(Ok(()), Err)
     }
 
@@ -388,6 +461,8 @@ impl CyclicMaster {
             }
         }
         self.next_heartbeat = s.heartbeat.map_or(self.next_heartbeat, |h| h.2);
+        let now = s.link.now();
+        self.rearm_watch(now);
         for jt in &mut self.joints {
             jt.misses = 0;
         }

@@ -65,7 +65,14 @@
 //! joint coordinate; δ^J is part of the model's γ (synthesis.md), so `q` goes to the model
 //! unchanged. Velocity (if mapped): counts/s the same way. A missing TPDO keeps the joint's
 //! previous value and marks it stale; more than [`CyclicOptions::max_consecutive_misses`] in
-//! a row is [`CyclicError::MissedTpdos`]. Nothing is allocated per cycle: buffers are sized in
+//! a row is [`CyclicError::MissedTpdos`].
+//!
+//! ## Heartbeat watch ([`CyclicMaster::watch_heartbeats`])
+//! Every module's heartbeat (producer time set at commissioning; link modules too — they send
+//! no TPDO) is checked in each period: a boot-up is [`CyclicError::NodeReset`], a joint whose
+//! heartbeat is not *operational* is [`CyclicError::NodeState`], a module silent for longer
+//! than the timeout is [`CyclicError::HeartbeatLost`] — the arm changed or broke; the caller
+//! stops it and re-commissions. Nothing is allocated per cycle: buffers are sized in
 //! [`configure`] ([`CyclicMaster::sample_buffer`]).
 
 pub mod budget;
@@ -297,4 +304,15 @@ pub struct CyclicMaster {
     received: Vec<bool>,
     stats: CycleStats,
     opts: CyclicOptions,
+    hb_watch: Option<Box<HeartbeatWatch>>,
+}
+
+/// The modules' heartbeats as the running master watches them ([`CyclicMaster::watch_heartbeats`]).
+#[derive(Debug)]
+struct HeartbeatWatch {
+    timeout: Duration,
+    /// Node-ID → watched-module index + 1 (0 = not watched).
+    index: [u8; 128],
+    /// (node, serial, last heartbeat or watch start).
+    nodes: Vec<(NodeId, u32, Instant)>,
 }
