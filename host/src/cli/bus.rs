@@ -195,14 +195,15 @@ fn bus_options(
 }
 
 /// A commissioned, configured CANopen arm on `bus`, ready for [`bus_cycle::run_bus`]
-/// (module docs of [`crate::cyclic::rt_arm`]). Prints a `commissioned` event line.
+/// (module docs of [`crate::cyclic::rt_arm`]), with the uploaded records and the
+/// `commissioned` event line (JSON) to print.
 pub fn canopen_arm<B: CanBus>(
     mut bus: B,
     arm: &str,
     can: &CanArgs,
     rate: u32,
     virtual_time: bool,
-) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>)> {
+) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>, serde_json::Value)> {
     if rate == 0 {
         bail!("--rate must be > 0 Hz");
     }
@@ -239,9 +240,7 @@ pub fn canopen_arm<B: CanBus>(
         }
     };
     let serials: Vec<u32> = c.modules.iter().map(|m| m.serial).collect();
-    println!(
-        "{}",
-        serde_json::json!({
+    let event = serde_json::json!({
             "arm": arm,
             "event": "commissioned",
             "modules": c.modules.len(),
@@ -249,10 +248,9 @@ pub fn canopen_arm<B: CanBus>(
             "serials": serials,
             "bus_ms": c.timing.bus_ms,
             "tpdo": format!("{:?}", master.layout()),
-        })
-    );
+    });
     let arm = CanopenArm::new(arm, bus, master, pacing)?;
-    Ok((c.records, arm))
+    Ok((c.records, arm, event))
 }
 
 fn run_can<B: CanBus>(
@@ -261,7 +259,10 @@ fn run_can<B: CanBus>(
     default_assembly: &str,
     virtual_time: bool,
 ) -> anyhow::Result<ExitCode> {
-    let (records, mut arm) = canopen_arm(bus, &a.arm, &a.can, a.rate, virtual_time)?;
+    // Shared memory first: nothing slow between configuring the drives and the first cycle.
+    let service = bus_cycle::BusService::open(&a.arm)?;
+    let (records, mut arm, event) = canopen_arm(bus, &a.arm, &a.can, a.rate, virtual_time)?;
+    println!("{event}");
     let assembly = a
         .can
         .assembly
@@ -271,7 +272,7 @@ fn run_can<B: CanBus>(
     bus_cycle::install_signal_handlers();
     a.rt.apply();
     let stop = AtomicBool::new(false);
-    let report = bus_cycle::run_bus(&opts, &mut arm, &stop);
+    let report = bus_cycle::run_service(service, &opts, &mut arm, &stop);
     let stats = arm.master().stats();
     let shutdown = arm.shutdown();
     let report = report?;

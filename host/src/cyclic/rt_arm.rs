@@ -15,8 +15,8 @@
 //! own SYNC grid ([`CyclicMaster::cycle`]) advances the simulation by exactly one period per
 //! exchange, so simulated time keeps step with the loop's wall-clock cycles.
 //!
-//! State out: `q` from the TPDOs (rad); `dq` from the TPDO velocity when mapped, else the
-//! backward difference of the sampled positions over the period (rad/s); status bits
+//! State out: `q` from the TPDOs (rad); `dq` from the TPDO velocity when mapped, else from the
+//! paper's kinematic Kalman filter over the sampled positions (rad/s); status bits
 //! `JOINT_BRAKED` while braked, `JOINT_SATURATED` when the ‰ command hit the record's torque
 //! limit, `JOINT_FAULT` for a joint whose TPDO is stale this cycle. No allocation per cycle.
 
@@ -24,6 +24,7 @@ use anyhow::Context;
 
 use super::{CyclicMaster, JointSample};
 use crate::bus::CanBus;
+use crate::control::{KalmanTuning, KinematicKalmanFilter};
 use crate::rt::arm::ArmSide;
 use crate::rt::gate::Actuation;
 use crate::rt::payload::{JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED, JointState, MAX_JOINTS};
@@ -49,8 +50,7 @@ pub struct CanopenArm<B: CanBus> {
     sample: JointSample,
     name: String,
     tau: [f64; MAX_JOINTS],
-    q_prev: [f64; MAX_JOINTS],
-    started: bool,
+    kalman: Option<KinematicKalmanFilter>,
     braked: bool,
 }
 
@@ -73,6 +73,25 @@ impl<B: CanBus> CanopenArm<B> {
             );
         }
         let sample = master.sample_buffer();
+        // Position-only TPDOs: velocity from the paper's kinematic Kalman filter over the
+        // sampled positions (one filter per joint, the encoder resolution as measurement
+        // noise), not a noisy backward difference.
+        let kalman = if sample.has_velocity {
+            None
+        } else {
+            let tuning: Vec<KalmanTuning> = (0..master.dof())
+                .map(|j| {
+                    KalmanTuning::new(
+                        master.resolution(j),
+                        crate::experiment::spec::DEFAULT_JERK_PSD,
+                    )
+                })
+                .collect();
+            Some(
+                KinematicKalmanFilter::new(master.period().as_secs_f64(), &tuning)
+                    .with_context(|| format!("velocity filter of {name}"))?,
+            )
+        };
         master
             .quick_stop(&mut bus)
             .with_context(|| format!("braking {name} after configuration"))?;
@@ -83,8 +102,7 @@ impl<B: CanBus> CanopenArm<B> {
             sample,
             name: name.to_string(),
             tau: [0.0; MAX_JOINTS],
-            q_prev: [0.0; MAX_JOINTS],
-            started: false,
+            kalman,
             braked: true,
         })
     }
@@ -164,17 +182,16 @@ impl<B: CanBus> ArmSide for CanopenArm<B> {
             }
         }
         .with_context(|| format!("bus cycle of {}", self.name))?;
-        let dt = self.master.period().as_secs_f64();
+        if let Some(kf) = &mut self.kalman {
+            kf.update(&self.sample.q[..n])
+                .with_context(|| format!("velocity filter of {}", self.name))?;
+        }
         for j in 0..n {
             out.q[j] = self.sample.q[j];
-            out.dq[j] = if self.sample.has_velocity {
-                self.sample.dq[j]
-            } else if self.started {
-                (self.sample.q[j] - self.q_prev[j]) / dt
-            } else {
-                0.0
+            out.dq[j] = match &self.kalman {
+                Some(kf) => kf.velocity()[j],
+                None => self.sample.dq[j],
             };
-            self.q_prev[j] = self.sample.q[j];
             let mut s = 0;
             if self.braked {
                 s |= JOINT_BRAKED;
@@ -188,7 +205,6 @@ impl<B: CanBus> ArmSide for CanopenArm<B> {
             }
             out.status[j] = s;
         }
-        self.started = true;
         out.n = n as u32;
         out.t_ns = self.sample.time.as_micros() * 1000;
         Ok(())

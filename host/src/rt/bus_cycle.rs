@@ -131,14 +131,67 @@ fn print_event(to_stderr: bool, arm: &str, cycle: u64, event: ArmEvent, extra: &
     }
 }
 
-/// Runs the bus cycle of `arm_side` until a limit, a signal (`stop`) or an arm fault.
+/// The bus-cycle process's iceoryx2 node and ports, opened before the arm side exists: a CAN
+/// arm is commissioned and its drives configured after this, so nothing slow (node creation,
+/// dead-node cleanup, service setup: tens of ms) lies between the configuration and the first
+/// cycle — the modules would otherwise miss the host heartbeat (EMCY 0x8130).
+pub struct BusService {
+    arm: String,
+    node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    ports: BusPorts,
+}
+
+impl BusService {
+    /// Creates the node of `arm`'s bus process (cleaning up dead nodes), refuses a second bus
+    /// process for the same arm, opens the ports.
+    pub fn open(arm: &str) -> anyhow::Result<BusService> {
+        services::validate_arm_name(arm)?;
+        services::quiet_iceoryx_log();
+        let (node, cleaned) = services::create_node(&services::bus_node_name(arm))?;
+        if cleaned > 0 {
+            eprintln!("bus: removed the resources of {cleaned} dead iceoryx2 node(s)");
+        }
+        // iceoryx2 allows two nodes of one name: refuse a second bus process for this arm.
+        if services::alive_count(&services::bus_node_name(arm))? > 1 {
+            anyhow::bail!(
+                "another bus-cycle process for arm {arm:?} is running (node {:?}); one arm, one bus",
+                services::bus_node_name(arm)
+            );
+        }
+        let ports = BusPorts::open(&node, arm)?;
+        Ok(BusService {
+            arm: arm.to_string(),
+            node,
+            ports,
+        })
+    }
+}
+
+/// Runs the bus cycle of `arm_side` until a limit, a signal (`stop`) or an arm fault
+/// ([`BusService::open`] + [`run_service`]).
 pub fn run_bus(
     opts: &BusOptions,
     arm_side: &mut dyn ArmSide,
     stop: &AtomicBool,
 ) -> anyhow::Result<BusReport> {
-    services::validate_arm_name(&opts.arm)?;
-    services::quiet_iceoryx_log();
+    let service = BusService::open(&opts.arm)?;
+    run_service(service, opts, arm_side, stop)
+}
+
+/// Runs the bus cycle on an opened service (its arm name must be `opts.arm`).
+pub fn run_service(
+    service: BusService,
+    opts: &BusOptions,
+    arm_side: &mut dyn ArmSide,
+    stop: &AtomicBool,
+) -> anyhow::Result<BusReport> {
+    if service.arm != opts.arm {
+        anyhow::bail!(
+            "bus service of arm {:?} used for arm {:?}",
+            service.arm,
+            opts.arm
+        );
+    }
     if opts.rate_hz == 0 {
         anyhow::bail!("--rate must be > 0 Hz");
     }
@@ -150,19 +203,9 @@ pub fn run_bus(
         );
     }
     let period_ns = 1_000_000_000u64 / u64::from(opts.rate_hz);
-    let (node, cleaned) = services::create_node(&services::bus_node_name(&opts.arm))?;
-    if cleaned > 0 {
-        eprintln!("bus: removed the resources of {cleaned} dead iceoryx2 node(s)");
-    }
-    // iceoryx2 allows two nodes of one name: refuse a second bus process for this arm.
-    if services::alive_count(&services::bus_node_name(&opts.arm))? > 1 {
-        anyhow::bail!(
-            "another bus-cycle process for arm {:?} is running (node {:?}); one arm, one bus",
-            opts.arm,
-            services::bus_node_name(&opts.arm)
-        );
-    }
-    let ports = BusPorts::open(&node, &opts.arm)?;
+    let BusService {
+        node: _node, ports, ..
+    } = service;
     // The model's records, once (history 1 hands them to controllers that connect later; the
     // status period below runs `update_connections` so they get it without a new sample).
     let model = ArmModel::new(&opts.records, opts.model_hash)?;

@@ -15,8 +15,10 @@ use std::sync::atomic::AtomicBool;
 
 use serde::Serialize;
 
-use crate::cli::bus::{PlantArgs, RtArgs, sim_arm};
-use crate::rt::arm::BusSpec;
+use sim::assembly::{AssemblyOptions, SimAssembly};
+
+use crate::cli::bus::{CanArgs, PlantArgs, RtArgs, canopen_arm, sim_arm};
+use crate::rt::arm::{ArmSide, BusSpec};
 use crate::rt::bus_cycle::{self, BusOptions};
 use crate::rt::clock::{self, Pacing};
 use crate::rt::control_loop::ControllerKind;
@@ -45,8 +47,65 @@ pub struct BenchLoopArgs {
     /// Control law of the controller process.
     #[arg(long, value_enum, default_value_t = ControllerKind::Id)]
     pub controller: ControllerKind,
+    /// The arm behind the bus process: the physics plant alone, or the simulated CAN bus
+    /// in-process (commissioning, SYNC/PDO with the firmware of every module, plant).
+    #[arg(long, value_enum, default_value_t = ArmSideArg::Plant)]
+    pub arm_side: ArmSideArg,
+    /// First measure the machine alone for the same duration: a bare loop sleeping until the
+    /// same absolute deadlines (no IPC, no arm) — wake-up latency and deadlines a loop that
+    /// does nothing would already miss (a cyclictest-like baseline of this machine).
+    #[arg(long)]
+    pub baseline: bool,
     #[command(flatten)]
     pub rt: RtArgs,
+}
+
+/// `--arm-side`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ArmSideArg {
+    /// `sim-plant:` — the plant, no CAN.
+    Plant,
+    /// `sim:` — the simulated CAN bus with the firmware in the loop.
+    Can,
+}
+
+/// The bare-loop baseline (`--baseline`).
+#[derive(Debug, Serialize)]
+struct Baseline {
+    cycles: u64,
+    /// Wake-ups later than one period after their deadline (what a loop with zero work
+    /// already misses).
+    late_by_a_period: u64,
+    /// Wake-up latency after the deadline, µs.
+    wakeup_latency_us: Quant3,
+}
+
+fn baseline(rate: u32, duration: f64, pacing: Pacing) -> Baseline {
+    let period = 1_000_000_000 / u64::from(rate.max(1));
+    let n = (duration * f64::from(rate)).round() as u64;
+    let mut h = crate::rt::histogram::Histogram::new(100, 1_000_000);
+    let mut late = 0;
+    let t0 = clock::now_ns() + period;
+    for k in 0..n {
+        let d = t0 + k * period;
+        clock::wait_until(d, pacing);
+        let lat = clock::now_ns().saturating_sub(d);
+        h.record(lat);
+        if lat > period {
+            late += 1;
+        }
+    }
+    let us = |v: u64| v as f64 / 1000.0;
+    Baseline {
+        cycles: n,
+        late_by_a_period: late,
+        wakeup_latency_us: Quant3 {
+            p50: us(h.quantile(0.5)),
+            p99: us(h.quantile(0.99)),
+            max: us(h.max()),
+        },
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -79,6 +138,11 @@ struct LoopFigures {
     period_jitter_us: Quant3,
     control_ns: Quant2,
     cpu_percent: f64,
+    /// Time the arm side took per cycle, µs (plant step, or SYNC + TPDO collection over the
+    /// simulated CAN bus with the firmware of every module).
+    arm_us: Quant3,
+    /// The bare-loop baseline of this machine (`--baseline`).
+    baseline: Option<Baseline>,
     // Context of the figures.
     overruns: u64,
     safe_stops: u64,
@@ -88,6 +152,7 @@ struct LoopFigures {
     loadavg_1m: Option<f64>,
     assembly: String,
     controller: ControllerKind,
+    arm_side: ArmSideArg,
     release_build: bool,
 }
 
@@ -97,16 +162,54 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
         .modules
         .clone()
         .unwrap_or_else(crate::cli::model::default_modules);
-    let spec = BusSpec::SimPlant {
-        file: modules.clone(),
-        assembly: a.assembly.clone(),
+    let pacing = if a.busy_wait {
+        Pacing::BusyWait
+    } else {
+        Pacing::Sleep
     };
+    a.rt.apply();
+    let base = a.baseline.then(|| baseline(a.rate, a.duration, pacing));
     let plant = PlantArgs {
         plant_seed: None,
         encoder_noise: 0.0,
     };
-    let (assembly, records, mut arm) = sim_arm(&spec, a.rate, &plant)?;
     let arm_name = format!("bench-{}", std::process::id());
+    // Shared memory first: nothing slow between configuring a CAN arm's drives and its first
+    // cycle (`BusService`).
+    let service = bus_cycle::BusService::open(&arm_name)?;
+    let (assembly, records, mut arm): (String, _, Box<dyn ArmSide>) = match a.arm_side {
+        ArmSideArg::Plant => {
+            let spec = BusSpec::SimPlant {
+                file: modules.clone(),
+                assembly: a.assembly.clone(),
+            };
+            let (asm, rec, arm) = sim_arm(&spec, a.rate, &plant)?;
+            (asm, rec, Box::new(arm))
+        }
+        ArmSideArg::Can => {
+            let records = crate::characterization::load_assembly(&modules, &a.assembly)?;
+            let asm = SimAssembly::new(
+                &records,
+                AssemblyOptions {
+                    seed: 1,
+                    plant: Some(plant.config(&records)),
+                    ..AssemblyOptions::default()
+                },
+            )?;
+            let can = CanArgs {
+                assembly: None,
+                expect: None,
+                collect_us: None,
+                consumer_timeout_ms: 50,
+                heartbeat_timeout_ms: None,
+                command_deadline_ms: 10,
+                seed: 1,
+            };
+            let (rec, arm, event) = canopen_arm(asm, &arm_name, &can, a.rate, true)?;
+            eprintln!("{event}");
+            (a.assembly.clone(), rec, Box::new(arm))
+        }
+    };
     let running_cycles = (a.duration * f64::from(a.rate)).round() as u64;
     let exe = std::env::current_exe()?;
     let mut cmd = Command::new(exe);
@@ -149,17 +252,12 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
         max_missed: u32::MAX,
         max_cycles: Some(running_cycles + 30 * u64::from(a.rate)),
         max_running_cycles: Some(running_cycles),
-        pacing: if a.busy_wait {
-            Pacing::BusyWait
-        } else {
-            Pacing::Sleep
-        },
+        pacing,
         watchdog_ms: 50,
         auto_enable: false,
         events_to_stderr: true,
     };
     bus_cycle::install_signal_handlers();
-    a.rt.apply();
     let loadavg_1m = std::fs::read_to_string("/proc/loadavg")
         .ok()
         .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse().ok()));
@@ -167,7 +265,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
     let wall0 = clock::now_ns();
     let mut child = cmd.spawn()?;
     let stop = AtomicBool::new(false);
-    let report = bus_cycle::run_bus(&opts, &mut arm, &stop);
+    let report = bus_cycle::run_service(service, &opts, arm.as_mut(), &stop);
     let status = child.wait()?;
     let wall = clock::now_ns() - wall0;
     let (cpu1, child1) = clock::cpu_time_ns();
@@ -199,6 +297,12 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
             p99: report.control_ns[1],
         },
         cpu_percent: (cpu as f64 / wall as f64 * 1000.0).round() / 10.0,
+        arm_us: Quant3 {
+            p50: report.arm_us[0],
+            p99: report.arm_us[1],
+            max: report.arm_us[2],
+        },
+        baseline: base,
         overruns: report.overruns,
         safe_stops: report.safe_stops,
         busy_wait: a.busy_wait,
@@ -206,6 +310,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
         loadavg_1m,
         assembly: a.assembly.clone(),
         controller: a.controller,
+        arm_side: a.arm_side,
         release_build: !cfg!(debug_assertions),
     };
     if a.json {
