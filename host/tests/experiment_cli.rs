@@ -201,13 +201,83 @@ fn full_stack_json_has_the_same_keys_and_matches_direct_with_one_period_of_delay
     assert_eq!(est.len(), 4);
 }
 
+/// Fig. 6 over the full stack: the same JSON keys as the direct mode, the model-vs-applied
+/// torque table, and the plots with the model curve; the applied torques in `run.csv` are what
+/// the firmware's drives applied, i.e. whole ‰ of the rated torque (LWA-4P: k_τ k_r I_max, so
+/// 1 ‰ = 0.048048 N·m on joints 1–4 and 0.02 N·m on joints 5–6) — the direct mode's are not.
 #[test]
-fn figure_6_with_full_stack_is_refused_with_a_clear_error() {
-    let out = modrob()
-        .args(["experiment", "--figure", "6", "--stack", "full"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--stack full"), "{err}");
+fn figure_6_runs_over_the_full_stack_with_quantized_applied_torque() {
+    let dir = std::env::temp_dir().join(format!("modrob-fig6-full-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = |extra: &[&str]| {
+        let out = modrob()
+            .args(["experiment", "--figure", "6", "--duration", "1"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out.stdout
+    };
+    let json: serde_json::Value =
+        serde_json::from_slice(&run(&["--stack", "full", "--json"])).unwrap();
+    let mut keys: Vec<&str> = json
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    keys.sort_unstable();
+    let mut want = KEYS.to_vec();
+    want.sort_unstable();
+    assert_eq!(keys, want);
+    assert_eq!(json["assembly"], "I");
+    assert_eq!(json["controller"], "id");
+
+    let permille_nm = [0.048048, 0.048048, 0.048048, 0.048048, 0.02, 0.02];
+    // Largest distance of an applied torque in `run.csv` from a whole ‰, in ‰.
+    let off_grid = |csv: &str| -> f64 {
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let cols: Vec<usize> = (0..6).map(|j| col(&format!("tau{j}"))).collect();
+        let mut worst = 0.0f64;
+        for l in lines.skip(1) {
+            let v: Vec<&str> = l.split(',').collect();
+            for j in 0..6 {
+                let m = v[cols[j]].parse::<f64>().unwrap() / permille_nm[j];
+                worst = worst.max((m - m.round()).abs());
+            }
+        }
+        worst
+    };
+    for (stack, sub) in [("full", "full"), ("direct", "direct")] {
+        let out_dir = dir.join(sub);
+        let text = String::from_utf8(run(&["--stack", stack, "--out", out_dir.to_str().unwrap()]))
+            .unwrap();
+        assert!(text.contains("rms Δτ (N·m)"), "{stack}: {text}");
+        let svg = std::fs::read_to_string(out_dir.join("fig6/torque.svg")).unwrap();
+        assert!(
+            svg.contains("model (on-the-fly)"),
+            "{stack}: no model curve"
+        );
+        let csv = std::fs::read_to_string(out_dir.join("fig6/run.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 501, "{stack}: 1 s at 500 Hz + header");
+        let worst = off_grid(&csv);
+        if stack == "full" {
+            assert!(
+                worst < 1e-3,
+                "full stack: applied torque {worst} ‰ off the ‰ grid"
+            );
+        } else {
+            assert!(
+                worst > 0.1,
+                "direct: applied torque on the ‰ grid ({worst})"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

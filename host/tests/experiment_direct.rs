@@ -269,3 +269,55 @@ fn clamped_commands_are_counted_as_saturation_time() {
         r.stop_reason
     );
 }
+
+/// The records' joint-side torque limits in joint order, N·m.
+fn torque_limits(s: &ExperimentSpec) -> Vec<f64> {
+    s.records
+        .iter()
+        .filter_map(|r| r.joint())
+        .map(|j| f64::from(j.joint.torque_limit))
+        .collect()
+}
+
+#[test]
+fn pbafc_k50_wrist_limit_cycle_needs_one_period_of_latency() {
+    // Fig. 8's PBAFC (K = K_V = 50 I) on assembly I. Without latency joint 6 (the wrist, the
+    // smallest inertia) stays far below its torque limit; with one period of actuation delay —
+    // the latency of the SYNC/PDO loop — its velocity loop (K_V on the Kalman-filtered velocity)
+    // turns into a limit cycle that hits the record's torque limit. The same delay at 1 kHz, or
+    // with the true velocity instead of the Kalman estimate, or with K = 40, does not.
+    let run = |delay: u32, rate: f64, velocity: VelocitySource, k: f64| {
+        let mut s = spec("I", ControllerChoice::Pbafc, 3.0);
+        s.gains = host::experiment::Gains::fig8();
+        s.gains.pb_k = k;
+        s.gains.pb_kv = k;
+        s.actuation_delay_cycles = delay;
+        s.rate_hz = rate;
+        s.velocity = velocity;
+        let limit = torque_limits(&s)[5];
+        let r = experiment::run(&s).unwrap();
+        assert!(r.stable, "{:?}", r.stop_reason);
+        (r.saturation_s[5], r.max_torque[5], limit)
+    };
+    let (sat, peak, limit) = run(0, 500.0, VelocitySource::Kalman, 50.0);
+    assert_eq!(limit, 20.0, "PB3.2: k_τ k_r I_max = 0.1 · 100 · 2 N·m");
+    assert_eq!(sat, 0.0);
+    assert!(peak < 0.5 * limit, "no delay: peak {peak} N·m");
+
+    let (sat, peak, limit) = run(1, 500.0, VelocitySource::Kalman, 50.0);
+    assert!(sat > 0.2, "one period of delay: {sat} s saturated");
+    // The clamp is the record's torque limit, reached exactly.
+    assert!((peak - limit).abs() < 1e-9, "peak {peak} vs limit {limit}");
+
+    for (what, (sat, peak, limit)) in [
+        ("1 kHz", run(1, 1000.0, VelocitySource::Kalman, 50.0)),
+        (
+            "true velocity",
+            run(1, 500.0, VelocitySource::Measured, 50.0),
+        ),
+        ("K = 40", run(1, 500.0, VelocitySource::Kalman, 40.0)),
+    ] {
+        assert_eq!(sat, 0.0, "{what}: {sat} s saturated");
+        assert!(peak < 0.5 * limit, "{what}: peak {peak} N·m");
+    }
+}

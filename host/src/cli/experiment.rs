@@ -1,7 +1,7 @@
 //! `modrob experiment`: the paper's test trajectory on the simulated arm — in the direct plant
 //! mode ([`crate::experiment::run`], default) or over the full stack (`--stack full`:
 //! [`crate::experiment::full::run_full`], commissioning + SYNC/PDO with the firmware in the
-//! loop) — or one of the paper's figures (`--figure 6|7|8`; 7 and 8 also with `--stack full`).
+//! loop) — or one of the paper's figures (`--figure 6|7|8`, each in either stack).
 //!
 //! `--json` prints `{"assembly", "controller", "rate_hz", "duration_s", "stable", "rms_error",
 //! "rms_error_final", "max_error", "max_torque", "saturation_s", "friction_estimate",
@@ -176,6 +176,9 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
             let r = figures::fig6(path, &o)?;
             if a.json {
                 println!("{}", serde_json::to_string(&r)?);
+                if let Some(dir) = sub("fig6") {
+                    plot::write_outputs(&dir, &r)?;
+                }
             } else {
                 println!("Fig. 6 — ID (ω_n = 55, ζ = 0.65) on assembly I");
                 report(&r, sub("fig6").as_deref())?;
@@ -215,12 +218,6 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
         .clone()
         .unwrap_or_else(crate::cli::model::default_modules);
     if let Some(fig) = a.figure {
-        if a.stack == StackArg::Full && fig == FigureArg::Fig6 {
-            bail!(
-                "--figure 6 (model vs applied torque) runs in the direct mode only; \
-                 --stack full is for --figure 7 and 8"
-            );
-        }
         return run_figure(&a, &path, fig);
     }
     let (Some(assembly), Some(controller)) = (a.assembly.as_deref(), a.controller) else {

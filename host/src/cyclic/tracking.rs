@@ -26,6 +26,9 @@ use super::{CycleBudget, CycleStats, CyclicError, CyclicOptions, TpdoLayout, con
 use crate::commission::{CommissionError, CommissionOptions, commission};
 use crate::experiment::{ControlStep, ExperimentError, ExperimentSpec, VelocitySource};
 
+/// Windows of [`TrackingResult::windows`] (as the direct mode's).
+const WINDOWS: usize = 8;
+
 /// Why a tracking run could not run (an unstable run is a result: `stable: false`).
 #[derive(Debug, thiserror::Error)]
 pub enum TrackingError {
@@ -97,6 +100,14 @@ pub struct TrackingResult {
     pub friction_true: Vec<[f64; 2]>,
     /// The records' nominal `[β_v, β_c]` per joint (the controller's joint parameters).
     pub friction_nominal: Vec<[f64; 2]>,
+    /// Fig. 6: RMS per joint of (model-predicted torque along the reference at t_k − the torque
+    /// the plant applies from SYNC k on), N·m, over cycles 1.. (cycle 0 has no command in force
+    /// yet). The applied torque is the firmware's: ‰ command → N·m → drive limits → plant.
+    pub model_torque_rms_diff: Vec<f64>,
+    /// RMS of that applied torque per joint over the same cycles, N·m.
+    pub torque_rms: Vec<f64>,
+    /// Eight equal windows of the requested duration (those reached), as in the direct mode.
+    pub windows: Vec<crate::experiment::Window>,
     /// Per-cycle trace (plant state at the sample, the plant's applied torque) when
     /// `spec.record_trace`.
     pub trace: Option<crate::experiment::Trace>,
@@ -138,6 +149,11 @@ pub fn run_tracking(
     let mut sat_cycles = vec![0u64; n];
     let mut law_sat_prev = vec![0u64; n];
     let mut tau_model = vec![0.0; n];
+    let mut diff_sq = vec![0.0; n];
+    let mut tau_sq = vec![0.0; n];
+    let mut windows = Vec::with_capacity(WINDOWS);
+    let window_len = (cycles as usize).div_ceil(WINDOWS).max(1);
+    let mut window_sq = 0.0;
     let mut trace = spec
         .record_trace
         .then(|| crate::experiment::Trace::with_capacity(n, cycles as usize));
@@ -163,6 +179,7 @@ pub fn run_tracking(
             for j in 0..n {
                 let e = qd[j] - p.q()[j];
                 sum[j] += e * e;
+                window_sq += e * e;
                 if k >= final_from {
                     sum_final[j] += e * e;
                 }
@@ -207,8 +224,19 @@ pub fn run_tracking(
             law_sat_prev[j] = law[j];
             plant_clamped[j] = false;
         }
+        // Fig. 6: the model's torque along the reference of this cycle vs the torque the plant
+        // applies from SYNC k on (the command of the previous cycle, through the firmware).
+        step.predicted_torque(&mut tau_model);
+        if k >= 1 {
+            let p = plant.borrow();
+            for j in 0..n {
+                let applied = p.applied_torque()[j];
+                let d = tau_model[j] - applied;
+                diff_sq[j] += d * d;
+                tau_sq[j] += applied * applied;
+            }
+        }
         if let Some(tr) = trace.as_mut() {
-            step.predicted_torque(&mut tau_model);
             let (q_d, dq_d, _) = step.reference();
             let p = plant.borrow();
             tr.push(&crate::experiment::trace::Row {
@@ -224,8 +252,19 @@ pub fn run_tracking(
             });
         }
         k += 1;
+        let done = k as usize;
+        if done.is_multiple_of(window_len) || k == cycles {
+            let len = done - windows.len() * window_len;
+            windows.push(crate::experiment::Window {
+                t_end: k as f64 / opts.rate_hz,
+                rms_error: (window_sq / (len * n) as f64).sqrt(),
+                friction_estimate: step.controller().friction_estimate().map(<[_]>::to_vec),
+            });
+            window_sq = 0.0;
+        }
     }
     let wall_s = wall.elapsed().as_secs_f64();
+    let applied_cycles = k.saturating_sub(1).max(1) as f64;
     let _ = master.stop(&mut asm);
     let kf = (k.saturating_sub(final_from)).max(1) as f64;
     let dt = 1.0 / opts.rate_hz;
@@ -275,6 +314,12 @@ pub fn run_tracking(
             .iter()
             .map(|j| [j.viscous, j.coulomb])
             .collect(),
+        model_torque_rms_diff: diff_sq
+            .iter()
+            .map(|s| (s / applied_cycles).sqrt())
+            .collect(),
+        torque_rms: tau_sq.iter().map(|s| (s / applied_cycles).sqrt()).collect(),
+        windows,
         trace,
     })
 }

@@ -1,14 +1,17 @@
-//! The paper's Fig. 6–8 as reproducible runs of the direct plant mode, with text tables.
+//! The paper's Fig. 6–8 as reproducible runs of the direct plant mode or the full stack
+//! ([`FigureOptions::full_stack`]), with text tables.
 //!
 //! * [`fig6`] — ID (ω_n = 55 rad/s, ζ = 0.65) on assembly I: the torque the on-the-fly model
-//!   predicts along the trajectory vs the torque the plant's actuators applied.
+//!   predicts along the trajectory vs the torque the plant's actuators applied (full stack: the
+//!   torque the firmware's drives applied after the ‰ quantization, one period after the
+//!   command was computed).
 //! * [`fig7`] — PB vs PBAFC on assembly I, friction initialised to zero, K_V = K = 30 I,
 //!   K_Δβ = I.
 //! * [`fig8`] — ID, PBAFC, PID on assemblies III, II, I without retuning (ω_n = 50, ζ = 0.65;
 //!   PBAFC K = K_V = 50 I).
 //!
-//! Commands (release build): `modrob experiment --figure 6|7|8 [--duration S] [--seed N]
-//! [--delay-cycles D] [--out DIR] [--json]`; `--out` writes each run's plots into a
+//! Commands (release build): `modrob experiment --figure 6|7|8 [--stack full] [--duration S]
+//! [--seed N] [--delay-cycles D] [--out DIR] [--json]`; `--out` writes each run's plots into a
 //! sub-directory (`fig6/`, `fig7-pb/`, `fig7-pbafc/`).
 //!
 //! All use the defaults of [`ExperimentSpec::new`] otherwise (500 Hz, encoder quantization,
@@ -30,7 +33,7 @@ pub struct FigureOptions {
     pub seed: u64,
     /// [`ExperimentSpec::actuation_delay_cycles`].
     pub actuation_delay_cycles: u32,
-    /// Fig. 7 and 8 over the full stack ([`super::full::run_full`]) instead of the direct mode.
+    /// Fig. 6, 7 and 8 over the full stack ([`super::full::run_full`]) instead of the direct mode.
     pub full_stack: bool,
 }
 
@@ -70,7 +73,7 @@ fn base(
 
 /// Fig. 6: one ID run on assembly I with the paper's gains.
 pub fn fig6(path: &Path, o: &FigureOptions) -> anyhow::Result<ExperimentResult> {
-    Ok(run(&base(path, "I", ControllerChoice::Id, o)?)?)
+    Ok(go(&base(path, "I", ControllerChoice::Id, o)?, o)?)
 }
 
 /// Fig. 7: `(PB, PBAFC)` on assembly I with zero initial friction.

@@ -2,10 +2,17 @@
 //! (every module's firmware on the simulated CAN bus), commissioned on the fly
 //! ([`crate::commission`]), then controlled over SYNC/PDO at `spec.rate_hz` by
 //! [`crate::cyclic::tracking::run_tracking`] with the same [`super::ControlStep`] as the direct
-//! mode ([`super::run`]). The result has the same fields as the direct mode's.
+//! mode ([`super::run`]). The result has the same fields as the direct mode's, Fig. 6's
+//! `model_torque_rms_diff` / `torque_rms` and the eight error windows included; there the
+//! applied torque is the plant's, i.e. what the firmware's drives applied after the ‰
+//! quantization, paired with the model's torque at the time it acts (cycles 1.., see
+//! [`crate::cyclic::tracking::TrackingResult::model_torque_rms_diff`]).
 //!
 //! Measured difference to the direct mode: the full stack behaves as the direct mode with one
-//! period of actuation delay (`tests/tests/cyclic_vs_direct.rs`).
+//! period of actuation delay (`tests/tests/cyclic_vs_direct.rs`: error RMS within 0.4 %, Fig. 6's
+//! torque mismatch within 0.4 %). That latency is also why Fig. 8's PBAFC (K = K_V = 50 I)
+//! saturates the wrist here and not in the direct mode without delay: a ≈ 60 Hz limit cycle of
+//! joint 6's velocity loop, clamped at the record's torque limit.
 
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
@@ -60,9 +67,9 @@ pub fn run_full(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentErr
         }),
         stop_reason: r.stop_reason,
         friction_nominal: r.friction_nominal,
-        model_torque_rms_diff: Vec::new(),
-        torque_rms: Vec::new(),
-        windows: Vec::new(),
+        model_torque_rms_diff: r.model_torque_rms_diff,
+        torque_rms: r.torque_rms,
+        windows: r.windows,
         cycles: r.cycles,
         plant_steps: (r.duration_s * 1e9 / plant_step_ns as f64).round() as u64,
         wall_s: r.wall_s,

@@ -55,6 +55,9 @@ pub struct BenchControlResult {
     pub direct_sim_s_per_wall_s: f64,
     /// Its RK4 steps per wall second.
     pub direct_plant_steps_per_s: f64,
+    /// Full stack (commissioning + SYNC/PDO, every module's firmware in the loop): simulated
+    /// seconds per wall second of the same 20 s PBAFC run (control loop only).
+    pub full_stack_sim_s_per_wall_s: f64,
     pub release_build: bool,
 }
 
@@ -162,6 +165,7 @@ pub fn run(a: BenchControlArgs) -> anyhow::Result<ExitCode> {
     let mut s = spec.clone();
     s.duration_s = 20.0;
     let r = experiment::run(&s)?;
+    let full = experiment::full::run_full(&s)?;
     let result = BenchControlResult {
         assembly: a.assembly.clone(),
         joints: n,
@@ -174,6 +178,7 @@ pub fn run(a: BenchControlArgs) -> anyhow::Result<ExitCode> {
         best_batch_ns: figures.iter().map(|f| f.1).collect(),
         direct_sim_s_per_wall_s: r.duration_s / r.wall_s.max(1e-12),
         direct_plant_steps_per_s: r.plant_steps as f64 / r.wall_s.max(1e-12),
+        full_stack_sim_s_per_wall_s: full.duration_s / full.wall_s.max(1e-12),
         release_build: !cfg!(debug_assertions),
     };
     if a.json {
@@ -193,6 +198,11 @@ pub fn run(a: BenchControlArgs) -> anyhow::Result<ExitCode> {
             "direct plant mode (PBAFC, 500 Hz, 10 RK4 steps/period): {:.1} simulated s per wall s \
              ({:.0} plant steps/s)",
             result.direct_sim_s_per_wall_s, result.direct_plant_steps_per_s
+        );
+        println!(
+            "full stack (same run, every module's firmware on the simulated bus, SYNC/PDO): {:.1} \
+             simulated s per wall s",
+            result.full_stack_sim_s_per_wall_s
         );
         if !result.release_build {
             println!("(debug build: figures are not representative; use --release)");
