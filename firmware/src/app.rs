@@ -47,7 +47,7 @@ use protocol::cia402::{self, Command, ModeOfOperation};
 use protocol::cob::{self, NodeId};
 use protocol::emcy::{self, Emcy};
 use protocol::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
-use protocol::lss::{LssEvent, LssSlave};
+use protocol::lss::{LssEvent, LssMode, LssSlave};
 use protocol::nmt::{NmtEvent, NmtSlave, NmtState};
 use protocol::od::{self as pod, AbortCode, ObjectDictionary};
 use protocol::pdo::{
@@ -616,6 +616,8 @@ where
     chain_in: I,
     chain_out: O,
     chain_out_level: Option<bool>,
+    /// The chain input as read at the start of the current poll.
+    chain_in_level: bool,
     drive: Option<Drive<A, E>>,
     dict: Dict<F>,
     cfg: ModuleConfig,
@@ -766,6 +768,7 @@ where
             chain_in,
             chain_out,
             chain_out_level: Some(false),
+            chain_in_level: false,
             drive,
             dict,
             cfg,
@@ -938,6 +941,7 @@ where
     /// send what is due. Returns when it next needs to run even if no frame arrives.
     pub fn poll(&mut self, now: Instant) -> Option<Instant> {
         let chain = self.chain_in.is_high().unwrap_or(false);
+        self.chain_in_level = chain;
         self.lss.set_chain_input(chain);
         for _ in 0..RX_PER_POLL {
             match self.can.receive() {
@@ -998,7 +1002,15 @@ where
     fn handle_frame(&mut self, now: Instant, f: &CanFrame) {
         let Some(id) = f.cob_id() else { return };
         if id == cob::LSS_MASTER_TO_SLAVE {
+            // A slave in LSS configuration state entered it while enabled and stays reachable
+            // for LSS until it leaves it: the switch to waiting of a global un-configure must
+            // reach module k+1 although module k, acting on the same frame, has just dropped
+            // its enable output (the line is read once per poll). The enable output still
+            // follows the real input.
+            let latched = self.lss.mode() == LssMode::Configuration;
+            self.lss.set_chain_input(self.chain_in_level || latched);
             self.lss.handle_frame(f);
+            self.lss.set_chain_input(self.chain_in_level);
             let r = self.lss.poll_transmit();
             self.queue(r);
             if let Some(ev) = self.lss.poll_event() {
@@ -1107,9 +1119,18 @@ where
                     }
                 }
                 self.sdo.reset(&mut self.dict);
+                // CiA 305: reset communication (part of reset node too) makes the pending
+                // LSS node-ID the active one; pending 0xFF un-configures the node (silent, enable
+                // output low). Reset node does *not* reload a stored node-ID (CiA 305 would):
+                // a module addressed by its chain position keeps that node-ID, boots up with it,
+                // and the host, seeing the boot-up, re-commissions.
+                if let Some(ev @ LssEvent::Unconfigured) = self.lss.apply_pending() {
+                    self.lss_event(ev, now);
+                }
                 if let Some(n) = self.lss.node_id() {
                     self.start_node(n, now);
                 }
+                self.update_chain_output();
             }
         }
     }

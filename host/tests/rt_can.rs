@@ -23,21 +23,10 @@ use protocol::wire::CanFrame;
 
 #[path = "support/procs.rs"]
 mod procs;
-use procs::Proc;
-
-/// One at a time: each test runs two or three processes.
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn modules() -> String {
-    host::cli::model::default_modules().display().to_string()
-}
+use procs::{Proc, modules, serial};
 
 fn arm(name: &str) -> String {
-    format!("c{}-{name}", std::process::id())
+    procs::arm_name("c", name)
 }
 
 /// Node-IDs of the joints of assembly `a` (chain addressing numbers the modules 1, 2, … base

@@ -11,25 +11,13 @@ use host::rt::control_loop::ControllerKind;
 
 const RATE: u32 = 250;
 
-/// The tests of this file run one at a time: each starts two processes, and a 2-core machine
-/// running several pairs in debug builds would miss deadlines for reasons of its own.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn modules() -> String {
-    host::cli::model::default_modules().display().to_string()
-}
-
-fn arm(name: &str) -> String {
-    format!("t{}-{name}", std::process::id())
-}
-
 #[path = "support/procs.rs"]
 mod procs;
-use procs::Proc;
+use procs::{Proc, modules, serial};
+
+fn arm(name: &str) -> String {
+    procs::arm_name("t", name)
+}
 
 /// `modrob bus` on the simulated plant of assembly II, `modrob control` on the same.
 trait RtProcs {

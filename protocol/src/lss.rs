@@ -137,6 +137,21 @@ impl LssSlave {
         self.address
     }
 
+    /// NMT *reset communication* (CiA 305): the pending node-ID becomes the active one. Returns
+    /// [`LssEvent::Unconfigured`] if that un-configures the node (pending 0xFF),
+    /// [`LssEvent::NodeIdActivated`] if the active node-ID changed to another one, `None` if it
+    /// stays as it was.
+    pub fn apply_pending(&mut self) -> Option<LssEvent> {
+        if self.pending == self.active {
+            return None;
+        }
+        self.active = self.pending;
+        Some(match NodeId::new(self.active) {
+            Some(n) => LssEvent::NodeIdActivated(n),
+            None => LssEvent::Unconfigured,
+        })
+    }
+
     /// Frame to send.
     #[must_use]
     pub fn poll_transmit(&mut self) -> Option<CanFrame> {
@@ -692,5 +707,53 @@ impl ChainMaster {
     #[must_use]
     pub fn poll_event(&mut self) -> Option<ChainEvent> {
         self.events.pop_front()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn req(r: LssRequest) -> CanFrame {
+        let mut b = [0u8; 8];
+        r.emit(&mut b);
+        CanFrame::new_standard(cob::LSS_MASTER_TO_SLAVE, &b).unwrap()
+    }
+
+    #[test]
+    fn reset_communication_applies_the_pending_node_id() {
+        let address = LssAddress::from_parts([1, 2, 3, 4]);
+        let mut s = LssSlave::new(address, NodeId::new(3), false);
+        s.set_chain_input(true);
+        // Nothing pending: nothing changes.
+        assert_eq!(s.apply_pending(), None);
+        for part in 0..4u8 {
+            s.handle_frame(&req(LssRequest::SwitchSelective {
+                part,
+                value: address.part(part).unwrap(),
+            }));
+        }
+        assert_eq!(s.mode(), LssMode::Configuration);
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 42 }));
+        s.handle_frame(&req(LssRequest::SwitchGlobal {
+            configuration: false,
+        }));
+        // A configured slave keeps its node-ID on the switch to waiting…
+        assert_eq!(s.node_id(), NodeId::new(3));
+        // …and takes the pending one at reset communication.
+        assert_eq!(
+            s.apply_pending(),
+            Some(LssEvent::NodeIdActivated(NodeId::new(42).unwrap()))
+        );
+        assert_eq!(s.node_id(), NodeId::new(42));
+        assert_eq!(s.apply_pending(), None);
+        // Pending 0xFF (configured while in configuration state, no switch): un-configures.
+        s.handle_frame(&req(LssRequest::SwitchGlobal {
+            configuration: true,
+        }));
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 0xFF }));
+        assert_eq!(s.apply_pending(), Some(LssEvent::Unconfigured));
+        assert_eq!(s.node_id(), None);
+        assert!(!s.chain_output());
     }
 }

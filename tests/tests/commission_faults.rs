@@ -8,7 +8,7 @@
 //! | record CRC error | refused: `Record` (CRC mismatch, offset), names node + serial |
 //! | record fails validation | refused: `Invalid`, names node, serial, field |
 //! | duplicate serial | refused: `DuplicateSerial`, names both nodes |
-//! | chain line stuck high | refused: `SeveralEnabled`, names the position |
+//! | chain line stuck high (behind the base, or further out) | refused: `SeveralEnabled`, names the position |
 //! | chain line stuck low, `expected_modules` set | refused: `Missing` (chain ends at the last node before the line) |
 //! | node power-cycles during the upload | restart of the whole sequence, commissioned on attempt 2 |
 //! | host bus-off | refused: `Bus { BusOff }` in the phase it happened |
@@ -270,6 +270,23 @@ fn chain_line_stuck_high_is_refused() {
         "{e}"
     );
     assert!(e.to_string().contains("stuck high"), "{e}");
+}
+
+#[test]
+fn chain_line_stuck_high_behind_the_base_is_refused() {
+    // Line 1 feeds module 2: modules 1 and 2 are both enabled while the base module's address is
+    // read with the inquire services (both answer); the selective switch then isolates one of
+    // them and the stuck-high probe finds the other.
+    let mut asm = asm_with(AssemblyOptions::default());
+    asm.chain_lines()[1].set_stuck(Some(Stuck::High));
+    let e = commission(&mut asm, &opts()).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            CommissionError::Addressing(AddressingError::SeveralEnabled { position: 1, .. })
+        ),
+        "{e}"
+    );
 }
 
 #[test]

@@ -113,3 +113,98 @@ fn every_assembly_of_the_file_commissions_with_its_own_model() {
         assert!(j["timing"]["phases"]["upload"].as_f64().unwrap() > 0.0);
     }
 }
+
+fn lss_frame(r: protocol::wire::lss::LssRequest) -> protocol::wire::CanFrame {
+    let mut b = [0u8; 8];
+    r.emit(&mut b);
+    protocol::wire::CanFrame::new_standard(protocol::cob::LSS_MASTER_TO_SLAVE, &b).unwrap()
+}
+
+fn run_for(asm: &mut SimAssembly, d: protocol::time::Duration) {
+    use host::bus::CanBus;
+    let until = asm.now() + d;
+    while CanBus::recv(asm, until).unwrap().is_some() {}
+}
+
+#[test]
+fn global_unconfigure_reaches_every_module_although_the_chain_drops() {
+    // Firmware (issue 6): a module in LSS configuration state stays reachable for LSS until it
+    // leaves that state, so the switch to waiting of a global un-configure reaches module k+1
+    // even though module k dropped its enable output in the same instant on the same frame.
+    use host::bus::CanBus;
+    use protocol::wire::lss::LssRequest;
+    let recs = lwa4p("I");
+    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
+    for r in [
+        LssRequest::SwitchGlobal {
+            configuration: true,
+        },
+        LssRequest::ConfigureNodeId { node_id: 0xFF },
+        LssRequest::SwitchGlobal {
+            configuration: false,
+        },
+    ] {
+        CanBus::send(&mut asm, &lss_frame(r)).unwrap();
+    }
+    run_for(&mut asm, protocol::time::Duration::from_millis(5));
+    for k in 0..recs.len() {
+        assert_eq!(asm.module(k).snapshot().node_id, None, "module {k}");
+        assert!(
+            !asm.chain_lines()[k + 1].driven(),
+            "enable output of module {k}"
+        );
+    }
+    // …and the chain is learned from the base again.
+    let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
+    assert_eq!(c.records, recs);
+}
+
+#[test]
+fn nmt_reset_communication_applies_the_pending_node_id() {
+    // CiA 305: a node-ID configured while a node already has one is pending; NMT reset
+    // communication makes it active (the node boots up with it).
+    use host::bus::CanBus;
+    use protocol::wire::lss::LssRequest;
+    let recs = lwa4p("I");
+    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
+    let m = &c.modules[2];
+    let parts = [m.vendor_id, m.product_code, m.revision, m.serial];
+    for (part, value) in parts.into_iter().enumerate() {
+        let part = part as u8;
+        CanBus::send(
+            &mut asm,
+            &lss_frame(LssRequest::SwitchSelective { part, value }),
+        )
+        .unwrap();
+    }
+    CanBus::send(
+        &mut asm,
+        &lss_frame(LssRequest::ConfigureNodeId { node_id: 42 }),
+    )
+    .unwrap();
+    CanBus::send(
+        &mut asm,
+        &lss_frame(LssRequest::SwitchGlobal {
+            configuration: false,
+        }),
+    )
+    .unwrap();
+    run_for(&mut asm, protocol::time::Duration::from_millis(2));
+    // Still node 3 until the reset.
+    assert_eq!(asm.module(2).snapshot().node_id, Some(3));
+    let reset = protocol::wire::CanFrame::new_standard(protocol::cob::NMT, &[0x82, 3]).unwrap();
+    CanBus::send(&mut asm, &reset).unwrap();
+    let until = asm.now() + protocol::time::Duration::from_millis(2);
+    let mut boot = None;
+    while let Some(f) = CanBus::recv(&mut asm, until).unwrap() {
+        if f.payload() == [0] && f.cob_id().is_some_and(|id| (0x701..=0x77F).contains(&id)) {
+            boot = f.cob_id();
+        }
+    }
+    assert_eq!(boot, Some(0x700 + 42));
+    assert_eq!(asm.module(2).snapshot().node_id, Some(42));
+    // The other modules keep theirs.
+    assert_eq!(asm.module(3).snapshot().node_id, Some(4));
+}

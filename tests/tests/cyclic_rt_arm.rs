@@ -6,9 +6,9 @@
 
 mod sim_common;
 
-use host::commission::{CommissionOptions, commission};
+use host::commission::{CommissionOptions, Commissioned, commission};
 use host::cyclic::rt_arm::{CanopenArm, MasterPacing};
-use host::cyclic::{CyclicOptions, configure};
+use host::cyclic::{CyclicMaster, CyclicOptions, configure};
 use host::model::Workspace;
 use host::rt::JointState;
 use host::rt::arm::ArmSide;
@@ -33,9 +33,10 @@ fn state() -> JointState {
     }
 }
 
-#[test]
-fn canopen_arm_applies_brakes_and_re_enables() {
-    let records = lwa4p("III");
+/// Assembly `name` with the nominal plant, commissioned and configured for the cyclic exchange
+/// at `rate_hz` (virtual time).
+fn configured(name: &str, rate_hz: f64) -> (SimAssembly, Commissioned, CyclicMaster) {
+    let records = lwa4p(name);
     let mut asm = SimAssembly::new(
         &records,
         AssemblyOptions {
@@ -45,7 +46,13 @@ fn canopen_arm_applies_brakes_and_re_enables() {
     )
     .unwrap();
     let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
-    let m = configure(&mut asm, &c, &CyclicOptions::virtual_time(1000.0)).unwrap();
+    let m = configure(&mut asm, &c, &CyclicOptions::virtual_time(rate_hz)).unwrap();
+    (asm, c, m)
+}
+
+#[test]
+fn canopen_arm_applies_brakes_and_re_enables() {
+    let (asm, c, m) = configured("III", 1000.0);
     let mut arm = CanopenArm::new("III", asm, m, MasterPacing::OwnGrid).unwrap();
     assert_eq!(arm.dof(), 4);
     let mut out = state();
@@ -113,17 +120,7 @@ fn canopen_arm_applies_brakes_and_re_enables() {
 fn caller_paced_exchanges_sync_on_the_callers_grid() {
     use host::bus::CanBus;
     use protocol::time::{Duration, Instant};
-    let records = lwa4p("III");
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            plant: Some(PlantConfig::nominal(&records)),
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
-    let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
-    let m = configure(&mut asm, &c, &CyclicOptions::virtual_time(1000.0)).unwrap();
+    let (asm, c, m) = configured("III", 1000.0);
     let period = Duration::from_millis(1);
     let mut arm = CanopenArm::new(
         "III",
@@ -236,19 +233,9 @@ fn heartbeat_watch_names_a_module_that_vanishes_or_resets() {
     use host::bus::CanBus;
     use host::cyclic::CyclicError;
     use protocol::time::Duration;
-    let records = lwa4p("II");
     // (module index, what happens to it)
     for (k, what) in [(2usize, "link off"), (3, "joint off"), (4, "joint reset")] {
-        let mut asm = SimAssembly::new(
-            &records,
-            AssemblyOptions {
-                plant: Some(PlantConfig::nominal(&records)),
-                ..AssemblyOptions::default()
-            },
-        )
-        .unwrap();
-        let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
-        let mut m = configure(&mut asm, &c, &CyclicOptions::virtual_time(500.0)).unwrap();
+        let (mut asm, c, mut m) = configured("II", 500.0);
         let watched: Vec<(u8, u32)> = c.modules.iter().map(|x| (x.node_id, x.serial)).collect();
         let now = asm.now();
         m.watch_heartbeats(&watched, Duration::from_millis(300), now);

@@ -8,14 +8,18 @@
 
 mod sim_common;
 
+use host::commission::CommissionOptions;
 use host::cyclic::CyclicOptions;
-use host::cyclic::tracking::run_tracking;
+use host::cyclic::tracking::run_tracking_with;
 use host::experiment::{ControllerChoice, ExperimentSpec};
 use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim::plant::PlantConfig;
 use sim_common::*;
 
-fn compare(assembly: &str, controller: ControllerChoice) {
+/// `heartbeats`: the modules' 100 ms heartbeats share the bus with the cyclic frames (as in
+/// operation); `tol`: relative tolerance of the full stack against the direct mode with one
+/// period of delay (see the assertion below).
+fn compare(assembly: &str, controller: ControllerChoice, heartbeats: bool, tol: f64) {
     let mut spec = ExperimentSpec::new(lwa4p(assembly), assembly, controller);
     spec.duration_s = 20.0;
     let asm = SimAssembly::new(
@@ -30,7 +34,11 @@ fn compare(assembly: &str, controller: ControllerChoice) {
         },
     )
     .unwrap();
-    let full = run_tracking(asm, &spec, &CyclicOptions::virtual_time(500.0)).unwrap();
+    let copts = CommissionOptions {
+        heartbeat_period: heartbeats.then_some(protocol::time::Duration::from_millis(100)),
+        ..CommissionOptions::virtual_time()
+    };
+    let full = run_tracking_with(asm, &spec, &copts, &CyclicOptions::virtual_time(500.0)).unwrap();
     let direct = host::experiment::run(&spec).unwrap();
     let mut s1 = spec.clone();
     s1.actuation_delay_cycles = 1;
@@ -83,13 +91,18 @@ fn compare(assembly: &str, controller: ControllerChoice) {
     assert_eq!(full.stats.missed_tpdos, 0);
     // The full stack is the direct mode with one period of actuation delay: the TPDO of SYNC k
     // reports q(t_k), the torque computed from it acts from SYNC k+1 (plus the bus time of the
-    // SYNC/RPDO frames, under one plant step). Tolerance: 2 % of the direct d=1 figure + 5 µrad
-    // per joint (measured differences ≤ 0.4 % rms, ≤ 0.7 % max); a broken loop (wrong sign,
-    // wrong joint order, torques late by a period, a state sampled ahead) misses it.
+    // SYNC/RPDO frames, under one plant step). Tolerance: `tol` of the direct d=1 figure + 5 µrad
+    // per joint; a broken loop (wrong sign, wrong joint order, torques late by a period, a state
+    // sampled ahead) misses it. Without module heartbeats: measured ≤ 0.4 % (tol 2 %). With
+    // them, a heartbeat frame already on the wire delays a SYNC (or the TPDOs) by up to one
+    // frame on some cycles, so sampling and actuation instants jitter; PBAFC on assembly I,
+    // whose wrist is near its latency limit cycle (see the README's Fig. 8), reacts with up to
+    // 15 % per joint depending on the heartbeats' phase against the SYNC grid (measured: joint 6
+    // +15 %, joint 1 −4 %) — tol 25 %; the effect itself is the result.
     let close = |what: &str, full: &[f64], direct: &[f64]| {
         for j in 0..full.len() {
             assert!(
-                (full[j] - direct[j]).abs() <= 0.02 * direct[j] + 5e-6,
+                (full[j] - direct[j]).abs() <= tol * direct[j] + 5e-6,
                 "joint {j}: full stack {what} {} vs direct (delay 1) {}",
                 full[j],
                 direct[j]
@@ -102,12 +115,17 @@ fn compare(assembly: &str, controller: ControllerChoice) {
 
 #[test]
 fn id_on_assembly_iii_full_stack_vs_direct() {
-    compare("III", ControllerChoice::Id);
+    compare("III", ControllerChoice::Id, true, 0.02);
 }
 
 #[test]
 fn pbafc_on_assembly_i_full_stack_vs_direct() {
-    compare("I", ControllerChoice::Pbafc);
+    compare("I", ControllerChoice::Pbafc, false, 0.02);
+}
+
+#[test]
+fn pbafc_on_assembly_i_full_stack_with_module_heartbeats_vs_direct() {
+    compare("I", ControllerChoice::Pbafc, true, 0.25);
 }
 
 /// Fig. 6 over the full stack: the model comes from the records uploaded over the simulated

@@ -8,15 +8,28 @@
 //!   arrives; only a probe nobody answers costs a full window ([`LssTiming::window`]).
 //! * **The Fastscan reset probe is the "anybody left?" question** (every unconfigured enabled
 //!   slave answers it), so no separate *identify non-configured* exchange is needed.
+//! * **The base module without Fastscan.** Right after the un-configure only the base module is
+//!   enabled (and unconfigured), so switch state global + the inquire identity services
+//!   (0x5A–0x5D) read its whole address in 4 answered exchanges, and switch state selective puts
+//!   exactly that module into configuration state (`inquire_first`). Without it, the first
+//!   module's serial — for which no guess exists — costs a 32-bit scan (this and the serial
+//!   guesses below took assembly I with `--known` from 488 to 432 frames, 10.4 ms less
+//!   simulated bus time). Further modules cannot be read this way: the configured modules
+//!   before them are enabled too and would answer the global services.
 //! * **Guesses.** Modules of one arm share vendor, product and often revision, and serials are
 //!   often consecutive: each address part is first confirmed against a guess (the previous
-//!   module's part, its serial + 1) with one probe; only a wrong guess falls back to the 32-bit
+//!   module's part; for the serial, once vendor/product/revision are known: the largest serial
+//!   of that type + 1, the previous serial + 1, the lowest free serial, the largest + 1, never a
+//!   serial already assigned) with one probe; only a wrong guess falls back to the 32-bit
 //!   scan, whose candidates also follow the guess bit by bit (so silent windows occur only where
 //!   the new part differs from the guess).
 //! * **Stuck-high check.** With the found slave in configuration state (it no longer answers
 //!   Fastscan), one more reset probe must stay silent: an answer means a second unconfigured
 //!   module is enabled, i.e. a chain line is stuck high — the order would be wrong, so the scan
-//!   is refused.
+//!   is refused. The probe is decided after the caller's work (the record upload of the module
+//!   just addressed) instead of after an idle window: by then its window has passed, and an
+//!   answer that lost arbitration to the upload traffic goes out as soon as the bus is free, so
+//!   the master waits one answer frame time after the last frame, not a window (`decide`).
 
 use protocol::cob::{self, NodeId};
 use protocol::time::{Duration, Instant};
@@ -45,6 +58,12 @@ pub struct LssTiming {
     /// Decide a probe at its first answer (chain mode, first attempt: only one unconfigured
     /// module is enabled). Set per scan by the master; the value given here is ignored.
     pub fast: bool,
+    /// Chain mode: read the base module's address with the inquire services instead of
+    /// Fastscan (see `inquire_first`).
+    pub inquire_first: bool,
+    /// Chain mode: the address each position had before (index 0 = node 1), e.g. from the
+    /// previous commissioning; tried first at that position.
+    pub expected: Vec<LssAddress>,
 }
 
 /// One module addressed.
@@ -115,6 +134,30 @@ pub enum AddressingError {
     TooMany,
 }
 
+/// What [`chain_scan`] runs between the exchanges, given the modules addressed so far.
+pub type ScanWork<'w, B, E> = dyn FnMut(&mut Link<'_, B>, &[Assigned]) -> Result<(), E> + 'w;
+
+/// Why [`chain_scan`] stopped.
+#[derive(Debug)]
+pub enum ScanError<E> {
+    /// Addressing failed.
+    Addressing(AddressingError),
+    /// The caller's work between the exchanges failed.
+    Work(E),
+}
+
+impl<E> From<AddressingError> for ScanError<E> {
+    fn from(e: AddressingError) -> Self {
+        ScanError::Addressing(e)
+    }
+}
+
+impl<E> From<BusError> for ScanError<E> {
+    fn from(e: BusError) -> Self {
+        ScanError::Addressing(AddressingError::Bus(e))
+    }
+}
+
 fn frame(r: LssRequest) -> Option<CanFrame> {
     let mut b = [0u8; 8];
     r.emit(&mut b);
@@ -154,8 +197,12 @@ fn probe<B: CanBus + ?Sized>(
             answered = true;
             deadline = link.now() + t.window;
         } else if extensions < 16 && !answered {
+            // The probe may still be queued behind it (tx_done was pushed back) or the answer
+            // may have lost arbitration to it.
             extensions += 1;
-            deadline = link.now() + t.window;
+            deadline = deadline
+                .max(link.now() + t.window)
+                .max(link.tx_done() + t.window);
         }
     }
     Ok(answered)
@@ -265,13 +312,34 @@ fn scan_part<B: CanBus + ?Sized>(
 fn fastscan_one<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     t: &LssTiming,
-    guess: &Guesses,
+    found: &[Assigned],
 ) -> Result<Scan, BusError> {
     if !probe(link, t, fastscan(0, 0x80, 0, 0))? {
         return Ok(Scan::Nobody);
     }
+    let mut guess = guesses(found, &t.hints);
+    // The address this position had before, if known: the most likely of all.
+    let expected = t.expected.get(found.len()).copied();
+    if let Some(e) = expected {
+        for (i, g) in guess.iter_mut().enumerate().take(3) {
+            let v = e.part(i as u8).unwrap_or(0);
+            g.retain(|x| *x != v);
+            g.insert(0, v);
+        }
+    }
     let mut parts = [None; 4];
     for sub in 0..4u8 {
+        if sub == 3
+            && let [Some(v), Some(p), Some(r), _] = parts
+        {
+            guess[3] = serial_guesses(found, [v, p, r]);
+            if let Some(e) = expected
+                && !found.iter().any(|a| a.address.serial == e.serial)
+            {
+                guess[3].retain(|x| *x != e.serial);
+                guess[3].insert(0, e.serial);
+            }
+        }
         match scan_part(link, t, sub, &guess[usize::from(sub)])? {
             Some(v) => parts[usize::from(sub)] = Some(v),
             None => return Ok(Scan::Lost(parts)),
@@ -311,30 +379,67 @@ fn guesses(found: &[Assigned], hints: &[[u32; 3]]) -> Guesses {
             push(i, *v);
         }
     }
-    if let Some(last) = found.last() {
-        push(3, last.address.serial.wrapping_add(1));
+    g[3] = serial_guesses(found, [u32::MAX; 3]);
+    g
+}
+
+/// Serial candidates for a module of type `ty` (vendor, product, revision, found by the scan
+/// before the serial), most likely first: the largest serial of that type found so far + 1
+/// (serials consecutive per type), the last module's + 1, the smallest serial above the first
+/// one not seen yet (kits of consecutive serials plugged in any order), the largest + 1. Serials
+/// already assigned are not guessed (a duplicate is still found by the scan and refused later).
+fn serial_guesses(found: &[Assigned], ty: [u32; 3]) -> Vec<u32> {
+    let mut g = Vec::with_capacity(4);
+    let taken = |s: u32| found.iter().any(|a| a.address.serial == s);
+    let mut push = |v: u32| {
+        if !g.contains(&v) && !taken(v) {
+            g.push(v);
+        }
+    };
+    let same = |a: &&Assigned| [a.address.vendor, a.address.product, a.address.revision] == ty;
+    if let Some(m) = found.iter().filter(same).map(|a| a.address.serial).max() {
+        push(m.wrapping_add(1));
     }
-    // The smallest serial above the first one not seen yet (kits of consecutive serials
-    // plugged in any order), then the largest + 1.
+    if let Some(last) = found.last() {
+        push(last.address.serial.wrapping_add(1));
+    }
     if let Some(min) = found.iter().map(|a| a.address.serial).min() {
         let mut s = min.wrapping_add(1);
-        while found.iter().any(|a| a.address.serial == s) {
+        while taken(s) {
             s = s.wrapping_add(1);
         }
-        push(3, s);
+        push(s);
     }
     if let Some(m) = found.iter().map(|a| a.address.serial).max() {
-        push(3, m.wrapping_add(1));
+        push(m.wrapping_add(1));
     }
     g
 }
 
 /// Un-configures every enabled slave (switch global configuration, node-ID 0xFF, switch global
 /// waiting), so that the chain is learned from the base again.
+///
+/// With `expect_configured` (some node still had a node-ID) it then waits until the bus has been
+/// quiet for a window (their confirmations); otherwise only `t.settle`: the one confirmation
+/// expected then (from the enabled, unconfigured base module) is not an answer any later
+/// exchange waits for, and every slave acts on the frames in order.
 pub fn unconfigure_all<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     t: &LssTiming,
+    expect_configured: bool,
 ) -> Result<(), BusError> {
+    send_unconfigure_all(link)?;
+    if expect_configured {
+        // Confirmations from every configured slave: wait for quiet.
+        drain_quiet(link, t.window)
+    } else {
+        let until = link.tx_done() + t.settle;
+        link.drain_until(until)
+    }
+}
+
+/// Queues the three frames of the global un-configure (see [`unconfigure_all`]) without waiting.
+pub fn send_unconfigure_all<B: CanBus + ?Sized>(link: &mut Link<'_, B>) -> Result<(), BusError> {
     send(
         link,
         LssRequest::SwitchGlobal {
@@ -347,9 +452,7 @@ pub fn unconfigure_all<B: CanBus + ?Sized>(
         LssRequest::SwitchGlobal {
             configuration: false,
         },
-    )?;
-    // Three frames queued at once, confirmations from every configured slave: wait for quiet.
-    drain_quiet(link, t.window)
+    )
 }
 
 /// Un-configures the one module with LSS `address` (switch state selective, node-ID 0xFF, switch
@@ -400,15 +503,28 @@ pub fn unconfigure_one<B: CanBus + ?Sized>(
     Ok(ok)
 }
 
-/// Configures `node` on the slave in configuration state and switches it to waiting; with
-/// `check`, first probes for a second enabled unconfigured slave. Returns whether one answered.
+/// A stuck-high probe sent and not yet decided (see [`assign`]).
+#[derive(Clone, Copy, Debug)]
+struct PendingCheck {
+    /// [`Link::identify_answers`] before the probe was sent.
+    mark: u64,
+    /// End of the probe's window: estimated end of its transmission + [`LssTiming::window`].
+    deadline: Instant,
+}
+
+/// Configures `node` on the slave in configuration state and switches it to waiting (its
+/// boot-up awaited); with `check`, first sends the stuck-high probe — a Fastscan reset probe
+/// while the found slave is still in configuration state, so that an answer can only come from
+/// a second enabled unconfigured module. The probe is decided later by [`decide`] (the master
+/// uploads records meanwhile); nothing else that is answered by *identify slave* may be sent
+/// before.
 fn assign<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     t: &LssTiming,
     node: NodeId,
     address: &LssAddress,
     check: bool,
-) -> Result<bool, AddressingError> {
+) -> Result<Option<PendingCheck>, AddressingError> {
     send(
         link,
         LssRequest::ConfigureNodeId {
@@ -436,9 +552,16 @@ fn assign<B: CanBus + ?Sized>(
             });
         }
     }
-    // The found slave is in configuration state and ignores Fastscan: any answer now comes from
-    // a second enabled unconfigured module.
-    let other = check && probe(link, t, fastscan(0, 0x80, 0, 0))?;
+    let pending = if check {
+        let mark = link.identify_answers;
+        send(link, fastscan(0, 0x80, 0, 0))?;
+        Some(PendingCheck {
+            mark,
+            deadline: link.tx_done() + t.window,
+        })
+    } else {
+        None
+    };
     send(
         link,
         LssRequest::SwitchGlobal {
@@ -453,22 +576,156 @@ fn assign<B: CanBus + ?Sized>(
             break;
         }
     }
-    Ok(other)
+    Ok(pending)
+}
+
+/// Decides a stuck-high probe: answered if an *identify slave* answer arrived since it was sent.
+/// Waits until its window has passed and, after that, for one worst-case answer frame after the
+/// bus was last seen busy: by the end of the window an answer is due (the window covers the
+/// slave's latency), and a due answer that lost arbitration to the upload traffic goes out as
+/// soon as the bus is free.
+fn decide<B: CanBus + ?Sized>(link: &mut Link<'_, B>, c: PendingCheck) -> Result<bool, BusError> {
+    let answer = {
+        let mut b = [0u8; 8];
+        LssResponse::IdentifySlave.emit(&mut b);
+        CanFrame::new_standard(cob::LSS_SLAVE_TO_MASTER, &b)
+            .map_or(Duration::from_micros(135), |f| link.frame_time(&f))
+    };
+    let mut deadline = c.deadline.max(link.tx_done() + answer);
+    for _ in 0..4096 {
+        if link.identify_answers > c.mark {
+            return Ok(true);
+        }
+        if link.recv(deadline)?.is_none() {
+            break;
+        }
+        deadline = deadline.max(link.now() + answer);
+    }
+    Ok(link.identify_answers > c.mark)
+}
+
+/// Waits for the answer of `Inquire { part }` (the first one that matches the part; `fast`) and
+/// returns its value; `None` if none came within the window.
+fn inquire<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    part: u8,
+) -> Result<Option<u32>, BusError> {
+    send(link, LssRequest::Inquire { part })?;
+    let mut deadline = link.tx_done() + t.window;
+    for _ in 0..4096 {
+        let Some(f) = link.recv(deadline)? else {
+            return Ok(None);
+        };
+        match lss_response(&f) {
+            Some(LssResponse::Inquire { part: p, value }) if p == part => return Ok(Some(value)),
+            // Another frame may have delayed the request or the answer on the wire.
+            _ => {
+                deadline = deadline
+                    .max(link.now() + t.window)
+                    .max(link.tx_done() + t.window)
+            }
+        }
+    }
+    Ok(None)
+}
+
+/// The LSS address of the base module, read without Fastscan's bit-by-bit search — the first
+/// step of chain-order addressing, where every enabled module is unconfigured and, the chain
+/// being intact, only the base module is enabled: *switch state global* (configuration), the
+/// CiA 305 *inquire identity* services 0x5A–0x5D (vendor, product, revision, serial), *switch
+/// state global* (waiting), then *switch state selective* with the address read, which puts
+/// exactly that one module into configuration state again.
+///
+/// `None` (nothing half-applied: every slave is back in waiting) when an inquiry is not answered
+/// or the selective switch is not confirmed — e.g. two modules enabled by a chain line stuck
+/// high answered with different parts; the caller then falls back to Fastscan, after which the
+/// stuck-high check of [`assign`] names the fault.
+fn inquire_first<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+) -> Result<Option<LssAddress>, BusError> {
+    send(
+        link,
+        LssRequest::SwitchGlobal {
+            configuration: true,
+        },
+    )?;
+    let mut parts = [0u32; 4];
+    let mut complete = true;
+    for (i, p) in parts.iter_mut().enumerate() {
+        match inquire(link, t, i as u8)? {
+            Some(v) => *p = v,
+            None => {
+                complete = false;
+                break;
+            }
+        }
+    }
+    send(
+        link,
+        LssRequest::SwitchGlobal {
+            configuration: false,
+        },
+    )?;
+    if !complete {
+        return Ok(None);
+    }
+    let address = LssAddress::from_parts(parts);
+    for part in 0..4u8 {
+        send(
+            link,
+            LssRequest::SwitchSelective {
+                part,
+                value: address.part(part).unwrap_or(0),
+            },
+        )?;
+    }
+    let mut deadline = link.tx_done() + t.confirm_timeout;
+    for _ in 0..4096 {
+        let Some(f) = link.recv(deadline)? else {
+            break;
+        };
+        if lss_response(&f) == Some(LssResponse::SwitchSelective) {
+            return Ok(Some(address));
+        }
+        deadline = deadline.max(link.tx_done() + t.confirm_timeout);
+    }
+    Ok(None)
 }
 
 /// Chain-order addressing: node-IDs 1, 2, … from the base; ends when nobody answers.
-pub fn chain_scan<B: CanBus + ?Sized>(
+///
+/// Position 1 is read by `inquire_first` when `t.inquire_first` is set (the caller has just
+/// un-configured every enabled module); every further position by Fastscan with guesses (the
+/// configured modules before it are enabled too, so the global services cannot single it out).
+///
+/// `work` runs once per position, after the module got its node-ID and booted, while the
+/// stuck-high probe of that position is outstanding (its window would otherwise be idle bus
+/// time): the master uploads the records of the modules addressed so far there. An error of
+/// `work` stops the scan ([`ScanError::Work`]); every module is then in LSS waiting state.
+pub fn chain_scan<B: CanBus + ?Sized, E>(
     link: &mut Link<'_, B>,
     t: &LssTiming,
-) -> Result<Vec<Assigned>, AddressingError> {
+    work: &mut ScanWork<'_, B, E>,
+) -> Result<Vec<Assigned>, ScanError<E>> {
     let mut out: Vec<Assigned> = Vec::with_capacity(16);
     loop {
         let position = u8::try_from(out.len() + 1).map_err(|_| AddressingError::TooMany)?;
         let Some(node) = NodeId::new(position) else {
-            return Err(AddressingError::TooMany);
+            return Err(AddressingError::TooMany.into());
         };
         let mut attempts = 0u8;
+        let mut first_guess: Option<LssAddress> = None;
+        if out.is_empty() && t.inquire_first {
+            // `None`: nobody answered (an empty chain, confirmed by the Fastscan reset probe
+            // below) or the answers did not make one address: Fastscan sorts it out.
+            first_guess = inquire_first(link, t)?;
+        }
         let address = loop {
+            if let Some(a) = first_guess.take() {
+                break a;
+            }
             attempts += 1;
             // After a lost scan, the slow (standard) scan: several answering slaves (a chain
             // line stuck high) then still give one address, and the check below names the fault.
@@ -476,7 +733,7 @@ pub fn chain_scan<B: CanBus + ?Sized>(
                 fast: attempts == 1,
                 ..t.clone()
             };
-            match fastscan_one(link, &tt, &guesses(&out, &t.hints))? {
+            match fastscan_one(link, &tt, &out)? {
                 Scan::Nobody => return Ok(out),
                 Scan::Found(a) => break a,
                 Scan::Lost(p) if attempts > t.retries => {
@@ -484,26 +741,28 @@ pub fn chain_scan<B: CanBus + ?Sized>(
                         position,
                         attempts,
                         partial: partial(&p),
-                    });
+                    }
+                    .into());
                 }
                 Scan::Lost(_) => {}
             }
         };
-        let tt = LssTiming {
-            fast: false,
-            ..t.clone()
-        };
-        if assign(link, &tt, node, &address, t.verify_single_enabled)? {
-            return Err(AddressingError::SeveralEnabled {
-                position,
-                serial: address.serial,
-            });
-        }
+        let pending = assign(link, t, node, &address, t.verify_single_enabled)?;
         out.push(Assigned {
             node,
             address,
             at: link.now(),
         });
+        work(link, &out).map_err(ScanError::Work)?;
+        if let Some(c) = pending
+            && decide(link, c)?
+        {
+            return Err(AddressingError::SeveralEnabled {
+                position,
+                serial: address.serial,
+            }
+            .into());
+        }
         if t.settle > Duration::ZERO {
             let until = link.now() + t.settle;
             link.drain_until(until)?;
@@ -529,7 +788,7 @@ pub fn ordered_scan<B: CanBus + ?Sized>(
                 fast: false,
                 ..t.clone()
             };
-            match fastscan_one(link, &tt, &guesses(&out, &t.hints))? {
+            match fastscan_one(link, &tt, &out)? {
                 Scan::Nobody => {
                     out.sort_by_key(|a| a.node);
                     return Ok(out);

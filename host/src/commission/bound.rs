@@ -9,6 +9,19 @@
 //!   configure node-ID + confirmation, switch to waiting, the boot-up (14 frames), and the final
 //!   unanswered reset probe (1);
 //! * records: per module one upload request and ⌈len/7⌉ 8-byte data frames carrying the bytes.
+//!
+//! The master reads the *base* module's address differently (switch state global, four
+//! inquire identity exchanges, switch state global, switch state selective + answer: 19 frames
+//! for a perfect run with configure, switch and boot-up, against the 14 of the ideal Fastscan
+//! counted here). The bound still counts 14: it stays a lower bound of this scheme (lower than
+//! its perfect run by 5 frames, ≈ 0.6 ms), and the ratio is not flattered by the change.
+//! Nor does the bound change with the uploads interleaved with the scan (each record uploaded
+//! while the stuck-high probe of its position is outstanding): the frames are the same,
+//! only idle bus time is saved.
+//! Not counted either, as before: the stuck-high probe per module (a safety check that a
+//! perfect master could omit), the confirmation(s) of the un-configure, and the block-upload
+//! protocol frames beyond the request (initiate response, start, block acknowledgement, end,
+//! end response: 5 per record).
 
 use protocol::cob::{self, NodeId};
 use protocol::wire::CanFrame;

@@ -47,6 +47,9 @@ pub struct Link<'a, B: CanBus + ?Sized> {
     pub sent: u64,
     /// Frames received by the host.
     pub received: u64,
+    /// LSS *identify slave* answers (0x7E4, 0x4F) received so far — lets an exchange that ran
+    /// while an LSS probe was outstanding see whether the probe was answered.
+    pub identify_answers: u64,
     io_cpu: StdDuration,
     unsolicited: Vec<Unsolicited>,
     bitrate: u32,
@@ -66,6 +69,7 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
             bus,
             sent: 0,
             received: 0,
+            identify_answers: 0,
             io_cpu: StdDuration::ZERO,
             unsolicited: Vec::with_capacity(256),
             bitrate: bitrate.max(1),
@@ -73,7 +77,8 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
         }
     }
 
-    fn frame_time(&self, f: &CanFrame) -> protocol::time::Duration {
+    /// Worst-case transmission time of `f` on this bus (stuffing included).
+    pub fn frame_time(&self, f: &CanFrame) -> protocol::time::Duration {
         protocol::time::Duration::from_nanos(frame_time_ns(f, self.bitrate, true))
     }
 
@@ -127,6 +132,9 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
 
     fn note(&mut self, f: &CanFrame) {
         let Some(id) = f.cob_id() else { return };
+        if id == cob::LSS_SLAVE_TO_MASTER && f.payload().first() == Some(&0x4F) {
+            self.identify_answers += 1;
+        }
         if let Cob::Heartbeat(node) = Cob::classify(id)
             && let [state] = f.payload()
         {

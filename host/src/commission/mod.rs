@@ -2,18 +2,28 @@
 //!
 //! [`commission`] runs the CANopen master sequence:
 //!
-//! 1. **reset** — NMT *reset communication* to all nodes; nodes that still have a node-ID boot up;
-//! 2. **addressing** — those are un-configured one by one (LSS address read from 0x1018, switch
-//!    state selective, node-ID 0xFF; most distal first), then every enabled slave globally, then
-//!    chain-order addressing
-//!    ([`addressing::chain_scan`]: node-ID k = k-th module from the base) or, without chain lines,
-//!    Fastscan with the order given by the user as a list of serials
+//! 1. **reset** — NMT *reset communication* to all nodes, the global LSS un-configure queued
+//!    right behind it (switch state global, node-ID 0xFF, switch to waiting: the firmware keeps
+//!    a module in LSS configuration state reachable until it leaves it, so the un-configure is
+//!    not lost to the enable lines dropping on the same frame); nodes that had a node-ID boot up;
+//!    if any did, a second reset communication shows who still has one — a module behind an
+//!    unconfigured one, unreachable for LSS until the scan has enabled it: the round is repeated
+//!    after the scan (a repeated round un-configures the remaining ones one by one by LSS
+//!    address read from 0x1018, most distal first, for firmware without the latch), with the
+//!    addresses found as first guesses;
+//! 2. **addressing** — chain-order addressing
+//!    ([`addressing::chain_scan`]: node-ID k = k-th module from the base; the base module's
+//!    address read with the LSS inquire services, every further one by Fastscan with guesses) or,
+//!    without chain lines, Fastscan with the order given by the user as a list of serials
 //!    ([`addressing::ordered_scan`]); the LSS address *is* the module's 0x1018 identity (CiA 305),
 //!    so identities need no extra SDO reads;
-//! 3. **boot-up** — every addressed node must send its NMT boot-up;
+//! 3. **boot-up** — every addressed node must send its NMT boot-up (a second one means it reset);
 //! 4. **upload** — block upload of every record (0x2000; the SDO client falls back to segmented
 //!    when a module refuses block transfer), then decode (version, CRC-32), validate, and check
-//!    the record's identity against the LSS address;
+//!    the record's identity against the LSS address. In chain mode each record is uploaded
+//!    during the scan, right after its module booted, while the stuck-high probe of that
+//!    position is outstanding — the probe's window would otherwise be idle bus time (the
+//!    `Timing` phases report that time as upload time);
 //! 5. **synthesis** — [`Model::from_records`] (paper §III);
 //! 6. **configure** — heartbeat producer time (0x1017) and, if asked, the consumer time of the
 //!    host's heartbeat (0x1016:1) on every module. The PDO mappings are left at the firmware
@@ -111,6 +121,8 @@ impl CommissionOptions {
                 verify_single_enabled: true,
                 hints: Vec::new(),
                 fast: true,
+                inquire_first: true,
+                expected: Vec::new(),
             },
             sdo: ClientConfig {
                 timeout: Duration::from_millis(100),
@@ -138,6 +150,8 @@ impl CommissionOptions {
                 verify_single_enabled: true,
                 hints: Vec::new(),
                 fast: true,
+                inquire_first: true,
+                expected: Vec::new(),
             },
             sdo: ClientConfig {
                 timeout: Duration::from_millis(5),
@@ -255,147 +269,118 @@ fn attempt_once<B: CanBus + ?Sized>(
     let t0 = link.now();
     let mut phases: Vec<(String, f64)> = Vec::with_capacity(6);
     let mut mark = t0;
-    let mut phase_done = |name: &str, link: &Link<'_, B>, phases: &mut Vec<(String, f64)>| {
-        let now = link.now();
-        phases.push((name.to_string(), ms(now - mark)));
-        mark = now;
-    };
+    // Ends phase `name` now; `shift` moves bus time from this phase to a later one (+) or from
+    // an earlier one into this (−), for the uploads interleaved with the scan.
+    let mut phase_done =
+        |name: &str, link: &Link<'_, B>, phases: &mut Vec<(String, f64)>, shift: f64| {
+            let now = link.now();
+            phases.push((name.to_string(), ms(now - mark) - shift));
+            mark = now;
+        };
     let bus_err = |phase: Phase| move |source| CommissionError::Bus { phase, source };
 
     // 1. + 2. NMT reset communication: nodes that still have a node-ID (an earlier
-    // commissioning, stored IDs) boot up. Un-configure them one by one by LSS address (read from
-    // 0x1018), most distal (highest node-ID) first — a global un-configure would race with the
-    // enable lines dropping from the base outwards — then scan. A node that still boots with a
-    // node-ID sat behind an unconfigured module (enable input low); after the scan its input is
-    // high again: repeat (at most 3 times).
+    // commissioning, stored IDs) boot up. They are un-configured globally — the firmware keeps a
+    // module in LSS configuration state reachable until it leaves it, so the switch to waiting
+    // reaches every module although the enable lines drop from the base outwards on that very
+    // frame — and a second reset communication shows who still has a node-ID: a module behind
+    // an unconfigured one (enable input low, LSS cannot reach it) or, on a repeated round, one
+    // whose firmware lacks that latch; on a repeated round those are un-configured one by one by
+    // LSS address (read from 0x1018), most distal first. Then scan. A node that kept its node-ID
+    // sat behind an unconfigured module; after the scan its input is high: repeat (≤ 3 times).
     let mut stale_rounds = 0u8;
+    let mut lss = opts.lss.clone();
+    let mut up;
+    let mut scan_time;
     let assigned = loop {
-        link.take_unsolicited();
-        link.nmt(0x82, None).map_err(bus_err(Phase::Reset))?;
-        addressing::drain_quiet(&mut link, opts.lss.window).map_err(bus_err(Phase::Reset))?;
-        let mut stale: Vec<NodeId> = link.boot_ups().collect();
-        link.take_unsolicited();
-        stale.sort();
-        stale.dedup();
+        // The global un-configure is queued right behind the reset (every node acts on the
+        // frames in order), so the wait for boot-ups overlaps it.
+        let stale = reset_communication(&mut link, opts, true)?;
         if stale_rounds == 0 {
-            phase_done("reset", &link, &mut phases);
+            phase_done("reset", &link, &mut phases, 0.0);
         }
-        for n in stale.iter().rev() {
-            match read_identity(&mut link, *n, opts.sdo) {
-                Ok(Some(a)) => {
-                    addressing::unconfigure_one(&mut link, &opts.lss, &a)
-                        .map_err(bus_err(Phase::Addressing))?;
+        let mut still: Vec<NodeId> = Vec::new();
+        if !stale.is_empty() {
+            still = reset_communication(&mut link, opts, false)?;
+            if stale_rounds > 0 && !still.is_empty() {
+                for n in still.iter().rev() {
+                    match read_identity(&mut link, *n, opts.sdo) {
+                        Ok(Some(a)) => {
+                            addressing::unconfigure_one(&mut link, &lss, &a)
+                                .map_err(bus_err(Phase::Addressing))?;
+                        }
+                        Ok(None) => {}
+                        Err(source) => {
+                            return Err(CommissionError::Bus {
+                                phase: Phase::Addressing,
+                                source,
+                            });
+                        }
+                    }
                 }
-                Ok(None) => {}
-                Err(source) => {
-                    return Err(CommissionError::Bus {
-                        phase: Phase::Addressing,
-                        source,
-                    });
-                }
+                addressing::unconfigure_all(&mut link, &lss, true)
+                    .map_err(bus_err(Phase::Addressing))?;
             }
         }
-        addressing::unconfigure_all(&mut link, &opts.lss).map_err(bus_err(Phase::Addressing))?;
+        // With nodes left configured the round will probably be repeated: upload after the scan
+        // then, not during it (the records would be uploaded twice).
+        let interleave = still.is_empty();
+        // The records are uploaded during the scan, each right after its module booted, while
+        // the stuck-high probe of that position is outstanding (see `addressing::chain_scan`).
+        up = Uploader::new(opts);
+        let scan_t0 = link.now();
         let assigned = match &opts.addressing {
-            Addressing::Chain => addressing::chain_scan(&mut link, &opts.lss),
-            Addressing::Ordered(order) => addressing::ordered_scan(&mut link, &opts.lss, order),
-        }
-        .map_err(CommissionError::from_addressing)?;
+            Addressing::Chain => addressing::chain_scan(&mut link, &lss, &mut |l, a| {
+                if interleave {
+                    up.catch_up(l, a)
+                } else {
+                    Ok(())
+                }
+            })
+            .map_err(|e| match e {
+                addressing::ScanError::Addressing(e) => CommissionError::from_addressing(e),
+                addressing::ScanError::Work(e) => e,
+            }),
+            Addressing::Ordered(order) => addressing::ordered_scan(&mut link, &lss, order)
+                .map_err(CommissionError::from_addressing),
+        }?;
+        scan_time = link.now() - scan_t0;
         // Still-configured nodes that were not reached?
         let reached = |n: &NodeId| assigned.iter().any(|a| a.node == *n);
-        if stale.iter().all(reached)
+        if still.iter().all(reached)
             || stale_rounds >= 3
             || !matches!(opts.addressing, Addressing::Chain)
         {
             break assigned;
         }
         stale_rounds += 1;
+        // The repeated scan confirms what this one found first.
+        lss.expected = assigned
+            .iter()
+            .map(|a| a.address)
+            .chain(opts.lss.expected.iter().skip(assigned.len()).copied())
+            .collect();
         notes.push(format!(
             "nodes {:?} kept node-IDs behind an unconfigured module; addressing repeated",
-            stale.iter().map(|n| n.get()).collect::<Vec<_>>()
+            still.iter().map(|n| n.get()).collect::<Vec<_>>()
         ));
     };
     check_assigned(&assigned, opts)?;
-    phase_done("addressing", &link, &mut phases);
+    // Bus time of the uploads interleaved with the last scan is reported as upload time.
+    let interleaved = ms(up.bus_time.min(scan_time));
+    phase_done("addressing", &link, &mut phases, interleaved);
     let chain_end = assigned.len();
 
     // 3. boot-ups
-    wait_boot_ups(&mut link, &assigned, opts)?;
-    phase_done("boot-up", &link, &mut phases);
+    wait_boot_ups(&mut link, &assigned, opts, &mut up.booted)?;
+    phase_done("boot-up", &link, &mut phases, 0.0);
 
-    // 4. records
-    let mut records = Vec::with_capacity(assigned.len());
-    let mut modules = Vec::with_capacity(assigned.len());
-    let mut buf = vec![0u8; MAX_ENCODED_LEN];
-    for a in &assigned {
-        let serial = a.address.serial;
-        let (len, n) = sdo::upload(
-            &mut link,
-            a.node,
-            opts.sdo,
-            objects::RECORD,
-            0,
-            Mode::Block,
-            &mut buf,
-        )
-        .map_err(|e| CommissionError::sdo(Phase::Upload, a, objects::RECORD, 0, e))?;
-        check_resets(&mut link, &assigned, Phase::Upload)?;
-        if n.retries > 0 {
-            notes.push(format!(
-                "node {} (serial {serial}): record upload retried {} time(s)",
-                a.node.get(),
-                n.retries
-            ));
-        }
-        if n.fell_back {
-            notes.push(format!(
-                "node {} (serial {serial}): block upload refused, segmented upload used",
-                a.node.get()
-            ));
-        }
-        let bytes = &buf[..len];
-        let rec = record::decode(bytes).map_err(|reason| CommissionError::Record {
-            node: a.node.get(),
-            serial,
-            len,
-            reason,
-        })?;
-        record::validate(&rec).map_err(|error| CommissionError::Invalid {
-            node: a.node.get(),
-            serial,
-            error,
-        })?;
-        let id = rec.identity;
-        let lss = a.address;
-        if (id.vendor_id, id.product_code, id.revision, id.serial)
-            != (lss.vendor, lss.product, lss.revision, lss.serial)
-        {
-            return Err(CommissionError::IdentityMismatch {
-                node: a.node.get(),
-                lss: format!(
-                    "{:#x}/{:#x}/{:#x}/{}",
-                    lss.vendor, lss.product, lss.revision, lss.serial
-                ),
-                record: format!(
-                    "{:#x}/{:#x}/{:#x}/{}",
-                    id.vendor_id, id.product_code, id.revision, id.serial
-                ),
-            });
-        }
-        modules.push(ModuleInfo {
-            node_id: a.node.get(),
-            serial,
-            name: rec.name.to_string(),
-            kind: rec.kind(),
-            record_version: bytes.first().copied().unwrap_or(0),
-            vendor_id: id.vendor_id,
-            product_code: id.product_code,
-            revision: id.revision,
-            record_len: len,
-        });
-        records.push(rec);
-    }
-    phase_done("upload", &link, &mut phases);
+    // 4. records (those not uploaded during the scan), and no node may have reset since.
+    up.catch_up(&mut link, &assigned)?;
+    up.absorb_boot_ups(&mut link, &assigned, Phase::Upload)?;
+    notes.append(&mut up.notes);
+    let (modules, records): (Vec<ModuleInfo>, Vec<ModuleRecord>) = up.done.drain(..).unzip();
+    phase_done("upload", &link, &mut phases, -interleaved);
 
     if opts.addressing == Addressing::Chain
         && opts.expected_modules.is_none()
@@ -410,7 +395,7 @@ fn attempt_once<B: CanBus + ?Sized>(
 
     // 5. synthesis
     let model = Model::from_records(&records, &opts.synthesis)?;
-    phase_done("synthesis", &link, &mut phases);
+    phase_done("synthesis", &link, &mut phases, 0.0);
 
     // 6. configuration
     for a in &assigned {
@@ -445,7 +430,7 @@ fn attempt_once<B: CanBus + ?Sized>(
         }
     }
     check_resets(&mut link, &assigned, Phase::Configure)?;
-    phase_done("configure", &link, &mut phases);
+    phase_done("configure", &link, &mut phases, 0.0);
 
     let frames = link.sent + link.received;
     let bus_ms = ms(link.now() - t0);
@@ -466,6 +451,47 @@ fn attempt_once<B: CanBus + ?Sized>(
         },
         notes: Vec::new(),
     })
+}
+
+/// NMT *reset communication* to all nodes, with `unconfigure` followed at once by the global
+/// LSS un-configure; returns the nodes that booted (had a node-ID), sorted. Waits one LSS window
+/// after the reset and after every boot-up (a boot-up is due within the window; several queue
+/// up), and, if any node booted, until the bus was quiet for a window.
+fn reset_communication<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    opts: &CommissionOptions,
+    unconfigure: bool,
+) -> Result<Vec<NodeId>, CommissionError> {
+    let bus_err = |source| CommissionError::Bus {
+        phase: Phase::Reset,
+        source,
+    };
+    link.take_unsolicited();
+    link.nmt(0x82, None).map_err(bus_err)?;
+    let w = opts.lss.window;
+    let mut deadline = link.tx_done() + w;
+    if unconfigure {
+        addressing::send_unconfigure_all(link).map_err(bus_err)?;
+    }
+    for _ in 0..4096 {
+        let Some(f) = link.recv(deadline).map_err(bus_err)? else {
+            break;
+        };
+        if f.payload() == [0] && f.cob_id().is_some_and(|id| (0x701..=0x77F).contains(&id)) {
+            deadline = deadline.max(link.now() + w);
+        }
+    }
+    if link.boot_ups().next().is_some() {
+        addressing::drain_quiet(link, w).map_err(bus_err)?;
+    } else if unconfigure && opts.lss.settle > Duration::ZERO {
+        let until = link.tx_done() + opts.lss.settle;
+        link.drain_until(until).map_err(bus_err)?;
+    }
+    let mut booted: Vec<NodeId> = link.boot_ups().collect();
+    link.take_unsolicited();
+    booted.sort();
+    booted.dedup();
+    Ok(booted)
 }
 
 /// The LSS address of a configured node from its 0x1018 (`None` if it does not answer).
@@ -540,21 +566,12 @@ fn wait_boot_ups<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     assigned: &[Assigned],
     opts: &CommissionOptions,
+    booted: &mut Vec<NodeId>,
 ) -> Result<(), CommissionError> {
-    let mut booted = vec![false; assigned.len()];
     let deadline = link.now() + opts.boot_up_timeout;
     loop {
-        for u in link.take_unsolicited() {
-            if let link::Unsolicited::BootUp(n, t) = u
-                && let Some(k) = assigned.iter().position(|a| a.node == n)
-            {
-                // A boot-up before the node got its ID belongs to an earlier life.
-                if t >= assigned[k].at || !booted[k] {
-                    booted[k] = true;
-                }
-            }
-        }
-        if booted.iter().all(|b| *b) {
+        absorb_boot_ups(link, assigned, booted, Phase::BootUp)?;
+        if assigned.iter().all(|a| booted.contains(&a.node)) {
             return Ok(());
         }
         if link.now() >= deadline {
@@ -565,19 +582,165 @@ fn wait_boot_ups<B: CanBus + ?Sized>(
             source,
         })?;
     }
+    absorb_boot_ups(link, assigned, booted, Phase::BootUp)?;
+    match assigned.iter().find(|a| !booted.contains(&a.node)) {
+        None => Ok(()),
+        Some(a) => Err(CommissionError::NoBootUp {
+            node: a.node.get(),
+            serial: a.address.serial,
+        }),
+    }
+}
+
+/// Takes the boot-ups noted so far: the first of an addressed node is the one its addressing
+/// causes (noted in `booted`); a second means the node reset.
+fn absorb_boot_ups<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    assigned: &[Assigned],
+    booted: &mut Vec<NodeId>,
+    phase: Phase,
+) -> Result<(), CommissionError> {
     for u in link.take_unsolicited() {
         if let link::Unsolicited::BootUp(n, _) = u
-            && let Some(k) = assigned.iter().position(|a| a.node == n)
+            && let Some(a) = assigned.iter().find(|a| a.node == n)
         {
-            booted[k] = true;
+            if booted.contains(&n) {
+                return Err(CommissionError::NodeReset {
+                    node: n.get(),
+                    serial: a.address.serial,
+                    phase,
+                });
+            }
+            booted.push(n);
         }
     }
-    match booted.iter().position(|b| !b) {
-        None => Ok(()),
-        Some(k) => Err(CommissionError::NoBootUp {
-            node: assigned[k].node.get(),
-            serial: assigned[k].address.serial,
-        }),
+    Ok(())
+}
+
+/// The record uploads of one scan, in chain order — each record uploaded (block transfer,
+/// segmented fallback), decoded (version, CRC-32), validated and checked against the module's
+/// LSS address — and the boot-ups seen.
+struct Uploader<'o> {
+    opts: &'o CommissionOptions,
+    buf: Vec<u8>,
+    /// Modules done, chain order.
+    done: Vec<(ModuleInfo, ModuleRecord)>,
+    /// Addressed nodes whose boot-up was seen.
+    booted: Vec<NodeId>,
+    /// Retries and fallbacks.
+    notes: Vec<String>,
+    /// Bus time spent uploading.
+    bus_time: Duration,
+}
+
+impl<'o> Uploader<'o> {
+    fn new(opts: &'o CommissionOptions) -> Self {
+        Uploader {
+            opts,
+            buf: vec![0u8; MAX_ENCODED_LEN],
+            done: Vec::with_capacity(16),
+            booted: Vec::with_capacity(16),
+            notes: Vec::new(),
+            bus_time: Duration::ZERO,
+        }
+    }
+
+    fn absorb_boot_ups<B: CanBus + ?Sized>(
+        &mut self,
+        link: &mut Link<'_, B>,
+        assigned: &[Assigned],
+        phase: Phase,
+    ) -> Result<(), CommissionError> {
+        absorb_boot_ups(link, assigned, &mut self.booted, phase)
+    }
+
+    /// Uploads the records of the modules in `assigned` not done yet (chain order).
+    fn catch_up<B: CanBus + ?Sized>(
+        &mut self,
+        link: &mut Link<'_, B>,
+        assigned: &[Assigned],
+    ) -> Result<(), CommissionError> {
+        self.absorb_boot_ups(link, assigned, Phase::Upload)?;
+        while let Some(a) = assigned.get(self.done.len()) {
+            let t = link.now();
+            let r = self.upload_one(link, a);
+            self.bus_time += link.now() - t;
+            self.done.push(r?);
+            self.absorb_boot_ups(link, assigned, Phase::Upload)?;
+        }
+        Ok(())
+    }
+
+    fn upload_one<B: CanBus + ?Sized>(
+        &mut self,
+        link: &mut Link<'_, B>,
+        a: &Assigned,
+    ) -> Result<(ModuleInfo, ModuleRecord), CommissionError> {
+        let serial = a.address.serial;
+        let (len, n) = sdo::upload(
+            link,
+            a.node,
+            self.opts.sdo,
+            objects::RECORD,
+            0,
+            Mode::Block,
+            &mut self.buf,
+        )
+        .map_err(|e| CommissionError::sdo(Phase::Upload, a, objects::RECORD, 0, e))?;
+        if n.retries > 0 {
+            self.notes.push(format!(
+                "node {} (serial {serial}): record upload retried {} time(s)",
+                a.node.get(),
+                n.retries
+            ));
+        }
+        if n.fell_back {
+            self.notes.push(format!(
+                "node {} (serial {serial}): block upload refused, segmented upload used",
+                a.node.get()
+            ));
+        }
+        let bytes = &self.buf[..len];
+        let rec = record::decode(bytes).map_err(|reason| CommissionError::Record {
+            node: a.node.get(),
+            serial,
+            len,
+            reason,
+        })?;
+        record::validate(&rec).map_err(|error| CommissionError::Invalid {
+            node: a.node.get(),
+            serial,
+            error,
+        })?;
+        let id = rec.identity;
+        let lss = a.address;
+        if (id.vendor_id, id.product_code, id.revision, id.serial)
+            != (lss.vendor, lss.product, lss.revision, lss.serial)
+        {
+            return Err(CommissionError::IdentityMismatch {
+                node: a.node.get(),
+                lss: format!(
+                    "{:#x}/{:#x}/{:#x}/{}",
+                    lss.vendor, lss.product, lss.revision, lss.serial
+                ),
+                record: format!(
+                    "{:#x}/{:#x}/{:#x}/{}",
+                    id.vendor_id, id.product_code, id.revision, id.serial
+                ),
+            });
+        }
+        let info = ModuleInfo {
+            node_id: a.node.get(),
+            serial,
+            name: rec.name.to_string(),
+            kind: rec.kind(),
+            record_version: bytes.first().copied().unwrap_or(0),
+            vendor_id: id.vendor_id,
+            product_code: id.product_code,
+            revision: id.revision,
+            record_len: len,
+        };
+        Ok((info, rec))
     }
 }
 

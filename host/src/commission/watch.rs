@@ -11,11 +11,19 @@
 //!
 //! On a change the arm is stopped — NMT *stop* to all nodes (CiA 402 drives leave operational,
 //! which the firmware treats as a fault: zero current, brake) — and [`commission`] runs again.
-//! The new module list is compared with the old one ([`WatchEvent::diff`]).
+//! The new module list is compared with the old one ([`WatchEvent::diff`]). Re-commissioning
+//! tries the addresses of the assembly as it was first at each position
+//! ([`super::LssTiming::expected`]), so an unchanged position costs no search.
+//!
+//! A module *swapped* for another (same or other type) within the heartbeat timeout boots
+//! without node-ID: the LSS probe sees it within one probe period → [`Change::NewModule`]; the
+//! modules behind it keep their node-IDs but cannot be reached by LSS until it is addressed, so
+//! re-commissioning repeats its scan once (noted) and ends with the new serial at that position
+//! and a model from the new record (`tests/tests/commission_watch.rs`).
 
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
-use protocol::wire::lss::{LssRequest, LssResponse};
+use protocol::wire::lss::{LssAddress, LssRequest, LssResponse};
 
 use super::link::{Link, Unsolicited};
 use super::{CommissionError, CommissionOptions, Commissioned, commission};
@@ -122,6 +130,13 @@ pub struct WatchOutcome {
     pub events: Vec<WatchEvent>,
     /// The bus failed (watching stopped).
     pub bus_error: Option<BusError>,
+}
+
+fn addresses(c: &Commissioned) -> Vec<LssAddress> {
+    c.modules
+        .iter()
+        .map(|m| LssAddress::from_parts([m.vendor_id, m.product_code, m.revision, m.serial]))
+        .collect()
 }
 
 fn serials(c: &Commissioned) -> Vec<(u8, u32)> {
@@ -234,10 +249,13 @@ pub fn watch<B: CanBus + ?Sized>(
 ) -> WatchOutcome {
     let mut nodes = serials(current);
     let mut events = Vec::new();
-    let reopts = CommissionOptions {
+    // The assembly as it was is the best guess of the one to come (a module that was swapped
+    // costs a wrong guess at its position).
+    let mut reopts = CommissionOptions {
         expected_modules: None,
         ..opts.clone()
     };
+    reopts.lss.expected = addresses(current);
     loop {
         if events.len() >= w.max_recommissions {
             return WatchOutcome {
@@ -270,6 +288,7 @@ pub fn watch<B: CanBus + ?Sized>(
         let result = commission(bus, &reopts);
         if let Ok(c) = &result {
             nodes = serials(c);
+            reopts.lss.expected = addresses(c);
         } else {
             nodes.clear();
         }

@@ -116,13 +116,26 @@ pub struct TrackingResult {
 /// Runs `spec`'s controller on `asm` through the full stack at `opts.rate_hz` for
 /// `spec.duration_s` (`spec.rate_hz` is replaced by `opts.rate_hz`; with a position-only TPDO the
 /// velocity always comes from the Kalman filter). Stops at `spec.limits.max_error`.
+/// Commissioning with [`CommissionOptions::virtual_time`] (module heartbeats every 100 ms on
+/// the bus during the run, as in operation).
 pub fn run_tracking(
-    mut asm: SimAssembly,
+    asm: SimAssembly,
     spec: &ExperimentSpec,
     opts: &CyclicOptions,
 ) -> Result<TrackingResult, TrackingError> {
+    run_tracking_with(asm, spec, &CommissionOptions::virtual_time(), opts)
+}
+
+/// [`run_tracking`] with explicit commissioning options (e.g. `heartbeat_period: None`: no
+/// module heartbeats share the bus with the cyclic frames).
+pub fn run_tracking_with(
+    mut asm: SimAssembly,
+    spec: &ExperimentSpec,
+    commission_opts: &CommissionOptions,
+    opts: &CyclicOptions,
+) -> Result<TrackingResult, TrackingError> {
     let plant = asm.plant().cloned().ok_or(TrackingError::NoPlant)?;
-    let c = commission(&mut asm, &CommissionOptions::virtual_time())?;
+    let c = commission(&mut asm, commission_opts)?;
     let mut master = configure(&mut asm, &c, opts)?;
     let n = master.dof();
     let mut spec = spec.clone();

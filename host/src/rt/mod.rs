@@ -3,11 +3,15 @@
 //! Two processes share joint state and torque commands through iceoryx2 shared memory:
 //!
 //! * the **bus-cycle process** (`modrob bus`, [`bus_cycle`]) owns the arm side ([`arm::ArmSide`]:
-//!   the simulated plant now, CANopen SYNC/PDO later). Paced against absolute deadlines, each
-//!   cycle it applies the command answering the previous state (or holds, or brakes), advances
-//!   the arm one period, publishes the new [`JointState`] and wakes the controller;
+//!   the CANopen arm over SYNC/PDO, `crate::cyclic::rt_arm::CanopenArm`, on SocketCAN,
+//!   socketcand or the in-process simulated bus; or the simulated plant alone). Paced against
+//!   absolute deadlines, each cycle it applies the command answering the previous state (or
+//!   holds, or brakes), advances the arm one period, publishes the new [`JointState`] and
+//!   wakes the controller; it publishes the records of the active model on the model service
+//!   ([`payload::ArmModel`]);
 //! * the **controller process** (`modrob control`, [`control_loop`]) sleeps on the wake event,
-//!   computes the control law from the synthesized model (preallocated, no allocation per
+//!   computes the control law from the synthesized model (of a characterization file, or of
+//!   the records the bus process publishes) (preallocated, no allocation per
 //!   cycle) and publishes a [`TorqueCommand`] that names the state it answers.
 //!
 //! A command that is late, stale or absent for `max_missed` cycles puts the arm into safe stop

@@ -11,6 +11,26 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+/// The process tests of one file run one at a time: each starts two or three processes, and a
+/// 2-core machine running several sets in debug builds would miss deadlines for reasons of its
+/// own. (Each test binary has its own copy of this lock.)
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Takes the one-at-a-time lock of this test binary.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The bundled characterization file.
+pub fn modules() -> String {
+    host::cli::model::default_modules().display().to_string()
+}
+
+/// An arm name unique to this test process: services of parallel test binaries never meet.
+pub fn arm_name(prefix: &str, name: &str) -> String {
+    format!("{prefix}{}-{name}", std::process::id())
+}
+
 /// A spawned `modrob` process whose stdout lines arrive on a channel.
 pub struct Proc {
     child: Child,
