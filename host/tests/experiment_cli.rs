@@ -22,6 +22,15 @@ const KEYS: [&str; 12] = [
     "friction_true",
 ];
 
+/// The experiment JSON has exactly the issue's keys.
+fn assert_keys(v: &serde_json::Value) {
+    let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    let mut want = KEYS.to_vec();
+    want.sort_unstable();
+    assert_eq!(keys, want);
+}
+
 #[test]
 fn json_has_exactly_the_issue_keys_and_per_joint_lists() {
     let out = modrob()
@@ -35,12 +44,7 @@ fn json_has_exactly_the_issue_keys_and_per_joint_lists() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let obj = v.as_object().unwrap();
-    let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
-    keys.sort_unstable();
-    let mut want = KEYS.to_vec();
-    want.sort_unstable();
-    assert_eq!(keys, want);
+    assert_keys(&v);
     assert_eq!(v["assembly"], "III");
     assert_eq!(v["controller"], "pbafc");
     assert_eq!(v["rate_hz"], 500.0);
@@ -172,16 +176,7 @@ fn full_stack_json_has_the_same_keys_and_matches_direct_with_one_period_of_delay
     };
     let full = run(&["--stack", "full"]);
     let direct1 = run(&["--delay-cycles", "1"]);
-    let mut keys: Vec<&str> = full
-        .as_object()
-        .unwrap()
-        .keys()
-        .map(String::as_str)
-        .collect();
-    keys.sort_unstable();
-    let mut want = KEYS.to_vec();
-    want.sort_unstable();
-    assert_eq!(keys, want);
+    assert_keys(&full);
     assert_eq!(full["stable"], true);
     assert_eq!(full["duration_s"], 2.0);
     assert_eq!(full["friction_true"], direct1["friction_true"]);
@@ -224,16 +219,7 @@ fn figure_6_runs_over_the_full_stack_with_quantized_applied_torque() {
     };
     let json: serde_json::Value =
         serde_json::from_slice(&run(&["--stack", "full", "--json"])).unwrap();
-    let mut keys: Vec<&str> = json
-        .as_object()
-        .unwrap()
-        .keys()
-        .map(String::as_str)
-        .collect();
-    keys.sort_unstable();
-    let mut want = KEYS.to_vec();
-    want.sort_unstable();
-    assert_eq!(keys, want);
+    assert_keys(&json);
     assert_eq!(json["assembly"], "I");
     assert_eq!(json["controller"], "id");
 

@@ -8,8 +8,9 @@
 //!   hardware behind a socketcand daemon; a fourth client on the same server watches the frames
 //!   (what the arm's bus actually carried: quick stop on a dead controller, NMT at the end).
 //!
-//! Debug builds on a shared 2-core VM: 250 Hz, generous firmware command deadline and host
-//! heartbeat consumer time (`--command-deadline-ms`, `--consumer-timeout-ms`) so a stall of the
+//! Debug builds on a shared 2-core VM: 250 Hz, generous firmware command deadline, host
+//! heartbeat consumer time, TPDO-miss and module-heartbeat limits (`--command-deadline-ms`,
+//! `--consumer-timeout-ms`, `--max-tpdo-misses`, `--heartbeat-timeout-ms`) so a stall of the
 //! machine is not mistaken for a fault; speed is `modrob bench loop`'s business.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -29,6 +30,16 @@ fn arm(name: &str) -> String {
     procs::arm_name("c", name)
 }
 
+/// `modrob bus` limits that ride out stalls of a loaded machine (module docs).
+const TOLERANT: [&str; 6] = [
+    "--consumer-timeout-ms",
+    "1000",
+    "--max-tpdo-misses",
+    "50",
+    "--heartbeat-timeout-ms",
+    "2000",
+];
+
 /// Node-IDs of the joints of assembly `a` (chain addressing numbers the modules 1, 2, … base
 /// first).
 fn joint_nodes(a: &str) -> Vec<u8> {
@@ -46,23 +57,25 @@ fn in_process_can_bus_tracks_with_the_model_from_the_bus() {
     let _s = serial();
     let arm = arm("sim");
     let spec = format!("sim:{}#II", modules());
-    let mut bus = Proc::spawn(&[
-        "bus",
-        "--arm",
-        &arm,
-        "--bus",
-        &spec,
-        "--rate",
-        "250",
-        "--max-missed",
-        "100000",
-        "--duration",
-        "60",
-        "--consumer-timeout-ms",
-        "1000",
-        "--command-deadline-ms",
-        "1000",
-    ]);
+    let mut bus = Proc::spawn(
+        &[
+            "bus",
+            "--arm",
+            &arm,
+            "--bus",
+            &spec,
+            "--rate",
+            "250",
+            "--max-missed",
+            "100000",
+            "--duration",
+            "60",
+        ]
+        .into_iter()
+        .chain(TOLERANT)
+        .chain(["--command-deadline-ms", "1000"])
+        .collect::<Vec<_>>(),
+    );
     let c = bus.wait_event("commissioned", Duration::from_secs(60));
     assert_eq!(c["modules"], 8, "{c}");
     assert_eq!(c["joints"], 6, "{c}");
@@ -182,25 +195,28 @@ fn socketcand_arm_tracks_safe_stops_on_a_killed_controller_and_resumes_on_enable
         .unwrap_or_else(|| panic!("no port in {line:?}"));
     let watch = Observer::connect(port);
     let spec = format!("socketcand:127.0.0.1:{port}/can0");
-    let mut bus = Proc::spawn(&[
-        "bus",
-        "--arm",
-        &arm,
-        "--bus",
-        &spec,
-        "--rate",
-        "250",
-        "--max-missed",
-        "25",
-        "--duration",
-        "300",
-        "--watchdog-ms",
-        "100000",
-        "--consumer-timeout-ms",
-        "1000",
-        "--assembly",
-        "II",
-    ]);
+    let mut bus = Proc::spawn(
+        &[
+            "bus",
+            "--arm",
+            &arm,
+            "--bus",
+            &spec,
+            "--rate",
+            "250",
+            "--max-missed",
+            "25",
+            "--duration",
+            "300",
+            "--watchdog-ms",
+            "100000",
+            "--assembly",
+            "II",
+        ]
+        .into_iter()
+        .chain(TOLERANT)
+        .collect::<Vec<_>>(),
+    );
     let c = bus.wait_event("commissioned", Duration::from_secs(60));
     assert_eq!(c["joints"], 6, "{c}");
     // This controller loads assembly II from the file: the bus's records must hash the same.

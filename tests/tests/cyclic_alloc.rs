@@ -1,4 +1,4 @@
-//! `CyclicMaster::cycle` allocates nothing: the master is configured on the simulated assembly,
+//! `CyclicMaster::cycle` and `cycle_now` (with the heartbeat watch) allocate nothing: the master is configured on the simulated assembly,
 //! then cycled against a scripted bus (answers SYNC with one TPDO per joint from a fixed array,
 //! no allocation of its own) while a counting global allocator watches.
 
@@ -125,5 +125,29 @@ fn a_control_period_allocates_nothing() {
         assert!(!s.stale[k]);
     }
     assert_eq!(m.stats().cycles, 200);
+    assert_eq!(m.stats().missed_tpdos, 0);
+
+    // Caller-paced cycles with the heartbeat watch on (the real-time bus process's path): the
+    // caller's sleep to its next deadline is a `recv` until then.
+    let watched: Vec<(u8, u32)> = c.modules.iter().map(|x| (x.node_id, x.serial)).collect();
+    m.watch_heartbeats(&watched, Duration::from_secs(10), bus.now());
+    let period = Duration::from_millis(2);
+    COUNT.store(true, Ordering::SeqCst);
+    for _ in 0..200 {
+        let next = bus.now() + period;
+        m.cycle_now(&mut bus, &tau, &mut s, Duration::from_micros(1500))
+            .unwrap();
+        while bus.recv(next).unwrap().is_some() {}
+    }
+    COUNT.store(false, Ordering::SeqCst);
+    assert_eq!(
+        ALLOCS.load(Ordering::SeqCst),
+        0,
+        "allocations in 200 caller-paced cycles"
+    );
+    for k in 0..n {
+        assert_eq!(s.counts[k], 400_000 + k as i32);
+        assert!(!s.stale[k]);
+    }
     assert_eq!(m.stats().missed_tpdos, 0);
 }

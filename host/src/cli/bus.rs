@@ -139,6 +139,10 @@ pub struct CanArgs {
     /// heartbeat producer periods as commissioning set them).
     #[arg(long)]
     pub heartbeat_timeout_ms: Option<u64>,
+    /// A joint may miss this many TPDOs in a row; one more stops the arm (the module is gone or
+    /// the bus broke).
+    #[arg(long, default_value_t = 3)]
+    pub max_tpdo_misses: u32,
     /// Torque command deadline of the simulated modules' firmware (sim: only), ms.
     #[arg(long, default_value_t = 10)]
     pub command_deadline_ms: u64,
@@ -220,6 +224,7 @@ pub fn canopen_arm<B: CanBus>(
         CyclicOptions::real_bus(f64::from(rate))
     };
     yopts.consumer_timeout = protocol::time::Duration::from_millis(can.consumer_timeout_ms);
+    yopts.max_consecutive_misses = can.max_tpdo_misses;
     let mut master = configure(&mut bus, &c, &yopts).context("configuring the cyclic exchange")?;
     let producer = copts
         .heartbeat_period

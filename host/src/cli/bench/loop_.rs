@@ -202,6 +202,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
                 collect_us: None,
                 consumer_timeout_ms: 50,
                 heartbeat_timeout_ms: None,
+                max_tpdo_misses: 3,
                 command_deadline_ms: 10,
                 seed: 1,
             };
