@@ -22,12 +22,13 @@ pub use addr::{BusAddr, BusAddrError};
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
     /// Opening or using the transport failed (socket, TCP); `what` names the endpoint.
-    #[error("{what}: {source}")]
+    #[error("{what}: {cause}")]
     Io {
         /// The endpoint or operation, e.g. `socketcand 127.0.0.1:29536/can0: connect`.
         what: String,
-        /// The OS error.
-        source: std::io::Error,
+        /// The OS error (part of the message, deliberately not an error `source`: a report
+        /// printed with its cause chain would say it twice).
+        cause: std::io::Error,
     },
     /// The peer broke the protocol (e.g. a socketcand server answered something unexpected).
     #[error("{what}: protocol error: {detail}")]

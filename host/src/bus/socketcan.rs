@@ -22,7 +22,7 @@ impl SocketCanBus {
         let what = format!("socketcan {iface}");
         let sock = socketcan::CanSocket::open(iface).map_err(|e| BusError::Io {
             what: format!("{what}: open (is the interface up? `ip link show {iface}`)"),
-            source: e,
+            cause: e,
         })?;
         Ok(SocketCanBus {
             sock,
@@ -38,7 +38,7 @@ impl SocketCanBus {
     pub fn open(iface: &str) -> Result<Self, BusError> {
         Err(BusError::Io {
             what: format!("socketcan {iface}: open"),
-            source: std::io::Error::new(
+            cause: std::io::Error::new(
                 std::io::ErrorKind::Unsupported,
                 "SocketCAN is only available on Linux",
             ),
@@ -81,7 +81,7 @@ impl CanBus for SocketCanBus {
                 Some(105) => BusError::TxFull,
                 _ => BusError::Io {
                     what: format!("{}: write", self.what),
-                    source: e,
+                    cause: e,
                 },
             })
     }
@@ -101,7 +101,7 @@ impl CanBus for SocketCanBus {
                 Err(e) => {
                     return Err(BusError::Io {
                         what: format!("{}: poll", self.what),
-                        source: e,
+                        cause: e,
                     });
                 }
             }
@@ -123,7 +123,7 @@ impl CanBus for SocketCanBus {
                 Err(e) => {
                     return Err(BusError::Io {
                         what: format!("{}: read", self.what),
-                        source: e,
+                        cause: e,
                     });
                 }
             }

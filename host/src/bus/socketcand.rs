@@ -38,7 +38,7 @@ impl SocketcandBus {
         let what = format!("socketcand {host}:{port}/{channel}");
         let io = |op: &str, e: std::io::Error| BusError::Io {
             what: format!("{what}: {op}"),
-            source: e,
+            cause: e,
         };
         let addrs: Vec<_> = (host, port)
             .to_socket_addrs()
@@ -87,7 +87,7 @@ impl SocketcandBus {
         let mut rest = cmd.as_bytes();
         let io = |what: &str, e| BusError::Io {
             what: format!("{what}: write"),
-            source: e,
+            cause: e,
         };
         while !rest.is_empty() {
             match self.stream.write(rest) {
@@ -153,7 +153,7 @@ impl SocketcandBus {
             Err(e) => {
                 return Err(BusError::Io {
                     what: format!("{}: poll", self.what),
-                    source: e,
+                    cause: e,
                 });
             }
         }
@@ -168,7 +168,7 @@ impl SocketcandBus {
             Err(e) if e.kind() == ErrorKind::Interrupted => Ok(true),
             Err(e) => Err(BusError::Io {
                 what: format!("{}: read", self.what),
-                source: e,
+                cause: e,
             }),
         }
     }
