@@ -61,6 +61,9 @@
 //! **one period of actuation latency**, as in the direct mode's `actuation_delay_cycles = 1`.
 //! A call that comes so late that the torque frames cannot be on the wire before `t_k` moves
 //! SYNC later by their bus time and counts an overrun.
+//! [`CyclicMaster::cycle_now`] is the same exchange paced by the caller (the real-time
+//! bus-cycle process, which sleeps to its own absolute deadlines): the period starts at the
+//! call, SYNC follows the torque frames' bus time, the TPDOs are collected for a given window.
 //! Position: `q = 2π · counts / counts_per_rev` rad (prismatic: `counts / cpr` m) — the raw
 //! joint coordinate; δ^J is part of the model's γ (synthesis.md), so `q` goes to the model
 //! unchanged. Velocity (if mapped): counts/s the same way. A missing TPDO keeps the joint's
