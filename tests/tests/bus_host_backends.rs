@@ -110,3 +110,43 @@ fn socketcand_backend_through_a_hub_has_no_echo() {
         .to_string();
     assert!(e.contains("/vcan9") && e.contains("reply to open"), "{e}");
 }
+
+mod socketcand_text {
+    use super::*;
+    use embedded_can::Frame;
+    use proptest::prelude::*;
+
+    fn frame() -> impl Strategy<Value = CanFrame> {
+        (
+            any::<bool>(),
+            any::<u32>(),
+            proptest::collection::vec(any::<u8>(), 0..=8),
+        )
+            .prop_map(|(ext, id, data)| {
+                if ext {
+                    let id = embedded_can::ExtendedId::new(id & 0x1FFF_FFFF).unwrap();
+                    CanFrame::new(embedded_can::Id::Extended(id), &data).unwrap()
+                } else {
+                    CanFrame::new_standard((id & 0x7FF) as u16, &data).unwrap()
+                }
+            })
+    }
+
+    proptest! {
+        /// What the server (`sim::socketcand`) writes, the client (`host::bus::socketcand`)
+        /// reads back to the same frame: id width, id, length and bytes.
+        #[test]
+        fn server_lines_parse_back_to_the_frame(f in frame(), us in any::<u32>()) {
+            let line = sim::socketcand::format_frame(&f, std::time::Duration::from_micros(u64::from(us)));
+            let back = host::bus::socketcand::parse_frame_msg(line.trim()).unwrap();
+            prop_assert_eq!(back, f);
+        }
+
+        /// Arbitrary text never panics the parser (it returns a frame or nothing).
+        #[test]
+        fn arbitrary_text_never_panics(s in "\\PC{0,64}") {
+            let _ = host::bus::socketcand::parse_frame_msg(&s);
+            let _ = host::bus::socketcand::parse_frame_msg(&format!("< frame {s} >"));
+        }
+    }
+}
