@@ -315,3 +315,86 @@ fn socketcand_arm_tracks_safe_stops_on_a_killed_controller_and_resumes_on_enable
     drop(watch);
     sim.kill9();
 }
+
+/// The on-the-fly promise in operation: a module of the running arm stops answering (the end
+/// effector, scripted power-off at 3 s of simulated time); the bus process's heartbeat watch
+/// names it, brings the arm to rest, commissions the eight modules that answer and publishes
+/// their model; the running controller stops, a new one takes the new model from the bus and
+/// must enable the arm again. (Power-off silences the module; the plant still carries its mass,
+/// so the new model misses it: tracking is stable but not as tight as before.)
+#[test]
+fn a_vanished_module_is_recommissioned_and_a_new_controller_takes_the_new_model() {
+    let _s = serial();
+    let arm = arm("recommission");
+    let spec = format!("sim:{}#I", modules());
+    let mut bus = Proc::spawn(
+        &[
+            "bus",
+            "--arm",
+            &arm,
+            "--bus",
+            &spec,
+            "--rate",
+            "250",
+            "--duration",
+            "60",
+            "--recommission",
+            "--script",
+            "3:off:8",
+            "--command-deadline-ms",
+            "1000",
+            "--consumer-timeout-ms",
+            "1000",
+        ][..],
+    );
+    let c = bus.wait_event("commissioned", Duration::from_secs(60));
+    assert_eq!(c["modules"], 9, "{c}");
+    let mut first = Proc::spawn(&["control", "--arm", &arm, "--controller", "id", "--enable"]);
+    bus.wait_event("enabled", Duration::from_secs(30));
+    let re = bus.wait_event("re-commissioning", Duration::from_secs(60));
+    let cause = re["cause"].as_str().unwrap();
+    assert!(
+        cause.contains("node 9 (serial 1009)") && cause.contains("no heartbeat"),
+        "{re}"
+    );
+    let c2 = bus.wait_event("commissioned", Duration::from_secs(60));
+    assert_eq!(c2["modules"], 8, "{c2}");
+    let serials: Vec<u64> = c2["serials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    assert_eq!(serials, [1001, 1002, 1007, 1003, 1004, 1008, 1005, 1006]);
+    let (code, out) = first.finish(Duration::from_secs(30));
+    assert!(
+        out[0]["exit"] == "bus-shutdown" || out[0]["exit"] == "model-changed",
+        "first controller: {code} {out:?}"
+    );
+    let mut second = Proc::spawn(&[
+        "control",
+        "--arm",
+        &arm,
+        "--controller",
+        "id",
+        "--enable",
+        "--duration",
+        "2",
+    ]);
+    let en = bus.wait_event("enabled", Duration::from_secs(30));
+    assert!(en["cycle"].as_u64().is_some());
+    let (code, out) = second.finish(Duration::from_secs(60));
+    assert_eq!(code, 0, "{out:?}");
+    assert_eq!(out[0]["exit"], "duration", "{out:?}");
+    let t = &out[0]["tracking"];
+    eprintln!(
+        "after re-commissioning: rms {} max {} rad",
+        t["rms_all"], t["max_all"]
+    );
+    assert!(t["max_all"].as_f64().unwrap() < 2e-2, "{t}");
+    bus.sigterm();
+    let (code, out) = bus.finish(Duration::from_secs(30));
+    assert_eq!(code, 0, "{out:?}");
+    let s = out.iter().find(|v| v.get("summary").is_some()).unwrap();
+    assert_eq!(s["recommissions"], 1, "{s}");
+}

@@ -149,6 +149,17 @@ pub struct CanArgs {
     /// Seed of the simulated bus (sim: only).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// When the arm changes while running (a module reset, gone, added — the watch of
+    /// `crate::cyclic` stops the arm naming it), bring it to rest and commission it again
+    /// instead of exiting: the new model is published on the model service, a running
+    /// controller stops (`model-changed` / `bus-shutdown`), a new one takes the new model and
+    /// must enable the arm again.
+    #[arg(long)]
+    pub recommission: bool,
+    /// Scripted physical changes of the simulated arm (sim: only), `SECONDS:off:K` /
+    /// `SECONDS:on:K` comma-separated (K = chain index from 0), virtual time.
+    #[arg(long)]
+    pub script: Option<String>,
 }
 
 /// Records of a `sim-plant:` spec and the simulated arm.
@@ -208,6 +219,25 @@ pub fn canopen_arm<B: CanBus>(
     rate: u32,
     virtual_time: bool,
 ) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>, serde_json::Value)> {
+    let (records, master, pacing, event) = prepare(&mut bus, arm, can, rate, virtual_time)?;
+    let arm = CanopenArm::new(arm, bus, master, pacing)?;
+    Ok((records, arm, event))
+}
+
+/// Commissioning + cyclic configuration of [`canopen_arm`], on a borrowed bus (a failed attempt
+/// leaves the bus to the caller for the next one).
+fn prepare<B: CanBus>(
+    bus: &mut B,
+    arm: &str,
+    can: &CanArgs,
+    rate: u32,
+    virtual_time: bool,
+) -> anyhow::Result<(
+    Vec<ModuleRecord>,
+    crate::cyclic::CyclicMaster,
+    MasterPacing,
+    serde_json::Value,
+)> {
     if rate == 0 {
         bail!("--rate must be > 0 Hz");
     }
@@ -217,7 +247,7 @@ pub fn canopen_arm<B: CanBus>(
         CommissionOptions::real_bus()
     };
     copts.expected_modules = can.expect;
-    let c = commission(&mut bus, &copts).context("commissioning")?;
+    let c = commission(bus, &copts).context("commissioning")?;
     let mut yopts = if virtual_time {
         CyclicOptions::virtual_time(f64::from(rate))
     } else {
@@ -225,7 +255,7 @@ pub fn canopen_arm<B: CanBus>(
     };
     yopts.consumer_timeout = protocol::time::Duration::from_millis(can.consumer_timeout_ms);
     yopts.max_consecutive_misses = can.max_tpdo_misses;
-    let mut master = configure(&mut bus, &c, &yopts).context("configuring the cyclic exchange")?;
+    let mut master = configure(bus, &c, &yopts).context("configuring the cyclic exchange")?;
     let producer = copts
         .heartbeat_period
         .unwrap_or(protocol::time::Duration::from_millis(100));
@@ -254,9 +284,13 @@ pub fn canopen_arm<B: CanBus>(
             "bus_ms": c.timing.bus_ms,
             "tpdo": format!("{:?}", master.layout()),
     });
-    let arm = CanopenArm::new(arm, bus, master, pacing)?;
-    Ok((c.records, arm, event))
+    Ok((c.records, master, pacing, event))
 }
+
+/// Most re-commissionings of one `--recommission` process, and commissioning attempts per
+/// re-commissioning (an arm being re-plugged may be caught half-assembled).
+const MAX_RECOMMISSIONS: u32 = 16;
+const MAX_ATTEMPTS: u32 = 20;
 
 fn run_can<B: CanBus>(
     a: &BusArgs,
@@ -266,38 +300,113 @@ fn run_can<B: CanBus>(
 ) -> anyhow::Result<ExitCode> {
     // Shared memory first: nothing slow between configuring the drives and the first cycle.
     let service = bus_cycle::BusService::open(&a.arm)?;
-    let (records, mut arm, event) = canopen_arm(bus, &a.arm, &a.can, a.rate, virtual_time)?;
-    println!("{event}");
+    bus_cycle::install_signal_handlers();
     let assembly = a
         .can
         .assembly
         .clone()
         .unwrap_or_else(|| default_assembly.to_string());
-    let opts = bus_options(a, assembly, records)?;
-    bus_cycle::install_signal_handlers();
-    a.rt.apply();
     let stop = AtomicBool::new(false);
-    let report = bus_cycle::run_service(service, &opts, &mut arm, &stop);
-    let stats = arm.master().stats();
-    let shutdown = arm.shutdown();
-    let report = report?;
-    shutdown?;
-    println!(
-        "{}",
-        serde_json::json!({ "summary": report, "can": {
-            "cycles": stats.cycles,
-            "missed_tpdos": stats.missed_tpdos,
-            "late_tpdos": stats.late_tpdos,
-            "max_collect_us": stats.max_collect_us,
-            "frames_sent": stats.frames_sent,
-            "frames_received": stats.frames_received,
-        }})
-    );
-    Ok(ExitCode::SUCCESS)
+    let total = a.duration.map(|d| (d * f64::from(a.rate)).round() as u64);
+    let mut done_cycles = 0u64;
+    let mut bus = Some(bus);
+    let mut recommissions = 0u32;
+    loop {
+        let Some(b) = bus.take() else {
+            bail!("internal: no bus to commission on");
+        };
+        let (records, mut arm) = if recommissions == 0 {
+            let (r, arm, event) = canopen_arm(b, &a.arm, &a.can, a.rate, virtual_time)?;
+            println!("{event}");
+            (r, arm)
+        } else {
+            recommission(a, b, virtual_time)?
+        };
+        let mut opts = bus_options(a, assembly.clone(), records)?;
+        opts.max_cycles = total.map(|t| t.saturating_sub(done_cycles).max(1));
+        a.rt.apply();
+        let report = bus_cycle::run_service(&service, &opts, &mut arm, &stop);
+        let stats = arm.master().stats();
+        let changed = report.as_ref().err().is_some_and(|e| {
+            e.chain()
+                .any(|c| c.downcast_ref::<crate::cyclic::CyclicError>().is_some())
+        });
+        if a.can.recommission && changed && recommissions < MAX_RECOMMISSIONS {
+            let e = report.err().map(|e| format!("{e:#}")).unwrap_or_default();
+            done_cycles += stats.cycles;
+            let (b, stopped) = arm.release();
+            println!(
+                "{}",
+                serde_json::json!({
+                    "arm": a.arm,
+                    "event": "re-commissioning",
+                    "cause": e,
+                    "stopped": stopped.as_ref().map(|_| "ok".to_string()).unwrap_or_else(|e| format!("{e:#}")),
+                })
+            );
+            recommissions += 1;
+            bus = Some(b);
+            continue;
+        }
+        let shutdown = arm.shutdown();
+        let report = report?;
+        shutdown?;
+        println!(
+            "{}",
+            serde_json::json!({ "summary": report, "recommissions": recommissions, "can": {
+                "cycles": stats.cycles,
+                "missed_tpdos": stats.missed_tpdos,
+                "late_tpdos": stats.late_tpdos,
+                "max_collect_us": stats.max_collect_us,
+                "frames_sent": stats.frames_sent,
+                "frames_received": stats.frames_received,
+            }})
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+}
+
+/// Commissions the changed arm again (bounded attempts, 0.5 s apart on the bus clock: the arm
+/// may be caught while modules are still being plugged), printing one `commissioned` line.
+fn recommission<B: CanBus>(
+    a: &BusArgs,
+    mut bus: B,
+    virtual_time: bool,
+) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>)> {
+    let mut last = None;
+    for attempt in 1..=MAX_ATTEMPTS {
+        // Let the arm settle: frames of the old configuration drain, new modules boot.
+        let until = bus.now() + protocol::time::Duration::from_millis(500);
+        while bus
+            .recv(until)
+            .map_err(|e| anyhow::anyhow!("bus: {e}"))?
+            .is_some()
+        {}
+        match prepare(&mut bus, &a.arm, &a.can, a.rate, virtual_time) {
+            Ok((records, master, pacing, event)) => {
+                println!("{event}");
+                let arm = CanopenArm::new(&a.arm, bus, master, pacing)?;
+                return Ok((records, arm));
+            }
+            Err(e) => {
+                eprintln!("bus: re-commissioning attempt {attempt} of {MAX_ATTEMPTS}: {e:#}");
+                last = Some(e);
+            }
+        }
+    }
+    Err(last
+        .map(|e| e.context("re-commissioning"))
+        .unwrap_or_else(|| anyhow::anyhow!("re-commissioning failed")))
 }
 
 pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
     let spec = BusSpec::parse(&a.bus)?;
+    if a.can.script.is_some() && !matches!(spec, BusSpec::Can(BusAddr::Sim { .. })) {
+        bail!("--script needs the simulated CAN bus (--bus sim:FILE.toml#ASSEMBLY)");
+    }
+    if a.can.recommission && matches!(spec, BusSpec::SimPlant { .. }) {
+        bail!("--recommission needs a CAN bus (sim:, socketcan:, socketcand:), not sim-plant:");
+    }
     match &spec {
         BusSpec::SimPlant { .. } => {}
         BusSpec::Can(BusAddr::Sim { file, assembly }) => {
@@ -318,7 +427,13 @@ pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
                 },
             )
             .with_context(|| format!("building simulated assembly {assembly}"))?;
-            return run_can(&a, asm, assembly, true);
+            let steps = match &a.can.script {
+                Some(s) => crate::commission::script::parse(s, records.len())
+                    .map_err(|e| anyhow::anyhow!("--script: {e}"))?,
+                None => Vec::new(),
+            };
+            let bus = crate::commission::script::ScriptedAssembly::new(asm, steps);
+            return run_can(&a, bus, assembly, true);
         }
         BusSpec::Can(BusAddr::SocketCan { iface }) => {
             let bus = crate::bus::socketcan::SocketCanBus::open(iface)?;

@@ -2,7 +2,7 @@
 //!
 //! Prints a JSON report on stdout at the end (`exit`, `detail`, `commands`, `tracking`,
 //! `control_ns`). Exit status 0 when the run ended by duration, bus shutdown or signal; 2 when
-//! the bus died or stalled or the arm went to safe stop. With `--in-process` the same
+//! the bus died or stalled, the arm went to safe stop, or the bus now runs another model. With `--in-process` the same
 //! controller runs on the simulated plant in this process, without IPC (the reference run).
 
 use std::path::PathBuf;
@@ -111,6 +111,9 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
     println!("{}", serde_json::to_string(&report)?);
     Ok(match report.exit {
         ControlExit::Duration | ControlExit::BusShutdown | ControlExit::Signal => ExitCode::SUCCESS,
-        ControlExit::BusDead | ControlExit::Stalled | ControlExit::SafeStop => ExitCode::from(2),
+        ControlExit::BusDead
+        | ControlExit::Stalled
+        | ControlExit::SafeStop
+        | ControlExit::ModelChanged => ExitCode::from(2),
     })
 }

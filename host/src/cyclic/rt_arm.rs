@@ -122,6 +122,16 @@ impl<B: CanBus> CanopenArm<B> {
         &mut self.bus
     }
 
+    /// Tries to stop the arm ([`CyclicMaster::stop`]; modules that are gone fail, the others are
+    /// stopped) and returns the bus with the outcome — for re-commissioning after a change.
+    pub fn release(mut self) -> (B, anyhow::Result<()>) {
+        let r = self
+            .master
+            .stop(&mut self.bus)
+            .with_context(|| format!("stopping {}", self.name));
+        (self.bus, r)
+    }
+
     /// Stops the arm (zero torque, quick stop, disable, NMT pre-operational) and returns the bus.
     pub fn shutdown(mut self) -> anyhow::Result<B> {
         self.master

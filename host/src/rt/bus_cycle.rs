@@ -137,8 +137,10 @@ fn print_event(to_stderr: bool, arm: &str, cycle: u64, event: ArmEvent, extra: &
 /// cycle — the modules would otherwise miss the host heartbeat (EMCY 0x8130).
 pub struct BusService {
     arm: String,
-    node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    // Field order = drop order: the ports before their node.
     ports: BusPorts,
+    /// Kept alive for the ports (dropping the node ends the bus process's presence).
+    _node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
 }
 
 impl BusService {
@@ -161,7 +163,7 @@ impl BusService {
         let ports = BusPorts::open(&node, arm)?;
         Ok(BusService {
             arm: arm.to_string(),
-            node,
+            _node: node,
             ports,
         })
     }
@@ -175,12 +177,13 @@ pub fn run_bus(
     stop: &AtomicBool,
 ) -> anyhow::Result<BusReport> {
     let service = BusService::open(&opts.arm)?;
-    run_service(service, opts, arm_side, stop)
+    run_service(&service, opts, arm_side, stop)
 }
 
-/// Runs the bus cycle on an opened service (its arm name must be `opts.arm`).
+/// Runs the bus cycle on an opened service (its arm name must be `opts.arm`); the service
+/// outlives the run (a re-commissioned arm runs on the same service).
 pub fn run_service(
-    service: BusService,
+    service: &BusService,
     opts: &BusOptions,
     arm_side: &mut dyn ArmSide,
     stop: &AtomicBool,
@@ -203,9 +206,7 @@ pub fn run_service(
         );
     }
     let period_ns = 1_000_000_000u64 / u64::from(opts.rate_hz);
-    let BusService {
-        node: _node, ports, ..
-    } = service;
+    let ports = &service.ports;
     // The model's records, once (history 1 hands them to controllers that connect later; the
     // status period below runs `update_connections` so they get it without a new sample).
     let model = ArmModel::new(&opts.records, opts.model_hash)?;

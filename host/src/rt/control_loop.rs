@@ -312,6 +312,9 @@ pub enum ControlExit {
     SafeStop,
     /// SIGINT/SIGTERM.
     Signal,
+    /// The bus now runs another model (the arm was re-commissioned after a change): this
+    /// controller's model is stale; start a new one.
+    ModelChanged,
 }
 
 /// Result of [`run_controller`].
@@ -463,6 +466,16 @@ pub fn run_controller(
             .map_err(|e| anyhow!("status: {e:?}"))?
         {
             let s = *s.payload();
+            if s.model_hash != hash || s.dof as usize != cycle.dof() {
+                break (
+                    ControlExit::ModelChanged,
+                    format!(
+                        "the bus now runs model {:016x} ({} joints), this controller {hash:016x}; \
+                         stopping",
+                        s.model_hash, s.dof
+                    ),
+                );
+            }
             if s.event() == ArmEvent::Shutdown {
                 break (
                     ControlExit::BusShutdown,

@@ -203,6 +203,8 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
                 consumer_timeout_ms: 50,
                 heartbeat_timeout_ms: None,
                 max_tpdo_misses: 3,
+                recommission: false,
+                script: None,
                 command_deadline_ms: 10,
                 seed: 1,
             };
@@ -266,7 +268,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
     let wall0 = clock::now_ns();
     let mut child = cmd.spawn()?;
     let stop = AtomicBool::new(false);
-    let report = bus_cycle::run_service(service, &opts, arm.as_mut(), &stop);
+    let report = bus_cycle::run_service(&service, &opts, arm.as_mut(), &stop);
     let status = child.wait()?;
     let wall = clock::now_ns() - wall0;
     let (cpu1, child1) = clock::cpu_time_ns();
