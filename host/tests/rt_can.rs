@@ -52,30 +52,36 @@ fn joint_nodes(a: &str) -> Vec<u8> {
         .collect()
 }
 
+/// `modrob bus` on the in-process simulated CAN bus of `assembly` at 250 Hz for at most 60 s,
+/// with `extra` arguments.
+fn sim_bus(arm: &str, assembly: &str, extra: &[&str]) -> Proc {
+    let spec = format!("sim:{}#{assembly}", modules());
+    let mut args = vec![
+        "bus",
+        "--arm",
+        arm,
+        "--bus",
+        &spec,
+        "--rate",
+        "250",
+        "--duration",
+        "60",
+        "--command-deadline-ms",
+        "1000",
+    ];
+    args.extend_from_slice(extra);
+    Proc::spawn(&args)
+}
+
 #[test]
 fn in_process_can_bus_tracks_with_the_model_from_the_bus() {
     let _s = serial();
     let arm = arm("sim");
-    let spec = format!("sim:{}#II", modules());
-    let mut bus = Proc::spawn(
-        &[
-            "bus",
-            "--arm",
-            &arm,
-            "--bus",
-            &spec,
-            "--rate",
-            "250",
-            "--max-missed",
-            "100000",
-            "--duration",
-            "60",
-        ]
+    let tolerant: Vec<&str> = ["--max-missed", "100000"]
         .into_iter()
         .chain(TOLERANT)
-        .chain(["--command-deadline-ms", "1000"])
-        .collect::<Vec<_>>(),
-    );
+        .collect();
+    let mut bus = sim_bus(&arm, "II", &tolerant);
     let c = bus.wait_event("commissioned", Duration::from_secs(60));
     assert_eq!(c["modules"], 8, "{c}");
     assert_eq!(c["joints"], 6, "{c}");
@@ -326,26 +332,16 @@ fn socketcand_arm_tracks_safe_stops_on_a_killed_controller_and_resumes_on_enable
 fn a_vanished_module_is_recommissioned_and_a_new_controller_takes_the_new_model() {
     let _s = serial();
     let arm = arm("recommission");
-    let spec = format!("sim:{}#I", modules());
-    let mut bus = Proc::spawn(
+    let mut bus = sim_bus(
+        &arm,
+        "I",
         &[
-            "bus",
-            "--arm",
-            &arm,
-            "--bus",
-            &spec,
-            "--rate",
-            "250",
-            "--duration",
-            "60",
             "--recommission",
             "--script",
             "3:off:8",
-            "--command-deadline-ms",
-            "1000",
             "--consumer-timeout-ms",
             "1000",
-        ][..],
+        ],
     );
     let c = bus.wait_event("commissioned", Duration::from_secs(60));
     assert_eq!(c["modules"], 9, "{c}");
