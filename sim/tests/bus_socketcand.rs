@@ -1,21 +1,22 @@
 //! socketcand server: handshake, relay without echo, and the real-time bridge onto a simulated bus,
 //! exercised with a raw TCP client speaking the protocol as python-can does.
 
+#[path = "support/echo_node.rs"]
+mod echo_node;
+
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration as StdDuration;
 
-use embedded_can::nb::Can;
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
-use sim::bus::{BusConfig, NodeConfig};
-use sim::port::SimCanPort;
+use sim::bus::NodeConfig;
 use sim::socketcand::{
     RealtimeOptions, SocketcandServer, format_frame, parse_send, serve_realtime,
 };
-use sim::world::{Device, DeviceCtx, SimBusClient, World};
+use sim::world::SimBusClient;
 
 /// A raw protocol client, reading one `< … >` message at a time.
 struct Raw {
@@ -138,44 +139,12 @@ fn hub_relays_to_the_others_without_echo_and_answers_commands() {
     assert_eq!(d.msg(), "< error could not open bus >");
 }
 
-/// Answers `0x605` with `0x585` (same data) and sends a heartbeat `0x705` every 50 ms.
-struct Node5 {
-    port: SimCanPort,
-    next_hb: Instant,
-}
-
-impl Device for Node5 {
-    fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
-        while let Ok(rx) = self.port.receive() {
-            if rx.cob_id() == Some(0x605) {
-                let _ = self
-                    .port
-                    .transmit(&CanFrame::new_standard(0x585, rx.payload()).unwrap());
-            }
-        }
-        if now >= self.next_hb {
-            let _ = self
-                .port
-                .transmit(&CanFrame::new_standard(0x705, &[0x05]).unwrap());
-            self.next_hb = now + Duration::from_millis(50);
-        }
-        Some(self.next_hb)
-    }
-}
-
-/// A world with one simulated node 5 and a host endpoint for the server.
+/// A world with the scripted node 5 (`support/echo_node.rs`) and a host endpoint for the server.
 pub fn node5_world(seed: u64) -> SimBusClient {
-    let mut w = World::new(seed, BusConfig::default());
-    let port = w.attach_port(NodeConfig::named("node5"));
-    let node = port.node();
-    w.add_device(
-        Box::new(Node5 {
-            port,
-            next_hb: Instant::ZERO,
-        }),
-        Some(node),
-    );
-    SimBusClient::attach(w, NodeConfig::named("socketcand"))
+    SimBusClient::attach(
+        echo_node::world_with_node5(seed),
+        NodeConfig::named("socketcand"),
+    )
 }
 
 #[test]

@@ -158,14 +158,15 @@ fn retry<T, E: core::fmt::Debug>(
 
 type Pub<T> = Publisher<ipc::Service, T, ()>;
 type Sub<T> = Subscriber<ipc::Service, T, ()>;
+type PubSubFactory<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 fn pubsub<T: ZeroCopySend + core::fmt::Debug + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
     history: usize,
-) -> anyhow::Result<
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
-> {
+) -> anyhow::Result<PubSubFactory<T>> {
     let sn: ServiceName = name
         .try_into()
         .map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
@@ -180,10 +181,7 @@ fn pubsub<T: ZeroCopySend + core::fmt::Debug + 'static>(
     })
 }
 
-fn event(
-    node: &Node<ipc::Service>,
-    name: &str,
-) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+fn event(node: &Node<ipc::Service>, name: &str) -> anyhow::Result<EventFactory> {
     let sn: ServiceName = name
         .try_into()
         .map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
@@ -193,6 +191,53 @@ fn event(
             .max_notifiers(4)
             .open_or_create()
     })
+}
+
+/// Every service of one arm, opened (or created) with the QoS of the module docs' table.
+struct Services {
+    state: PubSubFactory<JointState>,
+    command: PubSubFactory<TorqueCommand>,
+    status: PubSubFactory<ArmStatus>,
+    model: PubSubFactory<ArmModel>,
+    wake: EventFactory,
+    enable: EventFactory,
+}
+
+impl Services {
+    fn open(node: &Node<ipc::Service>, arm: &str) -> anyhow::Result<Services> {
+        Ok(Services {
+            state: pubsub(node, &service_name(arm, "state"), 0)?,
+            command: pubsub(node, &service_name(arm, "command"), 0)?,
+            status: pubsub(node, &service_name(arm, "status"), 1)?,
+            model: pubsub(node, &service_name(arm, "model"), 1)?,
+            wake: event(node, &service_name(arm, "wake"))?,
+            enable: event(node, &service_name(arm, "enable"))?,
+        })
+    }
+}
+
+fn publisher<T: ZeroCopySend + core::fmt::Debug + 'static>(
+    f: &PubSubFactory<T>,
+    what: &str,
+) -> anyhow::Result<Pub<T>> {
+    f.publisher_builder()
+        .create()
+        .map_err(|e| anyhow!("{what} publisher: {e:?}"))
+}
+
+/// Buffer 1; `history`: samples requested on connect (0 or 1).
+fn subscriber<T: ZeroCopySend + core::fmt::Debug + 'static>(
+    f: &PubSubFactory<T>,
+    what: &str,
+    history: usize,
+) -> anyhow::Result<Sub<T>> {
+    let b = f.subscriber_builder().buffer_size(1);
+    let b = if history > 0 {
+        b.history_request(history)
+    } else {
+        b
+    };
+    b.create().map_err(|e| anyhow!("{what} subscriber: {e:?}"))
 }
 
 /// The bus-cycle process's ports.
@@ -214,40 +259,23 @@ pub struct BusPorts {
 impl BusPorts {
     /// Opens (or creates) every service of `arm` and the bus side's ports.
     pub fn open(node: &Node<ipc::Service>, arm: &str) -> anyhow::Result<BusPorts> {
-        let st = pubsub::<JointState>(node, &service_name(arm, "state"), 0)?;
-        let cmd = pubsub::<TorqueCommand>(node, &service_name(arm, "command"), 0)?;
-        let status = pubsub::<ArmStatus>(node, &service_name(arm, "status"), 1)?;
-        let model = pubsub::<ArmModel>(node, &service_name(arm, "model"), 1)?;
-        let wake = event(node, &service_name(arm, "wake"))?;
-        let enable = event(node, &service_name(arm, "enable"))?;
-        let ports = BusPorts {
-            state: st
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow!("state publisher: {e:?}"))?,
-            command: cmd
-                .subscriber_builder()
-                .buffer_size(1)
-                .create()
-                .map_err(|e| anyhow!("command subscriber: {e:?}"))?,
-            status: status
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow!("status publisher: {e:?}"))?,
-            model: model
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow!("model publisher: {e:?}"))?,
-            wake: wake
+        let s = Services::open(node, arm)?;
+        Ok(BusPorts {
+            state: publisher(&s.state, "state")?,
+            command: subscriber(&s.command, "command", 0)?,
+            status: publisher(&s.status, "status")?,
+            model: publisher(&s.model, "model")?,
+            wake: s
+                .wake
                 .notifier_builder()
                 .create()
                 .map_err(|e| anyhow!("wake notifier: {e:?}"))?,
-            enable: enable
+            enable: s
+                .enable
                 .listener_builder()
                 .create()
                 .map_err(|e| anyhow!("enable listener: {e:?}"))?,
-        };
-        Ok(ports)
+        })
     }
 }
 
@@ -270,39 +298,19 @@ pub struct ControlPorts {
 impl ControlPorts {
     /// Opens (or creates) every service of `arm` and the controller side's ports.
     pub fn open(node: &Node<ipc::Service>, arm: &str) -> anyhow::Result<ControlPorts> {
-        let st = pubsub::<JointState>(node, &service_name(arm, "state"), 0)?;
-        let cmd = pubsub::<TorqueCommand>(node, &service_name(arm, "command"), 0)?;
-        let status = pubsub::<ArmStatus>(node, &service_name(arm, "status"), 1)?;
-        let model = pubsub::<ArmModel>(node, &service_name(arm, "model"), 1)?;
-        let wake = event(node, &service_name(arm, "wake"))?;
-        let enable = event(node, &service_name(arm, "enable"))?;
+        let s = Services::open(node, arm)?;
         Ok(ControlPorts {
-            state: st
-                .subscriber_builder()
-                .buffer_size(1)
-                .create()
-                .map_err(|e| anyhow!("state subscriber: {e:?}"))?,
-            command: cmd
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow!("command publisher: {e:?}"))?,
-            status: status
-                .subscriber_builder()
-                .buffer_size(1)
-                .history_request(1)
-                .create()
-                .map_err(|e| anyhow!("status subscriber: {e:?}"))?,
-            model: model
-                .subscriber_builder()
-                .buffer_size(1)
-                .history_request(1)
-                .create()
-                .map_err(|e| anyhow!("model subscriber: {e:?}"))?,
-            wake: wake
+            state: subscriber(&s.state, "state", 0)?,
+            command: publisher(&s.command, "command")?,
+            status: subscriber(&s.status, "status", 1)?,
+            model: subscriber(&s.model, "model", 1)?,
+            wake: s
+                .wake
                 .listener_builder()
                 .create()
                 .map_err(|e| anyhow!("wake listener: {e:?}"))?,
-            enable: enable
+            enable: s
+                .enable
                 .notifier_builder()
                 .create()
                 .map_err(|e| anyhow!("enable notifier: {e:?}"))?,

@@ -1,4 +1,4 @@
-//! A scripted CAN node for transport tests (shared by `sim/tests/bus_python.rs` and
+//! A scripted CAN node for transport tests (shared by `sim/tests/bus_python.rs`, `bus_socketcand.rs` and
 //! `tests/tests/bus_host_backends.rs` via `#[path]`): node 5 answers every 0x605 frame with 0x585
 //! carrying the same data, and sends heartbeat 0x705 (pre-operational … here 0x05) every 50 ms.
 
