@@ -7,6 +7,21 @@ fn modrob() -> Command {
     Command::new(env!("CARGO_BIN_EXE_modrob"))
 }
 
+/// `modrob ARGS`, which must succeed (its stderr in the failure message); its stdout.
+fn run_ok<I, S>(args: I) -> Vec<u8>
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    let out = modrob().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout
+}
+
 const KEYS: [&str; 12] = [
     "assembly",
     "controller",
@@ -33,17 +48,19 @@ fn assert_keys(v: &serde_json::Value) {
 
 #[test]
 fn json_has_exactly_the_issue_keys_and_per_joint_lists() {
-    let out = modrob()
-        .args(["experiment", "--assembly", "III", "--controller", "pbafc"])
-        .args(["--duration", "0.5", "--friction-init", "zero", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let out = run_ok([
+        "experiment",
+        "--assembly",
+        "III",
+        "--controller",
+        "pbafc",
+        "--duration",
+        "0.5",
+        "--friction-init",
+        "zero",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
     assert_keys(&v);
     assert_eq!(v["assembly"], "III");
     assert_eq!(v["controller"], "pbafc");
@@ -69,13 +86,17 @@ fn json_has_exactly_the_issue_keys_and_per_joint_lists() {
 
 #[test]
 fn non_adaptive_law_has_null_friction_estimate() {
-    let out = modrob()
-        .args(["experiment", "--assembly", "III", "--controller", "id"])
-        .args(["--duration", "0.2", "--json"])
-        .output()
-        .unwrap();
-    assert!(out.status.success());
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let out = run_ok([
+        "experiment",
+        "--assembly",
+        "III",
+        "--controller",
+        "id",
+        "--duration",
+        "0.2",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
     assert!(v["friction_estimate"].is_null());
 }
 
@@ -83,16 +104,20 @@ fn non_adaptive_law_has_null_friction_estimate() {
 fn out_writes_svg_plots_and_csv() {
     let dir = std::env::temp_dir().join(format!("modrob-exp-cli-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let out = modrob()
-        .args(["experiment", "--assembly", "III", "--controller", "pbafc"])
-        .args(["--duration", "0.4", "--out"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let args = [
+        "experiment",
+        "--assembly",
+        "III",
+        "--controller",
+        "pbafc",
+        "--duration",
+        "0.4",
+        "--out",
+    ];
+    run_ok(
+        args.iter()
+            .map(std::ffi::OsStr::new)
+            .chain([dir.as_os_str()]),
     );
     for f in ["tracking.svg", "error.svg", "torque.svg", "friction.svg"] {
         let text = std::fs::read_to_string(dir.join(f)).unwrap();
@@ -161,18 +186,19 @@ fn demo_prints_the_table_and_writes_the_plots() {
 #[test]
 fn full_stack_json_has_the_same_keys_and_matches_direct_with_one_period_of_delay() {
     let run = |extra: &[&str]| -> serde_json::Value {
-        let out = modrob()
-            .args(["experiment", "--assembly", "III", "--controller", "pbafc"])
-            .args(["--duration", "2", "--friction-init", "zero", "--json"])
-            .args(extra)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
+        let base = [
+            "experiment",
+            "--assembly",
+            "III",
+            "--controller",
+            "pbafc",
+            "--duration",
+            "2",
+            "--friction-init",
+            "zero",
+            "--json",
+        ];
+        serde_json::from_slice(&run_ok(base.iter().chain(extra))).unwrap()
     };
     let full = run(&["--stack", "full"]);
     let direct1 = run(&["--delay-cycles", "1"]);
@@ -205,17 +231,8 @@ fn figure_6_runs_over_the_full_stack_with_quantized_applied_torque() {
     let dir = std::env::temp_dir().join(format!("modrob-fig6-full-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let run = |extra: &[&str]| {
-        let out = modrob()
-            .args(["experiment", "--figure", "6", "--duration", "1"])
-            .args(extra)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        out.stdout
+        let base = ["experiment", "--figure", "6", "--duration", "1"];
+        run_ok(base.iter().chain(extra))
     };
     let json: serde_json::Value =
         serde_json::from_slice(&run(&["--stack", "full", "--json"])).unwrap();

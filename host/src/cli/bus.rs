@@ -192,7 +192,6 @@ fn bus_options(
     Ok(BusOptions {
         arm: a.arm.clone(),
         assembly,
-        model_hash: crate::rt::model_hash(&records)?,
         records,
         rate_hz: a.rate,
         max_missed: a.max_missed,

@@ -37,9 +37,8 @@ pub struct BusOptions {
     pub arm: String,
     /// Assembly name (status).
     pub assembly: String,
-    /// Model hash of the assembly (status).
-    pub model_hash: u64,
-    /// The records of the assembly, base first (published on the model service).
+    /// The records of the assembly, base first (published on the model service; their
+    /// [`super::model_hash`] goes into the status).
     pub records: Vec<protocol::record::ModuleRecord>,
     /// Cycle rate, Hz.
     pub rate_hz: u32,
@@ -209,7 +208,8 @@ pub fn run_service(
     let ports = &service.ports;
     // The model's records, once (history 1 hands them to controllers that connect later; the
     // status period below runs `update_connections` so they get it without a new sample).
-    let model = ArmModel::new(&opts.records, opts.model_hash)?;
+    let model_hash = super::model_hash(&opts.records)?;
+    let model = ArmModel::new(&opts.records, model_hash)?;
     ports
         .model
         .send_copy(*model)
@@ -247,7 +247,7 @@ pub fn run_service(
             .map_err(|e| anyhow!("spawning the dead-node watch thread: {e}"))?
     };
 
-    let mut status = ArmStatus::new(&opts.assembly, n as u32, opts.model_hash, period_ns);
+    let mut status = ArmStatus::new(&opts.assembly, n as u32, model_hash, period_ns);
     let mut gate = CommandGate::new(opts.max_missed);
     let publish_status = |status: &mut ArmStatus, gate: &CommandGate, cycles: u64| {
         status.seq += 1;

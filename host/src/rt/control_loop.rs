@@ -383,8 +383,9 @@ pub fn run_controller(
         std::thread::sleep(std::time::Duration::from_millis(5));
     };
     let bus_records;
-    let records = match source {
-        ModelSource::Records(r) => r,
+    // The records and, from the model service, the hash it published with them.
+    let (records, published) = match source {
+        ModelSource::Records(r) => (r, None),
         ModelSource::Bus => {
             let m = loop {
                 if let Some(m) = ports.model.receive().map_err(|e| anyhow!("model: {e:?}"))? {
@@ -403,18 +404,19 @@ pub fn run_controller(
             bus_records = m
                 .records()
                 .with_context(|| format!("arm {:?}: the bus's model", opts.arm))?;
-            if super::model_hash(&bus_records)? != m.model_hash {
-                bail!(
-                    "arm {:?}: the model service's records do not match its hash {:016x}",
-                    opts.arm,
-                    m.model_hash
-                );
-            }
-            &bus_records[..]
+            (&bus_records[..], Some(m.model_hash))
         }
     };
     let mut cycle = ControlCycle::new(kind, records)?;
     let hash = super::model_hash(records)?;
+    if let Some(h) = published
+        && h != hash
+    {
+        bail!(
+            "arm {:?}: the model service's records do not match its hash {h:016x}",
+            opts.arm
+        );
+    }
     if opts
         .assembly
         .as_deref()

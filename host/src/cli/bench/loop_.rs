@@ -249,7 +249,6 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
     let opts = BusOptions {
         arm: arm_name,
         assembly,
-        model_hash: crate::rt::model_hash(&records)?,
         records: records.clone(),
         rate_hz: a.rate,
         max_missed: u32::MAX,
