@@ -77,7 +77,10 @@ fn sim_bus(arm: &str, assembly: &str, extra: &[&str]) -> Proc {
 fn in_process_can_bus_tracks_with_the_model_from_the_bus() {
     let _s = serial();
     let arm = arm("sim");
-    let tolerant: Vec<&str> = ["--max-missed", "100000"]
+    // With the module catalogue (`--known`, order unknown): it orders the addressing's guesses
+    // only; the arm found is the same.
+    let catalogue = modules();
+    let tolerant: Vec<&str> = ["--max-missed", "100000", "--known", catalogue.as_str()]
         .into_iter()
         .chain(TOLERANT)
         .collect();

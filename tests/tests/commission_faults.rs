@@ -9,6 +9,7 @@
 //! | record fails validation | refused: `Invalid`, names node, serial, field |
 //! | duplicate serial | refused: `DuplicateSerial`, names both nodes |
 //! | chain line stuck high (behind the base, or further out) | refused: `SeveralEnabled`, names the position |
+//! | a second module enabled while one is in configuration, answering late (its answer waits behind the record upload) | refused: `SeveralEnabled`, names the position (decided by arbitration order, or by waiting) |
 //! | chain line stuck low, `expected_modules` set | refused: `Missing` (chain ends at the last node before the line) |
 //! | node power-cycles during the upload | restart of the whole sequence, commissioned on attempt 2 |
 //! | host bus-off | refused: `Bus { BusOff }` in the phase it happened |
@@ -17,6 +18,7 @@
 
 mod sim_common;
 
+use embedded_can::nb::Can as _;
 use host::bus::{BusError, CanBus};
 use host::commission::addressing::AddressingError;
 use host::commission::{CommissionError, CommissionOptions, Phase, commission};
@@ -25,7 +27,10 @@ use protocol::record::{DecodeError, ModuleBody};
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use sim::assembly::{AssemblyOptions, FlashImage, SimAssembly};
+use sim::bus::NodeConfig;
 use sim::gpio::Stuck;
+use sim::port::SimCanPort;
+use sim::world::{Device, DeviceCtx};
 use sim_common::{encoded, lwa4p};
 
 /// The assembly with a hook run on every frame the host sends, plus timed actions.
@@ -380,4 +385,106 @@ fn host_bus_off_is_reported_with_the_phase() {
         ),
         "{e}"
     );
+}
+
+/// An unconfigured module that becomes enabled the moment node-ID `arm_on` is configured (its
+/// chain input shorted high then) and answers every Fastscan reset probe `delay` after it — a
+/// slow slave, but within the LSS window as the protocol requires.
+struct LateAnswerer {
+    port: SimCanPort,
+    arm_on: u8,
+    delay: Duration,
+    armed: bool,
+    due: Vec<Instant>,
+}
+
+impl Device for LateAnswerer {
+    fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
+        while let Ok(f) = self.port.receive() {
+            if f.cob_id() != Some(cob::LSS_MASTER_TO_SLAVE) {
+                continue;
+            }
+            let p = f.payload();
+            if p[0] == 0x11 && p[1] == self.arm_on {
+                self.armed = true;
+            } else if self.armed && p[0] == 0x51 && p[5] == 0x80 {
+                self.due.push(now + self.delay);
+            }
+        }
+        while self.due.first().is_some_and(|t| *t <= now) {
+            let f = CanFrame::new_standard(cob::LSS_SLAVE_TO_MASTER, &[0x4F, 0, 0, 0, 0, 0, 0, 0])
+                .unwrap();
+            if self.port.transmit(&f).is_err() {
+                break;
+            }
+            self.due.remove(0);
+        }
+        self.due.first().copied()
+    }
+}
+
+#[test]
+fn a_late_answer_to_the_stuck_high_probe_behind_an_upload_is_found() {
+    for by_arbitration in [true, false] {
+        let mut asm = asm_with(AssemblyOptions::default());
+        let port = {
+            let world = asm.client().world_mut();
+            let port = world.attach_port(NodeConfig::named("late"));
+            let node = port.node();
+            world.add_device(
+                Box::new(LateAnswerer {
+                    port: port.clone(),
+                    arm_on: 3,
+                    delay: Duration::from_micros(150),
+                    armed: false,
+                    due: Vec::new(),
+                }),
+                Some(node),
+            );
+            port
+        };
+        asm.client().world().bus().borrow_mut().enable_trace();
+        let mut o = opts();
+        o.lss.decide_by_arbitration = by_arbitration;
+        assert!(o.lss.window > Duration::from_micros(150));
+        let e = commission(&mut asm, &o).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                CommissionError::Addressing(AddressingError::SeveralEnabled {
+                    position: 3,
+                    serial: 1007
+                })
+            ),
+            "by arbitration {by_arbitration}: {e}"
+        );
+        // Let whatever the master had queued go out.
+        let later = asm.now() + Duration::from_millis(1);
+        asm.client().advance_until(later);
+        // The late answer really waited behind the upload of node 3's record: it followed the
+        // block upload's end response (0x603 0xA1).
+        let trace = asm.client().world().bus().borrow_mut().take_trace();
+        let k = trace
+            .iter()
+            .position(|t| t.from == port.node())
+            .expect("the late module answered");
+        assert_eq!(
+            trace[k - 1].frame.cob_id(),
+            Some(0x603),
+            "{:?}",
+            trace[k - 1]
+        );
+        assert_eq!(trace[k - 1].frame.payload()[0], 0xA1);
+        let gap = trace[k].time - trace[k - 1].time;
+        assert!(gap < Duration::from_micros(140), "{gap:?}");
+        // By arbitration, the master had queued the next reset probe right after the end
+        // response (no idle wait; the late answer won arbitration against it and decided the
+        // check); waiting, it had queued nothing.
+        let next = trace.get(k + 1).map(|t| &t.frame);
+        let probe = next.is_some_and(|f| {
+            f.cob_id() == Some(cob::LSS_MASTER_TO_SLAVE)
+                && f.payload()[..6] == [0x51, 0, 0, 0, 0, 0x80]
+        });
+        assert_eq!(probe, by_arbitration, "{next:?}");
+    }
 }

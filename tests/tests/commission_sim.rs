@@ -4,6 +4,7 @@ mod sim_common;
 
 use host::commission::{CommissionOptions, commission};
 use host::model::{Model, SynthesisOptions};
+use protocol::wire::lss::LssAddress;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim_common::lwa4p;
 
@@ -207,4 +208,94 @@ fn nmt_reset_communication_applies_the_pending_node_id() {
     assert_eq!(asm.module(2).snapshot().node_id, Some(42));
     // The other modules keep theirs.
     assert_eq!(asm.module(3).snapshot().node_id, Some(4));
+}
+
+/// `--known FILE[#ASSEMBLY]` only orders the guesses: every arm of the file is found exactly,
+/// whatever the knowledge (none, the catalogue, the right or a wrong intended assembly), and a
+/// wrong intended assembly is reported position by position.
+#[test]
+fn known_modules_and_intended_order_never_change_what_is_found() {
+    let file = tests::lwa4p_path().display().to_string();
+    let specs = [
+        None,
+        Some(file.clone()),
+        Some(format!("{file}#I")),
+        Some(format!("{file}#II")),
+        Some(format!("{file}#III")),
+    ];
+    for actual in ["I", "II", "III"] {
+        let recs = lwa4p(actual);
+        for spec in &specs {
+            let mut o = CommissionOptions::virtual_time();
+            let known = match spec {
+                Some(s) => host::cli::commission::load_known(s).unwrap(),
+                None => host::cli::commission::Known::default(),
+            };
+            known.apply(&mut o);
+            let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+            let c = commission(&mut asm, &o).unwrap();
+            assert_eq!(c.records, recs, "arm {actual}, --known {spec:?}");
+            let diff = known.differences(&c);
+            let intended = spec
+                .as_ref()
+                .and_then(|s| s.rsplit_once('#'))
+                .map(|(_, a)| a);
+            match intended {
+                Some(a) if a == actual => assert!(diff.is_empty(), "{diff:?}"),
+                Some(a) => {
+                    // The first position where the two assemblies differ is named.
+                    let want = lwa4p(a);
+                    let k = (0..recs.len().max(want.len()))
+                        .find(|&k| {
+                            recs.get(k).map(|r| r.identity.serial)
+                                != want.get(k).map(|r| r.identity.serial)
+                        })
+                        .unwrap();
+                    assert!(
+                        diff[0].contains(&format!("node {}", k + 1))
+                            || diff[0].contains(&format!("position {}", k + 1)),
+                        "arm {actual} vs {a}: {diff:?}"
+                    );
+                }
+                None => assert!(diff.is_empty()),
+            }
+        }
+    }
+}
+
+/// Modules the catalogue does not list, and a catalogue whose serial is ambiguous for the base
+/// (two known modules share it), are read from the bus like without a catalogue.
+#[test]
+fn modules_outside_the_catalogue_are_found() {
+    let mut recs = lwa4p("I");
+    recs[0].identity.serial = 4242; // the base: not in the file
+    recs[4].identity.serial = 77; // a joint further out: not in the file
+    let mut o = CommissionOptions::virtual_time();
+    host::cli::commission::load_known(&tests::lwa4p_path().display().to_string())
+        .unwrap()
+        .apply(&mut o);
+    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let c = commission(&mut asm, &o).unwrap();
+    assert_eq!(c.records, recs);
+
+    let recs = lwa4p("I");
+    let base = recs[0].identity;
+    let mut o = CommissionOptions::virtual_time();
+    o.lss.known = vec![
+        LssAddress::from_parts([base.vendor_id, base.product_code + 7, 1, base.serial]),
+        LssAddress::from_parts([base.vendor_id, base.product_code, 1, base.serial]),
+    ];
+    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let c = commission(&mut asm, &o).unwrap();
+    assert_eq!(c.records, recs);
+    // A wrong unique entry: the selective switch is not answered, Fastscan takes over.
+    o.lss.known = vec![LssAddress::from_parts([
+        base.vendor_id,
+        base.product_code,
+        base.revision + 1,
+        base.serial,
+    ])];
+    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let c = commission(&mut asm, &o).unwrap();
+    assert_eq!(c.records, recs);
 }

@@ -17,6 +17,7 @@ use anyhow::{Context, bail};
 use sim::plant::PlantConfig;
 
 use protocol::record::ModuleRecord;
+use protocol::wire::lss::LssAddress;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
 use crate::bus::{BusAddr, CanBus};
@@ -127,6 +128,10 @@ pub struct CanArgs {
     /// Modules expected on the bus (commissioning refuses another count).
     #[arg(long)]
     pub expect: Option<usize>,
+    /// `FILE.toml[#ASSEMBLY]`: modules that may be on the bus, tried first while addressing
+    /// (as `modrob commission --known`).
+    #[arg(long)]
+    pub known: Option<String>,
     /// TPDO collection window after SYNC on a wall-clock bus, µs (default: ¾ of the period).
     /// TPDOs arriving later count as late and mark the joint stale for that cycle.
     #[arg(long)]
@@ -218,19 +223,21 @@ pub fn canopen_arm<B: CanBus>(
     rate: u32,
     virtual_time: bool,
 ) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>, serde_json::Value)> {
-    let (records, master, pacing, event) = prepare(&mut bus, arm, can, rate, virtual_time)?;
+    let (records, master, pacing, event) = prepare(&mut bus, arm, can, rate, virtual_time, &[])?;
     let arm = CanopenArm::new(arm, bus, master, pacing)?;
     Ok((records, arm, event))
 }
 
 /// Commissioning + cyclic configuration of [`canopen_arm`], on a borrowed bus (a failed attempt
-/// leaves the bus to the caller for the next one).
+/// leaves the bus to the caller for the next one). `previous`: the records of the arm as it was
+/// (re-commissioning), whose addresses are tried first at their positions.
 fn prepare<B: CanBus>(
     bus: &mut B,
     arm: &str,
     can: &CanArgs,
     rate: u32,
     virtual_time: bool,
+    previous: &[ModuleRecord],
 ) -> anyhow::Result<(
     Vec<ModuleRecord>,
     crate::cyclic::CyclicMaster,
@@ -246,6 +253,18 @@ fn prepare<B: CanBus>(
         CommissionOptions::real_bus()
     };
     copts.expected_modules = can.expect;
+    if let Some(k) = &can.known {
+        crate::cli::commission::load_known(k)?.apply(&mut copts);
+    }
+    if !previous.is_empty() {
+        copts.lss.expected = previous
+            .iter()
+            .map(|r| {
+                let i = r.identity;
+                LssAddress::from_parts([i.vendor_id, i.product_code, i.revision, i.serial])
+            })
+            .collect();
+    }
     let c = commission(bus, &copts).context("commissioning")?;
     let mut yopts = if virtual_time {
         CyclicOptions::virtual_time(f64::from(rate))
@@ -310,6 +329,8 @@ fn run_can<B: CanBus>(
     let mut done_cycles = 0u64;
     let mut bus = Some(bus);
     let mut recommissions = 0u32;
+    // The records of the arm as last commissioned (their addresses guide a re-commissioning).
+    let mut previous: Vec<ModuleRecord> = Vec::new();
     loop {
         let Some(b) = bus.take() else {
             bail!("internal: no bus to commission on");
@@ -319,8 +340,9 @@ fn run_can<B: CanBus>(
             println!("{event}");
             (r, arm)
         } else {
-            recommission(a, b, virtual_time)?
+            recommission(a, b, virtual_time, &previous)?
         };
+        previous.clone_from(&records);
         let mut opts = bus_options(a, assembly.clone(), records)?;
         opts.max_cycles = total.map(|t| t.saturating_sub(done_cycles).max(1));
         a.rt.apply();
@@ -371,6 +393,7 @@ fn recommission<B: CanBus>(
     a: &BusArgs,
     mut bus: B,
     virtual_time: bool,
+    previous: &[ModuleRecord],
 ) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>)> {
     let mut last = None;
     for attempt in 1..=MAX_ATTEMPTS {
@@ -381,7 +404,7 @@ fn recommission<B: CanBus>(
             .map_err(|e| anyhow::anyhow!("bus: {e}"))?
             .is_some()
         {}
-        match prepare(&mut bus, &a.arm, &a.can, a.rate, virtual_time) {
+        match prepare(&mut bus, &a.arm, &a.can, a.rate, virtual_time, previous) {
             Ok((records, master, pacing, event)) => {
                 println!("{event}");
                 let arm = CanopenArm::new(&a.arm, bus, master, pacing)?;

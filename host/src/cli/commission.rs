@@ -19,6 +19,8 @@ use crate::commission::script::{self, ScriptedAssembly};
 use crate::commission::{
     Addressing, CommissionOptions, Commissioned, WatchOptions, commission, watch,
 };
+use protocol::record::ModuleRecord;
+use protocol::wire::lss::LssAddress;
 
 #[derive(Debug, clap::Args)]
 pub struct CommissionArgs {
@@ -51,31 +53,105 @@ pub struct CommissionArgs {
     /// Number of modules expected (fewer found is an error naming the gap).
     #[arg(long)]
     pub expect: Option<usize>,
-    /// Characterization file whose module types (vendor, product, revision) are tried first
-    /// during addressing (a product catalogue; speeds up Fastscan).
+    /// `FILE.toml[#ASSEMBLY]`: modules that may be on the bus. Their identities are tried
+    /// first during addressing (types, then serials of a type); with `#ASSEMBLY`, that
+    /// assembly's order is tried first at every position (a different arm is still found, only
+    /// slower, and reported as a difference). Speeds up Fastscan; never required.
     #[arg(long)]
-    pub known: Option<PathBuf>,
+    pub known: Option<String>,
 }
 
-/// (vendor, product, revision) of every module type in a characterization file.
-pub fn known_types(path: &Path) -> anyhow::Result<Vec<[u32; 3]>> {
-    let f =
-        CharacterizationFile::load(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut out: Vec<[u32; 3]> = Vec::new();
-    let names: Vec<String> = f.assembly_names().map(str::to_string).collect();
-    for n in names {
-        for r in f.assembly(&n)? {
-            let i = r.identity;
-            let t = [i.vendor_id, i.product_code, i.revision];
-            if !out.contains(&t) {
-                out.push(t);
+/// What `--known FILE[#ASSEMBLY]` tells the addressing.
+#[derive(Clone, Debug, Default)]
+pub struct Known {
+    /// Every module of the file (LSS address = its identity).
+    pub modules: Vec<LssAddress>,
+    /// The named assembly, base first, with the module names.
+    pub order: Option<(String, Vec<(String, LssAddress)>)>,
+}
+
+fn lss_address(r: &ModuleRecord) -> LssAddress {
+    let i = r.identity;
+    LssAddress::from_parts([i.vendor_id, i.product_code, i.revision, i.serial])
+}
+
+/// Reads `FILE.toml[#ASSEMBLY]` (see [`CommissionArgs::known`]).
+pub fn load_known(spec: &str) -> anyhow::Result<Known> {
+    let (file, assembly) = match spec.rsplit_once('#') {
+        Some((f, a)) => (f, Some(a)),
+        None => (spec, None),
+    };
+    let path = Path::new(file);
+    let f = CharacterizationFile::load(path)
+        .with_context(|| format!("--known: reading {}", path.display()))?;
+    let modules = f.modules().iter().map(|m| lss_address(&m.record)).collect();
+    let order = match assembly {
+        Some(a) => {
+            let entry = f.assemblies().iter().find(|e| e.name == a).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--known {spec}: no assembly '{a}' in {} (assemblies: {})",
+                    path.display(),
+                    f.assembly_names().collect::<Vec<_>>().join(", ")
+                )
+            })?;
+            let mut v = Vec::with_capacity(entry.modules.len());
+            for name in &entry.modules {
+                let rec = f.module(name).ok_or_else(|| {
+                    anyhow::anyhow!("--known {spec}: assembly '{a}' names unknown module '{name}'")
+                })?;
+                v.push((name.clone(), lss_address(rec)));
             }
+            Some((a.to_string(), v))
+        }
+        None => None,
+    };
+    Ok(Known { modules, order })
+}
+
+impl Known {
+    /// Puts this knowledge into the addressing options.
+    pub fn apply(&self, o: &mut CommissionOptions) {
+        o.lss.known = self.modules.clone();
+        if let Some((_, v)) = &self.order {
+            o.lss.expected = v.iter().map(|(_, a)| *a).collect();
         }
     }
-    Ok(out)
+
+    /// Where the commissioned arm differs from the `#ASSEMBLY` given (empty without one or
+    /// when it matches), one line per position.
+    pub fn differences(&self, c: &Commissioned) -> Vec<String> {
+        let Some((name, v)) = &self.order else {
+            return Vec::new();
+        };
+        let found: Vec<(u8, u32)> = c.modules.iter().map(|m| (m.node_id, m.serial)).collect();
+        let mut out = Vec::new();
+        for k in 0..v.len().max(found.len()) {
+            let want = v.get(k);
+            let got = found.get(k);
+            match (want, got) {
+                (Some((n, a)), Some((node, s))) if a.serial != *s => out.push(format!(
+                    "node {node}: found serial {s}, assembly {name} has {n} (serial {}) there",
+                    a.serial
+                )),
+                (Some((n, a)), None) => out.push(format!(
+                    "position {}: assembly {name} has {n} (serial {}), nothing found",
+                    k + 1,
+                    a.serial
+                )),
+                (None, Some((node, s))) => out.push(format!(
+                    "node {node}: found serial {s}, beyond the end of assembly {name}"
+                )),
+                _ => {}
+            }
+        }
+        out
+    }
 }
 
-fn options(args: &CommissionArgs, virtual_time: bool) -> anyhow::Result<CommissionOptions> {
+fn options(
+    args: &CommissionArgs,
+    virtual_time: bool,
+) -> anyhow::Result<(CommissionOptions, Known)> {
     let mut o = if virtual_time {
         CommissionOptions::virtual_time()
     } else {
@@ -85,10 +161,12 @@ fn options(args: &CommissionArgs, virtual_time: bool) -> anyhow::Result<Commissi
         o.addressing = Addressing::Ordered(order.clone());
     }
     o.expected_modules = args.expect;
-    if let Some(k) = &args.known {
-        o.lss.hints = known_types(k)?;
-    }
-    Ok(o)
+    let known = match &args.known {
+        Some(k) => load_known(k)?,
+        None => Known::default(),
+    };
+    known.apply(&mut o);
+    Ok((o, known))
 }
 
 fn print(assembly: &str, c: &Commissioned, json: bool) -> anyhow::Result<()> {
@@ -106,10 +184,18 @@ fn print(assembly: &str, c: &Commissioned, json: bool) -> anyhow::Result<()> {
 fn run_on<B: CanBus + ?Sized>(
     bus: &mut B,
     args: &CommissionArgs,
-    opts: &CommissionOptions,
+    (opts, known): &(CommissionOptions, Known),
     assembly: &str,
 ) -> anyhow::Result<ExitCode> {
-    let c = commission(bus, opts)?;
+    let mut c = commission(bus, opts)?;
+    for d in known.differences(&c) {
+        let d = format!("differs from --known: {d}");
+        if args.json {
+            // The JSON object is fixed ({"modules","model","timing"}): on stderr.
+            eprintln!("note: {d}");
+        }
+        c.notes.push(d);
+    }
     print(assembly, &c, args.json)?;
     if args.watch {
         let period = opts.heartbeat_period.unwrap_or(Duration::from_millis(100));

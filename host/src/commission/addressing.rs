@@ -11,33 +11,46 @@
 //! * **The base module without Fastscan.** Right after the un-configure only the base module is
 //!   enabled (and unconfigured), so switch state global + the inquire identity services
 //!   (0x5A–0x5D) read its whole address in 4 answered exchanges, and switch state selective puts
-//!   exactly that module into configuration state (`inquire_first`). Without it, the first
-//!   module's serial — for which no guess exists — costs a 32-bit scan (this and the serial
-//!   guesses below took assembly I with `--known` from 488 to 432 frames, 10.4 ms less
-//!   simulated bus time). Further modules cannot be read this way: the configured modules
-//!   before them are enabled too and would answer the global services.
+//!   exactly that module into configuration state (`inquire_first`). With known modules
+//!   ([`LssTiming::known`], [`LssTiming::expected`]) only the serial is inquired and the rest
+//!   looked up when exactly one known module has it (the selective switch confirms all four
+//!   parts). Without it, the first module's serial — for which no guess exists — costs a 32-bit
+//!   scan. Further modules cannot be read this way: the configured modules before them are
+//!   enabled too and would answer the global services.
 //! * **Guesses.** Modules of one arm share vendor, product and often revision, and serials are
-//!   often consecutive: each address part is first confirmed against a guess (the previous
-//!   module's part; for the serial, once vendor/product/revision are known: the largest serial
-//!   of that type + 1, the previous serial + 1, the lowest free serial, the largest + 1, never a
-//!   serial already assigned) with one probe; only a wrong guess falls back to the 32-bit
-//!   scan, whose candidates also follow the guess bit by bit (so silent windows occur only where
-//!   the new part differs from the guess).
+//!   often consecutive: each address part is first confirmed against a guess with one probe
+//!   (see `guesses`: the types found so far, the most recent first, then modrob's default module
+//!   types; with known modules, the types with the most known modules still to find first; for
+//!   the serial, once vendor/product/revision are known, `serial_guesses`: the lowest known
+//!   unassigned serial of that type, the largest serial of that type + 1, the previous serial +
+//!   1, the lowest free serial, the largest + 1, never a serial already assigned; the address
+//!   the position had before or is intended to have comes first of all). Only a wrong guess
+//!   falls back to the 32-bit scan, whose candidates also follow the guess bit by bit (so
+//!   silent windows occur only where the new part differs from the guess). A wrong guess costs
+//!   one probe and one silent window (≈ 0.33 ms at 1 Mbit/s in the simulation): on assembly I,
+//!   8 of them without hints, 2 with `--known FILE`, none with `--known FILE#I`.
 //! * **Stuck-high check.** With the found slave in configuration state (it no longer answers
 //!   Fastscan), one more reset probe must stay silent: an answer means a second unconfigured
 //!   module is enabled, i.e. a chain line is stuck high — the order would be wrong, so the scan
 //!   is refused. The probe is decided after the caller's work (the record upload of the module
-//!   just addressed) instead of after an idle window: by then its window has passed, and an
-//!   answer that lost arbitration to the upload traffic goes out as soon as the bus is free, so
-//!   the master waits one answer frame time after the last frame, not a window (`decide`).
+//!   just addressed) instead of after an idle window: by then its window has passed, so any
+//!   answer is queued at its slave; one that lost arbitration to the upload traffic goes out as
+//!   soon as the bus is free. On the simulated bus (exact receive times) the master does not
+//!   wait for it at all: it queues the next reset probe, which such an answer (0x7E4) beats in
+//!   arbitration (0x7E5), and tells the two apart by whether the bus had time to carry the probe
+//!   before the answer (`probe_deciding`). On a real bus it waits one answer frame time after
+//!   the last frame (`decide`).
 
 use protocol::cob::{self, NodeId};
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use protocol::wire::lss::{LssAddress, LssRequest, LssResponse};
 
+use protocol::record::ModuleKind;
+
 use super::link::Link;
 use crate::bus::{BusError, CanBus};
+use crate::characterization;
 
 /// Timing of the LSS exchanges.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -53,8 +66,10 @@ pub struct LssTiming {
     pub retries: u8,
     /// Run the stuck-high check (see the module docs).
     pub verify_single_enabled: bool,
-    /// (vendor, product, revision) of known module types, tried as guesses.
-    pub hints: Vec<[u32; 3]>,
+    /// Addresses of known modules, e.g. every module of a characterization file (a catalogue,
+    /// order unknown): their types (vendor, product, revision) are tried as guesses, and their
+    /// serials first among the serial guesses of their type.
+    pub known: Vec<LssAddress>,
     /// Decide a probe at its first answer (chain mode, first attempt: only one unconfigured
     /// module is enabled). Set per scan by the master; the value given here is ignored.
     pub fast: bool,
@@ -62,8 +77,13 @@ pub struct LssTiming {
     /// Fastscan (see `inquire_first`).
     pub inquire_first: bool,
     /// Chain mode: the address each position had before (index 0 = node 1), e.g. from the
-    /// previous commissioning; tried first at that position.
+    /// previous commissioning or the assembly the user intends; tried first at that position
+    /// (and, with `known`, a serial lookup table for the base module: see `inquire_address`).
     pub expected: Vec<LssAddress>,
+    /// Decide a stuck-high probe whose window has passed by arbitration order instead of
+    /// waiting for a possible late answer (see [`probe_deciding`]). Needs exact receive times
+    /// (the simulated bus); off for real buses.
+    pub decide_by_arbitration: bool,
 }
 
 /// One module addressed.
@@ -236,6 +256,8 @@ enum Scan {
     Nobody,
     Found(LssAddress),
     Lost([Option<u32>; 4]),
+    /// The deferred stuck-high check of the previous position was answered.
+    SeveralEnabled,
 }
 
 /// Candidate values per address part, most likely first.
@@ -313,11 +335,20 @@ fn fastscan_one<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     t: &LssTiming,
     found: &[Assigned],
+    check: Option<PendingCheck>,
 ) -> Result<Scan, BusError> {
-    if !probe(link, t, fastscan(0, 0x80, 0, 0))? {
+    let reset = fastscan(0, 0x80, 0, 0);
+    let answered = match check {
+        Some(c) => match probe_deciding(link, t, reset, c)? {
+            Deciding::SeveralEnabled => return Ok(Scan::SeveralEnabled),
+            Deciding::Answered(a) => a,
+        },
+        None => probe(link, t, reset)?,
+    };
+    if !answered {
         return Ok(Scan::Nobody);
     }
-    let mut guess = guesses(found, &t.hints);
+    let mut guess = guesses(found, &t.known);
     // The address this position had before, if known: the most likely of all.
     let expected = t.expected.get(found.len()).copied();
     if let Some(e) = expected {
@@ -332,7 +363,7 @@ fn fastscan_one<B: CanBus + ?Sized>(
         if sub == 3
             && let [Some(v), Some(p), Some(r), _] = parts
         {
-            guess[3] = serial_guesses(found, [v, p, r]);
+            guess[3] = serial_guesses(found, [v, p, r], &t.known);
             if let Some(e) = expected
                 && !found.iter().any(|a| a.address.serial == e.serial)
             {
@@ -360,27 +391,61 @@ fn partial(p: &[Option<u32>; 4]) -> String {
         .join("/")
 }
 
-/// Candidates from the modules found so far (most recent first) and the `hints`
-/// (vendor, product, revision of known module types); serial: last + 1, the lowest gap, max + 1.
-fn guesses(found: &[Assigned], hints: &[[u32; 3]]) -> Guesses {
+/// Candidates for vendor, product and revision. Without `known` modules: the types found so far,
+/// the most recent first (arms repeat module types). With them: the module types ordered by how
+/// many known modules of that type have not been found yet (a catalogue of the arm's modules
+/// says what is left to find: a type whose modules were all found is unlikely), ties by
+/// recency, then file order; types found but not known last. After all of them, the identities
+/// modrob writes for a module whose characterization gives none ([`default_types`]), so that the
+/// first link or end effector of an arm of such modules costs one probe, not a bit search.
+/// Serial: see [`serial_guesses`].
+fn guesses(found: &[Assigned], known: &[LssAddress]) -> Guesses {
+    let ty = |a: &LssAddress| [a.vendor, a.product, a.revision];
+    let mut types: Vec<[u32; 3]> = Vec::new();
+    for t in found
+        .iter()
+        .rev()
+        .map(|a| ty(&a.address))
+        .chain(known.iter().map(ty))
+        .chain(default_types())
+    {
+        if !types.contains(&t) {
+            types.push(t);
+        }
+    }
+    if !known.is_empty() {
+        let left = |t: &[u32; 3]| {
+            known
+                .iter()
+                .filter(|k| ty(k) == *t)
+                .filter(|k| !found.iter().any(|a| a.address.serial == k.serial))
+                .count()
+        };
+        // Stable: ties keep the recency / file order built above.
+        types.sort_by_key(|t| std::cmp::Reverse(left(t)));
+    }
     let mut g: Guesses = Default::default();
-    let mut push = |i: usize, v: u32| {
-        if !g[i].contains(&v) {
-            g[i].push(v);
-        }
-    };
-    for a in found.iter().rev() {
-        push(0, a.address.vendor);
-        push(1, a.address.product);
-        push(2, a.address.revision);
-    }
-    for h in hints {
-        for (i, v) in h.iter().enumerate() {
-            push(i, *v);
+    for t in &types {
+        for (i, v) in t.iter().enumerate() {
+            if !g[i].contains(v) {
+                g[i].push(*v);
+            }
         }
     }
-    g[3] = serial_guesses(found, [u32::MAX; 3]);
+    g[3] = serial_guesses(found, [u32::MAX; 3], &[]);
     g
+}
+
+/// (vendor, product, revision) of the joint, link and end-effector modules of a characterization
+/// file that gives no identity (`crate::characterization` defaults).
+pub fn default_types() -> [[u32; 3]; 3] {
+    [ModuleKind::Joint, ModuleKind::Link, ModuleKind::EndEffector].map(|k| {
+        [
+            characterization::DEFAULT_VENDOR_ID,
+            characterization::default_product_code(k),
+            characterization::DEFAULT_REVISION,
+        ]
+    })
 }
 
 /// Serial candidates for a module of type `ty` (vendor, product, revision, found by the scan
@@ -388,7 +453,36 @@ fn guesses(found: &[Assigned], hints: &[[u32; 3]]) -> Guesses {
 /// (serials consecutive per type), the last module's + 1, the smallest serial above the first
 /// one not seen yet (kits of consecutive serials plugged in any order), the largest + 1. Serials
 /// already assigned are not guessed (a duplicate is still found by the scan and refused later).
-fn serial_guesses(found: &[Assigned], ty: [u32; 3]) -> Vec<u32> {
+///
+/// With `known` modules of that type, those of the candidates above that are known come first,
+/// then the smallest known serial of the type not assigned yet, then the unknown candidates; at
+/// most [`MAX_SERIAL_GUESSES`] (each wrong one costs a silent window before the bit search).
+fn serial_guesses(found: &[Assigned], ty: [u32; 3], known: &[LssAddress]) -> Vec<u32> {
+    let g = heuristic_serials(found, ty);
+    let of_type: Vec<u32> = known
+        .iter()
+        .filter(|k| [k.vendor, k.product, k.revision] == ty)
+        .map(|k| k.serial)
+        .filter(|s| !found.iter().any(|a| a.address.serial == *s))
+        .collect();
+    if of_type.is_empty() {
+        return g;
+    }
+    let mut out: Vec<u32> = g.iter().copied().filter(|s| of_type.contains(s)).collect();
+    if let Some(lowest) = of_type.iter().copied().min()
+        && !out.contains(&lowest)
+    {
+        out.push(lowest);
+    }
+    out.extend(g.iter().copied().filter(|s| !of_type.contains(s)));
+    out.truncate(MAX_SERIAL_GUESSES);
+    out
+}
+
+/// Most whole-serial guesses tried at one position (see [`serial_guesses`]).
+pub const MAX_SERIAL_GUESSES: usize = 4;
+
+fn heuristic_serials(found: &[Assigned], ty: [u32; 3]) -> Vec<u32> {
     let mut g = Vec::with_capacity(4);
     let taken = |s: u32| found.iter().any(|a| a.address.serial == s);
     let mut push = |v: u32| {
@@ -579,12 +673,34 @@ fn assign<B: CanBus + ?Sized>(
     Ok(pending)
 }
 
+/// What [`decide`] found.
+enum Decision {
+    /// Nobody else answered: one module was enabled.
+    Single,
+    /// Another unconfigured module answered.
+    SeveralEnabled,
+    /// Left to the next reset probe ([`probe_deciding`]).
+    Deferred(PendingCheck),
+}
+
 /// Decides a stuck-high probe: answered if an *identify slave* answer arrived since it was sent.
-/// Waits until its window has passed and, after that, for one worst-case answer frame after the
-/// bus was last seen busy: by the end of the window an answer is due (the window covers the
-/// slave's latency), and a due answer that lost arbitration to the upload traffic goes out as
-/// soon as the bus is free.
-fn decide<B: CanBus + ?Sized>(link: &mut Link<'_, B>, c: PendingCheck) -> Result<bool, BusError> {
+///
+/// With `t.decide_by_arbitration` and the probe's window passed (any answer is queued by now:
+/// the window covers the slave's latency), the decision is deferred to the next reset probe
+/// ([`probe_deciding`]) — no bus time is spent waiting. Otherwise it waits until the window has
+/// passed and, after that, for one worst-case answer frame after the bus was last seen busy: a
+/// due answer that lost arbitration to the upload traffic goes out as soon as the bus is free.
+fn decide<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    c: PendingCheck,
+) -> Result<Decision, BusError> {
+    if link.identify_answers > c.mark {
+        return Ok(Decision::SeveralEnabled);
+    }
+    if t.decide_by_arbitration && link.now() >= c.deadline {
+        return Ok(Decision::Deferred(c));
+    }
     let answer = {
         let mut b = [0u8; 8];
         LssResponse::IdentifySlave.emit(&mut b);
@@ -594,14 +710,77 @@ fn decide<B: CanBus + ?Sized>(link: &mut Link<'_, B>, c: PendingCheck) -> Result
     let mut deadline = c.deadline.max(link.tx_done() + answer);
     for _ in 0..4096 {
         if link.identify_answers > c.mark {
-            return Ok(true);
+            return Ok(Decision::SeveralEnabled);
         }
         if link.recv(deadline)?.is_none() {
             break;
         }
         deadline = deadline.max(link.now() + answer);
     }
-    Ok(link.identify_answers > c.mark)
+    Ok(if link.identify_answers > c.mark {
+        Decision::SeveralEnabled
+    } else {
+        Decision::Single
+    })
+}
+
+/// What [`probe_deciding`] found.
+enum Deciding {
+    /// The deferred stuck-high probe was answered.
+    SeveralEnabled,
+    /// The check passed; whether the new probe was answered.
+    Answered(bool),
+}
+
+/// Sends `r` (a Fastscan reset probe) and decides the deferred stuck-high check `c` with it,
+/// by arbitration order. A due answer to `c` (queued at its slave, as `c`'s window has passed)
+/// has the COB-ID 0x7E4, which wins arbitration against the probe's 0x7E5: it is on the wire
+/// before the probe. And from the moment the probe is queued the bus is never idle until the
+/// probe has been sent (CAN arbitration leaves no gap while a frame is pending), so the probe
+/// has been sent by the time an *identify slave* answer ends iff the bus time since it was
+/// queued exceeds the frames received meanwhile by (about) the probe's own frame time. An answer
+/// ending before that answers `c`; one ending after answers `r`. This needs exact receive
+/// times: [`LssTiming::decide_by_arbitration`].
+fn probe_deciding<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    r: LssRequest,
+    c: PendingCheck,
+) -> Result<Deciding, BusError> {
+    if link.identify_answers > c.mark {
+        return Ok(Deciding::SeveralEnabled);
+    }
+    let Some(f) = frame(r) else {
+        return Ok(Deciding::Answered(false));
+    };
+    let queued = link.tx_done();
+    let own = link.frame_time(&f);
+    link.send(&f)?;
+    let mut others = Duration::ZERO;
+    let mut deadline = link.tx_done() + t.window;
+    let mut extensions = 0;
+    while let Some(g) = link.recv(deadline)? {
+        let now = link.now();
+        if now > queued {
+            others += link.frame_time(&g).min(now - queued);
+        }
+        if lss_response(&g) == Some(LssResponse::IdentifySlave) {
+            let elapsed = now - queued;
+            let sent = elapsed >= others + own / 2;
+            return Ok(if sent {
+                Deciding::Answered(true)
+            } else {
+                Deciding::SeveralEnabled
+            });
+        }
+        if extensions < 16 {
+            extensions += 1;
+            deadline = deadline
+                .max(link.now() + t.window)
+                .max(link.tx_done() + t.window);
+        }
+    }
+    Ok(Deciding::Answered(false))
 }
 
 /// Waits for the answer of `Inquire { part }` (the first one that matches the part; `fast`) and
@@ -630,6 +809,42 @@ fn inquire<B: CanBus + ?Sized>(
     Ok(None)
 }
 
+/// Reads the address of the one slave in configuration state with the inquire services. With
+/// `t.known` or `t.expected` modules, the serial first: if exactly one of those addresses has
+/// it, that address is taken (one exchange instead of four; the selective switch that follows
+/// confirms every part, and a module that differs elsewhere does not answer it, so the caller
+/// falls back to Fastscan).
+fn inquire_address<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+) -> Result<Option<LssAddress>, BusError> {
+    let mut parts = [0u32; 4];
+    let mut order: &[u8] = &[0, 1, 2, 3];
+    if !t.known.is_empty() || !t.expected.is_empty() {
+        let Some(serial) = inquire(link, t, 3)? else {
+            return Ok(None);
+        };
+        let mut matching: Vec<LssAddress> = Vec::new();
+        for k in t.known.iter().chain(&t.expected) {
+            if k.serial == serial && !matching.contains(k) {
+                matching.push(*k);
+            }
+        }
+        if let [k] = matching[..] {
+            return Ok(Some(k));
+        }
+        parts[3] = serial;
+        order = &[0, 1, 2];
+    }
+    for &i in order {
+        match inquire(link, t, i)? {
+            Some(v) => parts[usize::from(i)] = v,
+            None => return Ok(None),
+        }
+    }
+    Ok(Some(LssAddress::from_parts(parts)))
+}
+
 /// The LSS address of the base module, read without Fastscan's bit-by-bit search — the first
 /// step of chain-order addressing, where every enabled module is unconfigured and, the chain
 /// being intact, only the base module is enabled: *switch state global* (configuration), the
@@ -651,27 +866,16 @@ fn inquire_first<B: CanBus + ?Sized>(
             configuration: true,
         },
     )?;
-    let mut parts = [0u32; 4];
-    let mut complete = true;
-    for (i, p) in parts.iter_mut().enumerate() {
-        match inquire(link, t, i as u8)? {
-            Some(v) => *p = v,
-            None => {
-                complete = false;
-                break;
-            }
-        }
-    }
+    let address = inquire_address(link, t)?;
     send(
         link,
         LssRequest::SwitchGlobal {
             configuration: false,
         },
     )?;
-    if !complete {
+    let Some(address) = address else {
         return Ok(None);
-    }
-    let address = LssAddress::from_parts(parts);
+    };
     for part in 0..4u8 {
         send(
             link,
@@ -710,6 +914,15 @@ pub fn chain_scan<B: CanBus + ?Sized, E>(
     work: &mut ScanWork<'_, B, E>,
 ) -> Result<Vec<Assigned>, ScanError<E>> {
     let mut out: Vec<Assigned> = Vec::with_capacity(16);
+    // A stuck-high check of the previous position, decided by the next reset probe.
+    let mut deferred: Option<PendingCheck> = None;
+    let several = |out: &[Assigned]| match out.last() {
+        Some(a) => AddressingError::SeveralEnabled {
+            position: a.node.get(),
+            serial: a.address.serial,
+        },
+        None => AddressingError::TooMany,
+    };
     loop {
         let position = u8::try_from(out.len() + 1).map_err(|_| AddressingError::TooMany)?;
         let Some(node) = NodeId::new(position) else {
@@ -733,8 +946,9 @@ pub fn chain_scan<B: CanBus + ?Sized, E>(
                 fast: attempts == 1,
                 ..t.clone()
             };
-            match fastscan_one(link, &tt, &out)? {
+            match fastscan_one(link, &tt, &out, deferred.take())? {
                 Scan::Nobody => return Ok(out),
+                Scan::SeveralEnabled => return Err(several(&out).into()),
                 Scan::Found(a) => break a,
                 Scan::Lost(p) if attempts > t.retries => {
                     return Err(AddressingError::Lost {
@@ -754,14 +968,12 @@ pub fn chain_scan<B: CanBus + ?Sized, E>(
             at: link.now(),
         });
         work(link, &out).map_err(ScanError::Work)?;
-        if let Some(c) = pending
-            && decide(link, c)?
-        {
-            return Err(AddressingError::SeveralEnabled {
-                position,
-                serial: address.serial,
+        if let Some(c) = pending {
+            match decide(link, t, c)? {
+                Decision::Single => {}
+                Decision::SeveralEnabled => return Err(several(&out).into()),
+                Decision::Deferred(c) => deferred = Some(c),
             }
-            .into());
         }
         if t.settle > Duration::ZERO {
             let until = link.now() + t.settle;
@@ -788,8 +1000,9 @@ pub fn ordered_scan<B: CanBus + ?Sized>(
                 fast: false,
                 ..t.clone()
             };
-            match fastscan_one(link, &tt, &out)? {
-                Scan::Nobody => {
+            match fastscan_one(link, &tt, &out, None)? {
+                // (`SeveralEnabled` needs a deferred check, which this scan does not make.)
+                Scan::Nobody | Scan::SeveralEnabled => {
                     out.sort_by_key(|a| a.node);
                     return Ok(out);
                 }

@@ -10,11 +10,12 @@
 //!   unanswered reset probe (1);
 //! * records: per module one upload request and ⌈len/7⌉ 8-byte data frames carrying the bytes.
 //!
-//! The master reads the *base* module's address differently (switch state global, four
-//! inquire identity exchanges, switch state global, switch state selective + answer: 19 frames
-//! for a perfect run with configure, switch and boot-up, against the 14 of the ideal Fastscan
-//! counted here). The bound still counts 14: it stays a lower bound of this scheme (lower than
-//! its perfect run by 5 frames, ≈ 0.6 ms), and the ratio is not flattered by the change.
+//! For the *base* module the master has a second way: switch state global, inquire identity,
+//! switch state global (waiting), switch state selective + answer. Reading the whole address
+//! that way takes 19 frames with configure, switch and boot-up; with a catalogue of modules
+//! (`--known`), when only the serial is inquired and the rest looked up, 13 — one fewer than the
+//! ideal Fastscan. The bound counts the cheaper of the two for the base, so it stays a lower
+//! bound of everything the master can do.
 //! Nor does the bound change with the uploads interleaved with the scan (each record uploaded
 //! while the stuck-high probe of its position is outstanding): the frames are the same,
 //! only idle bus time is saved.
@@ -100,6 +101,7 @@ pub fn lower_bound(modules: &[(LssAddress, &[u8])], bitrate: u32) -> Bound {
     });
     for (k, (addr, _)) in modules.iter().enumerate() {
         let node = u8::try_from(k + 1).unwrap_or(127);
+        let before = (a.frames, a.ns);
         a.req(reset);
         a.resp(LssResponse::IdentifySlave);
         for sub in 0..4u8 {
@@ -110,6 +112,32 @@ pub fn lower_bound(modules: &[(LssAddress, &[u8])], bitrate: u32) -> Bound {
                 next: (sub + 1) % 4,
             });
             a.resp(LssResponse::IdentifySlave);
+        }
+        if k == 0 {
+            // The base module: the serial inquired, the rest known, selected selectively.
+            let fastscan = (a.frames, a.ns);
+            (a.frames, a.ns) = before;
+            a.req(LssRequest::SwitchGlobal {
+                configuration: true,
+            });
+            a.req(LssRequest::Inquire { part: 3 });
+            a.resp(LssResponse::Inquire {
+                part: 3,
+                value: addr.serial,
+            });
+            a.req(LssRequest::SwitchGlobal {
+                configuration: false,
+            });
+            for part in 0..4u8 {
+                a.req(LssRequest::SwitchSelective {
+                    part,
+                    value: addr.part(part).unwrap_or(0),
+                });
+            }
+            a.resp(LssResponse::SwitchSelective);
+            if a.ns > fastscan.1 {
+                (a.frames, a.ns) = fastscan;
+            }
         }
         a.req(LssRequest::ConfigureNodeId { node_id: node });
         a.resp(LssResponse::Confirm {
@@ -157,8 +185,9 @@ mod tests {
         let r1 = [0u8; 187];
         let r2 = [0u8; 79];
         let b = lower_bound(&[(a, &r1[..]), (a, &r2[..])], 1_000_000);
-        // NMT 1, un-configure 3, 14 per module, final probe 1, records 1 + ⌈len/7⌉ each.
-        assert_eq!(b.frames, 1 + 3 + 2 * 14 + 1 + (1 + 27) + (1 + 12));
+        // NMT 1, un-configure 3, 14 per module (13 for the base: serial inquired, see the module
+        // docs), final probe 1, records 1 + ⌈len/7⌉ each.
+        assert_eq!(b.frames, 1 + 3 + 13 + 14 + 1 + (1 + 27) + (1 + 12));
         // An 8-byte standard frame is at least 44 + 64 + 3 (IFS) bits = 111 µs at 1 Mbit/s.
         assert!(b.records_ns >= (28 + 13) * 111_000, "{}", b.records_ns);
         assert!(b.nmt_ns >= 44_000 + 16_000, "{}", b.nmt_ns);

@@ -119,10 +119,11 @@ impl CommissionOptions {
                 settle: Duration::from_millis(2),
                 retries: 2,
                 verify_single_enabled: true,
-                hints: Vec::new(),
+                known: Vec::new(),
                 fast: true,
                 inquire_first: true,
                 expected: Vec::new(),
+                decide_by_arbitration: false,
             },
             sdo: ClientConfig {
                 timeout: Duration::from_millis(100),
@@ -138,20 +139,24 @@ impl CommissionOptions {
         }
     }
 
-    /// For the in-process simulated bus at 1 Mbit/s (virtual time, firmware answers within the
-    /// frame time): LSS window 300 µs after the probe is estimated to be sent (one worst-case 8-byte answer = 135 µs + margin for traffic), SDO timeout 5 ms.
+    /// For the in-process simulated bus at 1 Mbit/s (virtual time; the simulated firmware
+    /// answers an LSS request the moment it has received it): LSS window 200 µs after the probe
+    /// is estimated to be sent (one worst-case 8-byte answer = 135 µs + 65 µs for a slave's
+    /// latency; a frame that takes the bus first extends the window), stuck-high probes decided
+    /// by arbitration order, SDO timeout 5 ms.
     pub fn virtual_time() -> Self {
         CommissionOptions {
             lss: LssTiming {
-                window: Duration::from_micros(300),
+                window: Duration::from_micros(200),
                 confirm_timeout: Duration::from_millis(2),
                 settle: Duration::ZERO,
                 retries: 2,
                 verify_single_enabled: true,
-                hints: Vec::new(),
+                known: Vec::new(),
                 fast: true,
                 inquire_first: true,
                 expected: Vec::new(),
+                decide_by_arbitration: true,
             },
             sdo: ClientConfig {
                 timeout: Duration::from_millis(5),

@@ -220,13 +220,19 @@ fn probe_new<B: CanBus + ?Sized>(
     if let Some(f) = CanFrame::new_standard(protocol::cob::LSS_MASTER_TO_SLAVE, &b) {
         link.send(&f)?;
     }
-    let deadline = link.now() + window;
+    // The window counts from the estimated end of the probe's transmission, which a frame that
+    // took the bus first (a heartbeat) pushes back.
+    let mut deadline = link.tx_done() + window;
     let mut answered = false;
+    let mut extensions = 0;
     while let Some(f) = link.recv(deadline)? {
         if f.cob_id() == Some(protocol::cob::LSS_SLAVE_TO_MASTER)
             && LssResponse::parse(f.payload()) == LssResponse::IdentifySlave
         {
             answered = true;
+        } else if extensions < 16 {
+            extensions += 1;
+            deadline = deadline.max(link.tx_done() + window);
         }
     }
     Ok(answered)

@@ -14,7 +14,7 @@ use serde::Serialize;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
 use crate::characterization::load_assembly;
-use crate::cli::commission::known_types;
+use crate::cli::commission::load_known;
 use crate::commission::bound::lower_bound;
 use crate::commission::{CommissionOptions, commission};
 
@@ -67,9 +67,19 @@ pub fn run(a: BenchCommissionArgs) -> anyhow::Result<ExitCode> {
     let bound = lower_bound(&mods, 1_000_000);
     let mut rows = Vec::new();
     let plain = CommissionOptions::virtual_time();
+    let file = a.modules.display().to_string();
     let mut known = CommissionOptions::virtual_time();
-    known.lss.hints = known_types(&a.modules)?;
-    for (name, opts) in [("no hints", plain), ("--known (module types)", known)] {
+    load_known(&file)?.apply(&mut known);
+    let mut intended = CommissionOptions::virtual_time();
+    load_known(&format!("{file}#{}", a.assembly))?.apply(&mut intended);
+    for (name, opts) in [
+        ("no hints".to_string(), plain),
+        ("--known FILE (order unknown)".to_string(), known),
+        (
+            format!("--known FILE#{} (intended order)", a.assembly),
+            intended,
+        ),
+    ] {
         let mut cpu = Vec::new();
         let mut wall = Vec::new();
         let mut last = None;
@@ -144,7 +154,7 @@ pub fn run(a: BenchCommissionArgs) -> anyhow::Result<ExitCode> {
     );
     for r in &rows {
         println!(
-            "{:<24} bus {:.3} ms (bounded phases {:.3} ms = {:.2}x bound), {} frames; host CPU median {:.3} ms, max {:.3} ms; wall median {:.2} ms",
+            "{:<32} bus {:.3} ms (bounded phases {:.3} ms = {:.3}x bound), {} frames; host CPU median {:.3} ms, max {:.3} ms; wall median {:.2} ms",
             r.config,
             r.bus_ms,
             r.bus_ms_bounded_phases,
@@ -159,7 +169,7 @@ pub fn run(a: BenchCommissionArgs) -> anyhow::Result<ExitCode> {
             .iter()
             .map(|(k, v)| format!("{k} {v:.3}"))
             .collect();
-        println!("{:<24} phases (bus ms): {}", "", p.join(", "));
+        println!("{:<32} phases (bus ms): {}", "", p.join(", "));
     }
     Ok(ExitCode::SUCCESS)
 }

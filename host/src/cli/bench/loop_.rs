@@ -199,6 +199,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
             let can = CanArgs {
                 assembly: None,
                 expect: None,
+                known: None,
                 collect_us: None,
                 consumer_timeout_ms: 50,
                 heartbeat_timeout_ms: None,
