@@ -389,11 +389,14 @@ fn host_bus_off_is_reported_with_the_phase() {
 
 /// An unconfigured module that becomes enabled the moment node-ID `arm_on` is configured (its
 /// chain input shorted high then) and answers every Fastscan reset probe `delay` after it — a
-/// slow slave, but within the LSS window as the protocol requires.
+/// slow slave, but within the LSS window as the protocol requires. With `emcy_at_end` it also
+/// sends a high-priority frame (an EMCY, COB-ID 0x08F) the moment a module ends a block upload,
+/// so that the master's end response loses arbitration to it.
 struct LateAnswerer {
     port: SimCanPort,
     arm_on: u8,
     delay: Duration,
+    emcy_at_end: bool,
     armed: bool,
     due: Vec<Instant>,
 }
@@ -401,6 +404,12 @@ struct LateAnswerer {
 impl Device for LateAnswerer {
     fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
         while let Ok(f) = self.port.receive() {
+            let block_end = f.cob_id().is_some_and(|id| (0x581..=0x5FF).contains(&id))
+                && f.payload()[0] & 0xE3 == 0xC1;
+            if self.armed && self.emcy_at_end && block_end {
+                let e = CanFrame::new_standard(0x08F, &[0x00, 0x50, 0x01, 0, 0, 0, 0, 0]).unwrap();
+                let _ = self.port.transmit(&e);
+            }
             if f.cob_id() != Some(cob::LSS_MASTER_TO_SLAVE) {
                 continue;
             }
@@ -425,7 +434,7 @@ impl Device for LateAnswerer {
 
 #[test]
 fn a_late_answer_to_the_stuck_high_probe_behind_an_upload_is_found() {
-    for by_arbitration in [true, false] {
+    for (by_arbitration, emcy_at_end) in [(true, false), (false, false), (true, true)] {
         let mut asm = asm_with(AssemblyOptions::default());
         let port = {
             let world = asm.client().world_mut();
@@ -436,6 +445,7 @@ fn a_late_answer_to_the_stuck_high_probe_behind_an_upload_is_found() {
                     port: port.clone(),
                     arm_on: 3,
                     delay: Duration::from_micros(150),
+                    emcy_at_end,
                     armed: false,
                     due: Vec::new(),
                 }),
@@ -456,7 +466,7 @@ fn a_late_answer_to_the_stuck_high_probe_behind_an_upload_is_found() {
                     serial: 1007
                 })
             ),
-            "by arbitration {by_arbitration}: {e}"
+            "by arbitration {by_arbitration}, EMCY {emcy_at_end}: {e}"
         );
         // Let whatever the master had queued go out.
         let later = asm.now() + Duration::from_millis(1);
@@ -466,8 +476,19 @@ fn a_late_answer_to_the_stuck_high_probe_behind_an_upload_is_found() {
         let trace = asm.client().world().bus().borrow_mut().take_trace();
         let k = trace
             .iter()
-            .position(|t| t.from == port.node())
+            .position(|t| {
+                t.from == port.node() && t.frame.cob_id() == Some(cob::LSS_SLAVE_TO_MASTER)
+            })
             .expect("the late module answered");
+        if emcy_at_end {
+            // The EMCY went first, the end response after it.
+            assert_eq!(
+                trace[k - 2].frame.cob_id(),
+                Some(0x08F),
+                "{:?}",
+                trace[k - 2]
+            );
+        }
         assert_eq!(
             trace[k - 1].frame.cob_id(),
             Some(0x603),

@@ -340,8 +340,8 @@ fn fastscan_one<B: CanBus + ?Sized>(
     let reset = fastscan(0, 0x80, 0, 0);
     let answered = match check {
         Some(c) => match probe_deciding(link, t, reset, c)? {
-            Deciding::SeveralEnabled => return Ok(Scan::SeveralEnabled),
-            Deciding::Answered(a) => a,
+            None => return Ok(Scan::SeveralEnabled),
+            Some(a) => a,
         },
         None => probe(link, t, reset)?,
     };
@@ -724,36 +724,36 @@ fn decide<B: CanBus + ?Sized>(
     })
 }
 
-/// What [`probe_deciding`] found.
-enum Deciding {
-    /// The deferred stuck-high probe was answered.
-    SeveralEnabled,
-    /// The check passed; whether the new probe was answered.
-    Answered(bool),
-}
-
 /// Sends `r` (a Fastscan reset probe) and decides the deferred stuck-high check `c` with it,
 /// by arbitration order. A due answer to `c` (queued at its slave, as `c`'s window has passed)
 /// has the COB-ID 0x7E4, which wins arbitration against the probe's 0x7E5: it is on the wire
 /// before the probe. And from the moment the probe is queued the bus is never idle until the
 /// probe has been sent (CAN arbitration leaves no gap while a frame is pending), so the probe
 /// has been sent by the time an *identify slave* answer ends iff the bus time since it was
-/// queued exceeds the frames received meanwhile by (about) the probe's own frame time. An answer
-/// ending before that answers `c`; one ending after answers `r`. This needs exact receive
+/// queued exceeds the frames received meanwhile and our frames queued before it by (about) the
+/// probe's own frame time. An answer ending before that answers `c`; one ending after answers
+/// `r`. This needs exact receive
 /// times: [`LssTiming::decide_by_arbitration`].
+///
+/// `None`: `c` was answered (another unconfigured module is enabled); else whether `r` was.
 fn probe_deciding<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     t: &LssTiming,
     r: LssRequest,
     c: PendingCheck,
-) -> Result<Deciding, BusError> {
+) -> Result<Option<bool>, BusError> {
     if link.identify_answers > c.mark {
-        return Ok(Deciding::SeveralEnabled);
+        return Ok(None);
     }
     let Some(f) = frame(r) else {
-        return Ok(Deciding::Answered(false));
+        return Ok(Some(false));
     };
-    let queued = link.tx_done();
+    // From `start` on, the bus carries our frames still queued (`ours`: the estimate of their
+    // remaining time, e.g. the end response of the upload), then the probe, and in between only
+    // other nodes' frames, which we receive — a frame that took the bus before our queued ones
+    // (an EMCY winning against the end response) included.
+    let start = link.now();
+    let ours = link.tx_done() - start;
     let own = link.frame_time(&f);
     link.send(&f)?;
     let mut others = Duration::ZERO;
@@ -761,17 +761,11 @@ fn probe_deciding<B: CanBus + ?Sized>(
     let mut extensions = 0;
     while let Some(g) = link.recv(deadline)? {
         let now = link.now();
-        if now > queued {
-            others += link.frame_time(&g).min(now - queued);
-        }
+        let elapsed = now - start;
+        others += link.frame_time(&g).min(elapsed);
         if lss_response(&g) == Some(LssResponse::IdentifySlave) {
-            let elapsed = now - queued;
-            let sent = elapsed >= others + own / 2;
-            return Ok(if sent {
-                Deciding::Answered(true)
-            } else {
-                Deciding::SeveralEnabled
-            });
+            let sent = elapsed >= others + ours + own / 2;
+            return Ok(sent.then_some(true));
         }
         if extensions < 16 {
             extensions += 1;
@@ -780,7 +774,7 @@ fn probe_deciding<B: CanBus + ?Sized>(
                 .max(link.tx_done() + t.window);
         }
     }
-    Ok(Deciding::Answered(false))
+    Ok(Some(false))
 }
 
 /// Waits for the answer of `Inquire { part }` (the first one that matches the part; `fast`) and
