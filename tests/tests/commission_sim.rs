@@ -299,3 +299,98 @@ fn modules_outside_the_catalogue_are_found() {
     let c = commission(&mut asm, &o).unwrap();
     assert_eq!(c.records, recs);
 }
+
+/// Seeded random arms — 1 to 8 of the file's joints and links in random chain order, the end
+/// effector last or not, some with a serial or product code the catalogue does not know — are commissioned with the same outcome
+/// whatever the host knows: nothing, the catalogue, the catalogue with a wrong intended order,
+/// or the exact order. Knowledge only reorders guesses; what is found never depends on it.
+#[test]
+fn random_arms_are_found_the_same_whatever_the_host_knows() {
+    let base = sim_common::seed(0xC0DE_0006);
+    let all = lwa4p("I");
+    let catalogue =
+        host::cli::commission::load_known(&tests::lwa4p_path().display().to_string()).unwrap();
+    let address = |r: &protocol::record::ModuleRecord| {
+        let i = r.identity;
+        LssAddress::from_parts([i.vendor_id, i.product_code, i.revision, i.serial])
+    };
+    for run in 0..24u64 {
+        let seed = base.wrapping_add(run);
+        let _g = sim_common::SeedGuard(
+            seed,
+            "random_arms_are_found_the_same_whatever_the_host_knows",
+        );
+        let mut rng = sim::rng::SimRng::new(seed);
+        // Joints and links in random order (at least one joint), the end effector last or not.
+        let (ee, mut pool): (Vec<_>, Vec<_>) = all
+            .iter()
+            .cloned()
+            .partition(|r| r.kind() == protocol::record::ModuleKind::EndEffector);
+        let n = 1 + rng.below(pool.len() as u64) as usize;
+        let mut recs = Vec::with_capacity(n + 1);
+        for _ in 0..n {
+            recs.push(pool.remove(rng.below(pool.len() as u64) as usize));
+        }
+        if !recs.iter().any(|r| r.joint().is_some()) {
+            recs[0] = all[0].clone();
+        }
+        if rng.chance(0.5) {
+            recs.extend(ee);
+        }
+        for (k, r) in recs.iter_mut().enumerate() {
+            if rng.chance(0.25) {
+                r.identity.serial = 5000 + 16 * k as u32 + rng.below(16) as u32;
+            }
+            if rng.chance(0.15) {
+                r.identity.product_code = 0x40 + rng.below(3) as u32;
+            }
+        }
+        let mut wrong: Vec<LssAddress> = catalogue.modules.clone();
+        for i in (1..wrong.len()).rev() {
+            wrong.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        let knowledge: [(&str, Vec<LssAddress>, Vec<LssAddress>); 4] = [
+            ("nothing", Vec::new(), Vec::new()),
+            ("catalogue", catalogue.modules.clone(), Vec::new()),
+            ("wrong order", catalogue.modules.clone(), wrong),
+            (
+                "exact order",
+                Vec::new(),
+                recs.iter().map(address).collect(),
+            ),
+        ];
+        let mut outcomes = Vec::new();
+        for (what, known, expected) in knowledge {
+            let mut o = CommissionOptions::virtual_time();
+            o.lss.known = known;
+            o.lss.expected = expected;
+            let mut asm = SimAssembly::new(
+                &recs,
+                AssemblyOptions {
+                    seed,
+                    ..AssemblyOptions::default()
+                },
+            )
+            .unwrap();
+            let outcome = commission(&mut asm, &o)
+                .map(|c| c.records)
+                .map_err(|e| e.to_string());
+            if let Ok(found) = &outcome {
+                assert_eq!(found, &recs, "seed {seed}, knowing {what}");
+            }
+            outcomes.push((what, outcome));
+        }
+        // Without knowledge: found iff the records make a model.
+        let model = Model::from_records(&recs, &SynthesisOptions::default());
+        assert_eq!(
+            outcomes[0].1.is_ok(),
+            model.is_ok(),
+            "seed {seed}: {:?} vs {:?}",
+            outcomes[0].1,
+            model.err()
+        );
+        for (what, o) in &outcomes[1..] {
+            assert_eq!(o, &outcomes[0].1, "seed {seed}, knowing {what}");
+        }
+    }
+}
