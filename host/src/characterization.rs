@@ -181,13 +181,10 @@ impl fmt::Display for Problem {
 /// Why a characterization file could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum CharacterizationError {
-    /// The file could not be read.
-    #[error("{path}: cannot read: {source}")]
-    Io {
-        path: String,
-        #[source]
-        source: std::io::Error,
-    },
+    /// The file could not be read. (The I/O error is part of the message, not a `source`, so
+    /// that a printed error chain names it once.)
+    #[error("{path}: cannot read: {cause}")]
+    Io { path: String, cause: std::io::Error },
     /// Not TOML, or not the characterization schema; one problem (TOML stops at the first).
     #[error("{origin}: {problem}")]
     Schema { origin: String, problem: Problem },
@@ -263,9 +260,9 @@ impl CharacterizationFile {
     /// Read and parse the file at `path`.
     pub fn load(path: &Path) -> Result<Self, CharacterizationError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| CharacterizationError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| CharacterizationError::Io {
             path: origin.clone(),
-            source,
+            cause,
         })?;
         Self::parse(&text, &origin)
     }

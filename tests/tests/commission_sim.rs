@@ -310,10 +310,7 @@ fn random_arms_are_found_the_same_whatever_the_host_knows() {
     let all = lwa4p("I");
     let catalogue =
         host::cli::commission::load_known(&tests::lwa4p_path().display().to_string()).unwrap();
-    let address = |r: &protocol::record::ModuleRecord| {
-        let i = r.identity;
-        LssAddress::from_parts([i.vendor_id, i.product_code, i.revision, i.serial])
-    };
+    let address = |r: &protocol::record::ModuleRecord| LssAddress::from(r.identity);
     for run in 0..24u64 {
         let seed = base.wrapping_add(run);
         let _g = sim_common::SeedGuard(

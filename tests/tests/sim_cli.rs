@@ -103,3 +103,60 @@ fn eds_names_the_module_and_describes_the_record_domain() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("no module named \"NOPE\""));
 }
+
+/// `modrob commission --known FILE#ASSEMBLY`: a different arm is commissioned and the difference
+/// is a note (on stderr with `--json`, whose object stays `{"modules","model","timing"}`); an
+/// unknown assembly name is refused naming the ones there are.
+#[test]
+fn commission_known_assembly_reports_differences_and_refuses_unknown_names() {
+    let file = tests::lwa4p_path().display().to_string();
+    let bus = format!("sim:{file}#II");
+    let out = modrob()
+        .args(["commission", "--bus", &bus, "--known", &format!("{file}#I")])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains(
+            "note: differs from --known: position 9: assembly I has EE (serial 1009), nothing found"
+        ),
+        "{stdout}"
+    );
+    let out = modrob()
+        .args([
+            "commission",
+            "--json",
+            "--bus",
+            &bus,
+            "--known",
+            &format!("{file}#I"),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(j.as_object().unwrap().len(), 3, "{j}");
+    assert_eq!(j["modules"].as_array().unwrap().len(), 8);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("differs from --known: position 9"));
+    let out = modrob()
+        .args([
+            "commission",
+            "--bus",
+            &bus,
+            "--known",
+            &format!("{file}#IV"),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("no assembly 'IV'") && stderr.contains("assemblies: I, II, III"),
+        "{stderr}"
+    );
+}

@@ -259,10 +259,7 @@ fn prepare<B: CanBus>(
     if !previous.is_empty() {
         copts.lss.expected = previous
             .iter()
-            .map(|r| {
-                let i = r.identity;
-                LssAddress::from_parts([i.vendor_id, i.product_code, i.revision, i.serial])
-            })
+            .map(|r| LssAddress::from(r.identity))
             .collect();
     }
     let c = commission(bus, &copts).context("commissioning")?;

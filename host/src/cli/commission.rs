@@ -19,7 +19,6 @@ use crate::commission::script::{self, ScriptedAssembly};
 use crate::commission::{
     Addressing, CommissionOptions, Commissioned, WatchOptions, commission, watch,
 };
-use protocol::record::ModuleRecord;
 use protocol::wire::lss::LssAddress;
 
 #[derive(Debug, clap::Args)]
@@ -70,11 +69,6 @@ pub struct Known {
     pub order: Option<(String, Vec<(String, LssAddress)>)>,
 }
 
-fn lss_address(r: &ModuleRecord) -> LssAddress {
-    let i = r.identity;
-    LssAddress::from_parts([i.vendor_id, i.product_code, i.revision, i.serial])
-}
-
 /// Reads `FILE.toml[#ASSEMBLY]` (see [`CommissionArgs::known`]).
 pub fn load_known(spec: &str) -> anyhow::Result<Known> {
     let (file, assembly) = match spec.rsplit_once('#') {
@@ -82,9 +76,12 @@ pub fn load_known(spec: &str) -> anyhow::Result<Known> {
         None => (spec, None),
     };
     let path = Path::new(file);
-    let f = CharacterizationFile::load(path)
-        .with_context(|| format!("--known: reading {}", path.display()))?;
-    let modules = f.modules().iter().map(|m| lss_address(&m.record)).collect();
+    let f = CharacterizationFile::load(path).context("--known")?;
+    let modules = f
+        .modules()
+        .iter()
+        .map(|m| LssAddress::from(m.record.identity))
+        .collect();
     let order = match assembly {
         Some(a) => {
             let entry = f.assemblies().iter().find(|e| e.name == a).ok_or_else(|| {
@@ -99,7 +96,7 @@ pub fn load_known(spec: &str) -> anyhow::Result<Known> {
                 let rec = f.module(name).ok_or_else(|| {
                     anyhow::anyhow!("--known {spec}: assembly '{a}' names unknown module '{name}'")
                 })?;
-                v.push((name.clone(), lss_address(rec)));
+                v.push((name.clone(), LssAddress::from(rec.identity)));
             }
             Some((a.to_string(), v))
         }
@@ -123,14 +120,23 @@ impl Known {
         let Some((name, v)) = &self.order else {
             return Vec::new();
         };
-        let found: Vec<(u8, u32)> = c.modules.iter().map(|m| (m.node_id, m.serial)).collect();
+        let found: Vec<(u8, LssAddress)> = c
+            .modules
+            .iter()
+            .map(|m| {
+                let a = [m.vendor_id, m.product_code, m.revision, m.serial];
+                (m.node_id, LssAddress::from_parts(a))
+            })
+            .collect();
         let mut out = Vec::new();
         for k in 0..v.len().max(found.len()) {
             let want = v.get(k);
             let got = found.get(k);
             match (want, got) {
-                (Some((n, a)), Some((node, s))) if a.serial != *s => out.push(format!(
-                    "node {node}: found serial {s}, assembly {name} has {n} (serial {}) there",
+                (Some((n, a)), Some((node, f))) if a != f => out.push(format!(
+                    "node {node}: found {} (serial {}), assembly {name} has {n} (serial {}) there",
+                    describe(f),
+                    f.serial,
                     a.serial
                 )),
                 (Some((n, a)), None) => out.push(format!(
@@ -138,14 +144,20 @@ impl Known {
                     k + 1,
                     a.serial
                 )),
-                (None, Some((node, s))) => out.push(format!(
-                    "node {node}: found serial {s}, beyond the end of assembly {name}"
+                (None, Some((node, f))) => out.push(format!(
+                    "node {node}: found serial {}, beyond the end of assembly {name}",
+                    f.serial
                 )),
                 _ => {}
             }
         }
         out
     }
+}
+
+/// `vendor/product/revision` of an address, hex.
+fn describe(a: &LssAddress) -> String {
+    format!("{:#x}/{:#x}/{:#x}", a.vendor, a.product, a.revision)
 }
 
 fn options(

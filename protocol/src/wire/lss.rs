@@ -37,6 +37,13 @@ impl LssAddress {
     }
 }
 
+impl From<crate::record::Identity> for LssAddress {
+    /// A module's LSS address is its identity object 0x1018.
+    fn from(i: crate::record::Identity) -> Self {
+        LssAddress::from_parts([i.vendor_id, i.product_code, i.revision, i.serial])
+    }
+}
+
 /// Master → slave requests.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

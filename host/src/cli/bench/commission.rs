@@ -57,11 +57,7 @@ pub fn run(a: BenchCommissionArgs) -> anyhow::Result<ExitCode> {
         let mut b = vec![0u8; MAX_ENCODED_LEN];
         let n = record::encode(r, &mut b)?;
         b.truncate(n);
-        let i = r.identity;
-        enc.push((
-            LssAddress::from_parts([i.vendor_id, i.product_code, i.revision, i.serial]),
-            b,
-        ));
+        enc.push((LssAddress::from(r.identity), b));
     }
     let mods: Vec<(LssAddress, &[u8])> = enc.iter().map(|(a, b)| (*a, b.as_slice())).collect();
     let bound = lower_bound(&mods, 1_000_000);
