@@ -13,7 +13,9 @@
 //!    addresses found as first guesses;
 //! 2. **addressing** — chain-order addressing
 //!    ([`addressing::chain_scan`]: node-ID k = k-th module from the base; the base module's
-//!    address read with the LSS inquire services, every further one by Fastscan with guesses) or,
+//!    address read with the LSS inquire services — only its serial when known modules are
+//!    given — every further one by Fastscan with guesses, ordered by what the host knows:
+//!    [`LssTiming::known`], [`LssTiming::expected`]) or,
 //!    without chain lines, Fastscan with the order given by the user as a list of serials
 //!    ([`addressing::ordered_scan`]); the LSS address *is* the module's 0x1018 identity (CiA 305),
 //!    so identities need no extra SDO reads;
