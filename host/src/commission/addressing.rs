@@ -549,13 +549,12 @@ pub fn send_unconfigure_all<B: CanBus + ?Sized>(link: &mut Link<'_, B>) -> Resul
     )
 }
 
-/// Un-configures the one module with LSS `address` (switch state selective, node-ID 0xFF, switch
-/// to waiting). Returns whether it confirmed.
-pub fn unconfigure_one<B: CanBus + ?Sized>(
+/// Queues *switch state selective* (the four parts of `address`): the module with that address
+/// enters configuration state and answers 0x44.
+fn send_switch_selective<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
-    t: &LssTiming,
     address: &LssAddress,
-) -> Result<bool, BusError> {
+) -> Result<(), BusError> {
     for part in 0..4u8 {
         send(
             link,
@@ -565,6 +564,17 @@ pub fn unconfigure_one<B: CanBus + ?Sized>(
             },
         )?;
     }
+    Ok(())
+}
+
+/// Un-configures the one module with LSS `address` (switch state selective, node-ID 0xFF, switch
+/// to waiting). Returns whether it confirmed.
+pub fn unconfigure_one<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    t: &LssTiming,
+    address: &LssAddress,
+) -> Result<bool, BusError> {
+    send_switch_selective(link, address)?;
     let deadline = link.tx_done() + t.confirm_timeout;
     let mut selected = false;
     while !selected {
@@ -870,15 +880,7 @@ fn inquire_first<B: CanBus + ?Sized>(
     let Some(address) = address else {
         return Ok(None);
     };
-    for part in 0..4u8 {
-        send(
-            link,
-            LssRequest::SwitchSelective {
-                part,
-                value: address.part(part).unwrap_or(0),
-            },
-        )?;
-    }
+    send_switch_selective(link, &address)?;
     let mut deadline = link.tx_done() + t.confirm_timeout;
     for _ in 0..4096 {
         let Some(f) = link.recv(deadline)? else {
