@@ -73,6 +73,20 @@ fn sim_bus(arm: &str, assembly: &str, extra: &[&str]) -> Proc {
     Proc::spawn(&args)
 }
 
+/// `modrob control` with inverse dynamics and the model from the bus, enabling the arm, 2 s.
+fn enabled_id_controller(arm: &str) -> Proc {
+    Proc::spawn(&[
+        "control",
+        "--arm",
+        arm,
+        "--controller",
+        "id",
+        "--enable",
+        "--duration",
+        "2",
+    ])
+}
+
 #[test]
 fn in_process_can_bus_tracks_with_the_model_from_the_bus() {
     let _s = serial();
@@ -283,16 +297,7 @@ fn socketcand_arm_tracks_safe_stops_on_a_killed_controller_and_resumes_on_enable
     }
 
     // A new controller with --enable resumes; this one takes the model from the bus.
-    let mut b = Proc::spawn(&[
-        "control",
-        "--arm",
-        &arm,
-        "--controller",
-        "id",
-        "--enable",
-        "--duration",
-        "2",
-    ]);
+    let mut b = enabled_id_controller(&arm);
     let en = bus.wait_event("enabled", Duration::from_secs(30));
     assert!(en["cycle"].as_u64().unwrap() > stop["cycle"].as_u64().unwrap());
     let (code, out) = b.finish(Duration::from_secs(60));
@@ -370,16 +375,7 @@ fn a_vanished_module_is_recommissioned_and_a_new_controller_takes_the_new_model(
         out[0]["exit"] == "bus-shutdown" || out[0]["exit"] == "model-changed",
         "first controller: {code} {out:?}"
     );
-    let mut second = Proc::spawn(&[
-        "control",
-        "--arm",
-        &arm,
-        "--controller",
-        "id",
-        "--enable",
-        "--duration",
-        "2",
-    ]);
+    let mut second = enabled_id_controller(&arm);
     let en = bus.wait_event("enabled", Duration::from_secs(30));
     assert!(en["cycle"].as_u64().is_some());
     let (code, out) = second.finish(Duration::from_secs(60));
