@@ -24,7 +24,7 @@ use sim::assembly::SimAssembly;
 
 use super::{CycleBudget, CycleStats, CyclicError, CyclicOptions, TpdoLayout, configure};
 use crate::commission::{CommissionError, CommissionOptions, commission};
-use crate::experiment::{ControlStep, ExperimentError, ExperimentSpec, VelocitySource};
+use crate::experiment::{ControlStep, ExperimentError, ExperimentSpec, VelocitySource, rms};
 
 /// Windows of [`TrackingResult::windows`] (as the direct mode's).
 const WINDOWS: usize = 8;
@@ -281,13 +281,7 @@ pub fn run_tracking_with(
     let _ = master.stop(&mut asm);
     let kf = (k.saturating_sub(final_from)).max(1) as f64;
     let dt = 1.0 / opts.rate_hz;
-    let friction_true = plant
-        .borrow()
-        .config()
-        .friction
-        .iter()
-        .map(|f| [f.viscous, f.coulomb])
-        .collect();
+    let friction_true = crate::experiment::plant_friction(plant.borrow().config());
     let friction_estimate = if spec.controller == crate::experiment::ControllerChoice::Pbafc {
         step.controller().friction_estimate().map(<[_]>::to_vec)
     } else {
@@ -300,8 +294,8 @@ pub fn run_tracking_with(
         cycles: k,
         stable: stop_reason.is_none(),
         stop_reason,
-        rms_error: sum.iter().map(|s| (s / k.max(1) as f64).sqrt()).collect(),
-        rms_error_final: sum_final.iter().map(|s| (s / kf).sqrt()).collect(),
+        rms_error: rms(&sum, k.max(1) as f64),
+        rms_error_final: rms(&sum_final, kf),
         max_error,
         max_torque,
         max_applied_vs_permille: max_applied,
@@ -322,16 +316,9 @@ pub fn run_tracking_with(
         saturation_s: sat_cycles.iter().map(|&c| c as f64 * dt).collect(),
         friction_estimate,
         friction_true,
-        friction_nominal: step
-            .joints()
-            .iter()
-            .map(|j| [j.viscous, j.coulomb])
-            .collect(),
-        model_torque_rms_diff: diff_sq
-            .iter()
-            .map(|s| (s / applied_cycles).sqrt())
-            .collect(),
-        torque_rms: tau_sq.iter().map(|s| (s / applied_cycles).sqrt()).collect(),
+        friction_nominal: step.nominal_friction(),
+        model_torque_rms_diff: rms(&diff_sq, applied_cycles),
+        torque_rms: rms(&tau_sq, applied_cycles),
         windows,
         trace,
     })

@@ -318,6 +318,19 @@ pub fn build_plant(spec: &ExperimentSpec) -> Result<Plant, ExperimentError> {
 
 /// Runs `spec` in the direct plant mode (module doc). Errors only for a spec, record, model or
 /// plant that cannot be set up; an unstable run returns `stable: false`.
+/// The plant's true `[β_v, β_c]` per joint.
+pub(crate) fn plant_friction(cfg: &PlantConfig) -> Vec<[f64; 2]> {
+    cfg.friction
+        .iter()
+        .map(|f| [f.viscous, f.coulomb])
+        .collect()
+}
+
+/// √(sum / n) per joint: the RMS from per-joint sums of squares over `n` samples.
+pub(crate) fn rms(sums: &[f64], n: f64) -> Vec<f64> {
+    sums.iter().map(|s| (s / n).sqrt()).collect()
+}
+
 pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
     check_spec(spec)?;
     let (model, commissioning) = if spec.commission_over_sim_bus {
@@ -494,12 +507,7 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
             .collect()
     };
     let applied_cycles = done.max(1) as f64;
-    let friction_true = plant
-        .config()
-        .friction
-        .iter()
-        .map(|f| [f.viscous, f.coulomb])
-        .collect();
+    let friction_true = plant_friction(plant.config());
     Ok(ExperimentResult {
         assembly: spec.assembly.clone(),
         controller: spec.controller.name().to_string(),
@@ -519,16 +527,9 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
         friction_true,
         commissioning,
         stop_reason,
-        friction_nominal: ctl
-            .joints()
-            .iter()
-            .map(|j| [j.viscous, j.coulomb])
-            .collect(),
-        model_torque_rms_diff: diff_sq
-            .iter()
-            .map(|s| (s / applied_cycles).sqrt())
-            .collect(),
-        torque_rms: tau_sq.iter().map(|s| (s / applied_cycles).sqrt()).collect(),
+        friction_nominal: ctl.nominal_friction(),
+        model_torque_rms_diff: rms(&diff_sq, applied_cycles),
+        torque_rms: rms(&tau_sq, applied_cycles),
         windows,
         cycles: done as u64,
         plant_steps: (plant.time().as_nanos() / plant.config().step.as_nanos().max(1)) as u64,

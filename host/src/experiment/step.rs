@@ -224,4 +224,9 @@ impl ControlStep {
     pub fn joints(&self) -> &[JointParams] {
         &self.joints
     }
+
+    /// The records' nominal `[β_v, β_c]` per joint.
+    pub fn nominal_friction(&self) -> Vec<[f64; 2]> {
+        self.joints.iter().map(|j| [j.viscous, j.coulomb]).collect()
+    }
 }

@@ -263,7 +263,7 @@ impl ControlCycle {
     pub fn summary(&self) -> TrackingSummary {
         let n = self.n;
         let c = self.cycles.max(1) as f64;
-        let rms: Vec<f64> = self.sum_sq[..n].iter().map(|s| (s / c).sqrt()).collect();
+        let rms = crate::experiment::rms(&self.sum_sq[..n], c);
         let all = (self.sum_sq[..n].iter().sum::<f64>() / (c * n as f64)).sqrt();
         TrackingSummary {
             controller: self.kind,
