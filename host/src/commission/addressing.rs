@@ -257,7 +257,7 @@ enum Scan {
     Found(LssAddress),
     Lost([Option<u32>; 4]),
     /// The deferred stuck-high check of the previous position was answered.
-    SeveralEnabled,
+    SeveralEnabled(PendingCheck),
 }
 
 /// Candidate values per address part, most likely first.
@@ -340,7 +340,7 @@ fn fastscan_one<B: CanBus + ?Sized>(
     let reset = fastscan(0, 0x80, 0, 0);
     let answered = match check {
         Some(c) => match probe_deciding(link, t, reset, c)? {
-            None => return Ok(Scan::SeveralEnabled),
+            None => return Ok(Scan::SeveralEnabled(c)),
             Some(a) => a,
         },
         None => probe(link, t, reset)?,
@@ -391,6 +391,21 @@ fn partial(p: &[Option<u32>; 4]) -> String {
         .join("/")
 }
 
+/// (vendor, product, revision): what makes a module type.
+fn module_type(a: &LssAddress) -> [u32; 3] {
+    [a.vendor, a.product, a.revision]
+}
+
+/// The `known` modules not among those `found` so far (by serial).
+fn unassigned<'k>(
+    known: &'k [LssAddress],
+    found: &'k [Assigned],
+) -> impl Iterator<Item = &'k LssAddress> + 'k {
+    known
+        .iter()
+        .filter(|k| !found.iter().any(|a| a.address.serial == k.serial))
+}
+
 /// Candidates for vendor, product and revision. Without `known` modules: the types found so far,
 /// the most recent first (arms repeat module types). With them: the module types ordered by how
 /// many known modules of that type have not been found yet (a catalogue of the arm's modules
@@ -400,13 +415,12 @@ fn partial(p: &[Option<u32>; 4]) -> String {
 /// first link or end effector of an arm of such modules costs one probe, not a bit search.
 /// Serial: see [`serial_guesses`].
 fn guesses(found: &[Assigned], known: &[LssAddress]) -> Guesses {
-    let ty = |a: &LssAddress| [a.vendor, a.product, a.revision];
     let mut types: Vec<[u32; 3]> = Vec::new();
     for t in found
         .iter()
         .rev()
-        .map(|a| ty(&a.address))
-        .chain(known.iter().map(ty))
+        .map(|a| module_type(&a.address))
+        .chain(known.iter().map(module_type))
         .chain(default_types())
     {
         if !types.contains(&t) {
@@ -415,10 +429,8 @@ fn guesses(found: &[Assigned], known: &[LssAddress]) -> Guesses {
     }
     if !known.is_empty() {
         let left = |t: &[u32; 3]| {
-            known
-                .iter()
-                .filter(|k| ty(k) == *t)
-                .filter(|k| !found.iter().any(|a| a.address.serial == k.serial))
+            unassigned(known, found)
+                .filter(|k| module_type(k) == *t)
                 .count()
         };
         // Stable: ties keep the recency / file order built above.
@@ -459,11 +471,9 @@ pub fn default_types() -> [[u32; 3]; 3] {
 /// most [`MAX_SERIAL_GUESSES`] (each wrong one costs a silent window before the bit search).
 fn serial_guesses(found: &[Assigned], ty: [u32; 3], known: &[LssAddress]) -> Vec<u32> {
     let g = heuristic_serials(found, ty);
-    let of_type: Vec<u32> = known
-        .iter()
-        .filter(|k| [k.vendor, k.product, k.revision] == ty)
+    let of_type: Vec<u32> = unassigned(known, found)
+        .filter(|k| module_type(k) == ty)
         .map(|k| k.serial)
-        .filter(|s| !found.iter().any(|a| a.address.serial == *s))
         .collect();
     if of_type.is_empty() {
         return g;
@@ -490,7 +500,7 @@ fn heuristic_serials(found: &[Assigned], ty: [u32; 3]) -> Vec<u32> {
             g.push(v);
         }
     };
-    let same = |a: &&Assigned| [a.address.vendor, a.address.product, a.address.revision] == ty;
+    let same = |a: &&Assigned| module_type(&a.address) == ty;
     if let Some(m) = found.iter().filter(same).map(|a| a.address.serial).max() {
         push(m.wrapping_add(1));
     }
@@ -614,6 +624,20 @@ struct PendingCheck {
     mark: u64,
     /// End of the probe's window: estimated end of its transmission + [`LssTiming::window`].
     deadline: Instant,
+    /// The position checked.
+    node: NodeId,
+    /// The serial of the module found there.
+    serial: u32,
+}
+
+impl PendingCheck {
+    /// The refusal when the check was answered.
+    fn several_enabled(&self) -> AddressingError {
+        AddressingError::SeveralEnabled {
+            position: self.node.get(),
+            serial: self.serial,
+        }
+    }
 }
 
 /// Configures `node` on the slave in configuration state and switches it to waiting (its
@@ -662,6 +686,8 @@ fn assign<B: CanBus + ?Sized>(
         Some(PendingCheck {
             mark,
             deadline: link.tx_done() + t.window,
+            node,
+            serial: address.serial,
         })
     } else {
         None
@@ -912,13 +938,6 @@ pub fn chain_scan<B: CanBus + ?Sized, E>(
     let mut out: Vec<Assigned> = Vec::with_capacity(16);
     // A stuck-high check of the previous position, decided by the next reset probe.
     let mut deferred: Option<PendingCheck> = None;
-    let several = |out: &[Assigned]| match out.last() {
-        Some(a) => AddressingError::SeveralEnabled {
-            position: a.node.get(),
-            serial: a.address.serial,
-        },
-        None => AddressingError::TooMany,
-    };
     loop {
         let position = u8::try_from(out.len() + 1).map_err(|_| AddressingError::TooMany)?;
         let Some(node) = NodeId::new(position) else {
@@ -944,7 +963,7 @@ pub fn chain_scan<B: CanBus + ?Sized, E>(
             };
             match fastscan_one(link, &tt, &out, deferred.take())? {
                 Scan::Nobody => return Ok(out),
-                Scan::SeveralEnabled => return Err(several(&out).into()),
+                Scan::SeveralEnabled(c) => return Err(c.several_enabled().into()),
                 Scan::Found(a) => break a,
                 Scan::Lost(p) if attempts > t.retries => {
                     return Err(AddressingError::Lost {
@@ -967,7 +986,7 @@ pub fn chain_scan<B: CanBus + ?Sized, E>(
         if let Some(c) = pending {
             match decide(link, t, c)? {
                 Decision::Single => {}
-                Decision::SeveralEnabled => return Err(several(&out).into()),
+                Decision::SeveralEnabled => return Err(c.several_enabled().into()),
                 Decision::Deferred(c) => deferred = Some(c),
             }
         }
@@ -998,7 +1017,7 @@ pub fn ordered_scan<B: CanBus + ?Sized>(
             };
             match fastscan_one(link, &tt, &out, None)? {
                 // (`SeveralEnabled` needs a deferred check, which this scan does not make.)
-                Scan::Nobody | Scan::SeveralEnabled => {
+                Scan::Nobody | Scan::SeveralEnabled(_) => {
                     out.sort_by_key(|a| a.node);
                     return Ok(out);
                 }
