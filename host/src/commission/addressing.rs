@@ -204,25 +204,49 @@ fn probe<B: CanBus + ?Sized>(
     t: &LssTiming,
     r: LssRequest,
 ) -> Result<bool, BusError> {
+    probe_in(link, t.window, t.fast, r)
+}
+
+/// The Fastscan reset probe: every unconfigured slave that takes part in LSS answers it.
+fn reset_probe() -> LssRequest {
+    fastscan(0, 0x80, 0, 0)
+}
+
+/// "Is an unconfigured module enabled?": the reset probe, true at the first answer within
+/// `window` (the `--watch` probe for a module plugged in).
+pub fn any_unconfigured<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    window: Duration,
+) -> Result<bool, BusError> {
+    probe_in(link, window, true, reset_probe())
+}
+
+/// [`probe`] with the window and the fast flag given.
+fn probe_in<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    window: Duration,
+    fast: bool,
+    r: LssRequest,
+) -> Result<bool, BusError> {
     send(link, r)?;
-    let mut deadline = link.tx_done() + t.window;
+    let mut deadline = link.tx_done() + window;
     let mut extensions = 0;
     let mut answered = false;
     while let Some(f) = link.recv(deadline)? {
         if lss_response(&f) == Some(LssResponse::IdentifySlave) {
-            if t.fast {
+            if fast {
                 return Ok(true);
             }
             // Several slaves' answers may follow one another: wait until they stop.
             answered = true;
-            deadline = link.now() + t.window;
+            deadline = link.now() + window;
         } else if extensions < 16 && !answered {
             // The probe may still be queued behind it (tx_done was pushed back) or the answer
             // may have lost arbitration to it.
             extensions += 1;
             deadline = deadline
-                .max(link.now() + t.window)
-                .max(link.tx_done() + t.window);
+                .max(link.now() + window)
+                .max(link.tx_done() + window);
         }
     }
     Ok(answered)
@@ -337,7 +361,7 @@ fn fastscan_one<B: CanBus + ?Sized>(
     found: &[Assigned],
     check: Option<PendingCheck>,
 ) -> Result<Scan, BusError> {
-    let reset = fastscan(0, 0x80, 0, 0);
+    let reset = reset_probe();
     let answered = match check {
         Some(c) => match probe_deciding(link, t, reset, c)? {
             None => return Ok(Scan::SeveralEnabled(c)),
@@ -682,7 +706,7 @@ fn assign<B: CanBus + ?Sized>(
     }
     let pending = if check {
         let mark = link.identify_answers;
-        send(link, fastscan(0, 0x80, 0, 0))?;
+        send(link, reset_probe())?;
         Some(PendingCheck {
             mark,
             deadline: link.tx_done() + t.window,

@@ -22,9 +22,9 @@
 //! and a model from the new record (`tests/tests/commission_watch.rs`).
 
 use protocol::time::{Duration, Instant};
-use protocol::wire::CanFrame;
-use protocol::wire::lss::{LssAddress, LssRequest, LssResponse};
+use protocol::wire::lss::LssAddress;
 
+use super::addressing;
 use super::link::{Link, Unsolicited};
 use super::{CommissionError, CommissionOptions, Commissioned, commission};
 use crate::bus::{BusError, CanBus};
@@ -197,45 +197,12 @@ fn observe<B: CanBus + ?Sized>(
             return Ok(Some((now, Change::Lost { node, serial })));
         }
         if now >= next_probe {
-            if probe_new(&mut link, w.probe_window)? {
+            if addressing::any_unconfigured(&mut link, w.probe_window)? {
                 return Ok(Some((link.now(), Change::NewModule)));
             }
             next_probe = link.now() + w.probe_period;
         }
     }
-}
-
-fn probe_new<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
-    window: Duration,
-) -> Result<bool, BusError> {
-    let mut b = [0u8; 8];
-    LssRequest::Fastscan {
-        id_number: 0,
-        bit_checked: 0x80,
-        sub: 0,
-        next: 0,
-    }
-    .emit(&mut b);
-    if let Some(f) = CanFrame::new_standard(protocol::cob::LSS_MASTER_TO_SLAVE, &b) {
-        link.send(&f)?;
-    }
-    // The window counts from the estimated end of the probe's transmission, which a frame that
-    // took the bus first (a heartbeat) pushes back.
-    let mut deadline = link.tx_done() + window;
-    let mut answered = false;
-    let mut extensions = 0;
-    while let Some(f) = link.recv(deadline)? {
-        if f.cob_id() == Some(protocol::cob::LSS_SLAVE_TO_MASTER)
-            && LssResponse::parse(f.payload()) == LssResponse::IdentifySlave
-        {
-            answered = true;
-        } else if extensions < 16 {
-            extensions += 1;
-            deadline = deadline.max(link.tx_done() + window);
-        }
-    }
-    Ok(answered)
 }
 
 /// Stops every node: NMT stop (0x02) to all.
