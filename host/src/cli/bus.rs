@@ -17,10 +17,10 @@ use anyhow::{Context, bail};
 use sim::plant::PlantConfig;
 
 use protocol::record::ModuleRecord;
-use protocol::wire::lss::LssAddress;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
 use crate::bus::{BusAddr, CanBus};
+use crate::cli::commission::{Known, load_known};
 use crate::commission::{CommissionOptions, commission};
 use crate::cyclic::rt_arm::{CanopenArm, MasterPacing};
 use crate::cyclic::{CyclicOptions, configure};
@@ -222,22 +222,23 @@ pub fn canopen_arm<B: CanBus>(
     can: &CanArgs,
     rate: u32,
     virtual_time: bool,
+    known: &Known,
 ) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>, serde_json::Value)> {
-    let (records, master, pacing, event) = prepare(&mut bus, arm, can, rate, virtual_time, &[])?;
+    let (records, master, pacing, event) = prepare(&mut bus, arm, can, rate, virtual_time, known)?;
     let arm = CanopenArm::new(arm, bus, master, pacing)?;
     Ok((records, arm, event))
 }
 
 /// Commissioning + cyclic configuration of [`canopen_arm`], on a borrowed bus (a failed attempt
-/// leaves the bus to the caller for the next one). `previous`: the records of the arm as it was
-/// (re-commissioning), whose addresses are tried first at their positions.
+/// leaves the bus to the caller for the next one), with what the host knows of the modules
+/// (`--known`, or the arm as last commissioned: [`Known::with_previous`]).
 fn prepare<B: CanBus>(
     bus: &mut B,
     arm: &str,
     can: &CanArgs,
     rate: u32,
     virtual_time: bool,
-    previous: &[ModuleRecord],
+    known: &Known,
 ) -> anyhow::Result<(
     Vec<ModuleRecord>,
     crate::cyclic::CyclicMaster,
@@ -253,15 +254,7 @@ fn prepare<B: CanBus>(
         CommissionOptions::real_bus()
     };
     copts.expected_modules = can.expect;
-    if let Some(k) = &can.known {
-        crate::cli::commission::load_known(k)?.apply(&mut copts);
-    }
-    if !previous.is_empty() {
-        copts.lss.expected = previous
-            .iter()
-            .map(|r| LssAddress::from(r.identity))
-            .collect();
-    }
+    known.apply(&mut copts);
     let c = commission(bus, &copts).context("commissioning")?;
     let mut yopts = if virtual_time {
         CyclicOptions::virtual_time(f64::from(rate))
@@ -326,6 +319,10 @@ fn run_can<B: CanBus>(
     let mut done_cycles = 0u64;
     let mut bus = Some(bus);
     let mut recommissions = 0u32;
+    let known = match &a.can.known {
+        Some(k) => load_known(k)?,
+        None => Known::default(),
+    };
     // The records of the arm as last commissioned (their addresses guide a re-commissioning).
     let mut previous: Vec<ModuleRecord> = Vec::new();
     loop {
@@ -333,11 +330,11 @@ fn run_can<B: CanBus>(
             bail!("internal: no bus to commission on");
         };
         let (records, mut arm) = if recommissions == 0 {
-            let (r, arm, event) = canopen_arm(b, &a.arm, &a.can, a.rate, virtual_time)?;
+            let (r, arm, event) = canopen_arm(b, &a.arm, &a.can, a.rate, virtual_time, &known)?;
             println!("{event}");
             (r, arm)
         } else {
-            recommission(a, b, virtual_time, &previous)?
+            recommission(a, b, virtual_time, &known.with_previous(&previous))?
         };
         previous.clone_from(&records);
         let mut opts = bus_options(a, assembly.clone(), records)?;
@@ -390,7 +387,7 @@ fn recommission<B: CanBus>(
     a: &BusArgs,
     mut bus: B,
     virtual_time: bool,
-    previous: &[ModuleRecord],
+    known: &Known,
 ) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>)> {
     let mut last = None;
     for attempt in 1..=MAX_ATTEMPTS {
@@ -401,7 +398,7 @@ fn recommission<B: CanBus>(
             .map_err(|e| anyhow::anyhow!("bus: {e}"))?
             .is_some()
         {}
-        match prepare(&mut bus, &a.arm, &a.can, a.rate, virtual_time, previous) {
+        match prepare(&mut bus, &a.arm, &a.can, a.rate, virtual_time, known) {
             Ok((records, master, pacing, event)) => {
                 println!("{event}");
                 let arm = CanopenArm::new(&a.arm, bus, master, pacing)?;

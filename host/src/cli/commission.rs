@@ -19,6 +19,7 @@ use crate::commission::script::{self, ScriptedAssembly};
 use crate::commission::{
     Addressing, CommissionOptions, Commissioned, WatchOptions, commission, watch,
 };
+use protocol::record::ModuleRecord;
 use protocol::wire::lss::LssAddress;
 
 #[derive(Debug, clap::Args)]
@@ -111,6 +112,19 @@ impl Known {
         o.lss.known = self.modules.clone();
         if let Some((_, v)) = &self.order {
             o.lss.expected = v.iter().map(|(_, a)| *a).collect();
+        }
+    }
+
+    /// The same modules, and the arm as last commissioned (`records`, base first) as the order
+    /// to try first — for a re-commissioning.
+    pub fn with_previous(&self, records: &[ModuleRecord]) -> Known {
+        let order = records
+            .iter()
+            .map(|r| (r.name.to_string(), LssAddress::from(r.identity)))
+            .collect();
+        Known {
+            modules: self.modules.clone(),
+            order: Some(("as last commissioned".to_string(), order)),
         }
     }
 

@@ -18,6 +18,7 @@ use serde::Serialize;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
 use crate::cli::bus::{CanArgs, PlantArgs, RtArgs, canopen_arm, sim_arm};
+use crate::cli::commission::Known;
 use crate::rt::arm::{ArmSide, BusSpec};
 use crate::rt::bus_cycle::{self, BusOptions};
 use crate::rt::clock::{self, Pacing};
@@ -209,7 +210,8 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
                 command_deadline_ms: 10,
                 seed: 1,
             };
-            let (rec, arm, event) = canopen_arm(asm, &arm_name, &can, a.rate, true)?;
+            let (rec, arm, event) =
+                canopen_arm(asm, &arm_name, &can, a.rate, true, &Known::default())?;
             eprintln!("{event}");
             (a.assembly.clone(), rec, Box::new(arm))
         }
