@@ -307,3 +307,252 @@ fn controller_refuses_another_assembly() {
     let (_, out) = bus.finish(Duration::from_secs(10));
     assert!(out.iter().all(|v| v["event"] != "enabled"), "{out:?}");
 }
+
+/// Runs `modrob ARGS` to its end (bounded by `timeout`, then killed and the test fails),
+/// returning exit code, stdout and stderr.
+fn run_captured(args: &[&str], timeout: Duration) -> (i32, String, String) {
+    use std::io::Read;
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_modrob"))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        s
+    });
+    let end = Instant::now() + timeout;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("modrob {args:?} did not exit within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    (
+        status.code().unwrap_or(-1),
+        t_out.join().unwrap(),
+        t_err.join().unwrap(),
+    )
+}
+
+#[test]
+fn second_controller_is_refused_naming_the_owner_and_the_first_keeps_tracking() {
+    let _serial = serial();
+    let arm = arm("second");
+    let mut bus = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "40"]);
+    let mut a = Proc::control(&arm, &["--controller", "id", "--enable", "--duration", "4"]);
+    let owner = bus.wait_event("owner", Duration::from_secs(20));
+    assert_eq!(owner["pid"], a.id(), "{owner}");
+    assert_eq!(owner["controller"], "id", "{owner}");
+    bus.wait_event("enabled", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+
+    // A second controller, enabling, on the same arm: refused at once, naming the owner.
+    let m = modules();
+    let (code, out, err) = run_captured(
+        &[
+            "control",
+            "--arm",
+            &arm,
+            "--modules",
+            &m,
+            "--assembly",
+            "II",
+            "--controller",
+            "pbafc",
+            "--enable",
+            "--duration",
+            "2",
+        ],
+        Duration::from_secs(20),
+    );
+    eprintln!("second controller: exit {code}, stderr {err:?}");
+    assert_ne!(code, 0, "second controller accepted: {out}");
+    assert!(
+        err.contains(&format!(
+            "is owned by controller id (pid {}, since bus cycle",
+            a.id()
+        )) && err.contains("stop it first"),
+        "{err}"
+    );
+    let refused = bus.wait_event("request-refused", Duration::from_secs(10));
+    assert_eq!(refused["request"], "claim", "{refused}");
+    assert_eq!(refused["controller"], "pbafc", "{refused}");
+    assert_eq!(refused["owner_pid"], a.id(), "{refused}");
+
+    // The first controller never noticed: it tracks as well as alone.
+    let (code, out) = a.finish(Duration::from_secs(40));
+    assert_eq!(code, 0, "{out:?}");
+    assert_eq!(out[0]["exit"], "duration", "{out:?}");
+    let max = out[0]["tracking"]["max_all"].as_f64().unwrap();
+    eprintln!("first controller max error {max:.3e} rad");
+    assert!(max < 2e-3, "first controller's error degraded: {out:?}");
+    bus.sigterm();
+    let (bus_code, bus_out) = bus.finish(Duration::from_secs(10));
+    assert_eq!(bus_code, 0);
+    assert_eq!(
+        bus_out.iter().filter(|v| v["event"] == "enabled").count(),
+        1,
+        "a second enable: {bus_out:?}"
+    );
+    let summary = bus_out.iter().find(|v| v.get("summary").is_some()).unwrap();
+    assert!(
+        summary["summary"]["refused_requests"].as_u64().unwrap() >= 1,
+        "{summary}"
+    );
+}
+
+#[test]
+fn killed_owner_passes_ownership_after_dead_node_detection() {
+    let _serial = serial();
+    let arm = arm("takeover");
+    let mut bus = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "60"]);
+    let mut a = Proc::control(&arm, &["--controller", "id", "--enable"]);
+    let a_pid = a.id();
+    bus.wait_event("enabled", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    a.kill9();
+    // Ownership passes on the dead-node detection, and the arm stops at once (no owner
+    // commands it any more), even with a huge --max-missed.
+    let released = bus.wait_event("owner-released", Duration::from_secs(10));
+    assert_eq!(released["pid"], a_pid, "{released}");
+    assert_eq!(released["node_state"], "dead", "{released}");
+    assert_eq!(released["state"], "safe-stop", "{released}");
+
+    let mut c = Proc::control(&arm, &["--controller", "id", "--enable", "--duration", "1"]);
+    let owner = bus.wait_event("owner", Duration::from_secs(20));
+    assert_eq!(owner["pid"], c.id(), "{owner}");
+    let en = bus.wait_event("enabled", Duration::from_secs(20));
+    assert!(
+        en["cycle"].as_u64().unwrap() >= owner["cycle"].as_u64().unwrap(),
+        "{en}"
+    );
+    let (code, out) = c.finish(Duration::from_secs(30));
+    assert_eq!(code, 0, "{out:?}");
+    assert_eq!(out[0]["exit"], "duration", "{out:?}");
+    assert!(
+        out[0]["tracking"]["max_all"].as_f64().unwrap() < 0.05,
+        "{out:?}"
+    );
+    // The new owner exited cleanly: ownership is released again ("exited", not dead).
+    let released = bus.wait_event("owner-released", Duration::from_secs(10));
+    assert_eq!(released["node_state"], "exited", "{released}");
+    bus.sigterm();
+    assert_eq!(bus.finish(Duration::from_secs(10)).0, 0);
+}
+
+#[test]
+fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
+    use host::rt::payload::{MODE_TORQUE, TorqueCommand};
+    use iceoryx2::prelude::*;
+    let _serial = serial();
+    let arm = arm("foreign");
+    let mut bus = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "40"]);
+    let mut a = Proc::control(&arm, &["--controller", "id", "--enable", "--duration", "4"]);
+    bus.wait_event("enabled", Duration::from_secs(20));
+
+    // A hostile local process (this test): opens the command service with iceoryx2 directly
+    // and answers every state with 40 N·m on every joint, on time.
+    host::rt::services::quiet_iceoryx_log();
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let open = |leaf: &str| -> ServiceName {
+        host::rt::services::service_name(&arm, leaf)
+            .as_str()
+            .try_into()
+            .unwrap()
+    };
+    let cmd_svc = node
+        .service_builder(&open("command"))
+        .publish_subscribe::<TorqueCommand>()
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .max_publishers(4)
+        .open()
+        .unwrap();
+    let publisher = cmd_svc.publisher_builder().create().unwrap();
+    let state_svc = node
+        .service_builder(&open("state"))
+        .publish_subscribe::<host::rt::payload::JointState>()
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .max_publishers(4)
+        .open()
+        .unwrap();
+    let states = state_svc
+        .subscriber_builder()
+        .buffer_size(1)
+        .create()
+        .unwrap();
+    let mut sent = 0u64;
+    let end = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < end {
+        if let Some(s) = states.receive().unwrap() {
+            let st = *s.payload();
+            let mut c = TorqueCommand {
+                seq: sent + 1,
+                answers_seq: st.seq,
+                deadline_mono_ns: st.reply_by_mono_ns,
+                sent_mono_ns: host::rt::clock::now_ns(),
+                mode: MODE_TORQUE,
+                n: st.n,
+                ..TorqueCommand::ZERO
+            };
+            c.tau[..st.n as usize].fill(40.0);
+            publisher.send_copy(c).unwrap();
+            sent += 1;
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    let my_id = format!("{:x}", publisher.id().value());
+    drop(publisher);
+    assert!(sent > 100, "only {sent} foreign commands sent");
+
+    let (code, out) = a.finish(Duration::from_secs(40));
+    assert_eq!(code, 0, "{out:?}");
+    assert_eq!(out[0]["exit"], "duration", "{out:?}");
+    let max = out[0]["tracking"]["max_all"].as_f64().unwrap();
+    eprintln!("{sent} foreign commands; owner's max error {max:.3e} rad");
+    assert!(max < 2e-3, "foreign commands reached the arm: {out:?}");
+    bus.sigterm();
+    let (bus_code, bus_out) = bus.finish(Duration::from_secs(10));
+    assert_eq!(bus_code, 0);
+    let reports: Vec<_> = bus_out
+        .iter()
+        .filter(|v| v["event"] == "foreign-command")
+        .collect();
+    assert_eq!(reports.len(), 1, "one report per source: {bus_out:?}");
+    assert_eq!(reports[0]["publisher"], my_id.as_str(), "{}", reports[0]);
+    assert_eq!(reports[0]["pid"], std::process::id(), "{}", reports[0]);
+    assert!(
+        reports[0]["message"]
+            .as_str()
+            .unwrap()
+            .starts_with(&format!("foreign command publisher {my_id}")),
+        "{}",
+        reports[0]
+    );
+    let summary = bus_out.iter().find(|v| v.get("summary").is_some()).unwrap();
+    let foreign = summary["summary"]["foreign_commands"].as_u64().unwrap();
+    // Buffer 1 per publisher: a sample overwritten before the bus took it is not counted.
+    assert!(
+        foreign >= sent / 2 && foreign <= sent,
+        "{foreign} counted of {sent} sent: {summary}"
+    );
+}

@@ -3,12 +3,15 @@
 //! dead controller node.
 //!
 //! Cycle k (nominal start `t₀ + k·T`, `CLOCK_MONOTONIC`):
-//! 1. sleep (or spin) until the start; drain enable requests; take the newest command;
+//! 1. sleep (or spin) until the start; release an owner whose node is gone; handle claim and
+//!    enable requests ([`super::owner`]); take the newest command of the owner's publisher
+//!    (samples of any other publisher are dropped and counted);
 //! 2. the gate decides apply / hold / brake for the command answering state k−1;
 //! 3. the arm side actuates and advances one period, the state k is sampled;
 //! 4. publish state k (reply by `t₀ + (k+1)·T`), notify the wake event;
-//! 5. events (enable, safe stop, dead controller) update the status service and print one
-//!    JSON line on stdout (event path only; the steady cycle allocates nothing).
+//! 5. events (enable, safe stop, dead controller, owner granted/released, foreign command,
+//!    refused request) update the status service and print one JSON line on stdout (event
+//!    path only; the steady cycle allocates nothing).
 //!
 //! A start more than one period late skips the missed grid slots (counted as overruns) rather
 //! than bursting to catch up.
@@ -17,7 +20,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use anyhow::anyhow;
-use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 
@@ -25,10 +27,12 @@ use super::arm::ArmSide;
 use super::clock::{self, Pacing};
 use super::gate::{Actuation, CommandGate};
 use super::histogram::Histogram;
+use super::owner::{Claim, Claimant, Ownership, Source};
 use super::payload::{
-    ArmEvent, ArmModel, ArmState, ArmStatus, JointState, MAX_JOINTS, TorqueCommand,
+    ArmEvent, ArmModel, ArmState, ArmStatus, JointState, MAX_JOINTS, OwnerRequest, REQUEST_CLAIM,
+    REQUEST_ENABLE, TorqueCommand, controller_name, join_id, split_id,
 };
-use super::services::{self, BusPorts, DeadNode};
+use super::services::{self, BusPorts, DeadNode, Liveness};
 
 /// Options of [`run_bus`].
 #[derive(Clone, Debug)]
@@ -73,6 +77,10 @@ pub struct BusReport {
     pub overruns: u64,
     /// Commands refused for a wrong joint count or non-finite torque.
     pub invalid_commands: u64,
+    /// Command samples dropped because their publisher was not the owner's.
+    pub foreign_commands: u64,
+    /// Claims and enable requests refused (another live owner, not the owner, unverifiable).
+    pub refused_requests: u64,
     /// Safe stops.
     pub safe_stops: u64,
     /// State publish → command sent, µs, over every command answering the last state (late
@@ -168,6 +176,74 @@ impl BusService {
     }
 }
 
+/// What the dead-node watch thread shares with the cycle: the owner to watch (written on the
+/// event path), the generation it found gone, and a scan counter pair so a claim can wait for a
+/// scan that started after it arrived.
+#[derive(Default)]
+struct OwnerWatch {
+    /// (generation, node id) of the owner to watch.
+    watched: Mutex<Option<(u64, u128)>>,
+    /// Generation of an owner whose node was found dead or gone (0 = none).
+    gone_generation: AtomicU64,
+    /// Whether that node was dead (else it exited cleanly).
+    gone_dead: AtomicBool,
+    /// Scans started / completed.
+    started: AtomicU64,
+    done: AtomicU64,
+    /// Ask for a scan now.
+    check_now: AtomicBool,
+}
+
+/// Verifies a claim with iceoryx2's registries: the claim's publisher → its node → the node's
+/// pid; the named command publisher must belong to the same node. Event path (allocates on
+/// error only).
+fn verify_claim(ports: &BusPorts, origin: u128, req: &OwnerRequest) -> Result<Claimant, String> {
+    let (node, pid) = services::publisher_node_pid(&ports.owner_service, origin)
+        .ok_or_else(|| format!("claim publisher {origin:x} is not registered on the owner service"))?;
+    let command = join_id(req.command_publisher);
+    let command_node = services::publisher_node(&ports.command_service, command).ok_or_else(|| {
+        format!("command publisher {command:x} is not registered on the command service")
+    })?;
+    if command_node != node {
+        return Err(format!(
+            "command publisher {command:x} belongs to node {command_node:x}, not to the \
+             claimant's node {node:x}"
+        ));
+    }
+    Ok(Claimant {
+        node,
+        pid,
+        controller: req.controller,
+        claim_publisher: origin,
+        command_publisher: command,
+    })
+}
+
+/// JSON fields naming a claimant.
+fn claimant_json(c: &Claimant) -> String {
+    format!(
+        ",\"pid\":{},\"controller\":\"{}\",\"node\":\"{:x}\",\"publisher\":\"{:x}\"",
+        c.pid,
+        controller_name(c.controller),
+        c.node,
+        c.command_publisher
+    )
+}
+
+/// A claim waiting for a liveness check of the current owner.
+#[derive(Clone, Copy)]
+struct PendingClaim {
+    claimant: Claimant,
+    /// Owner generation being checked.
+    generation: u64,
+    /// `OwnerWatch::started` when the claim arrived.
+    scans_started: u64,
+}
+
+/// Largest number of requests / command samples taken per cycle (each publisher's queue holds
+/// one, at most [`services::MAX_PUBLISHERS`] publishers: a bound, not a limit in practice).
+const MAX_SAMPLES_PER_CYCLE: usize = 2 * services::MAX_PUBLISHERS;
+
 /// Runs the bus cycle of `arm_side` until a limit, a signal (`stop`) or an arm fault
 /// ([`BusService::open`] + [`run_service`]).
 pub fn run_bus(
@@ -215,12 +291,14 @@ pub fn run_service(
         .send_copy(*model)
         .map_err(|e| anyhow!("model: {e:?}"))?;
 
-    // Dead-controller watch, off the real-time thread.
+    // Dead-controller and owner watch, off the real-time thread.
     let dead_count = Arc::new(AtomicU64::new(0));
     let dead_list: Arc<Mutex<Vec<DeadNode>>> = Arc::new(Mutex::new(Vec::new()));
     let watch_stop = Arc::new(AtomicBool::new(false));
+    let owner_watch = Arc::new(OwnerWatch::default());
     let watcher = {
         let (count, list, wstop) = (dead_count.clone(), dead_list.clone(), watch_stop.clone());
+        let ow = owner_watch.clone();
         let controller_node = services::control_node_name(&opts.arm);
         let every = std::time::Duration::from_millis(opts.watchdog_ms.max(1));
         std::thread::Builder::new()
@@ -229,18 +307,32 @@ pub fn run_service(
                 // Not real-time: the node listing must not compete with the cycle.
                 super::realtime::demote_current_thread();
                 while !wstop.load(Ordering::Relaxed) {
-                    if let Ok(found) = services::find_dead_nodes(&controller_node)
-                        && !found.is_empty()
+                    ow.started.fetch_add(1, Ordering::SeqCst);
+                    let watched = ow.watched.lock().ok().and_then(|w| *w);
+                    if let Ok((found, owner)) =
+                        services::scan_nodes(&controller_node, watched.map(|w| w.1))
                     {
-                        if let Ok(mut l) = list.lock() {
-                            l.extend(found.iter().cloned());
+                        if !found.is_empty() {
+                            if let Ok(mut l) = list.lock() {
+                                l.extend(found.iter().cloned());
+                            }
+                            count.fetch_add(found.len() as u64, Ordering::Relaxed);
                         }
-                        count.fetch_add(found.len() as u64, Ordering::Relaxed);
+                        if let (Some((generation, _)), Some(l)) = (watched, owner)
+                            && l != Liveness::Alive
+                        {
+                            ow.gone_dead.store(l == Liveness::Dead, Ordering::SeqCst);
+                            ow.gone_generation.store(generation, Ordering::SeqCst);
+                        }
                     }
-                    // Sleep in slices so a stop is noticed within 10 ms.
+                    ow.done.fetch_add(1, Ordering::SeqCst);
+                    // Sleep in slices so a stop or a check request is noticed within 2 ms.
                     let until = std::time::Instant::now() + every;
-                    while !wstop.load(Ordering::Relaxed) && std::time::Instant::now() < until {
-                        std::thread::sleep(every.min(std::time::Duration::from_millis(10)));
+                    while !wstop.load(Ordering::Relaxed)
+                        && !ow.check_now.swap(false, Ordering::SeqCst)
+                        && std::time::Instant::now() < until
+                    {
+                        std::thread::sleep(every.min(std::time::Duration::from_millis(2)));
                     }
                 }
             })
@@ -249,16 +341,36 @@ pub fn run_service(
 
     let mut status = ArmStatus::new(&opts.assembly, n as u32, model_hash, period_ns);
     let mut gate = CommandGate::new(opts.max_missed);
-    let publish_status = |status: &mut ArmStatus, gate: &CommandGate, cycles: u64| {
+    let mut ownership = Ownership::new();
+    let publish_status = |status: &mut ArmStatus,
+                          gate: &CommandGate,
+                          ownership: &Ownership,
+                          cycles: u64| {
         status.seq += 1;
         status.cycles = cycles;
         status.state = gate.state() as u32;
         status.missed_total = gate.missed_total();
         status.safe_stops = gate.safe_stops();
+        status.foreign_commands = ownership.foreign_commands();
+        status.refused_requests = ownership.refused();
+        match ownership.owner() {
+            Some(o) => {
+                status.owner_pid = o.who.pid;
+                status.owner_controller = o.who.controller;
+                status.owner_since_cycle = o.since_cycle;
+                status.owner_publisher = split_id(o.who.command_publisher);
+            }
+            None => {
+                status.owner_pid = 0;
+                status.owner_controller = 0;
+                status.owner_since_cycle = 0;
+                status.owner_publisher = [0; 2];
+            }
+        }
         ports.status.send_copy(*status).map(|_| ())
     };
     status.state = ArmState::Ready as u32;
-    publish_status(&mut status, &gate, 0).map_err(|e| anyhow!("status: {e:?}"))?;
+    publish_status(&mut status, &gate, &ownership, 0).map_err(|e| anyhow!("status: {e:?}"))?;
     eprintln!(
         "bus: arm {:?} on {}, {} joints, {} Hz, max {} missed",
         opts.arm,
@@ -290,6 +402,16 @@ pub fn run_service(
     let mut slot: u64 = 0; // grid slot of cycle k
     let status_every = u64::from(opts.rate_hz / 10).max(1);
     let mut auto_enable = opts.auto_enable;
+    let mut pending: Option<PendingClaim> = None;
+    // Event-path notes of this cycle, printed after the state is out (fixed size: no
+    // allocation in the steady cycle).
+    let mut new_foreign = [0u128; MAX_SAMPLES_PER_CYCLE];
+    let mut granted: Option<Claimant> = None;
+    let mut released: Option<(super::owner::Owner, bool)> = None;
+    let mut refused: Option<(Claimant, Option<super::owner::Owner>)> = None;
+    let mut unverified: Option<(u128, u32)> = None;
+    let mut refused_enable: Option<u128> = None;
+    let mut last_refused_origin: u128 = 0;
     let result: anyhow::Result<()> = loop {
         let start_nominal = t0 + slot * period_ns;
         clock::wait_until(start_nominal, opts.pacing);
@@ -304,21 +426,140 @@ pub fn run_service(
         }
         prev_start = start;
 
+        // The owner's node exited or died: ownership passes, the arm stops.
+        let gone = owner_watch.gone_generation.load(Ordering::SeqCst);
+        if gone != 0
+            && let Some(o) = ownership.release_if(gone)
+        {
+            gate.force_safe_stop();
+            released = Some((o, owner_watch.gone_dead.load(Ordering::SeqCst)));
+            if let Ok(mut w) = owner_watch.watched.lock() {
+                *w = None;
+            }
+        }
+        // Claim and enable requests.
         let mut enable = false;
-        match ports.enable.try_wait(|_| enable = true) {
-            // A signal interrupted the read: the stop flag is checked next cycle.
-            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-            Err(e) => break Err(anyhow!("enable listener: {e:?}")),
+        let mut request_error = None;
+        for _ in 0..MAX_SAMPLES_PER_CYCLE {
+            let (origin, req) = match ports.owner.receive() {
+                Ok(Some(s)) => (s.origin().value(), *s.payload()),
+                Ok(None) => break,
+                Err(e) => {
+                    request_error = Some(anyhow!("owner subscriber: {e:?}"));
+                    break;
+                }
+            };
+            match req.kind {
+                REQUEST_CLAIM => match verify_claim(ports, origin, &req) {
+                    Ok(c) => match ownership.claim(&c, k, None) {
+                        Claim::Granted => granted = Some(c),
+                        Claim::AlreadyOwner | Claim::Refused(_) => {}
+                        Claim::CheckOwner(o) => {
+                            if pending.is_none() {
+                                pending = Some(PendingClaim {
+                                    claimant: c,
+                                    generation: o.generation,
+                                    scans_started: owner_watch.started.load(Ordering::SeqCst),
+                                });
+                                owner_watch.check_now.store(true, Ordering::SeqCst);
+                            }
+                            // else: one check at a time; the claimant repeats its claim.
+                        }
+                    },
+                    Err(_) => {
+                        if origin != last_refused_origin {
+                            unverified = Some((origin, req.pid));
+                        }
+                        status.refused_publisher = req.command_publisher;
+                        last_refused_origin = origin;
+                    }
+                },
+                REQUEST_ENABLE => {
+                    if ownership.may_enable(origin) {
+                        enable = true;
+                    } else if origin != last_refused_origin {
+                        refused_enable = Some(origin);
+                        last_refused_origin = origin;
+                    }
+                }
+                _ => {
+                    ownership.may_enable(0); // counted as refused
+                }
+            }
+        }
+        if let Some(e) = request_error {
+            break Err(e);
+        }
+        // A claim waiting for the owner's liveness: decided once a scan that started after
+        // it has completed.
+        if let Some(p) = pending
+            && owner_watch.done.load(Ordering::SeqCst) > p.scans_started
+        {
+            pending = None;
+            let current = ownership.owner().map(|o| o.generation);
+            let gone = owner_watch.gone_generation.load(Ordering::SeqCst) == p.generation;
+            let alive = if current == Some(p.generation) {
+                Some(!gone)
+            } else {
+                None // the owner changed meanwhile: judge against the new one
+            };
+            let before = ownership.owner().copied();
+            match ownership.claim(&p.claimant, k, alive) {
+                Claim::Granted => {
+                    if let Some(o) = before {
+                        gate.force_safe_stop();
+                        released = Some((o, owner_watch.gone_dead.load(Ordering::SeqCst)));
+                    }
+                    granted = Some(p.claimant);
+                }
+                Claim::Refused(o) => {
+                    status.refused_publisher = split_id(p.claimant.command_publisher);
+                    if p.claimant.claim_publisher != last_refused_origin {
+                        refused = Some((p.claimant, Some(o)));
+                    }
+                    last_refused_origin = p.claimant.claim_publisher;
+                }
+                Claim::AlreadyOwner | Claim::CheckOwner(_) => {}
+            }
+        }
+        if let Some(c) = &granted
+            && let Some(o) = ownership.owner()
+            && let Ok(mut w) = owner_watch.watched.lock()
+        {
+            *w = Some((o.generation, c.node));
         }
         if auto_enable {
             enable = true;
             auto_enable = false;
         }
-        let command: Option<TorqueCommand> = match ports.command.receive() {
-            Ok(Some(s)) => Some(*s.payload()),
-            Ok(None) => None,
-            Err(e) => break Err(anyhow!("command subscriber: {e:?}")),
-        };
+        // The newest command of the owner's publisher; any other publisher's are dropped.
+        let mut command: Option<TorqueCommand> = None;
+        let mut n_foreign = 0usize;
+        let mut command_error = None;
+        for _ in 0..MAX_SAMPLES_PER_CYCLE {
+            match ports.command.receive() {
+                Ok(Some(s)) => {
+                    let origin = s.origin().value();
+                    match ownership.command_from(origin) {
+                        Source::Owner => command = Some(*s.payload()),
+                        Source::Foreign { first } => {
+                            if first && n_foreign < new_foreign.len() {
+                                new_foreign[n_foreign] = origin;
+                                n_foreign += 1;
+                            }
+                        }
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    command_error = Some(anyhow!("command subscriber: {e:?}"));
+                    break;
+                }
+            }
+        }
+        if let Some(e) = command_error {
+            break Err(e);
+        }
         let command = command.filter(|c| {
             let ok = c.n as usize == n && c.tau[..n].iter().all(|t| t.is_finite());
             if !ok {
@@ -366,7 +607,7 @@ pub fn run_service(
             gate.set_state(ArmState::Fault);
             status.last_event = ArmEvent::ArmFault as u32;
             status.event_cycle = k;
-            let _ = publish_status(&mut status, &gate, k);
+            let _ = publish_status(&mut status, &gate, &ownership, k);
             print_event(opts.events_to_stderr, &opts.arm, k, ArmEvent::ArmFault, "");
             break Err(e.context(format!("arm side failed at cycle {k}")));
         }
@@ -428,8 +669,105 @@ pub fn run_service(
                 ),
             );
         }
+        if let Some((o, dead)) = released.take() {
+            status.last_event = ArmEvent::OwnerReleased as u32;
+            status.event_cycle = k;
+            changed = true;
+            print_event(
+                opts.events_to_stderr,
+                &opts.arm,
+                k,
+                ArmEvent::OwnerReleased,
+                &format!(
+                    "{},\"since_cycle\":{},\"node_state\":\"{}\",\"state\":\"{}\"",
+                    claimant_json(&o.who),
+                    o.since_cycle,
+                    if dead { "dead" } else { "exited" },
+                    gate.state().name()
+                ),
+            );
+        }
+        if let Some(c) = granted.take() {
+            status.last_event = ArmEvent::OwnerGranted as u32;
+            status.event_cycle = k;
+            changed = true;
+            print_event(
+                opts.events_to_stderr,
+                &opts.arm,
+                k,
+                ArmEvent::OwnerGranted,
+                &claimant_json(&c),
+            );
+        }
+        if let Some((c, owner)) = refused.take() {
+            status.last_event = ArmEvent::RequestRefused as u32;
+            status.event_cycle = k;
+            changed = true;
+            let owner = owner.map_or(String::new(), |o| {
+                format!(
+                    ",\"owner_pid\":{},\"owner_controller\":\"{}\",\"owner_since_cycle\":{}",
+                    o.who.pid,
+                    controller_name(o.who.controller),
+                    o.since_cycle
+                )
+            });
+            print_event(
+                opts.events_to_stderr,
+                &opts.arm,
+                k,
+                ArmEvent::RequestRefused,
+                &format!(",\"request\":\"claim\"{}{owner}", claimant_json(&c)),
+            );
+        }
+        for (what, origin) in [
+            ("claim", unverified.take().map(|u| u.0)),
+            ("enable", refused_enable.take()),
+        ] {
+            let Some(origin) = origin else { continue };
+            status.last_event = ArmEvent::RequestRefused as u32;
+            status.event_cycle = k;
+            changed = true;
+            let pid = services::publisher_node_pid(&ports.owner_service, origin)
+                .map_or("null".to_string(), |(_, p)| p.to_string());
+            print_event(
+                opts.events_to_stderr,
+                &opts.arm,
+                k,
+                ArmEvent::RequestRefused,
+                &format!(
+                    ",\"request\":\"{what}\",\"request_publisher\":\"{origin:x}\",\"pid\":{pid},\
+                     \"message\":\"{what} request from publisher {origin:x} (pid {pid}) refused: {}\"",
+                    if what == "enable" {
+                        "not the owner"
+                    } else {
+                        "not verifiable"
+                    }
+                ),
+            );
+        }
+        for &origin in &new_foreign[..n_foreign] {
+            status.last_event = ArmEvent::ForeignCommand as u32;
+            status.event_cycle = k;
+            changed = true;
+            let (node, pid) = services::publisher_node_pid(&ports.command_service, origin)
+                .map_or(("null".to_string(), "null".to_string()), |(n, p)| {
+                    (format!("\"{n:x}\""), p.to_string())
+                });
+            print_event(
+                opts.events_to_stderr,
+                &opts.arm,
+                k,
+                ArmEvent::ForeignCommand,
+                &format!(
+                    ",\"publisher\":\"{origin:x}\",\"node\":{node},\"pid\":{pid},\
+                     \"foreign_commands\":{},\"message\":\"foreign command publisher {origin:x} \
+                     (pid {pid}) refused: not the owner's\"",
+                    ownership.foreign_commands()
+                ),
+            );
+        }
         if changed || k.is_multiple_of(status_every) {
-            if let Err(e) = publish_status(&mut status, &gate, k + 1) {
+            if let Err(e) = publish_status(&mut status, &gate, &ownership, k + 1) {
                 break Err(anyhow!("status: {e:?}"));
             }
             if let Err(e) = ports.model.update_connections() {
@@ -460,7 +798,7 @@ pub fn run_service(
     }
     status.last_event = ArmEvent::Shutdown as u32;
     status.event_cycle = k;
-    let _ = publish_status(&mut status, &gate, k);
+    let _ = publish_status(&mut status, &gate, &ownership, k);
     print_event(opts.events_to_stderr, &opts.arm, k, ArmEvent::Shutdown, "");
     let _ = watcher.join();
     result?;
@@ -472,6 +810,8 @@ pub fn run_service(
         deadline_misses,
         overruns,
         invalid_commands: invalid,
+        foreign_commands: ownership.foreign_commands(),
+        refused_requests: ownership.refused(),
         safe_stops: gate.safe_stops(),
         round_trip_us: [
             us(stats.rtt.quantile(0.5)),

@@ -9,6 +9,7 @@ use std::sync::Arc;
 
 use anyhow::{Context, anyhow, bail};
 use iceoryx2::port::listener::ListenerWaitError;
+use iceoryx2::port::update_connections::UpdateConnections;
 use protocol::record::ModuleRecord;
 use serde::Serialize;
 
@@ -20,7 +21,8 @@ use crate::model::{Model, ModelDynamics, SynthesisOptions};
 
 use super::clock::{self, Pacing};
 use super::payload::{
-    ArmEvent, ArmState, JointState, MAX_JOINTS, MODE_IDLE, MODE_TORQUE, TorqueCommand,
+    ArmEvent, ArmState, ArmStatus, JointState, MAX_JOINTS, MODE_IDLE, MODE_TORQUE, OwnerRequest,
+    REQUEST_CLAIM, REQUEST_ENABLE, TorqueCommand, controller_name, split_id,
 };
 use super::services::{self, ControlPorts};
 
@@ -36,6 +38,19 @@ pub enum ControllerKind {
     Pbafc,
     /// Decentralized PID (paper §V).
     Pid,
+}
+
+impl ControllerKind {
+    /// Code on the wire (`OwnerRequest::controller`, `ArmStatus::owner_controller`; names in
+    /// [`super::payload::CONTROLLER_NAMES`]).
+    pub fn code(self) -> u32 {
+        match self {
+            ControllerKind::Id => 1,
+            ControllerKind::Pb => 2,
+            ControllerKind::Pbafc => 3,
+            ControllerKind::Pid => 4,
+        }
+    }
 }
 
 /// Builds the control law for joints `joints` with the paper's gains.
@@ -342,10 +357,92 @@ pub enum ModelSource<'a> {
     Bus,
 }
 
+/// Claims ownership of the arm ([`super::owner`]): publishes a claim naming this process's
+/// command publisher (again every 200 ms, in case it was overwritten) until the bus's status
+/// names this controller as the owner, or names it as refused — then fails with a message
+/// naming the owner — or `timeout_ns` passes since `start`.
+fn claim_ownership(
+    ports: &ControlPorts,
+    arm: &str,
+    kind: ControllerKind,
+    start: u64,
+    timeout_ns: u64,
+    request_seq: &mut u64,
+) -> anyhow::Result<ArmStatus> {
+    let me = ports.command.id().value();
+    ports
+        .owner
+        .update_connections()
+        .map_err(|e| anyhow!("owner publisher: {e:?}"))?;
+    let mut last_sent: Option<u64> = None;
+    loop {
+        let now = clock::now_ns();
+        if last_sent.is_none_or(|t| now - t > 200_000_000) {
+            send_request(ports, REQUEST_CLAIM, kind, request_seq)?;
+            last_sent = Some(now);
+        }
+        if let Some(s) = ports
+            .status
+            .receive()
+            .map_err(|e| anyhow!("status: {e:?}"))?
+        {
+            let s = *s.payload();
+            if s.owner_publisher() == Some(me) {
+                return Ok(s);
+            }
+            if s.refused_publisher() == Some(me) {
+                let ago = s.cycles.saturating_sub(s.owner_since_cycle) as f64
+                    * s.period_ns as f64
+                    * 1e-9;
+                if s.owner_publisher().is_some() {
+                    bail!(
+                        "arm {arm:?} is owned by controller {} (pid {}, since bus cycle {}, \
+                         {ago:.1} s ago); stop it first",
+                        controller_name(s.owner_controller),
+                        s.owner_pid,
+                        s.owner_since_cycle
+                    );
+                }
+                bail!("arm {arm:?}: the bus refused this controller's claim (not verifiable)");
+            }
+        }
+        if clock::now_ns() - start > timeout_ns {
+            bail!(
+                "arm {arm:?}: no answer to the ownership claim on {} within {} ms",
+                services::service_name(arm, "owner"),
+                timeout_ns / 1_000_000
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+fn send_request(
+    ports: &ControlPorts,
+    kind: u32,
+    controller: ControllerKind,
+    seq: &mut u64,
+) -> anyhow::Result<()> {
+    *seq += 1;
+    ports
+        .owner
+        .send_copy(OwnerRequest {
+            seq: *seq,
+            command_publisher: split_id(ports.command.id().value()),
+            kind,
+            controller: controller.code(),
+            pid: std::process::id(),
+            reserved: 0,
+        })
+        .map(|_| ())
+        .map_err(|e| anyhow!("owner request: {e:?}"))
+}
+
 /// The controller process: connects to `arm`'s services, takes the model from `source` and
-/// checks that the bus runs the same assembly and model (`model_hash`), optionally enables the
-/// arm, then answers every state until the duration, a bus shutdown/death/stall, a safe stop
-/// or a signal.
+/// checks that the bus runs the same assembly and model (`model_hash`), claims ownership of
+/// the arm (refused, with the owner named, while another controller owns it), optionally
+/// enables the arm, then answers every state until the duration, a bus shutdown/death/stall, a
+/// safe stop or a signal.
 pub fn run_controller(
     opts: &ControlOptions,
     source: ModelSource<'_>,
@@ -436,13 +533,25 @@ pub fn run_controller(
             hash
         );
     }
+    let mut request_seq = 0u64;
+    let status = claim_ownership(
+        &ports,
+        &opts.arm,
+        kind,
+        start,
+        opts.connect_timeout_ms * 1_000_000,
+        &mut request_seq,
+    )?;
     eprintln!(
-        "control: arm {:?} assembly {:?}, {} joints, {} Hz, state {}",
+        "control: arm {:?} assembly {:?}, {} joints, {} Hz, state {}, owned by this controller \
+         (pid {}) since bus cycle {}",
         opts.arm,
         status.assembly(),
         status.dof,
         1_000_000_000 / status.period_ns.max(1),
-        status.state().name()
+        status.state().name(),
+        status.owner_pid,
+        status.owner_since_cycle
     );
 
     let mut control_hist = super::histogram::Histogram::new(10, 100_000);
@@ -547,10 +656,7 @@ pub fn run_controller(
         if st.state() == ArmState::Running {
             seen_running = true;
         } else if opts.enable && !seen_running && last_state_ns - enable_sent_ns > 50_000_000 {
-            ports
-                .enable
-                .notify()
-                .map_err(|e| anyhow!("enable: {e:?}"))?;
+            send_request(&ports, REQUEST_ENABLE, kind, &mut request_seq)?;
             enable_sent_ns = last_state_ns;
             eprintln!("control: enable requested (arm {})", st.state().name());
         }

@@ -28,6 +28,7 @@ pub mod control_loop;
 pub mod gate;
 pub mod histogram;
 pub mod inprocess;
+pub mod owner;
 pub mod payload;
 pub mod realtime;
 pub mod services;

@@ -82,6 +82,15 @@ pub enum ArmEvent {
     ArmFault = 6,
     /// The bus-cycle process was asked to stop.
     Shutdown = 7,
+    /// A controller became the arm's owner ([`super::owner`]).
+    OwnerGranted = 8,
+    /// The owner's node exited or was found dead: the arm has no owner (safe stop if it was
+    /// running).
+    OwnerReleased = 9,
+    /// Torque commands from a publisher that is not the owner's were dropped (once per source).
+    ForeignCommand = 10,
+    /// A claim or enable request was refused (another live owner, or not verifiable).
+    RequestRefused = 11,
 }
 
 impl ArmEvent {
@@ -95,6 +104,10 @@ impl ArmEvent {
             5 => ArmEvent::ControllerDead,
             6 => ArmEvent::ArmFault,
             7 => ArmEvent::Shutdown,
+            8 => ArmEvent::OwnerGranted,
+            9 => ArmEvent::OwnerReleased,
+            10 => ArmEvent::ForeignCommand,
+            11 => ArmEvent::RequestRefused,
             _ => ArmEvent::None,
         }
     }
@@ -110,6 +123,10 @@ impl ArmEvent {
             ArmEvent::ControllerDead => "controller-dead",
             ArmEvent::ArmFault => "arm-fault",
             ArmEvent::Shutdown => "shutdown",
+            ArmEvent::OwnerGranted => "owner",
+            ArmEvent::OwnerReleased => "owner-released",
+            ArmEvent::ForeignCommand => "foreign-command",
+            ArmEvent::RequestRefused => "request-refused",
         }
     }
 
@@ -248,6 +265,22 @@ pub struct ArmStatus {
     pub assembly_len: u32,
     /// Assembly name, UTF-8, truncated to [`MAX_NAME`] bytes.
     pub assembly: [u8; MAX_NAME],
+    /// Command samples dropped because their publisher is not the owner's, total.
+    pub foreign_commands: u64,
+    /// Claims and enable requests refused, total.
+    pub refused_requests: u64,
+    /// Bus cycle at which the current owner was granted the arm (0 without an owner).
+    pub owner_since_cycle: u64,
+    /// The owner's command publisher, iceoryx2 `UniquePublisherId::value` as `[low, high]`
+    /// 64-bit halves (`[0, 0]` = no owner).
+    pub owner_publisher: [u64; 2],
+    /// The command publisher of the last refused claimant, same encoding (`[0, 0]` = none):
+    /// how a refused controller learns the answer.
+    pub refused_publisher: [u64; 2],
+    /// Process id of the owner (0 = no owner), from its iceoryx2 node id.
+    pub owner_pid: u32,
+    /// Controller kind code of the owner ([`controller_name`]; 0 = no owner).
+    pub owner_controller: u32,
 }
 
 impl ArmStatus {
@@ -272,7 +305,26 @@ impl ArmStatus {
             last_event: ArmEvent::None as u32,
             assembly_len: len as u32,
             assembly: name,
+            foreign_commands: 0,
+            refused_requests: 0,
+            owner_since_cycle: 0,
+            owner_publisher: [0; 2],
+            refused_publisher: [0; 2],
+            owner_pid: 0,
+            owner_controller: 0,
         }
+    }
+
+    /// The owner's command publisher id (`None` = no owner).
+    pub fn owner_publisher(&self) -> Option<u128> {
+        let id = join_id(self.owner_publisher);
+        (id != 0).then_some(id)
+    }
+
+    /// The last refused claimant's command publisher id.
+    pub fn refused_publisher(&self) -> Option<u128> {
+        let id = join_id(self.refused_publisher);
+        (id != 0).then_some(id)
     }
 
     /// The assembly name (empty if the bytes are not UTF-8).
@@ -294,8 +346,55 @@ impl ArmStatus {
 
 /// Event id on `modrob/<arm>/wake`: a new [`JointState`] was published.
 pub const EVENT_STATE: usize = 1;
-/// Event id on `modrob/<arm>/enable`: request to (re-)enable the arm.
-pub const EVENT_ENABLE: usize = 1;
+
+/// A 128-bit iceoryx2 id as `[low, high]` 64-bit halves (the wire form in payloads: a peer
+/// in another language has no portable 128-bit integer).
+pub fn split_id(id: u128) -> [u64; 2] {
+    [id as u64, (id >> 64) as u64]
+}
+
+/// Inverse of [`split_id`].
+pub fn join_id(halves: [u64; 2]) -> u128 {
+    u128::from(halves[0]) | (u128::from(halves[1]) << 64)
+}
+
+/// Controller kind names by code (`OwnerRequest::controller`, `ArmStatus::owner_controller`).
+pub const CONTROLLER_NAMES: [&str; 5] = ["none", "id", "pb", "pbafc", "pid"];
+
+/// The controller kind name of a code (`"unknown"` out of range).
+pub fn controller_name(code: u32) -> &'static str {
+    CONTROLLER_NAMES
+        .get(code as usize)
+        .copied()
+        .unwrap_or("unknown")
+}
+
+/// [`OwnerRequest::kind`]: claim ownership of the arm.
+pub const REQUEST_CLAIM: u32 = 1;
+/// [`OwnerRequest::kind`]: (re-)enable the arm; accepted from the owner only.
+pub const REQUEST_ENABLE: u32 = 2;
+
+/// A controller's request to the bus-cycle process, published on `modrob/<arm>/owner`
+/// (see [`super::owner`] for the protocol). The bus identifies the sender by the sample's
+/// publisher and that publisher's node (iceoryx2's bookkeeping), not by these fields: `pid`
+/// is informational, `command_publisher` must belong to the sender's node.
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+#[repr(C)]
+#[type_name("modrob::OwnerRequest")]
+pub struct OwnerRequest {
+    /// +1 per request of this controller.
+    pub seq: u64,
+    /// The sender's command publisher, `UniquePublisherId::value` as [`split_id`] halves.
+    pub command_publisher: [u64; 2],
+    /// [`REQUEST_CLAIM`] or [`REQUEST_ENABLE`].
+    pub kind: u32,
+    /// Controller kind code ([`controller_name`]).
+    pub controller: u32,
+    /// The sender's own process id (informational).
+    pub pid: u32,
+    /// Zero.
+    pub reserved: u32,
+}
 
 /// Largest number of modules (joints and links) one [`ArmModel`] carries.
 pub const MAX_MODULES: usize = 16;

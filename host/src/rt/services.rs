@@ -8,11 +8,15 @@
 //! | `modrob/<arm>/command` | pub/sub [`TorqueCommand`] | controller → bus | buffer 1, safe overflow |
 //! | `modrob/<arm>/status` | pub/sub [`ArmStatus`] | bus → anyone | buffer 1, history 1 |
 //! | `modrob/<arm>/model` | pub/sub [`ArmModel`] | bus → anyone | buffer 1, history 1: the records of the active model |
+//! | `modrob/<arm>/owner` | pub/sub [`OwnerRequest`] | controller → bus | buffer 1: claim the arm, enable it ([`super::owner`]) |
 //! | `modrob/<arm>/wake` | event | bus → controller | "new state" |
-//! | `modrob/<arm>/enable` | event | controller → bus | "re-enable" |
 //!
-//! "Latest value wins" everywhere (buffer 1 + safe overflow): a slow reader never sees an old
-//! sample after a newer one and never blocks the writer.
+//! "Latest value wins" everywhere (buffer 1 + safe overflow, per publisher): a slow reader
+//! never sees an old sample after a newer one and never blocks the writer.
+//!
+//! Every pub/sub service admits at most [`MAX_PUBLISHERS`] publishers. The bus accepts
+//! commands and enable requests from the owner's publishers only (sample origin, see
+//! [`super::owner`]); a sample from any other publisher is dropped, counted and reported.
 
 use core::time::Duration;
 
@@ -23,7 +27,10 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use super::payload::{ArmModel, ArmStatus, JointState, TorqueCommand};
+use super::payload::{ArmModel, ArmStatus, JointState, OwnerRequest, TorqueCommand};
+
+/// Publishers per pub/sub service (the owner, a refused or starting controller, observers).
+pub const MAX_PUBLISHERS: usize = 4;
 
 /// Longest arm name, bytes.
 pub const MAX_ARM_NAME: usize = 64;
@@ -139,6 +146,109 @@ pub fn node_alive(name: &str) -> anyhow::Result<bool> {
     Ok(alive_count(name)? > 0)
 }
 
+/// Liveness of one node ([`scan_nodes`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Liveness {
+    /// Its process runs.
+    Alive,
+    /// Its process died (resources removed if possible).
+    Dead,
+    /// Not listed: it exited cleanly (or never existed).
+    Gone,
+}
+
+/// One pass over the iceoryx2 nodes: the dead nodes named exactly `dead_named` (their stale
+/// resources removed) and the liveness of node `watch`. Allocates: call it off the
+/// real-time path.
+pub fn scan_nodes(
+    dead_named: &str,
+    watch: Option<u128>,
+) -> anyhow::Result<(Vec<DeadNode>, Option<Liveness>)> {
+    use iceoryx2::node::NodeView;
+    let mut found = Vec::new();
+    let mut watched = watch.map(|_| Liveness::Gone);
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        match state {
+            NodeState::Alive(view) => {
+                if watch == Some(view.id().value()) {
+                    watched = Some(Liveness::Alive);
+                }
+            }
+            NodeState::Dead(view) => {
+                let is_watched = watch == Some(view.id().value());
+                let (name, pid) = match view.details() {
+                    Some(d) => (
+                        d.name().as_str().to_string(),
+                        i64::from(d.process_id().value()),
+                    ),
+                    None => (String::new(), -1),
+                };
+                if name == dead_named || is_watched {
+                    let cleaned = view.try_remove_stale_resources().is_ok();
+                    if name == dead_named {
+                        found.push(DeadNode { name, pid, cleaned });
+                    }
+                }
+                if is_watched {
+                    watched = Some(Liveness::Dead);
+                }
+            }
+            // Not ours to judge (another user's node, or unreadable): treat the watched node
+            // as alive so ownership never passes on a doubt.
+            NodeState::Inaccessible(id) | NodeState::Undefined(id) => {
+                if watch == Some(id.value()) {
+                    watched = Some(Liveness::Alive);
+                }
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow!("listing iceoryx2 nodes: {e:?}"))?;
+    Ok((found, watched))
+}
+
+/// The node of publisher `publisher` on service `f`, from the service's own registry
+/// (`None` if no such publisher is connected).
+pub fn publisher_node<T: ZeroCopySend + core::fmt::Debug + 'static>(
+    f: &PubSubFactory<T>,
+    publisher: u128,
+) -> Option<u128> {
+    use iceoryx2::service::port_factory::PortFactory;
+    let mut node = None;
+    f.dynamic_config().list_publishers(|d| {
+        if d.publisher_id.value() == publisher {
+            node = Some(d.node_id.value());
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    node
+}
+
+/// The process id of the node that publisher `publisher` on `f` belongs to.
+pub fn publisher_node_pid<T: ZeroCopySend + core::fmt::Debug + 'static>(
+    f: &PubSubFactory<T>,
+    publisher: u128,
+) -> Option<(u128, u32)> {
+    use iceoryx2::service::port_factory::PortFactory;
+    let mut out = None;
+    f.dynamic_config().list_publishers(|d| {
+        if d.publisher_id.value() == publisher {
+            out = d
+                .node_id
+                .pid::<ipc::Service>()
+                .ok()
+                .and_then(|p| u32::try_from(p.value()).ok())
+                .map(|pid| (d.node_id.value(), pid));
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    out
+}
+
 /// Retries `f` for up to ~1 s: opening a service races with a peer creating it or with the
 /// cleanup of a dead node (iceoryx2 #1578, `ServiceInCorruptedState`/`IsMarkedForDestruction`).
 fn retry<T, E: core::fmt::Debug>(
@@ -158,7 +268,7 @@ fn retry<T, E: core::fmt::Debug>(
 
 type Pub<T> = Publisher<ipc::Service, T, ()>;
 type Sub<T> = Subscriber<ipc::Service, T, ()>;
-type PubSubFactory<T> =
+pub type PubSubFactory<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
@@ -176,7 +286,7 @@ fn pubsub<T: ZeroCopySend + core::fmt::Debug + 'static>(
             .subscriber_max_buffer_size(1)
             .enable_safe_overflow(true)
             .history_size(history)
-            .max_publishers(4)
+            .max_publishers(MAX_PUBLISHERS)
             .open_or_create()
     })
 }
@@ -199,8 +309,8 @@ struct Services {
     command: PubSubFactory<TorqueCommand>,
     status: PubSubFactory<ArmStatus>,
     model: PubSubFactory<ArmModel>,
+    owner: PubSubFactory<OwnerRequest>,
     wake: EventFactory,
-    enable: EventFactory,
 }
 
 impl Services {
@@ -210,8 +320,8 @@ impl Services {
             command: pubsub(node, &service_name(arm, "command"), 0)?,
             status: pubsub(node, &service_name(arm, "status"), 1)?,
             model: pubsub(node, &service_name(arm, "model"), 1)?,
+            owner: pubsub(node, &service_name(arm, "owner"), 0)?,
             wake: event(node, &service_name(arm, "wake"))?,
-            enable: event(node, &service_name(arm, "enable"))?,
         })
     }
 }
@@ -252,8 +362,12 @@ pub struct BusPorts {
     pub model: Pub<ArmModel>,
     /// "New state" wake-up out.
     pub wake: Notifier<ipc::Service>,
-    /// Enable requests in.
-    pub enable: Listener<ipc::Service>,
+    /// Claim and enable requests in.
+    pub owner: Sub<OwnerRequest>,
+    /// The command service (its publishers' nodes verify a claim).
+    pub command_service: PubSubFactory<TorqueCommand>,
+    /// The owner service (its publishers' nodes identify a claimant).
+    pub owner_service: PubSubFactory<OwnerRequest>,
 }
 
 impl BusPorts {
@@ -270,11 +384,9 @@ impl BusPorts {
                 .notifier_builder()
                 .create()
                 .map_err(|e| anyhow!("wake notifier: {e:?}"))?,
-            enable: s
-                .enable
-                .listener_builder()
-                .create()
-                .map_err(|e| anyhow!("enable listener: {e:?}"))?,
+            owner: subscriber(&s.owner, "owner", 0)?,
+            command_service: s.command,
+            owner_service: s.owner,
         })
     }
 }
@@ -291,8 +403,8 @@ pub struct ControlPorts {
     pub model: Sub<ArmModel>,
     /// "New state" wake-ups in.
     pub wake: Listener<ipc::Service>,
-    /// Enable requests out.
-    pub enable: Notifier<ipc::Service>,
+    /// Claim and enable requests out.
+    pub owner: Pub<OwnerRequest>,
 }
 
 impl ControlPorts {
@@ -309,11 +421,7 @@ impl ControlPorts {
                 .listener_builder()
                 .create()
                 .map_err(|e| anyhow!("wake listener: {e:?}"))?,
-            enable: s
-                .enable
-                .notifier_builder()
-                .create()
-                .map_err(|e| anyhow!("enable notifier: {e:?}"))?,
+            owner: publisher(&s.owner, "owner")?,
         })
     }
 }
