@@ -356,9 +356,6 @@ fn second_controller_is_refused_naming_the_owner_and_the_first_keeps_tracking() 
     let arm = arm("second");
     let mut bus = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "40"]);
     let mut a = Proc::control(&arm, &["--controller", "id", "--enable", "--duration", "4"]);
-    let owner = bus.wait_event("owner", Duration::from_secs(20));
-    assert_eq!(owner["pid"], a.id(), "{owner}");
-    assert_eq!(owner["controller"], "id", "{owner}");
     bus.wait_event("enabled", Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(500));
 
@@ -390,6 +387,14 @@ fn second_controller_is_refused_naming_the_owner_and_the_first_keeps_tracking() 
         )) && err.contains("stop it first"),
         "{err}"
     );
+    let owner = bus
+        .seen
+        .iter()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|v| v["event"] == "owner")
+        .expect("an owner event before the enable");
+    assert_eq!(owner["pid"], a.id(), "{owner}");
+    assert_eq!(owner["controller"], "id", "{owner}");
     let refused = bus.wait_event("request-refused", Duration::from_secs(10));
     assert_eq!(refused["request"], "claim", "{refused}");
     assert_eq!(refused["controller"], "pbafc", "{refused}");
