@@ -1,8 +1,10 @@
 //! `modrob bus`: the bus-cycle process of one arm (see [`crate::rt::bus_cycle`]).
 //!
-//! Prints one JSON line per event (`commissioned` on a CAN bus, `enabled`, `safe-stop`,
-//! `controller-dead`, `shutdown`) and a final `{"summary": …}` line on stdout (with a `"can"`
-//! object of the cyclic master's counters on a CAN bus); diagnostics on stderr.
+//! Prints one JSON line per event (`commissioned` on a CAN bus, `owner`, `enabled`,
+//! `safe-stop`, `controller-dead`, `owner-released`, `request-refused`, `foreign-command`,
+//! `shutdown`) and a final `{"summary": …}` line on stdout (`foreign_commands`,
+//! `refused_requests` among its counters; with a `"can"` object of the cyclic master's counters
+//! on a CAN bus); diagnostics on stderr.
 //!
 //! On a CAN bus (`sim:`, `socketcan:`, `socketcand:`) the process first commissions the arm
 //! (`crate::commission`), configures the cyclic exchange (`crate::cyclic::configure`: PDO
@@ -103,10 +105,12 @@ pub struct BusArgs {
     /// Spin until each cycle's deadline instead of sleeping.
     #[arg(long)]
     pub busy_wait: bool,
-    /// Enable the arm at start without an enable request.
+    /// Enable the arm at start without an enable request (commands are still taken only from
+    /// the controller that claims the arm: until one does, the arm counts them absent).
     #[arg(long)]
     pub auto_enable: bool,
-    /// Period of the dead-controller check, ms.
+    /// Period of the dead-controller and owner check, ms (a competing claim triggers a check
+    /// at once).
     #[arg(long, default_value_t = 10)]
     pub watchdog_ms: u64,
     #[command(flatten)]

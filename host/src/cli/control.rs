@@ -2,8 +2,11 @@
 //!
 //! Prints a JSON report on stdout at the end (`exit`, `detail`, `commands`, `tracking`,
 //! `control_ns`). Exit status 0 when the run ended by duration, bus shutdown or signal; 2 when
-//! the bus died or stalled, the arm went to safe stop, or the bus now runs another model. With `--in-process` the same
-//! controller runs on the simulated plant in this process, without IPC (the reference run).
+//! the bus died or stalled, the arm went to safe stop, or the bus now runs another model; 1 on
+//! an error before the loop — among them another controller owning the arm (`arm "lab1" is
+//! owned by controller pbafc (pid 12345, since bus cycle 800, 1.6 s ago); stop it first`).
+//! With `--in-process` the same controller runs on the simulated plant in this process,
+//! without IPC (the reference run).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -36,7 +39,8 @@ pub struct ControlArgs {
     /// Spin on the state subscriber instead of sleeping on the wake event.
     #[arg(long)]
     pub busy_wait: bool,
-    /// Ask the bus to enable (or re-enable after a safe stop) the arm at start.
+    /// Ask the bus to enable (or re-enable after a safe stop) the arm at start. Every
+    /// controller claims the arm first (one owner per arm; refused while another lives).
     #[arg(long)]
     pub enable: bool,
     /// No state for this long → report the bus dead or stalled and stop, ms.

@@ -198,12 +198,15 @@ struct OwnerWatch {
 /// pid; the named command publisher must belong to the same node. Event path (allocates on
 /// error only).
 fn verify_claim(ports: &BusPorts, origin: u128, req: &OwnerRequest) -> Result<Claimant, String> {
-    let (node, pid) = services::publisher_node_pid(&ports.owner_service, origin)
-        .ok_or_else(|| format!("claim publisher {origin:x} is not registered on the owner service"))?;
+    let (node, pid) =
+        services::publisher_node_pid(&ports.owner_service, origin).ok_or_else(|| {
+            format!("claim publisher {origin:x} is not registered on the owner service")
+        })?;
     let command = join_id(req.command_publisher);
-    let command_node = services::publisher_node(&ports.command_service, command).ok_or_else(|| {
-        format!("command publisher {command:x} is not registered on the command service")
-    })?;
+    let command_node =
+        services::publisher_node(&ports.command_service, command).ok_or_else(|| {
+            format!("command publisher {command:x} is not registered on the command service")
+        })?;
     if command_node != node {
         return Err(format!(
             "command publisher {command:x} belongs to node {command_node:x}, not to the \
@@ -342,33 +345,31 @@ pub fn run_service(
     let mut status = ArmStatus::new(&opts.assembly, n as u32, model_hash, period_ns);
     let mut gate = CommandGate::new(opts.max_missed);
     let mut ownership = Ownership::new();
-    let publish_status = |status: &mut ArmStatus,
-                          gate: &CommandGate,
-                          ownership: &Ownership,
-                          cycles: u64| {
-        status.seq += 1;
-        status.cycles = cycles;
-        status.state = gate.state() as u32;
-        status.missed_total = gate.missed_total();
-        status.safe_stops = gate.safe_stops();
-        status.foreign_commands = ownership.foreign_commands();
-        status.refused_requests = ownership.refused();
-        match ownership.owner() {
-            Some(o) => {
-                status.owner_pid = o.who.pid;
-                status.owner_controller = o.who.controller;
-                status.owner_since_cycle = o.since_cycle;
-                status.owner_publisher = split_id(o.who.command_publisher);
+    let publish_status =
+        |status: &mut ArmStatus, gate: &CommandGate, ownership: &Ownership, cycles: u64| {
+            status.seq += 1;
+            status.cycles = cycles;
+            status.state = gate.state() as u32;
+            status.missed_total = gate.missed_total();
+            status.safe_stops = gate.safe_stops();
+            status.foreign_commands = ownership.foreign_commands();
+            status.refused_requests = ownership.refused();
+            match ownership.owner() {
+                Some(o) => {
+                    status.owner_pid = o.who.pid;
+                    status.owner_controller = o.who.controller;
+                    status.owner_since_cycle = o.since_cycle;
+                    status.owner_publisher = split_id(o.who.command_publisher);
+                }
+                None => {
+                    status.owner_pid = 0;
+                    status.owner_controller = 0;
+                    status.owner_since_cycle = 0;
+                    status.owner_publisher = [0; 2];
+                }
             }
-            None => {
-                status.owner_pid = 0;
-                status.owner_controller = 0;
-                status.owner_since_cycle = 0;
-                status.owner_publisher = [0; 2];
-            }
-        }
-        ports.status.send_copy(*status).map(|_| ())
-    };
+            ports.status.send_copy(*status).map(|_| ())
+        };
     status.state = ArmState::Ready as u32;
     publish_status(&mut status, &gate, &ownership, 0).map_err(|e| anyhow!("status: {e:?}"))?;
     eprintln!(
@@ -409,7 +410,7 @@ pub fn run_service(
     let mut granted: Option<Claimant> = None;
     let mut released: Option<(super::owner::Owner, bool)> = None;
     let mut refused: Option<(Claimant, Option<super::owner::Owner>)> = None;
-    let mut unverified: Option<(u128, u32)> = None;
+    let mut unverified: Option<u128> = None;
     let mut refused_enable: Option<u128> = None;
     let mut last_refused_origin: u128 = 0;
     let result: anyhow::Result<()> = loop {
@@ -468,7 +469,7 @@ pub fn run_service(
                     },
                     Err(_) => {
                         if origin != last_refused_origin {
-                            unverified = Some((origin, req.pid));
+                            unverified = Some(origin);
                         }
                         status.refused_publisher = req.command_publisher;
                         last_refused_origin = origin;
@@ -720,7 +721,7 @@ pub fn run_service(
             );
         }
         for (what, origin) in [
-            ("claim", unverified.take().map(|u| u.0)),
+            ("claim", unverified.take()),
             ("enable", refused_enable.take()),
         ] {
             let Some(origin) = origin else { continue };

@@ -391,9 +391,8 @@ fn claim_ownership(
                 return Ok(s);
             }
             if s.refused_publisher() == Some(me) {
-                let ago = s.cycles.saturating_sub(s.owner_since_cycle) as f64
-                    * s.period_ns as f64
-                    * 1e-9;
+                let ago =
+                    s.cycles.saturating_sub(s.owner_since_cycle) as f64 * s.period_ns as f64 * 1e-9;
                 if s.owner_publisher().is_some() {
                     bail!(
                         "arm {arm:?} is owned by controller {} (pid {}, since bus cycle {}, \

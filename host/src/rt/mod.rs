@@ -14,9 +14,13 @@
 //!   the records the bus process publishes) (preallocated, no allocation per
 //!   cycle) and publishes a [`TorqueCommand`] that names the state it answers.
 //!
-//! A command that is late, stale or absent for `max_missed` cycles puts the arm into safe stop
-//! (zero torque + brake) until an explicit enable ([`gate::CommandGate`]). Each side detects a
-//! dead peer (iceoryx2 dead-node detection) and removes its stale resources.
+//! One controller owns an arm at a time ([`owner`]): it claims the arm before commanding it, a
+//! second controller is refused with the owner named, and the bus takes torque commands and
+//! enable requests only from the owner's publishers (any other publisher's samples are
+//! dropped, counted and reported); ownership passes only when the owner's node exits or is
+//! found dead. A command that is late, stale or absent for `max_missed` cycles puts the arm
+//! into safe stop (zero torque + brake) until an explicit enable ([`gate::CommandGate`]). Each
+//! side detects a dead peer (iceoryx2 dead-node detection) and removes its stale resources.
 //!
 //! Payloads: [`payload`]; service names and ports: [`services`]; pacing: [`clock`];
 //! `--rt` settings: [`realtime`]; the in-process reference run: [`inprocess`].
