@@ -561,3 +561,124 @@ fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
         "{foreign} counted of {sent} sent: {summary}"
     );
 }
+
+/// Waits until the bus of `arm` publishes its status (the services exist).
+fn wait_for_status(arm: &str, timeout: Duration) -> host::rt::payload::ArmStatus {
+    use iceoryx2::prelude::*;
+    host::rt::services::quiet_iceoryx_log();
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let name: ServiceName = host::rt::services::service_name(arm, "status")
+        .as_str()
+        .try_into()
+        .unwrap();
+    let end = Instant::now() + timeout;
+    loop {
+        assert!(
+            Instant::now() < end,
+            "no status on {arm} within {timeout:?}"
+        );
+        let svc = node
+            .service_builder(&name)
+            .publish_subscribe::<host::rt::payload::ArmStatus>()
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .history_size(1)
+            .max_publishers(4)
+            .open();
+        if let Ok(svc) = svc {
+            let sub = svc
+                .subscriber_builder()
+                .buffer_size(1)
+                .history_request(1)
+                .create()
+                .unwrap();
+            while Instant::now() < end {
+                if let Some(s) = sub.receive().unwrap() {
+                    return *s.payload();
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn enable_requests_from_a_process_that_does_not_own_the_arm_are_refused() {
+    use host::rt::payload::{ArmState, OwnerRequest, REQUEST_ENABLE, split_id};
+    use iceoryx2::prelude::*;
+    let _serial = serial();
+    let arm = arm("foreign-enable");
+    let mut bus = Proc::bus(&arm, &["--duration", "30"]);
+    wait_for_status(&arm, Duration::from_secs(20));
+    // The bus is up and braked.
+    assert_eq!(
+        observe_state(&arm, Duration::from_secs(20)).state(),
+        ArmState::Ready
+    );
+
+    // A local process that never claimed the arm asks to enable it, every way a controller
+    // could: the enable event and an enable request on the owner service.
+    host::rt::services::quiet_iceoryx_log();
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let name = |leaf: &str| -> ServiceName {
+        host::rt::services::service_name(&arm, leaf)
+            .as_str()
+            .try_into()
+            .unwrap()
+    };
+    let enable_event = node
+        .service_builder(&name("enable"))
+        .event()
+        .max_notifiers(4)
+        .open_or_create()
+        .unwrap();
+    let notifier = enable_event.notifier_builder().create().unwrap();
+    let owner_svc = node
+        .service_builder(&name("owner"))
+        .publish_subscribe::<OwnerRequest>()
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .max_publishers(4)
+        .open_or_create()
+        .unwrap();
+    let requests = owner_svc.publisher_builder().create().unwrap();
+    for seq in 1..=20u64 {
+        notifier.notify().unwrap();
+        requests
+            .send_copy(OwnerRequest {
+                seq,
+                command_publisher: split_id(requests.id().value()),
+                kind: REQUEST_ENABLE,
+                controller: 1,
+                pid: std::process::id(),
+                reserved: 0,
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        observe_state(&arm, Duration::from_secs(5)).state(),
+        ArmState::Ready,
+        "a process that does not own the arm enabled it"
+    );
+    drop(requests);
+    bus.sigterm();
+    let (code, out) = bus.finish(Duration::from_secs(10));
+    assert_eq!(code, 0);
+    assert!(out.iter().all(|v| v["event"] != "enabled"), "{out:?}");
+    let refused: Vec<_> = out
+        .iter()
+        .filter(|v| v["event"] == "request-refused")
+        .collect();
+    assert_eq!(refused.len(), 1, "reported once per source: {out:?}");
+    assert_eq!(refused[0]["request"], "enable", "{}", refused[0]);
+    assert_eq!(refused[0]["pid"], std::process::id(), "{}", refused[0]);
+    let summary = out.iter().find(|v| v.get("summary").is_some()).unwrap();
+    assert!(
+        summary["summary"]["refused_requests"].as_u64().unwrap() >= 10,
+        "{summary}"
+    );
+}
