@@ -92,3 +92,40 @@ fn gate_and_sim_arm_allocate_nothing() {
     assert_eq!(n, 0, "{n} allocations in 200 bus cycles");
     assert_eq!(gate.state(), ArmState::Running);
 }
+
+#[test]
+fn ownership_decisions_allocate_nothing() {
+    use host::rt::owner::{Claim, Claimant, MAX_FOREIGN_SOURCES, Ownership, Source};
+    let owner = Claimant {
+        node: 1,
+        pid: 100,
+        controller: 1,
+        claim_publisher: 11,
+        command_publisher: 12,
+    };
+    let other = Claimant {
+        node: 2,
+        pid: 200,
+        controller: 3,
+        claim_publisher: 21,
+        command_publisher: 22,
+    };
+    let mut o = Ownership::new();
+    let counter = Counter::start();
+    let granted = o.claim(&owner, 0, None);
+    let mut owner_samples = 0u64;
+    for k in 0..200u64 {
+        if o.command_from(12) == Source::Owner {
+            owner_samples += 1;
+        }
+        // Foreign publishers, more than the table remembers.
+        let _ = o.command_from(1000 + (k % (2 * MAX_FOREIGN_SOURCES as u64)) as u128);
+        let _ = o.may_enable(21);
+    }
+    let refused = o.claim(&other, 200, Some(true));
+    let n = counter.stop();
+    assert_eq!(n, 0, "{n} allocations in 200 cycles of ownership decisions");
+    assert_eq!(granted, Claim::Granted);
+    assert!(matches!(refused, Claim::Refused(_)));
+    assert_eq!((owner_samples, o.foreign_commands()), (200, 200));
+}

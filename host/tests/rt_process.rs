@@ -436,7 +436,10 @@ fn killed_owner_passes_ownership_after_dead_node_detection() {
     // Ownership passes on the dead-node detection, and the arm stops at once (no owner
     // commands it any more), even with a huge --max-missed.
     let released = bus.wait_event("owner-released", Duration::from_secs(10));
-    eprintln!("owner released {:?} after kill -9: {released}", killed.elapsed());
+    eprintln!(
+        "owner released {:?} after kill -9: {released}",
+        killed.elapsed()
+    );
     assert_eq!(released["pid"], a_pid, "{released}");
     assert_eq!(released["node_state"], "dead", "{released}");
     assert_eq!(released["state"], "safe-stop", "{released}");
