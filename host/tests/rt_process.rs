@@ -533,6 +533,14 @@ fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
     let my_id = format!("{:x}", publisher.id().value());
     drop(publisher);
     assert!(sent > 100, "only {sent} foreign commands sent");
+    // The status service says so while the arm runs, and names the owner.
+    let status = wait_for_status(&arm, Duration::from_secs(5));
+    assert!(status.foreign_commands > 0, "{status:?}");
+    assert_eq!(status.owner_pid, a.id(), "{status:?}");
+    assert_eq!(
+        host::rt::payload::controller_name(status.owner_controller),
+        "id"
+    );
 
     let (code, out) = a.finish(Duration::from_secs(40));
     assert_eq!(code, 0, "{out:?}");
