@@ -463,7 +463,15 @@ fn killed_owner_passes_ownership_after_dead_node_detection() {
     let released = bus.wait_event("owner-released", Duration::from_secs(10));
     assert_eq!(released["node_state"], "exited", "{released}");
     bus.sigterm();
-    assert_eq!(bus.finish(Duration::from_secs(10)).0, 0);
+    let (code, out) = bus.finish(Duration::from_secs(10));
+    assert_eq!(code, 0);
+    // The owners' last queued commands are not mistaken for a foreign publisher.
+    assert!(
+        out.iter().all(|v| v["event"] != "foreign-command"),
+        "{out:?}"
+    );
+    let summary = out.iter().find(|v| v.get("summary").is_some()).unwrap();
+    assert_eq!(summary["summary"]["foreign_commands"], 0, "{summary}");
 }
 
 #[test]

@@ -543,6 +543,7 @@ pub fn run_service(
                     let origin = s.origin().value();
                     match ownership.command_from(origin) {
                         Source::Owner => command = Some(*s.payload()),
+                        Source::FormerOwner => {}
                         Source::Foreign { first } => {
                             if first && n_foreign < new_foreign.len() {
                                 new_foreign[n_foreign] = origin;

@@ -71,6 +71,9 @@ pub enum Claim {
 pub enum Source {
     /// The owner's command publisher: pass to the gate.
     Owner,
+    /// The command publisher of the owner released last (its last samples may still be
+    /// queued when its node exits): drop, not counted as foreign.
+    FormerOwner,
     /// Any other publisher: drop; `first` = first sample of this source (report it).
     Foreign {
         /// Whether this source was not seen before.
@@ -87,6 +90,8 @@ pub const MAX_FOREIGN_SOURCES: usize = 16;
 #[derive(Clone, Debug)]
 pub struct Ownership {
     owner: Option<Owner>,
+    /// Command publisher of the owner released last.
+    former: Option<u128>,
     generation: u64,
     foreign: [u128; MAX_FOREIGN_SOURCES],
     foreign_len: usize,
@@ -105,6 +110,7 @@ impl Ownership {
     pub fn new() -> Ownership {
         Ownership {
             owner: None,
+            former: None,
             generation: 0,
             foreign: [0; MAX_FOREIGN_SOURCES],
             foreign_len: 0,
@@ -147,6 +153,7 @@ impl Ownership {
                     Claim::Refused(o)
                 }
                 Some(false) => {
+                    self.former = Some(o.who.command_publisher);
                     self.owner = None;
                     self.grant(c, cycle)
                 }
@@ -178,6 +185,7 @@ impl Ownership {
     pub fn release_if(&mut self, generation: u64) -> Option<Owner> {
         match self.owner {
             Some(o) if o.generation == generation => {
+                self.former = Some(o.who.command_publisher);
                 self.owner = None;
                 Some(o)
             }
@@ -204,6 +212,9 @@ impl Ownership {
             .is_some_and(|o| o.who.command_publisher == publisher)
         {
             return Source::Owner;
+        }
+        if self.former == Some(publisher) {
+            return Source::FormerOwner;
         }
         self.foreign_commands += 1;
         let known = self.foreign[..self.foreign_len].contains(&publisher);
@@ -294,18 +305,20 @@ mod tests {
         assert_eq!(o.claim(&b, 20, Some(false)), Claim::Granted);
         let owner = *o.owner().unwrap();
         assert_eq!((owner.who, owner.since_cycle, owner.generation), (b, 20, 2));
+        assert_eq!(o.command_from(a.command_publisher), Source::FormerOwner);
+        // The watch reports b's node gone: no owner until the next claim. The last samples
+        // b queued before it exited are dropped, not reported as foreign.
+        assert_eq!(o.release_if(2).map(|x| x.who), Some(b));
+        assert!(o.owner().is_none());
+        assert_eq!(o.command_from(b.command_publisher), Source::FormerOwner);
+        assert_eq!(o.foreign_commands(), 0);
+        // Only the owner released last is remembered: a's stream is foreign now.
         assert_eq!(
             o.command_from(a.command_publisher),
             Source::Foreign { first: true }
         );
-        // The watch reports b's node gone: no owner until the next claim.
-        assert_eq!(o.release_if(2).map(|x| x.who), Some(b));
-        assert!(o.owner().is_none());
-        assert_eq!(
-            o.command_from(b.command_publisher),
-            Source::Foreign { first: true }
-        );
-        // a's publisher was foreign; granted again, it is the owner's stream.
+        assert_eq!(o.foreign_commands(), 1);
+        // Granted again, a's publisher is the owner's stream.
         let a_again = claimant(7);
         assert_eq!(o.claim(&a_again, 30, None), Claim::Granted);
         assert_eq!(o.command_from(a.command_publisher), Source::Owner);
