@@ -1151,6 +1151,11 @@ where
 
     /// Safe stop with a CiA 402 fault and an EMCY.
     fn fault(&mut self, f: DriveFault, code: u16, reg: u8) {
+        self.fault_vendor(f, code, reg, [0; 5]);
+    }
+
+    /// [`Self::fault`] with the EMCY's manufacturer bytes.
+    fn fault_vendor(&mut self, f: DriveFault, code: u16, reg: u8, vendor: [u8; 5]) {
         if let Some(d) = self.drive.as_mut() {
             d.trip(f);
         }
@@ -1158,7 +1163,39 @@ where
         self.dict.torque_actual = 0;
         self.dict.cia.fault();
         self.dict.cia.fault_reaction_done();
-        self.emcy(code, reg | emcy::register::PROFILE, 0);
+        self.dict.error_register |= reg | emcy::register::PROFILE | emcy::register::GENERIC;
+        if let Some(n) = self.node {
+            let e = Emcy {
+                error_code: code,
+                error_register: self.dict.error_register,
+                vendor,
+            };
+            let fr = e.to_frame(n);
+            self.queue(fr);
+        }
+    }
+
+    /// The CiA 402 fault and EMCY of a fault the drive latched by itself (limits, encoder).
+    fn drive_fault(&mut self, f: DriveFault) {
+        match f {
+            DriveFault::Limit(l, v) => {
+                warn!("joint limit exceeded: CiA 402 fault");
+                self.dict.status |= status::JOINT_LIMIT;
+                self.fault_vendor(f, l.emcy_code(), 0, l.to_vendor(v));
+            }
+            DriveFault::Encoder => {
+                self.dict.status |= status::HARDWARE;
+                self.fault(f, emcy::code::SENSOR, 0);
+            }
+            DriveFault::CommandTimeout => {
+                self.dict.status |= status::COMMAND_TIMEOUT;
+                self.fault(f, EMCY_RPDO_TIMEOUT, emcy::register::COMMUNICATION);
+            }
+            DriveFault::Actuator | DriveFault::External => {
+                self.dict.status |= status::HARDWARE;
+                self.fault(f, emcy::code::CURRENT_OUTPUT, emcy::register::CURRENT);
+            }
+        }
     }
 
     /// Effects of dictionary writes.
@@ -1207,7 +1244,8 @@ where
             if let Some(d) = self.drive.as_mut() {
                 d.clear_fault();
             }
-            self.dict.status &= !(status::COMMAND_TIMEOUT | status::HEARTBEAT_LOST);
+            self.dict.status &=
+                !(status::COMMAND_TIMEOUT | status::HEARTBEAT_LOST | status::JOINT_LIMIT);
             if !self.dict.host_lost {
                 self.dict.error_register &=
                     !(emcy::register::PROFILE | emcy::register::COMMUNICATION);
@@ -1249,8 +1287,7 @@ where
             }
             Err(_) => {
                 let f = d.fault().unwrap_or(DriveFault::Actuator);
-                self.dict.status |= status::HARDWARE;
-                self.fault(f, emcy::code::CURRENT_OUTPUT, emcy::register::CURRENT);
+                self.drive_fault(f);
             }
         }
     }
@@ -1373,14 +1410,9 @@ where
             }
         }
         if let Some(d) = self.drive.as_mut()
-            && d.poll(now) == Some(DriveFault::CommandTimeout)
+            && let Some(f) = d.poll(now)
         {
-            self.dict.status |= status::COMMAND_TIMEOUT;
-            self.fault(
-                DriveFault::CommandTimeout,
-                EMCY_RPDO_TIMEOUT,
-                emcy::register::COMMUNICATION,
-            );
+            self.drive_fault(f);
         }
     }
 

@@ -10,10 +10,33 @@
 //! `Enabled` (accepting torque commands), `Fault` (as `Stopped`, plus a latched [`DriveFault`] that
 //! only [`Drive::clear_fault`] resets). A drive built without limits (module with no valid record)
 //! never enables.
+//!
+//! # Joint limits (the record's `lower_limit`, `upper_limit`, `velocity_limit`)
+//! Every torque command and every [`Drive::poll`] while enabled read the encoder (position, and
+//! velocity — measured, or the difference of two positions ≥ 1 ms apart when the encoder has
+//! none). Positions are the raw joint coordinate q (without δ^J), as the record's limits are.
+//! * Inside the limits the torque passes.
+//! * Beyond a limit (`q > upper_limit`, `q < lower_limit`, `|q̇| > velocity_limit`) torque that
+//!   pushes further out is refused: its outward part is zeroed ([`Limited::Position`],
+//!   [`Limited::Velocity`]); torque back inside passes.
+//! * Beyond a limit plus its margin ([`DriveLimits::position_margin`]: 5 % of the range, at most
+//!   [`POSITION_MARGIN_MAX`]; [`DriveLimits::velocity_margin`]: 10 % of the velocity limit) the
+//!   drive trips with [`DriveFault::Limit`] (zero current, brake, stage off); the CANopen layer
+//!   makes that a CiA 402 fault with EMCY 0x8612 / 0x8400 naming the limit and the value.
+//! * Recovery: only [`Drive::clear_fault`] (CiA 402 fault reset), then a new enable. A drive
+//!   enabled while beyond a position limit plus margin is in *recovery* for that limit: only torque
+//!   back inside passes, and it trips again if the joint goes a further margin out; recovery ends
+//!   once the joint is back within limit + margin.
+//!
+//! Every record limit is enforced: the record has no "unlimited" value (validation requires finite
+//! limits, `lower_limit < upper_limit`, `velocity_limit > 0`); a continuous joint is described by
+//! a wide range (the LWA-4P file gives ±π and, without a data-sheet value, the conservative default
+//! velocity limit of `host::characterization`).
 
 use core::f32::consts::TAU;
 use core::time::Duration;
 
+use protocol::emcy::JointLimit;
 use protocol::record::{JointData, JointType};
 use protocol::time::Instant;
 
@@ -31,7 +54,27 @@ pub struct DriveLimits {
     pub current_limit: f32,
     /// `k_τ k_r`: joint torque per ampere, N·m/A (N/A), > 0.
     pub torque_per_amp: f32,
+    /// Lower position limit, rad (m): the record's `lower_limit`.
+    pub lower: f32,
+    /// Upper position limit, rad (m): the record's `upper_limit`, > `lower`.
+    pub upper: f32,
+    /// Velocity limit magnitude, rad/s (m/s): the record's `velocity_limit`, > 0.
+    pub velocity: f32,
+    /// How far beyond a position limit the drive faults, rad (m): 5 % of the range, at most
+    /// [`POSITION_MARGIN_MAX`].
+    pub position_margin: f32,
+    /// How far beyond the velocity limit the drive faults, rad/s (m/s): 10 % of it.
+    pub velocity_margin: f32,
 }
+
+/// Position margin as a fraction of the range `upper − lower`.
+pub const POSITION_MARGIN_FRACTION: f32 = 0.05;
+/// Largest position margin, rad (m): 0.1 rad ≈ 5.7°.
+pub const POSITION_MARGIN_MAX: f32 = 0.1;
+/// Velocity margin as a fraction of the velocity limit.
+pub const VELOCITY_MARGIN_FRACTION: f32 = 0.1;
+/// Shortest interval of the position-difference velocity estimate (encoders without velocity).
+pub const VELOCITY_ESTIMATE_MIN_DT: Duration = Duration::from_millis(1);
 
 /// A record field the drive cannot work with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -39,6 +82,8 @@ pub struct DriveLimits {
 pub enum LimitError {
     /// The named field of the record's joint data is not finite and > 0.
     NotPositive(&'static str),
+    /// `lower_limit` and `upper_limit` are not finite with `lower_limit < upper_limit`.
+    PositionRange,
 }
 
 impl DriveLimits {
@@ -56,11 +101,22 @@ impl DriveLimits {
         let kt = pos(j.torque_constant, "torque_constant")?;
         let kr = pos(j.gear_ratio, "gear_ratio")?;
         let torque_per_amp = pos(kt * kr, "torque_constant*gear_ratio")?;
+        let velocity = pos(j.velocity_limit, "velocity_limit")?;
+        let (lower, upper) = (j.lower_limit, j.upper_limit);
+        let range = upper - lower;
+        if !(lower.is_finite() && upper.is_finite() && range.is_finite() && range > 0.0) {
+            return Err(LimitError::PositionRange);
+        }
         Ok(DriveLimits {
             joint_type: j.joint_type,
             torque_limit,
             current_limit,
             torque_per_amp,
+            lower,
+            upper,
+            velocity,
+            position_margin: (POSITION_MARGIN_FRACTION * range).min(POSITION_MARGIN_MAX),
+            velocity_margin: VELOCITY_MARGIN_FRACTION * velocity,
         })
     }
 }
@@ -78,7 +134,7 @@ pub enum DriveState {
 }
 
 /// Why the drive stopped on its own.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum DriveFault {
     /// No torque command for longer than the command deadline.
@@ -87,6 +143,11 @@ pub enum DriveFault {
     Actuator,
     /// A stop requested by the application (e.g. host heartbeat lost).
     External,
+    /// The joint went beyond a limit plus its margin; the value measured then (rad, m, rad/s or
+    /// m/s).
+    Limit(JointLimit, f32),
+    /// The encoder failed while enabled: the limits cannot be checked.
+    Encoder,
 }
 
 /// Which limit cut a torque command.
@@ -99,6 +160,10 @@ pub enum Limited {
     Torque,
     /// Clamped to `±current_limit`.
     Current,
+    /// Beyond a position limit: the outward torque was zeroed.
+    Position,
+    /// Beyond the velocity limit: the torque accelerating further was zeroed.
+    Velocity,
 }
 
 /// What an accepted torque command did.
@@ -114,7 +179,7 @@ pub struct Applied {
 }
 
 /// Errors of [`Drive`]; `A` and `E` are the actuator's and encoder's error types.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum DriveError<A, E> {
     /// The module has no valid record: torque stays disabled.
     NoLimits,
@@ -126,8 +191,11 @@ pub enum DriveError<A, E> {
     NonFinite,
     /// The actuator failed (the drive is now in `Fault`).
     Actuator(A),
-    /// The encoder failed.
+    /// The encoder failed (while enabled: the drive is now in `Fault`).
     Encoder(E),
+    /// The joint is beyond a limit plus its margin: the drive is now in `Fault`
+    /// ([`DriveFault::Limit`]); nothing was applied.
+    Limit(JointLimit, f32),
 }
 
 /// The joint drive of one joint module.
@@ -140,6 +208,23 @@ pub struct Drive<A: Actuator, E: Encoder> {
     fault: Option<DriveFault>,
     last_command: Instant,
     applied: Option<Applied>,
+    /// Enabled beyond a position limit plus margin: that limit and the largest excursion
+    /// (beyond the limit) allowed before the drive trips again.
+    recovery: Option<(JointLimit, f32)>,
+    /// Last position sample and its time (the velocity estimate without a velocity encoder).
+    last_q: Option<(f32, Instant)>,
+    /// Last velocity estimate, rad/s (m/s).
+    last_v: f32,
+}
+
+/// The joint's measured state at one instant, as the limit checks see it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct JointReading {
+    /// Raw joint position, rad (m).
+    pub q: f32,
+    /// Joint velocity, rad/s (m/s): measured, or estimated from positions.
+    pub v: f32,
 }
 
 type Res<T, A, E> = Result<T, DriveError<<A as Actuator>::Error, <E as Encoder>::Error>>;
@@ -163,6 +248,9 @@ impl<A: Actuator, E: Encoder> Drive<A, E> {
             fault: None,
             last_command: Instant::ZERO,
             applied: None,
+            recovery: None,
+            last_q: None,
+            last_v: 0.0,
         };
         d.apply_safe_state().map_err(DriveError::Actuator)?;
         Ok(d)
@@ -210,6 +298,15 @@ impl<A: Actuator, E: Encoder> Drive<A, E> {
         if self.state == DriveState::Enabled {
             return Ok(());
         }
+        let Some(lim) = self.limits else {
+            return Err(DriveError::NoLimits);
+        };
+        let reading = self.read(now).map_err(DriveError::Encoder)?;
+        // Beyond a position limit plus margin: enabled in recovery (only inward torque passes,
+        // a further margin out trips again).
+        self.recovery = position_excursion(&lim, reading.q)
+            .filter(|(_, x)| *x > lim.position_margin)
+            .map(|(l, x)| (l, x + lim.position_margin));
         let r = (|| {
             self.actuator.set_current(0.0)?;
             self.actuator.set_enabled(true)?;
@@ -244,7 +341,14 @@ impl<A: Actuator, E: Encoder> Drive<A, E> {
         if !tau.is_finite() {
             return Err(DriveError::NonFinite);
         }
-        let out = limit_torque(&lim, tau);
+        let reading = self.supervise(&lim, now)?;
+        let (tau, restricted) = restrict_torque(&lim, reading, tau);
+        let mut out = limit_torque(&lim, tau);
+        if let Some(r) = restricted
+            && out.limited == Limited::No
+        {
+            out.limited = r;
+        }
         if let Err(e) = self.actuator.set_current(out.current) {
             self.trip(DriveFault::Actuator);
             return Err(DriveError::Actuator(e));
@@ -256,6 +360,9 @@ impl<A: Actuator, E: Encoder> Drive<A, E> {
 
     /// Watchdog: call every cycle. Stops the drive with [`DriveFault::CommandTimeout`] when the
     /// last command (or the enable) is older than the deadline. Returns the fault it latched now.
+    ///
+    /// Also checks the joint limits while enabled (module docs): a joint beyond a limit plus its
+    /// margin trips [`DriveFault::Limit`], an encoder error [`DriveFault::Encoder`].
     pub fn poll(&mut self, now: Instant) -> Option<DriveFault> {
         if self.state == DriveState::Enabled
             && now.saturating_duration_since(self.last_command) > self.deadline
@@ -264,7 +371,76 @@ impl<A: Actuator, E: Encoder> Drive<A, E> {
             self.trip(DriveFault::CommandTimeout);
             return Some(DriveFault::CommandTimeout);
         }
+        if self.state == DriveState::Enabled
+            && let Some(lim) = self.limits
+            && self.supervise(&lim, now).is_err()
+        {
+            return self.fault;
+        }
         None
+    }
+
+    /// Reads the encoder, checks the hard limits (limit + margin; in recovery the recovery
+    /// bound) and trips on a violation or an encoder error.
+    fn supervise(&mut self, lim: &DriveLimits, now: Instant) -> Res<JointReading, A, E> {
+        let reading = match self.read(now) {
+            Ok(r) => r,
+            Err(e) => {
+                warn!("encoder failed while enabled: safe stop");
+                self.trip(DriveFault::Encoder);
+                return Err(DriveError::Encoder(e));
+            }
+        };
+        if let Some((l, bound)) = self.recovery {
+            match position_excursion(lim, reading.q) {
+                Some((l2, x)) if l2 == l && x > lim.position_margin => {
+                    if x > bound {
+                        return Err(self.trip_limit(l, reading.q));
+                    }
+                }
+                _ => self.recovery = None,
+            }
+        }
+        if let Some((l, value)) = hard_violation(lim, reading, self.recovery.map(|r| r.0)) {
+            return Err(self.trip_limit(l, value));
+        }
+        Ok(reading)
+    }
+
+    fn trip_limit(&mut self, l: JointLimit, value: f32) -> DriveError<A::Error, E::Error> {
+        warn!("joint beyond its limit plus margin: safe stop");
+        self.trip(DriveFault::Limit(l, value));
+        DriveError::Limit(l, value)
+    }
+
+    /// Position and velocity now: the velocity measured, else the difference to the last
+    /// sample at least [`VELOCITY_ESTIMATE_MIN_DT`] ago (else the last estimate).
+    fn read(&mut self, now: Instant) -> Result<JointReading, E::Error> {
+        let jt = self.joint_type();
+        let cpr = self.encoder.counts_per_rev();
+        let q = counts_to_position(self.encoder.position_counts()?, cpr, jt);
+        let measured = self.encoder.velocity_counts_per_s()?;
+        let v = match measured {
+            Some(v) => counts_to_position_f(v, cpr, jt),
+            None => match self.last_q {
+                Some((q0, t0)) => {
+                    let dt = now.saturating_duration_since(t0);
+                    if dt >= VELOCITY_ESTIMATE_MIN_DT {
+                        self.last_v = (q - q0) / dt.as_secs_f32();
+                        self.last_q = Some((q, now));
+                    }
+                    self.last_v
+                }
+                None => {
+                    self.last_q = Some((q, now));
+                    0.0
+                }
+            },
+        };
+        if measured.is_some() {
+            self.last_v = v;
+        }
+        Ok(JointReading { q, v })
     }
 
     /// Safe stop on command (no fault): zero current, brake, stage off.
@@ -290,12 +466,18 @@ impl<A: Actuator, E: Encoder> Drive<A, E> {
     }
 
     /// Fault reset (CiA 402 "fault reset"): back to `Stopped`. The cause must be gone; a new
-    /// timeout needs a new enable first.
+    /// timeout needs a new enable first. After a limit fault the next enable starts in recovery
+    /// if the joint is still beyond the limit plus margin (module docs).
     pub fn clear_fault(&mut self) {
         if self.state == DriveState::Fault {
             self.fault = None;
             self.state = DriveState::Stopped;
         }
+    }
+
+    /// The limit the drive is recovering from (enabled beyond it plus margin), if any.
+    pub fn recovering(&self) -> Option<JointLimit> {
+        self.recovery.map(|r| r.0)
     }
 
     /// Raw joint position `q` (rad, or m for prismatic) — without the record's offset δ^J.
@@ -335,6 +517,66 @@ impl<A: Actuator, E: Encoder> Drive<A, E> {
         let c = self.actuator.set_enabled(false);
         a.and(b).and(c)
     }
+}
+
+/// The position limit `q` is beyond and by how much (> 0), if any.
+pub fn position_excursion(lim: &DriveLimits, q: f32) -> Option<(JointLimit, f32)> {
+    if q > lim.upper {
+        Some((JointLimit::PositionUpper, q - lim.upper))
+    } else if q < lim.lower {
+        Some((JointLimit::PositionLower, lim.lower - q))
+    } else {
+        None
+    }
+}
+
+/// The velocity limit `v` is beyond and by how much (> 0), if any.
+pub fn velocity_excursion(lim: &DriveLimits, v: f32) -> Option<(JointLimit, f32)> {
+    if v > lim.velocity {
+        Some((JointLimit::VelocityPositive, v - lim.velocity))
+    } else if v < -lim.velocity {
+        Some((JointLimit::VelocityNegative, -lim.velocity - v))
+    } else {
+        None
+    }
+}
+
+/// A limit exceeded by more than its margin, with the measured value (q or q̇); `recovering`:
+/// a position limit whose margin check is replaced by the recovery bound.
+pub fn hard_violation(
+    lim: &DriveLimits,
+    r: JointReading,
+    recovering: Option<JointLimit>,
+) -> Option<(JointLimit, f32)> {
+    if let Some((l, x)) = position_excursion(lim, r.q)
+        && x > lim.position_margin
+        && recovering != Some(l)
+    {
+        return Some((l, r.q));
+    }
+    if let Some((l, x)) = velocity_excursion(lim, r.v)
+        && x > lim.velocity_margin
+    {
+        return Some((l, r.v));
+    }
+    None
+}
+
+/// Zeroes `tau` if it pushes further beyond a position or velocity limit the joint is already
+/// beyond (module docs); the second value says which limit did. `tau` must be finite.
+pub fn restrict_torque(lim: &DriveLimits, r: JointReading, tau: f32) -> (f32, Option<Limited>) {
+    let outward = |l: JointLimit| tau * l.sign() > 0.0;
+    if let Some((l, _)) = position_excursion(lim, r.q)
+        && outward(l)
+    {
+        return (0.0, Some(Limited::Position));
+    }
+    if let Some((l, _)) = velocity_excursion(lim, r.v)
+        && outward(l)
+    {
+        return (0.0, Some(Limited::Velocity));
+    }
+    (tau, None)
 }
 
 /// Clamps `tau` to the torque limit, converts to current (`i = τ / (k_τ k_r)`), clamps the

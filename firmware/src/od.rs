@@ -111,6 +111,9 @@ pub mod status {
     pub const HARDWARE: u32 = 1 << 11;
     /// A staged record was committed since boot; it is served after the next reset.
     pub const COMMITTED: u32 = 1 << 12;
+    /// The joint went beyond a record limit plus the drive's margin (EMCY 0x8612 / 0x8400);
+    /// cleared by the fault reset.
+    pub const JOINT_LIMIT: u32 = 1 << 13;
 }
 
 const fn var(

@@ -331,3 +331,228 @@ fn limits_name_the_bad_record_field() {
         Err(LimitError::NotPositive("gear_ratio"))
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Joint limits (issue 13 item 1): position and velocity limits of the record.
+
+use firmware::drive::{POSITION_MARGIN_MAX, VELOCITY_MARGIN_FRACTION};
+use protocol::emcy::JointLimit;
+
+/// An encoder the test moves: (position counts, velocity counts/s).
+#[derive(Clone)]
+struct MovingEncoder(Rc<RefCell<(i32, Option<f32>)>>);
+
+const CPR: u32 = 1 << 20;
+
+impl Encoder for MovingEncoder {
+    type Error = ();
+    fn position_counts(&mut self) -> Result<i32, ()> {
+        Ok(self.0.borrow().0)
+    }
+    fn counts_per_rev(&self) -> u32 {
+        CPR
+    }
+    fn velocity_counts_per_s(&mut self) -> Result<Option<f32>, ()> {
+        Ok(self.0.borrow().1)
+    }
+}
+
+type Joint = Rc<RefCell<(i32, Option<f32>)>>;
+
+/// Sets the joint to `q` rad, velocity `v` rad/s (`None`: the encoder measures none).
+fn set(j: &Joint, q: f64, v: Option<f64>) {
+    let c = |x: f64| x / std::f64::consts::TAU * f64::from(CPR);
+    *j.borrow_mut() = (c(q).round() as i32, v.map(|v| c(v) as f32));
+}
+
+/// Joint limited to [-0.5, 0.5] rad (margin 5 % of 1 rad = 0.05 rad) and 1 rad/s (margin
+/// 0.1 rad/s); 2 N·m per A.
+fn limited_drive(
+    velocity_measured: bool,
+) -> (Drive<FakeActuator, MovingEncoder>, Rc<RefCell<Hw>>, Joint) {
+    let mut j = joint(20.0, 10.0);
+    j.lower_limit = -0.5;
+    j.upper_limit = 0.5;
+    j.velocity_limit = 1.0;
+    let hw = Rc::new(RefCell::new(Hw::default()));
+    let enc: Joint = Rc::new(RefCell::new((0, velocity_measured.then_some(0.0))));
+    let lim = DriveLimits::from_joint(&j).unwrap();
+    let d = Drive::new(
+        FakeActuator(hw.clone()),
+        MovingEncoder(enc.clone()),
+        Some(lim),
+        DEADLINE,
+    )
+    .unwrap();
+    (d, hw, enc)
+}
+
+#[test]
+fn margins_are_five_percent_of_the_range_capped_and_ten_percent_of_the_velocity() {
+    let (d, _, _) = limited_drive(true);
+    let l = d.limits().unwrap();
+    assert_eq!((l.lower, l.upper, l.velocity), (-0.5, 0.5, 1.0));
+    assert!((l.position_margin - 0.05).abs() < 1e-7);
+    assert!((l.velocity_margin - 0.1).abs() < 1e-7);
+    assert_eq!(VELOCITY_MARGIN_FRACTION, 0.1);
+    // ±3 rad: 5 % of 6 rad = 0.3 rad, capped at 0.1 rad.
+    let wide = DriveLimits::from_joint(&joint(20.0, 10.0)).unwrap();
+    assert_eq!(wide.position_margin, POSITION_MARGIN_MAX);
+    assert_eq!(POSITION_MARGIN_MAX, 0.1);
+    let mut bad = joint(20.0, 10.0);
+    bad.lower_limit = 1.0;
+    bad.upper_limit = 1.0;
+    assert_eq!(
+        DriveLimits::from_joint(&bad),
+        Err(LimitError::PositionRange)
+    );
+}
+
+#[test]
+fn inside_the_limits_torque_passes_beyond_a_position_limit_outward_torque_is_refused() {
+    let (mut d, hw, enc) = limited_drive(true);
+    d.enable(t(0)).unwrap();
+    set(&enc, 0.49, Some(0.0));
+    assert_eq!(d.command_torque(3.0, t(1)).unwrap().current, 1.5);
+    // 0.52 rad: beyond the upper limit, within the margin.
+    set(&enc, 0.52, Some(0.0));
+    let a = d.command_torque(3.0, t(2)).unwrap();
+    assert_eq!(
+        (a.current, a.torque, a.limited),
+        (0.0, 0.0, Limited::Position)
+    );
+    assert_eq!(hw.borrow().current, 0.0);
+    // Back inside passes.
+    let a = d.command_torque(-3.0, t(3)).unwrap();
+    assert_eq!((a.current, a.limited), (-1.5, Limited::No));
+    // The lower limit, mirrored.
+    set(&enc, -0.53, Some(0.0));
+    let a = d.command_torque(-3.0, t(4)).unwrap();
+    assert_eq!((a.current, a.limited), (0.0, Limited::Position));
+    assert_eq!(d.command_torque(2.0, t(5)).unwrap().current, 1.0);
+    assert_eq!(d.state(), DriveState::Enabled);
+}
+
+#[test]
+fn beyond_a_position_limit_plus_margin_the_drive_faults_naming_the_limit() {
+    let (mut d, hw, enc) = limited_drive(true);
+    d.enable(t(0)).unwrap();
+    d.command_torque(3.0, t(1)).unwrap();
+    set(&enc, 0.56, Some(0.0));
+    // Even torque back inside: the drive stops first.
+    match d.command_torque(-3.0, t(2)) {
+        Err(DriveError::Limit(JointLimit::PositionUpper, q)) => {
+            assert!((q - 0.56).abs() < 1e-5, "{q}")
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(d.state(), DriveState::Fault);
+    assert!(matches!(
+        d.fault(),
+        Some(DriveFault::Limit(JointLimit::PositionUpper, _))
+    ));
+    let h = hw.borrow();
+    assert_eq!((h.current, h.brake, h.enabled), (0.0, true, false));
+    drop(h);
+    // The watchdog poll catches it without any command too (lower limit).
+    let (mut d, hw, enc) = limited_drive(true);
+    d.enable(t(0)).unwrap();
+    d.command_torque(-3.0, t(1)).unwrap();
+    set(&enc, -0.5, Some(0.0));
+    assert_eq!(d.poll(t(2)), None, "exactly at the limit");
+    set(&enc, -0.551, Some(0.0));
+    assert!(matches!(
+        d.poll(t(3)),
+        Some(DriveFault::Limit(JointLimit::PositionLower, q)) if (q + 0.551).abs() < 1e-5
+    ));
+    assert_eq!(hw.borrow().current, 0.0);
+    assert_eq!(d.state(), DriveState::Fault);
+}
+
+#[test]
+fn after_a_limit_fault_only_a_fault_reset_recovers_and_only_inward_torque_passes() {
+    let (mut d, hw, enc) = limited_drive(true);
+    d.enable(t(0)).unwrap();
+    set(&enc, 0.6, Some(0.0));
+    assert!(d.command_torque(1.0, t(1)).is_err());
+    // No enable, no command while the fault is latched.
+    assert!(matches!(d.enable(t(2)), Err(DriveError::Faulted(_))));
+    assert!(matches!(
+        d.command_torque(-1.0, t(2)),
+        Err(DriveError::Faulted(_))
+    ));
+    d.clear_fault();
+    d.enable(t(3)).unwrap();
+    assert_eq!(d.recovering(), Some(JointLimit::PositionUpper));
+    // Outward torque zeroed, inward passes.
+    let a = d.command_torque(4.0, t(4)).unwrap();
+    assert_eq!((a.current, a.limited), (0.0, Limited::Position));
+    assert_eq!(d.command_torque(-4.0, t(5)).unwrap().current, -2.0);
+    assert_eq!(hw.borrow().current, -2.0);
+    // Coming back inside limit + margin ends the recovery: the normal margin applies again.
+    set(&enc, 0.52, Some(0.0));
+    d.command_torque(-4.0, t(6)).unwrap();
+    assert_eq!(d.recovering(), None);
+    set(&enc, 0.56, Some(0.0));
+    assert!(matches!(
+        d.command_torque(-4.0, t(7)),
+        Err(DriveError::Limit(JointLimit::PositionUpper, _))
+    ));
+}
+
+#[test]
+fn in_recovery_drifting_a_further_margin_out_trips_again() {
+    let (mut d, _, enc) = limited_drive(true);
+    d.enable(t(0)).unwrap();
+    set(&enc, 0.6, Some(0.0));
+    assert!(d.command_torque(0.0, t(1)).is_err());
+    d.clear_fault();
+    d.enable(t(2)).unwrap();
+    // 0.1 rad beyond at enable: up to 0.15 rad beyond is tolerated.
+    set(&enc, 0.64, Some(0.0));
+    assert!(d.command_torque(-1.0, t(3)).is_ok());
+    set(&enc, 0.66, Some(0.0));
+    assert!(matches!(
+        d.poll(t(4)),
+        Some(DriveFault::Limit(JointLimit::PositionUpper, _))
+    ));
+}
+
+#[test]
+fn beyond_the_velocity_limit_accelerating_torque_is_refused_and_plus_margin_faults() {
+    let (mut d, hw, enc) = limited_drive(true);
+    d.enable(t(0)).unwrap();
+    set(&enc, 0.0, Some(0.95));
+    assert_eq!(d.command_torque(2.0, t(1)).unwrap().current, 1.0);
+    set(&enc, 0.0, Some(1.05));
+    let a = d.command_torque(2.0, t(2)).unwrap();
+    assert_eq!((a.current, a.limited), (0.0, Limited::Velocity));
+    // Braking torque passes.
+    assert_eq!(d.command_torque(-2.0, t(3)).unwrap().current, -1.0);
+    set(&enc, 0.0, Some(-1.12));
+    match d.command_torque(2.0, t(4)) {
+        Err(DriveError::Limit(JointLimit::VelocityNegative, v)) => {
+            assert!((v + 1.12).abs() < 1e-5, "{v}")
+        }
+        other => panic!("{other:?}"),
+    }
+    let h = hw.borrow();
+    assert_eq!((h.current, h.brake, h.enabled), (0.0, true, false));
+}
+
+#[test]
+fn without_a_velocity_encoder_the_velocity_comes_from_positions() {
+    let (mut d, _, enc) = limited_drive(false);
+    d.enable(t(0)).unwrap();
+    set(&enc, 0.0, None);
+    d.command_torque(1.0, t(1)).unwrap();
+    // 0.5 mrad in 1 ms = 0.5 rad/s: fine.
+    set(&enc, 0.0005, None);
+    assert_eq!(d.command_torque(1.0, t(2)).unwrap().limited, Limited::No);
+    // 1.5 mrad in the next 1 ms = 1.5 rad/s > 1.1 rad/s.
+    set(&enc, 0.002, None);
+    assert!(matches!(
+        d.command_torque(1.0, t(3)),
+        Err(DriveError::Limit(JointLimit::VelocityPositive, v)) if (v - 1.5).abs() < 0.01
+    ));
+}

@@ -40,6 +40,12 @@ pub mod code {
     pub const PDO_LENGTH: u16 = 0x8210;
     /// Following error (CiA 402 position/velocity deviation).
     pub const FOLLOWING_ERROR: u16 = 0x8611;
+    /// Reference limit (CiA 402 positioning controller): a joint beyond its record's position
+    /// limit plus the firmware's margin. Manufacturer bytes: [`JointLimit::to_vendor`].
+    pub const POSITION_LIMIT: u16 = 0x8612;
+    /// Velocity speed controller (CiA 402): a joint faster than its record's velocity limit
+    /// plus the firmware's margin. Manufacturer bytes: [`JointLimit::to_vendor`].
+    pub const VELOCITY_LIMIT: u16 = 0x8400;
     /// Device specific.
     pub const DEVICE_SPECIFIC: u16 = 0xFF00;
 }
@@ -60,6 +66,94 @@ pub mod register {
     pub const PROFILE: u8 = 1 << 5;
     /// Manufacturer specific.
     pub const MANUFACTURER: u8 = 1 << 7;
+}
+
+/// Which limit of a joint record was exceeded: named by the manufacturer bytes of the limit
+/// EMCYs ([`code::POSITION_LIMIT`], [`code::VELOCITY_LIMIT`]) and by the host's limit events.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum JointLimit {
+    /// `q > upper_limit`.
+    PositionUpper,
+    /// `q < lower_limit`.
+    PositionLower,
+    /// `q̇ > velocity_limit`.
+    VelocityPositive,
+    /// `q̇ < −velocity_limit`.
+    VelocityNegative,
+}
+
+impl JointLimit {
+    /// Manufacturer byte 0 of the limit EMCYs.
+    pub fn code(self) -> u8 {
+        match self {
+            JointLimit::PositionUpper => 1,
+            JointLimit::PositionLower => 2,
+            JointLimit::VelocityPositive => 3,
+            JointLimit::VelocityNegative => 4,
+        }
+    }
+
+    /// From manufacturer byte 0.
+    pub fn from_code(c: u8) -> Option<JointLimit> {
+        match c {
+            1 => Some(JointLimit::PositionUpper),
+            2 => Some(JointLimit::PositionLower),
+            3 => Some(JointLimit::VelocityPositive),
+            4 => Some(JointLimit::VelocityNegative),
+            _ => None,
+        }
+    }
+
+    /// The EMCY error code of this limit.
+    pub fn emcy_code(self) -> u16 {
+        if self.is_position() {
+            code::POSITION_LIMIT
+        } else {
+            code::VELOCITY_LIMIT
+        }
+    }
+
+    /// Position (rad or m) rather than velocity (rad/s or m/s).
+    pub fn is_position(self) -> bool {
+        matches!(self, JointLimit::PositionUpper | JointLimit::PositionLower)
+    }
+
+    /// Outward direction of the limit: +1 for the upper / positive ones, −1 otherwise.
+    pub fn sign(self) -> f32 {
+        match self {
+            JointLimit::PositionUpper | JointLimit::VelocityPositive => 1.0,
+            JointLimit::PositionLower | JointLimit::VelocityNegative => -1.0,
+        }
+    }
+
+    /// Name as printed (`"upper_limit"`, `"lower_limit"`, `"velocity_limit"`, `"-velocity_limit"`:
+    /// the record's field names).
+    pub fn name(self) -> &'static str {
+        match self {
+            JointLimit::PositionUpper => "upper_limit",
+            JointLimit::PositionLower => "lower_limit",
+            JointLimit::VelocityPositive => "velocity_limit",
+            JointLimit::VelocityNegative => "-velocity_limit",
+        }
+    }
+
+    /// Manufacturer bytes of a limit EMCY: `[code, measured value as f32 LE]` (rad, m, rad/s or
+    /// m/s, the raw joint coordinate without δ^J).
+    pub fn to_vendor(self, measured: f32) -> [u8; 5] {
+        let v = measured.to_le_bytes();
+        [self.code(), v[0], v[1], v[2], v[3]]
+    }
+
+    /// The limit and measured value of a limit EMCY's manufacturer bytes, if it is one.
+    pub fn from_emcy(e: &Emcy) -> Option<(JointLimit, f32)> {
+        let l = JointLimit::from_code(e.vendor[0])?;
+        if l.emcy_code() != e.error_code {
+            return None;
+        }
+        let v = f32::from_le_bytes([e.vendor[1], e.vendor[2], e.vendor[3], e.vendor[4]]);
+        Some((l, v))
+    }
 }
 
 /// One emergency message.
@@ -122,5 +216,37 @@ mod tests {
             None,
             "SYNC"
         );
+    }
+
+    #[test]
+    fn limit_emcy_names_the_limit_and_value() {
+        let e = Emcy {
+            error_code: 0x8612,
+            error_register: register::GENERIC | register::PROFILE,
+            vendor: JointLimit::PositionLower.to_vendor(-0.25),
+        };
+        assert_eq!(e.vendor[0], 2);
+        assert_eq!(
+            JointLimit::from_emcy(&e),
+            Some((JointLimit::PositionLower, -0.25))
+        );
+        let v = Emcy {
+            error_code: 0x8400,
+            vendor: JointLimit::VelocityPositive.to_vendor(2.0),
+            ..e
+        };
+        assert_eq!(
+            JointLimit::from_emcy(&v),
+            Some((JointLimit::VelocityPositive, 2.0))
+        );
+        // A velocity byte under the position code is not a limit EMCY.
+        assert_eq!(
+            JointLimit::from_emcy(&Emcy {
+                error_code: 0x8612,
+                ..v
+            }),
+            None
+        );
+        assert_eq!(JointLimit::from_code(0), None);
     }
 }
