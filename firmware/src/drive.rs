@@ -20,7 +20,8 @@
 //!   pushes further out is refused: its outward part is zeroed ([`Limited::Position`],
 //!   [`Limited::Velocity`]); torque back inside passes.
 //! * Beyond a limit plus its margin ([`DriveLimits::position_margin`]: 5 % of the range, at most
-//!   [`POSITION_MARGIN_MAX`]; [`DriveLimits::velocity_margin`]: 10 % of the velocity limit) the
+//!   [`POSITION_MARGIN_MAX`]; [`DriveLimits::velocity_margin`]: 10 % of the velocity limit, at
+//!   least [`VELOCITY_MARGIN_MIN`]) the
 //!   drive trips with [`DriveFault::Limit`] (zero current, brake, stage off); the CANopen layer
 //!   makes that a CiA 402 fault with EMCY 0x8612 / 0x8400 naming the limit and the value.
 //! * Recovery: only [`Drive::clear_fault`] (CiA 402 fault reset), then a new enable. A drive
@@ -63,7 +64,8 @@ pub struct DriveLimits {
     /// How far beyond a position limit the drive faults, rad (m): 5 % of the range, at most
     /// [`POSITION_MARGIN_MAX`].
     pub position_margin: f32,
-    /// How far beyond the velocity limit the drive faults, rad/s (m/s): 10 % of it.
+    /// How far beyond the velocity limit the drive faults, rad/s (m/s): 10 % of it, at least
+    /// [`VELOCITY_MARGIN_MIN`].
     pub velocity_margin: f32,
 }
 
@@ -73,6 +75,10 @@ pub const POSITION_MARGIN_FRACTION: f32 = 0.05;
 pub const POSITION_MARGIN_MAX: f32 = 0.1;
 /// Velocity margin as a fraction of the velocity limit.
 pub const VELOCITY_MARGIN_FRACTION: f32 = 0.1;
+/// Smallest velocity margin, rad/s (m/s): at least a few control periods of acceleration, so
+/// the host (which stops at the limit itself) can brake the arm before the drive has to, even
+/// for a very low limit (0.01 rad/s: one 4 ms period of 1 rad/s² adds 0.004 rad/s).
+pub const VELOCITY_MARGIN_MIN: f32 = 0.05;
 /// Shortest interval of the position-difference velocity estimate (encoders without velocity).
 pub const VELOCITY_ESTIMATE_MIN_DT: Duration = Duration::from_millis(1);
 
@@ -116,7 +122,7 @@ impl DriveLimits {
             upper,
             velocity,
             position_margin: (POSITION_MARGIN_FRACTION * range).min(POSITION_MARGIN_MAX),
-            velocity_margin: VELOCITY_MARGIN_FRACTION * velocity,
+            velocity_margin: (VELOCITY_MARGIN_FRACTION * velocity).max(VELOCITY_MARGIN_MIN),
         })
     }
 }

@@ -335,7 +335,7 @@ fn limits_name_the_bad_record_field() {
 // ---------------------------------------------------------------------------------------------
 // Joint limits (issue 13 item 1): position and velocity limits of the record.
 
-use firmware::drive::{POSITION_MARGIN_MAX, VELOCITY_MARGIN_FRACTION};
+use firmware::drive::{POSITION_MARGIN_MAX, VELOCITY_MARGIN_FRACTION, VELOCITY_MARGIN_MIN};
 use protocol::emcy::JointLimit;
 
 /// An encoder the test moves: (position counts, velocity counts/s).
@@ -399,6 +399,12 @@ fn margins_are_five_percent_of_the_range_capped_and_ten_percent_of_the_velocity(
     let wide = DriveLimits::from_joint(&joint(20.0, 10.0)).unwrap();
     assert_eq!(wide.position_margin, POSITION_MARGIN_MAX);
     assert_eq!(POSITION_MARGIN_MAX, 0.1);
+    // 0.01 rad/s: 10 % would be 0.001 rad/s, less than one control period of acceleration.
+    let mut slow = joint(20.0, 10.0);
+    slow.velocity_limit = 0.01;
+    let slow = DriveLimits::from_joint(&slow).unwrap();
+    assert_eq!(slow.velocity_margin, VELOCITY_MARGIN_MIN);
+    assert_eq!(VELOCITY_MARGIN_MIN, 0.05);
     let mut bad = joint(20.0, 10.0);
     bad.lower_limit = 1.0;
     bad.upper_limit = 1.0;

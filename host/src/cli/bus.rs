@@ -109,6 +109,11 @@ pub struct BusArgs {
     /// Period of the dead-controller check, ms.
     #[arg(long, default_value_t = 10)]
     pub watchdog_ms: u64,
+    /// Do not check the joints against the records' position and velocity limits (by default a
+    /// joint beyond one safe-stops the arm). For showing that the module firmware alone still
+    /// stops the arm (CiA 402 fault, EMCY 0x8612 / 0x8400); never for operation.
+    #[arg(long)]
+    pub no_limit_check: bool,
     #[command(flatten)]
     pub can: CanArgs,
     #[command(flatten)]
@@ -210,6 +215,7 @@ fn bus_options(
         watchdog_ms: a.watchdog_ms,
         auto_enable: a.auto_enable,
         events_to_stderr: false,
+        limit_check: !a.no_limit_check,
     })
 }
 

@@ -189,7 +189,10 @@ pub enum CyclicError {
         misses: u32,
     },
     /// A joint sent an emergency message (fault) during the cycle.
-    #[error("node {node} (serial {serial}): EMCY {code:#06x} (error register {register:#04x})")]
+    #[error(
+        "node {node} (serial {serial}): EMCY {code:#06x} (error register {register:#04x}){}",
+        emcy_detail(*code, *register, vendor)
+    )]
     Emcy {
         /// Node-ID.
         node: u8,
@@ -199,5 +202,29 @@ pub enum CyclicError {
         code: u16,
         /// Error register.
         register: u8,
+        /// Manufacturer-specific bytes (a limit EMCY names the limit and the value in them).
+        vendor: [u8; 5],
     },
+}
+
+/// What a limit EMCY's manufacturer bytes say (`protocol::emcy::JointLimit::to_vendor`), or
+/// nothing for other EMCYs.
+fn emcy_detail(code: u16, register: u8, vendor: &[u8; 5]) -> String {
+    let e = protocol::emcy::Emcy {
+        error_code: code,
+        error_register: register,
+        vendor: *vendor,
+    };
+    match protocol::emcy::JointLimit::from_emcy(&e) {
+        Some((l, v)) => format!(
+            ": the firmware stopped the joint beyond {} plus its margin (measured {v} {})",
+            l.name(),
+            if l.is_position() {
+                "rad or m"
+            } else {
+                "rad/s or m/s"
+            }
+        ),
+        None => String::new(),
+    }
 }

@@ -186,6 +186,7 @@ impl CyclicMaster {
                     serial: self.joints[usize::from(j - 1)].serial,
                     code: e.error_code,
                     register: e.error_register,
+                    vendor: e.vendor,
                 });
             }
         }

@@ -7,7 +7,10 @@
 //! 2. the gate decides apply / hold / brake for the command answering state k−1;
 //! 3. the arm side actuates and advances one period, the state k is sampled;
 //! 4. publish state k (reply by `t₀ + (k+1)·T`), notify the wake event;
-//! 5. events (enable, safe stop, dead controller) update the status service and print one
+//! 5. while running, the sampled state is checked against the records' joint limits
+//!    ([`LimitMonitor`]): a joint beyond one safe-stops the arm (braked from the next cycle on;
+//!    state k is already published as `safe-stop`);
+//! 6. events (enable, safe stop, limit, dead controller) update the status service and print one
 //!    JSON line on stdout (event path only; the steady cycle allocates nothing).
 //!
 //! A start more than one period late skips the missed grid slots (counted as overruns) rather
@@ -25,6 +28,7 @@ use super::arm::ArmSide;
 use super::clock::{self, Pacing};
 use super::gate::{Actuation, CommandGate};
 use super::histogram::Histogram;
+use super::limits::{LimitMonitor, LimitViolation};
 use super::payload::{
     ArmEvent, ArmModel, ArmState, ArmStatus, JointState, MAX_JOINTS, TorqueCommand,
 };
@@ -56,6 +60,9 @@ pub struct BusOptions {
     pub auto_enable: bool,
     /// Print the event lines on stderr instead of stdout (the bench keeps stdout for figures).
     pub events_to_stderr: bool,
+    /// Check the joint limits of the records every running cycle ([`LimitMonitor`]); `false`
+    /// only to show the module firmware's own enforcement (`modrob bus --no-limit-check`).
+    pub limit_check: bool,
 }
 
 /// Timing and gate figures of a run.
@@ -111,6 +118,15 @@ pub fn install_signal_handlers() {
     unsafe {
         libc::signal(libc::SIGINT, handler as libc::sighandler_t);
         libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
+    }
+}
+
+/// A JSON number, `null` when not finite.
+fn json_num(x: f64) -> String {
+    if x.is_finite() {
+        x.to_string()
+    } else {
+        "null".to_string()
     }
 }
 
@@ -247,6 +263,19 @@ pub fn run_service(
             .map_err(|e| anyhow!("spawning the dead-node watch thread: {e}"))?
     };
 
+    let mut limits = LimitMonitor::from_records(&opts.records)?;
+    if limits.dof() != n {
+        anyhow::bail!(
+            "the records name {} joints, the arm side has {n}",
+            limits.dof()
+        );
+    }
+    limits.set_enabled(opts.limit_check);
+    if !opts.limit_check {
+        eprintln!(
+            "bus: joint-limit check OFF (--no-limit-check): only the module firmware enforces limits"
+        );
+    }
     let mut status = ArmStatus::new(&opts.assembly, n as u32, model_hash, period_ns);
     let mut gate = CommandGate::new(opts.max_missed);
     let publish_status = |status: &mut ArmStatus, gate: &CommandGate, cycles: u64| {
@@ -335,6 +364,10 @@ pub fn run_service(
         let controller_died = dead_now > dead_seen;
         let was_running = gate.state() == ArmState::Running;
         let mut out = gate.cycle(expected, reply_by, command.as_ref(), enable);
+        if out.event == Some(ArmEvent::Enabled) {
+            // Joints enabled beyond a position limit may come back, not go further out.
+            limits.on_enable(&st.q[..n]);
+        }
         if was_running {
             running_cycles += 1;
             if out.miss.is_some() {
@@ -367,8 +400,22 @@ pub fn run_service(
             status.last_event = ArmEvent::ArmFault as u32;
             status.event_cycle = k;
             let _ = publish_status(&mut status, &gate, k);
-            print_event(opts.events_to_stderr, &opts.arm, k, ArmEvent::ArmFault, "");
+            let msg = serde_json::to_string(&format!("{e:#}")).unwrap_or_default();
+            print_event(
+                opts.events_to_stderr,
+                &opts.arm,
+                k,
+                ArmEvent::ArmFault,
+                &format!(",\"error\":{msg}"),
+            );
             break Err(e.context(format!("arm side failed at cycle {k}")));
+        }
+        let mut limit_hit: Option<LimitViolation> = None;
+        if gate.state() == ArmState::Running
+            && let Some(v) = limits.check(&st.q[..n], &st.dq[..n])
+        {
+            gate.force_safe_stop();
+            limit_hit = Some(v);
         }
         st.seq = k;
         st.t_ns = k * period_ns;
@@ -400,6 +447,28 @@ pub fn run_service(
                     gate.missed_total(),
                     gate.consecutive_missed(),
                     last_fresh.map_or("null".to_string(), |c| c.to_string())
+                ),
+            );
+        }
+        if let Some(v) = limit_hit {
+            status.last_event = ArmEvent::SafeStopLimit as u32;
+            status.event_cycle = k;
+            status.limit_joint = v.joint as u32;
+            status.limit_kind = u32::from(v.limit.code());
+            status.limit_value = v.limit_value;
+            status.limit_measured = v.measured;
+            changed = true;
+            print_event(
+                opts.events_to_stderr,
+                &opts.arm,
+                k,
+                ArmEvent::SafeStopLimit,
+                &format!(
+                    ",\"joint\":{},\"limit\":\"{}\",\"limit_value\":{},\"measured\":{},\"message\":\"{v}\"",
+                    v.joint,
+                    v.limit.name(),
+                    json_num(v.limit_value),
+                    json_num(v.measured)
                 ),
             );
         }

@@ -488,9 +488,15 @@ pub fn run_controller(
                 break (
                     ControlExit::SafeStop,
                     format!(
-                        "arm went to safe-stop at bus cycle {} ({}); stopping",
+                        "arm went to safe-stop at bus cycle {} ({}{}); stopping",
                         s.event_cycle,
-                        s.event().reason().unwrap_or(s.event().name())
+                        s.event().reason().unwrap_or(s.event().name()),
+                        match s.limit() {
+                            Some((j, l, lv, m)) if s.event() == ArmEvent::SafeStopLimit => {
+                                format!(": joint {j} {} {lv}, measured {m}", l.name())
+                            }
+                            _ => String::new(),
+                        }
                     ),
                 );
             }

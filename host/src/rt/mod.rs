@@ -15,7 +15,8 @@
 //!   cycle) and publishes a [`TorqueCommand`] that names the state it answers.
 //!
 //! A command that is late, stale or absent for `max_missed` cycles puts the arm into safe stop
-//! (zero torque + brake) until an explicit enable ([`gate::CommandGate`]). Each side detects a
+//! (zero torque + brake) until an explicit enable ([`gate::CommandGate`]); so does a joint beyond
+//! its record's position or velocity limit ([`limits::LimitMonitor`]). Each side detects a
 //! dead peer (iceoryx2 dead-node detection) and removes its stale resources.
 //!
 //! Payloads: [`payload`]; service names and ports: [`services`]; pacing: [`clock`];
@@ -28,6 +29,7 @@ pub mod control_loop;
 pub mod gate;
 pub mod histogram;
 pub mod inprocess;
+pub mod limits;
 pub mod payload;
 pub mod realtime;
 pub mod services;

@@ -82,6 +82,9 @@ pub enum ArmEvent {
     ArmFault = 6,
     /// The bus-cycle process was asked to stop.
     Shutdown = 7,
+    /// A joint was beyond its record's position or velocity limit ([`ArmStatus::limit_joint`]
+    /// and the fields after it say which, the limit's value and the measured value).
+    SafeStopLimit = 8,
 }
 
 impl ArmEvent {
@@ -95,6 +98,7 @@ impl ArmEvent {
             5 => ArmEvent::ControllerDead,
             6 => ArmEvent::ArmFault,
             7 => ArmEvent::Shutdown,
+            8 => ArmEvent::SafeStopLimit,
             _ => ArmEvent::None,
         }
     }
@@ -107,18 +111,20 @@ impl ArmEvent {
             ArmEvent::SafeStopAbsent => "safe-stop",
             ArmEvent::SafeStopStale => "safe-stop",
             ArmEvent::SafeStopLate => "safe-stop",
+            ArmEvent::SafeStopLimit => "safe-stop",
             ArmEvent::ControllerDead => "controller-dead",
             ArmEvent::ArmFault => "arm-fault",
             ArmEvent::Shutdown => "shutdown",
         }
     }
 
-    /// Why a safe stop happened (`"absent"`, `"stale"`, `"late"`), if this is one.
+    /// Why a safe stop happened (`"absent"`, `"stale"`, `"late"`, `"limit"`), if this is one.
     pub fn reason(self) -> Option<&'static str> {
         match self {
             ArmEvent::SafeStopAbsent => Some("absent"),
             ArmEvent::SafeStopStale => Some("stale"),
             ArmEvent::SafeStopLate => Some("late"),
+            ArmEvent::SafeStopLimit => Some("limit"),
             _ => None,
         }
     }
@@ -238,6 +244,16 @@ pub struct ArmStatus {
     pub missed_total: u64,
     /// Number of safe stops so far.
     pub safe_stops: u64,
+    /// The last limit safe stop ([`ArmEvent::SafeStopLimit`]): the limit's value, rad, m, rad/s
+    /// or m/s (signed: −velocity_limit for the negative velocity limit).
+    pub limit_value: f64,
+    /// The last limit safe stop: the measured value (q or q̇), same units.
+    pub limit_measured: f64,
+    /// The last limit safe stop: the joint, 1-based from the base; 0 = none so far.
+    pub limit_joint: u32,
+    /// The last limit safe stop: which limit, `protocol::emcy::JointLimit::code` (1 upper,
+    /// 2 lower, 3 +velocity, 4 −velocity); 0 = none.
+    pub limit_kind: u32,
     /// Degrees of freedom.
     pub dof: u32,
     /// [`ArmState`] as `u32`.
@@ -267,6 +283,10 @@ impl ArmStatus {
             cycles: 0,
             missed_total: 0,
             safe_stops: 0,
+            limit_value: 0.0,
+            limit_measured: 0.0,
+            limit_joint: 0,
+            limit_kind: 0,
             dof,
             state: ArmState::Commissioning as u32,
             last_event: ArmEvent::None as u32,
@@ -289,6 +309,17 @@ impl ArmStatus {
     /// The last event.
     pub fn event(&self) -> ArmEvent {
         ArmEvent::from_u32(self.last_event)
+    }
+
+    /// The last limit safe stop: (joint 1-based, limit, limit value, measured value).
+    pub fn limit(&self) -> Option<(u32, protocol::emcy::JointLimit, f64, f64)> {
+        let l = protocol::emcy::JointLimit::from_code(u8::try_from(self.limit_kind).ok()?)?;
+        (self.limit_joint > 0).then_some((
+            self.limit_joint,
+            l,
+            self.limit_value,
+            self.limit_measured,
+        ))
     }
 }
 

@@ -261,6 +261,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
         watchdog_ms: 50,
         auto_enable: false,
         events_to_stderr: true,
+        limit_check: true,
     };
     bus_cycle::install_signal_handlers();
     let loadavg_1m = std::fs::read_to_string("/proc/loadavg")
