@@ -148,7 +148,10 @@ fn check_stopped_within(arm: &str, overshoot: f64) {
 /// The controller saw the safe stop and says why.
 fn check_controller(ctl: &mut Proc) {
     let (code, out) = ctl.finish(Duration::from_secs(60));
-    assert_eq!(code, 0, "{out:?}");
+    assert_eq!(
+        code, 2,
+        "a safe stop ends the controller with status 2: {out:?}"
+    );
     assert_eq!(out[0]["exit"], "safe-stop", "{out:?}");
     let d = out[0]["detail"].as_str().unwrap();
     assert!(d.contains("limit") && d.contains("joint"), "{d}");

@@ -122,8 +122,9 @@ pub fn install_signal_handlers() {
 }
 
 /// A JSON number, `null` when not finite.
-fn json_num(x: f64) -> String {
-    if x.is_finite() {
+fn json_num<T: Into<f64> + std::fmt::Display + Copy>(x: T) -> String {
+    let x64: f64 = x.into();
+    if x64.is_finite() {
         x.to_string()
     } else {
         "null".to_string()
@@ -467,7 +468,8 @@ pub fn run_service(
                     ",\"joint\":{},\"limit\":\"{}\",\"limit_value\":{},\"measured\":{},\"message\":\"{v}\"",
                     v.joint,
                     v.limit.name(),
-                    json_num(v.limit_value),
+                    // The record stores f32: print its shortest form (0.01, not 0.00999…).
+                    json_num(v.limit_value as f32),
                     json_num(v.measured)
                 ),
             );

@@ -54,16 +54,13 @@ impl std::fmt::Display for LimitViolation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "joint {}: {} {} {} (measured {})",
+            "joint {}: {} = {} is beyond its {} {}",
             self.joint,
+            if self.limit.is_position() { "q" } else { "dq" },
+            self.measured,
             self.limit.name(),
-            self.limit_value,
-            if self.limit.sign() > 0.0 {
-                "exceeded"
-            } else {
-                "undershot"
-            },
-            self.measured
+            // The record stores f32: its shortest form (0.05, not 0.0500000007…).
+            self.limit_value as f32,
         )
     }
 }
@@ -249,7 +246,7 @@ mod tests {
         );
         assert_eq!(
             v.to_string(),
-            "joint 2: upper_limit 0.05 exceeded (measured 0.0501)"
+            "joint 2: q = 0.0501 is beyond its upper_limit 0.05"
         );
         let v = m.check(&[-3.2, 0.0], &[0.0, 0.0]).unwrap();
         assert_eq!(
@@ -273,7 +270,7 @@ mod tests {
         );
         assert_eq!(
             v.to_string(),
-            "joint 1: -velocity_limit -1.5 undershot (measured -1.6)"
+            "joint 1: dq = -1.6 is beyond its -velocity_limit -1.5"
         );
     }
 
