@@ -76,7 +76,16 @@ fn cycle(
 fn cyclic_synchronous_torque_follows_commands_and_stops_safely_without_host_heartbeat() {
     let seed = seed(0xC57);
     let _g = SeedGuard(seed, "cyclic_synchronous_torque");
-    let records = lwa4p("III");
+    let mut records = lwa4p("III");
+    // Joint 2 is commanded at its torque limit for 200 ms on the free plant: it passes the LWA-4P
+    // file's default velocity limit (π/2 rad/s), beyond which the drive rightly refuses more
+    // accelerating torque (issue 13; `firmware/tests/drive.rs`, `host/tests/rt_limits.rs`). This
+    // test is about the torque path, so its records allow 100 rad/s.
+    for r in &mut records {
+        if let protocol::record::ModuleBody::Joint(j) = &mut r.body {
+            j.joint.velocity_limit = 100.0;
+        }
+    }
     let joints: Vec<u8> = (1..=records.len() as u8)
         .filter(|&n| records[usize::from(n - 1)].joint().is_some())
         .collect();
