@@ -196,6 +196,10 @@ struct Dict<F: NorFlash> {
     position: i32,
     velocity: i32,
     counts_per_rev: u32,
+    /// 0x607D:1, :2 — the record's position limits in encoder counts.
+    position_limits: [i32; 2],
+    /// 0x607F — the record's velocity limit in counts/s.
+    max_velocity: u32,
     rx_overruns: u32,
     /// The host heartbeat is lost: a fault reset cannot succeed until it is back.
     host_lost: bool,
@@ -276,6 +280,10 @@ impl<F: NorFlash> Dict<F> {
             (0x6072, 0) => u32::from(self.max_torque),
             (0x6076, 0) => self.rated_mnm,
             (0x6077, 0) => self.torque_actual as u16 as u32,
+            (0x607D, 0) => 2,
+            (0x607D, 1) => self.position_limits[0] as u32,
+            (0x607D, 2) => self.position_limits[1] as u32,
+            (0x607F, 0) => self.max_velocity,
             _ => return Err(AbortCode::NoObject),
         };
         let n = info.data_type.size().unwrap_or(4).min(4);
@@ -692,6 +700,20 @@ where
         };
         let torque_allowed = limits.is_some() && drive.is_some();
         let counts_per_rev = drive.as_ref().map_or(0, |d| d.encoder().counts_per_rev());
+        // Record units → encoder counts (revolute: counts per 2π rad; prismatic: per m).
+        let to_counts = |x: f32| {
+            let per_unit = match limits.map(|l| l.joint_type) {
+                Some(record::JointType::Prismatic) => f64::from(counts_per_rev),
+                _ => f64::from(counts_per_rev) / core::f64::consts::TAU,
+            };
+            f64::from(x) * per_unit
+        };
+        let position_limits = limits.map_or([0, 0], |l| {
+            [round_i32(to_counts(l.lower)), round_i32(to_counts(l.upper))]
+        });
+        let max_velocity = limits.map_or(0, |l| {
+            to_counts(l.velocity).clamp(0.0, f64::from(u32::MAX)) as u32
+        });
         let mut st = code;
         if !torque_allowed {
             st |= status::TORQUE_REFUSED;
@@ -752,6 +774,8 @@ where
             position: 0,
             velocity: 0,
             counts_per_rev,
+            position_limits,
+            max_velocity,
             rx_overruns: 0,
             host_lost: false,
             changes: 0,

@@ -31,6 +31,8 @@
 //! | 0x6072 | 0 | Max torque | U16 | rw | ‰ of 0x6076; default = record torque limit |
 //! | 0x6076 | 0 | Motor rated torque | U32 | ro | mN·m (joint side; the record's rated torque) |
 //! | 0x6077 | 0 | Torque actual value | I16 | ro | ‰ of 0x6076 (the torque the commanded current produces) |
+//! | 0x607D | 1, 2 | Software position limit: min, max | I32 | ro | encoder counts: the record's `lower_limit`, `upper_limit` (enforced by the drive, `crate::drive`) |
+//! | 0x607F | 0 | Max profile velocity | U32 | ro | counts/s: the record's `velocity_limit` (joint side, the units of 0x606C; 0x6080 would be motor rpm) |
 //! | 0x2006 | 0 | Encoder counts per revolution | U32 | ro | joint side |
 
 use protocol::od::{Access, DataType, DefaultValue, ObjectInfo};
@@ -297,6 +299,10 @@ pub static OBJECTS: &[ObjectInfo] = &[
     var(0x6072, 0, "Max torque", U16, Rw, NoDefault),
     var(0x6076, 0, "Motor rated torque", U32, Ro, NoDefault),
     mappable(0x6077, "Torque actual value", I16, Ro, NoDefault),
+    var(0x607D, 0, "Software position limit", U8, Const, Unsigned(2)),
+    var(0x607D, 1, "Min position limit", I32, Ro, NoDefault),
+    var(0x607D, 2, "Max position limit", I32, Ro, NoDefault),
+    var(0x607F, 0, "Max profile velocity", U32, Ro, NoDefault),
 ];
 
 #[cfg(test)]

@@ -144,6 +144,18 @@ fn the_firmware_refuses_outward_torque_faults_beyond_the_margin_and_recovers_onl
         b.controlword(cw);
     }
     assert_eq!(b.statusword() & 0x6F, 0x27, "operation enabled");
+    // The limits are readable as the CiA 402 objects, in encoder counts (0x2006 per 2π rad).
+    let cpr = f64::from(sim::plant::DEFAULT_COUNTS_PER_REV);
+    let counts = |x: f64| (x / std::f64::consts::TAU * cpr).round() as i64;
+    let min = read_u32(&mut b.asm, 1, 0x607D, 1, &mut b.seen).unwrap() as i32;
+    let max = read_u32(&mut b.asm, 1, 0x607D, 2, &mut b.seen).unwrap() as i32;
+    assert_eq!(
+        (i64::from(min), i64::from(max)),
+        (counts(-0.05), counts(0.05))
+    );
+    let vmax = read_u32(&mut b.asm, 1, 0x607F, 0, &mut b.seen).unwrap();
+    let v_rec = f64::from(records[0].joint().unwrap().joint.velocity_limit);
+    assert!((f64::from(vmax) - v_rec / std::f64::consts::TAU * cpr).abs() <= 1.0);
 
     // Outward (+) torque: the joint moves up to the limit; beyond it the current is zero; past
     // limit + margin the drive faults with the limit EMCY.
