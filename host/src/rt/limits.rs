@@ -137,9 +137,9 @@ impl LimitMonitor {
     /// The arm was enabled with joint positions `q`: joints beyond a position limit start in
     /// recovery (module docs).
     pub fn on_enable(&mut self, q: &[f64]) {
-        for j in 0..self.n.min(q.len()) {
-            self.recovery[j] =
-                position_excursion(&self.limits[j], q[j]).map(|(l, x)| (l, x + RECOVERY_SLACK));
+        let n = self.n.min(q.len());
+        for ((r, l), q) in self.recovery[..n].iter_mut().zip(&self.limits[..n]).zip(q) {
+            *r = position_excursion(l, *q).map(|(lim, x)| (lim, x + RECOVERY_SLACK));
         }
     }
 
