@@ -19,8 +19,9 @@
 //! enable requests only from the owner's publishers (any other publisher's samples are
 //! dropped, counted and reported); ownership passes only when the owner's node exits or is
 //! found dead. A command that is late, stale or absent for `max_missed` cycles puts the arm
-//! into safe stop (zero torque + brake) until an explicit enable ([`gate::CommandGate`]). Each
-//! side detects a dead peer (iceoryx2 dead-node detection) and removes its stale resources.
+//! into safe stop (zero torque + brake) until an explicit enable ([`gate::CommandGate`]); so does
+//! a joint beyond its record's position or velocity limit ([`limits::LimitMonitor`]). Each side
+//! detects a dead peer (iceoryx2 dead-node detection) and removes its stale resources.
 //!
 //! Payloads: [`payload`]; service names and ports: [`services`]; pacing: [`clock`];
 //! `--rt` settings: [`realtime`]; the in-process reference run: [`inprocess`].
@@ -32,6 +33,7 @@ pub mod control_loop;
 pub mod gate;
 pub mod histogram;
 pub mod inprocess;
+pub mod limits;
 pub mod owner;
 pub mod payload;
 pub mod realtime;
