@@ -12,6 +12,17 @@
 //! an abort ([`AbortCode::Timeout`]) and restarts the whole transfer, up to [`ClientConfig::retries`]
 //! times ([`ClientEvent::Retrying`]), then reports [`ClientEvent::Failed`]. A block upload that the server
 //! refuses with [`AbortCode::InvalidCommand`] is repeated as a segmented upload.
+//!
+//! **Every transfer ends.** Only a frame that advances the transfer (the expected response, the
+//! next segment in sequence, a block acknowledgement) restarts the timeout; a frame on the
+//! server's channel that the client ignores (a stale or foreign response, a block segment out of
+//! sequence, a repeated acknowledgement that acknowledges nothing) does not, so a server — or a
+//! fault — flooding 0x580 + node cannot keep a transfer alive. Each attempt also has a total
+//! bound independent of progress: once the size is known (`n` bytes, the download's length or the
+//! size the server indicated, else the upload buffer's capacity), an attempt ends at the latest
+//! `timeout × (segments_for(n) + 3)` after it started — the time of a server that takes the whole
+//! timeout for every frame it owes. A transfer therefore fails at the latest after
+//! `(retries + 1)` such attempts.
 
 use crate::cob::{self, NodeId};
 use crate::crc16;
@@ -188,6 +199,10 @@ pub struct SdoClient {
     job: Option<Job>,
     phase: Phase,
     deadline: Option<Instant>,
+    /// Start of the running attempt (for [`SdoClient::limit`]).
+    attempt_start: Instant,
+    /// Total bound of the running attempt, once its size is known.
+    limit: Option<Instant>,
     first_out: Option<CanFrame>,
     tx: Tx,
     event: Option<ClientEvent>,
@@ -206,6 +221,8 @@ impl SdoClient {
             job: None,
             phase: Phase::Idle,
             deadline: None,
+            attempt_start: Instant::ZERO,
+            limit: None,
             first_out: None,
             tx: Tx::Nothing,
             event: None,
@@ -290,13 +307,35 @@ impl SdoClient {
             (false, Mode::Block) => Phase::BlkDownInit,
         };
         self.tx = Tx::Initiate;
+        self.attempt_start = now;
+        self.limit = None;
+        if !job.upload {
+            self.set_limit(job.len);
+        }
         self.deadline = Some(now + self.cfg.timeout);
+    }
+
+    /// The total bound of the running attempt for a transfer of `len` bytes: a server that takes
+    /// the whole timeout for every frame it owes (initiate, every segment, block acks, end).
+    fn set_limit(&mut self, len: usize) {
+        let frames = u32::try_from(segments_for(len).saturating_add(3)).unwrap_or(u32::MAX);
+        self.limit = Some(self.attempt_start + self.cfg.timeout.saturating_mul(frames));
+    }
+
+    /// Restarts the per-frame timeout (the transfer advanced), within the attempt's total bound.
+    fn restart_timeout(&mut self, now: Instant) {
+        let d = now + self.cfg.timeout;
+        self.deadline = Some(match self.limit {
+            Some(l) => d.min(l),
+            None => d,
+        });
     }
 
     fn idle(&mut self) {
         self.job = None;
         self.phase = Phase::Idle;
         self.deadline = None;
+        self.limit = None;
         self.tx = Tx::Nothing;
     }
 
@@ -479,16 +518,40 @@ impl SdoClient {
     }
 
     /// Process a received frame (others than 0x580 + node are ignored). Upload data goes to `rx_buf`.
+    ///
+    /// Only a frame that advances the transfer restarts the timeout (see the module docs).
     pub fn handle_frame(&mut self, now: Instant, frame: &CanFrame, rx_buf: &mut [u8]) {
         if frame.cob_id() != Some(cob::sdo_tx(self.node))
             || embedded_can::Frame::is_remote_frame(frame)
         {
             return;
         }
+        let before = (self.job, self.phase);
+        self.handle_frame_inner(now, frame, rx_buf);
+        // Advanced: the job (attempt, mode) or the phase (offset, toggle, sequence, acked) moved.
+        // A frame the client ignored left both as they were.
+        if self.job.is_some() && (self.job, self.phase) != before {
+            if self.limit.is_none()
+                && let Some(n) = self.known_size(rx_buf.len())
+            {
+                self.set_limit(n);
+            }
+            self.restart_timeout(now);
+        }
+    }
+
+    /// The upload's size once the server answered the initiate (indicated, else the capacity).
+    fn known_size(&self, capacity: usize) -> Option<usize> {
+        match self.phase {
+            Phase::UpSeg { size, .. } | Phase::BlkUp { size, .. } => Some(size.unwrap_or(capacity)),
+            _ => None,
+        }
+    }
+
+    fn handle_frame_inner(&mut self, now: Instant, frame: &CanFrame, rx_buf: &mut [u8]) {
         let Some(job) = self.job else { return };
         let bytes = frame.payload();
         let Some(&cmd) = bytes.first() else { return };
-        self.deadline = Some(now + self.cfg.timeout);
         if let Phase::BlkUp { at_end: false, .. } = self.phase
             && cmd != 0x80
         {
@@ -638,7 +701,7 @@ impl SdoClient {
                 },
             ) if ok_mux(i, s) => {
                 self.phase = Phase::InitUp;
-                self.handle_frame(now, frame, rx_buf);
+                self.handle_frame_inner(now, frame, rx_buf);
             }
             (
                 Phase::BlkUp {
