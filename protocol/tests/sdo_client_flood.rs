@@ -206,3 +206,44 @@ proptest! {
         prop_assert!(at <= Instant::ZERO + bound, "ended at {at:?}, bound {bound:?}");
     }
 }
+
+/// Block segments of an earlier attempt arriving after the client restarted (its abort crossed
+/// the server's stream) are ignored: the new attempt goes on and succeeds.
+#[test]
+fn stale_segments_after_a_retry_do_not_abort_the_new_attempt() {
+    let node = NodeId::new(NODE).unwrap();
+    let mut c = SdoClient::new(node, ClientConfig::default());
+    let mut rx = [0u8; 64];
+    let t = Instant::ZERO;
+    c.upload(t, INDEX, 0, Mode::Block).unwrap();
+    assert_eq!(c.poll_transmit(&[]).unwrap().data()[0], 0xA4);
+    // No answer: timeout, abort, new initiate.
+    let t = c.poll_timeout().unwrap();
+    c.handle_timeout(t);
+    assert!(matches!(c.poll_event(), Some(ClientEvent::Retrying { .. })));
+    assert_eq!(c.poll_transmit(&[]).unwrap().data()[0], 0x80);
+    assert_eq!(c.poll_transmit(&[]).unwrap().data()[0], 0xA4);
+    // A stale segment of the old attempt, then the answer to the new initiate.
+    c.handle_frame(t, &frame([0x05, 1, 2, 3, 4, 5, 6, 7]), &mut rx);
+    assert_eq!(c.poll_event(), None, "the stale segment ended the attempt");
+    c.handle_frame(t, &frame(initiate_answer(&[0xA4], 3).unwrap()), &mut rx);
+    assert_eq!(c.poll_transmit(&[]).unwrap().data()[0], 0xA3);
+    c.handle_frame(t, &frame([0x81, 9, 8, 7, 0, 0, 0, 0]), &mut rx);
+    assert_eq!(c.poll_transmit(&[]).unwrap().data()[..3], [0xA2, 1, 127]);
+    // End: 4 of 7 bytes unused (n = 4 → bits 4..2 = 100), CRC of [9, 8, 7].
+    let crc = protocol::crc16::checksum(&[9, 8, 7]).to_le_bytes();
+    c.handle_frame(
+        t,
+        &frame([0xC1 | (4 << 2), crc[0], crc[1], 0, 0, 0, 0, 0]),
+        &mut rx,
+    );
+    assert_eq!(
+        c.poll_event(),
+        Some(ClientEvent::Uploaded {
+            index: INDEX,
+            sub: 0,
+            len: 3
+        })
+    );
+    assert_eq!(rx[..3], [9, 8, 7]);
+}

@@ -387,6 +387,11 @@ impl SimAssembly {
         &self.modules[k]
     }
 
+    /// Module `k` as a shared handle (for a device that acts on it), `None` if out of range.
+    pub fn module_shared(&self, k: usize) -> Option<Rc<ModuleHandle>> {
+        self.modules.get(k).cloned()
+    }
+
     /// The chain lines: line k feeds module k, line n leaves the last one (stuck-at faults).
     pub fn chain_lines(&self) -> &[ChainLine] {
         &self.lines

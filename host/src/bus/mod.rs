@@ -50,6 +50,18 @@ pub enum BusError {
     /// The backend cannot queue more frames right now.
     #[error("transmit queue full")]
     TxFull,
+    /// A wait was ended by a stop request (SIGINT/SIGTERM) — not a failure of the bus.
+    #[error("interrupted by SIGINT/SIGTERM")]
+    Interrupted,
+    /// A wait reached the total time bound of the exchange it belongs to (e.g. a commissioning
+    /// phase): `what` names the exchange and the node, `limit_ms` the bound.
+    #[error("{what} did not end within its bound of {limit_ms} ms")]
+    Bound {
+        /// The exchange, e.g. `record upload of node 3 (serial 1003)`.
+        what: String,
+        /// The bound, ms (bus clock).
+        limit_ms: u64,
+    },
 }
 
 /// A CAN bus as the host's CANopen master sees it.

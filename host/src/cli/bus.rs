@@ -20,7 +20,7 @@ use protocol::record::ModuleRecord;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
 use crate::bus::{BusAddr, CanBus};
-use crate::cli::commission::{Known, load_known};
+use crate::cli::commission::{BoundArgs, Known, load_known};
 use crate::commission::{CommissionOptions, commission};
 use crate::cyclic::rt_arm::{CanopenArm, MasterPacing};
 use crate::cyclic::{CyclicOptions, configure};
@@ -165,6 +165,8 @@ pub struct CanArgs {
     /// `SECONDS:on:K` comma-separated (K = chain index from 0), virtual time.
     #[arg(long)]
     pub script: Option<String>,
+    #[command(flatten)]
+    pub bounds: BoundArgs,
 }
 
 /// Records of a `sim-plant:` spec and the simulated arm.
@@ -255,6 +257,7 @@ fn prepare<B: CanBus>(
     };
     copts.expected_modules = can.expect;
     known.apply(&mut copts);
+    can.bounds.apply(&mut copts);
     let c = commission(bus, &copts).context("commissioning")?;
     let mut yopts = if virtual_time {
         CyclicOptions::virtual_time(f64::from(rate))
@@ -263,6 +266,13 @@ fn prepare<B: CanBus>(
     };
     yopts.consumer_timeout = protocol::time::Duration::from_millis(can.consumer_timeout_ms);
     yopts.max_consecutive_misses = can.max_tpdo_misses;
+    yopts.stop = copts.stop;
+    if let Some(ms) = can.bounds.phase_timeout_ms {
+        yopts.configure_per_joint = protocol::time::Duration::from_millis(ms);
+    }
+    if let Some(ms) = can.bounds.sdo_timeout_ms {
+        yopts.sdo.timeout = protocol::time::Duration::from_millis(ms);
+    }
     let mut master = configure(bus, &c, &yopts).context("configuring the cyclic exchange")?;
     let producer = copts
         .heartbeat_period
@@ -391,13 +401,18 @@ fn recommission<B: CanBus>(
 ) -> anyhow::Result<(Vec<ModuleRecord>, CanopenArm<B>)> {
     let mut last = None;
     for attempt in 1..=MAX_ATTEMPTS {
-        // Let the arm settle: frames of the old configuration drain, new modules boot.
+        // Let the arm settle: frames of the old configuration drain, new modules boot (at most
+        // 4096 frames: a flood does not hold it; a signal ends it within one slice).
         let until = bus.now() + protocol::time::Duration::from_millis(500);
-        while bus
-            .recv(until)
-            .map_err(|e| anyhow::anyhow!("bus: {e}"))?
-            .is_some()
-        {}
+        let mut link = crate::commission::Link::new(&mut bus);
+        link.set_stop(Some(crate::commission::StopFlag(&bus_cycle::SIGNALLED)));
+        for _ in 0..4096 {
+            match link.recv(until) {
+                Ok(Some(_)) => {}
+                Ok(None) => break,
+                Err(e) => bail!("re-commissioning: {e}"),
+            }
+        }
         match prepare(&mut bus, &a.arm, &a.can, a.rate, virtual_time, known) {
             Ok((records, master, pacing, event)) => {
                 println!("{event}");
@@ -405,6 +420,9 @@ fn recommission<B: CanBus>(
                 return Ok((records, arm));
             }
             Err(e) => {
+                if bus_cycle::SIGNALLED.load(std::sync::atomic::Ordering::Relaxed) {
+                    return Err(e.context("re-commissioning"));
+                }
                 eprintln!("bus: re-commissioning attempt {attempt} of {MAX_ATTEMPTS}: {e:#}");
                 last = Some(e);
             }

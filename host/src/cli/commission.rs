@@ -17,7 +17,8 @@ use crate::characterization::CharacterizationFile;
 use crate::commission::report::{CommissionJson, text};
 use crate::commission::script::{self, ScriptedAssembly};
 use crate::commission::{
-    Addressing, CommissionOptions, Commissioned, WatchOptions, commission, watch,
+    Addressing, CommissionOptions, Commissioned, PhaseTimeouts, StopFlag, WatchOptions, commission,
+    watch,
 };
 use protocol::record::ModuleRecord;
 use protocol::wire::lss::LssAddress;
@@ -59,6 +60,36 @@ pub struct CommissionArgs {
     /// slower, and reported as a difference). Speeds up Fastscan; never required.
     #[arg(long)]
     pub known: Option<String>,
+    #[command(flatten)]
+    pub bounds: BoundArgs,
+}
+
+/// Time bounds of commissioning (shared by `commission` and `bus`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct BoundArgs {
+    /// Total time bound of every commissioning phase, ms (bus clock): reset, addressing (plus as
+    /// much again per module addressed), each module's record upload, each module's
+    /// configuration, and (`modrob bus`) the drive configuration per joint. Default: see
+    /// `host::commission::PhaseTimeouts` (real bus: 2 s per phase and per module).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=3_600_000))]
+    pub phase_timeout_ms: Option<u64>,
+    /// Longest wait of the SDO client for the module's next frame, ms (default: 100 on a real
+    /// bus, 5 on the simulated one); a transfer fails after 3 such timeouts.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=600_000))]
+    pub sdo_timeout_ms: Option<u64>,
+}
+
+impl BoundArgs {
+    /// Puts the bounds into `o`, and the SIGINT/SIGTERM flag as its stop request.
+    pub fn apply(&self, o: &mut CommissionOptions) {
+        if let Some(ms) = self.phase_timeout_ms {
+            o.timeouts = PhaseTimeouts::all(Duration::from_millis(ms));
+        }
+        if let Some(ms) = self.sdo_timeout_ms {
+            o.sdo.timeout = Duration::from_millis(ms);
+        }
+        o.stop = Some(StopFlag(&crate::rt::bus_cycle::SIGNALLED));
+    }
 }
 
 /// What `--known FILE[#ASSEMBLY]` tells the addressing.
@@ -187,6 +218,7 @@ fn options(
         o.addressing = Addressing::Ordered(order.clone());
     }
     o.expected_modules = args.expect;
+    args.bounds.apply(&mut o);
     let known = match &args.known {
         Some(k) => load_known(k)?,
         None => Known::default(),
@@ -257,6 +289,9 @@ fn run_on<B: CanBus + ?Sized>(
 }
 
 pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
+    // SIGINT/SIGTERM end every wait within `commission::link::STOP_SLICE` (commissioning and
+    // the watch), with an error naming the phase.
+    crate::rt::bus_cycle::install_signal_handlers();
     let addr: BusAddr = args
         .bus
         .parse()

@@ -67,6 +67,11 @@ pub struct SimArgs {
     /// seed; default: the records' nominal friction.
     #[arg(long)]
     pub plant_seed: Option<u64>,
+    /// Test-only hostile module: once the host starts a block upload from this node-ID, the
+    /// module stalls for good and a jammer sends out-of-sequence block segments on
+    /// 0x580 + node every millisecond (`sim::hostile::SdoJammer`).
+    #[arg(long, hide = true, value_parser = clap::value_parser!(u8).range(1..=127))]
+    pub jam_sdo: Option<u8>,
 }
 
 fn duration_arg(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
@@ -97,13 +102,23 @@ pub fn build(args: &SimArgs) -> anyhow::Result<SimAssembly> {
         command_deadline: Duration::from_millis(args.command_deadline_ms),
         ..AssemblyOptions::default()
     };
-    SimAssembly::new(&records, opts).with_context(|| {
+    let mut asm = SimAssembly::new(&records, opts).with_context(|| {
         format!(
             "building assembly {} of {}",
             args.assembly,
             args.modules.display()
         )
-    })
+    })?;
+    if let Some(node) = args.jam_sdo {
+        sim::hostile::SdoJammer::attach(&mut asm, usize::from(node) - 1, Duration::from_millis(1))
+            .with_context(|| {
+                format!(
+                    "--jam-sdo {node}: the assembly has {} modules",
+                    records.len()
+                )
+            })?;
+    }
+    Ok(asm)
 }
 
 struct Trace {

@@ -43,8 +43,9 @@ impl fmt::Display for Phase {
 /// Why commissioning failed. Nothing was built.
 #[derive(Debug, thiserror::Error)]
 pub enum CommissionError {
-    /// The bus backend failed (e.g. bus-off).
-    #[error("{phase}: bus failure: {source}")]
+    /// The bus backend failed (e.g. bus-off), a phase exceeded its bound
+    /// ([`BusError::Bound`]) or a signal ended it ([`BusError::Interrupted`]).
+    #[error("{phase}: {}", bus_message(source))]
     Bus {
         /// Phase.
         phase: Phase,
@@ -59,6 +60,19 @@ pub enum CommissionError {
         "addressing: no unconfigured module answered LSS (nothing connected, no power, or the chain line into the first module is stuck low)"
     )]
     NoModules,
+    /// Nobody answered LSS while the bus carried other traffic: the answers may have been
+    /// crowded out (LSS answers, 0x7E4, lose arbitration to every lower identifier).
+    #[error(
+        "addressing: no unconfigured module answered LSS while the bus carried {frames} foreign frame(s) (ids {}{}): the bus is busy or a node floods it",
+        ids.iter().map(|i| format!("{i:#05x}")).collect::<Vec<_>>().join(", "),
+        if *frames as usize > ids.len() && ids.len() >= super::link::FOREIGN_IDS { ", …" } else { "" }
+    )]
+    NoAnswerBusBusy {
+        /// Frames received during reset and addressing that were not LSS answers.
+        frames: u64,
+        /// Their identifiers, the first distinct ones (at most `link::FOREIGN_IDS`).
+        ids: Vec<u32>,
+    },
     /// Fewer (or more) modules than expected.
     #[error("addressing: found {found} module(s), expected {expected}{}", match last {
         Some((n, s)) if found < expected => format!("; the chain ends after node {n} (serial {s}): module {} is missing, unpowered, or the chain line from node {n} to it is stuck low/broken", n + 1),
@@ -165,6 +179,13 @@ pub enum CommissionError {
     /// The records do not make an arm.
     #[error("synthesis: {0}")]
     Synthesis(#[from] SynthesisError),
+}
+
+fn bus_message(e: &BusError) -> String {
+    match e {
+        BusError::Interrupted | BusError::Bound { .. } => e.to_string(),
+        e => format!("bus failure: {e}"),
+    }
 }
 
 impl CommissionError {

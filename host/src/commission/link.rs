@@ -1,10 +1,17 @@
 //! The commissioning master's view of the bus: a [`CanBus`] plus frame counting, host-CPU
 //! accounting and the bookkeeping of frames no exchange asked for (boot-ups, heartbeats).
 //!
+//! **Every wait is bounded and interruptible.** [`Link::recv`] waits in slices of at most
+//! [`STOP_SLICE`] (bus clock) and between slices checks the stop flag ([`Link::set_stop`]: a
+//! SIGINT/SIGTERM handler's flag → [`BusError::Interrupted`]) and the total bound of the exchange
+//! running ([`Link::bound`] → [`BusError::Bound`] naming the exchange and its node). A flood of
+//! frames therefore cannot keep a wait alive past its bound, and a signal ends it within one slice.
+//!
 //! Host CPU time is the calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`) minus the time
 //! spent inside the backend's `send`/`recv`: for the in-process simulated bus those calls run the
 //! simulated modules, which is not host work.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration as StdDuration;
 
 use protocol::cob::{self, Cob, NodeId};
@@ -31,6 +38,42 @@ pub fn thread_cpu() -> StdDuration {
     )
 }
 
+/// Longest single wait of [`Link::recv`] between two checks of the stop flag (bus clock: wall
+/// time on a real bus, virtual time on the simulated one).
+pub const STOP_SLICE: protocol::time::Duration = protocol::time::Duration::from_millis(20);
+
+/// Distinct identifiers of foreign frames [`Link`] keeps (see [`Link::foreign`]).
+pub const FOREIGN_IDS: usize = 8;
+
+/// A stop request shared with a signal handler or another thread (compared by address).
+#[derive(Clone, Copy, Debug)]
+pub struct StopFlag(pub &'static AtomicBool);
+
+impl StopFlag {
+    /// Whether a stop was requested.
+    pub fn is_set(self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+impl PartialEq for StopFlag {
+    fn eq(&self, other: &Self) -> bool {
+        std::ptr::eq(self.0, other.0)
+    }
+}
+
+/// A total time bound of an exchange (a commissioning phase, one module's upload), see
+/// [`Link::bound`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Bound {
+    /// Bus time the exchange must have ended by.
+    pub until: Instant,
+    /// The exchange and its node, for the error.
+    pub what: String,
+    /// The bound as given.
+    pub limit: protocol::time::Duration,
+}
+
 /// Something a node announced on its own while the master was busy with something else.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Unsolicited {
@@ -50,10 +93,17 @@ pub struct Link<'a, B: CanBus + ?Sized> {
     /// LSS *identify slave* answers (0x7E4, 0x4F) received so far — lets an exchange that ran
     /// while an LSS probe was outstanding see whether the probe was answered.
     pub identify_answers: u64,
+    /// Frames received that were not LSS answers (0x7E4): what else the bus carried — a busy
+    /// bus or a flooding node explains LSS answers that never came.
+    pub foreign: u64,
+    /// The first [`FOREIGN_IDS`] distinct identifiers of those frames.
+    pub foreign_ids: Vec<u32>,
     io_cpu: StdDuration,
     unsolicited: Vec<Unsolicited>,
     bitrate: u32,
     tx_done: Instant,
+    stop: Option<StopFlag>,
+    bound: Option<Bound>,
 }
 
 impl<'a, B: CanBus + ?Sized> Link<'a, B> {
@@ -70,11 +120,70 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
             sent: 0,
             received: 0,
             identify_answers: 0,
+            foreign: 0,
+            foreign_ids: Vec::with_capacity(FOREIGN_IDS),
             io_cpu: StdDuration::ZERO,
             unsolicited: Vec::with_capacity(256),
             bitrate: bitrate.max(1),
             tx_done: now,
+            stop: None,
+            bound: None,
         }
+    }
+
+    /// Waits end with [`BusError::Interrupted`] once `stop` is set (`None`: never).
+    pub fn set_stop(&mut self, stop: Option<StopFlag>) {
+        self.stop = stop;
+    }
+
+    /// Whether the stop flag is set.
+    pub fn stopped(&self) -> bool {
+        self.stop.is_some_and(StopFlag::is_set)
+    }
+
+    /// From now on, waits end with [`BusError::Bound`] once `limit` (bus clock) has passed;
+    /// returns the bound it replaces (give it to [`Link::restore_bound`]).
+    pub fn bound(&mut self, what: String, limit: protocol::time::Duration) -> Option<Bound> {
+        let until = self.now() + limit;
+        self.bound.replace(Bound { until, what, limit })
+    }
+
+    /// Puts back the bound [`Link::bound`] replaced, pushed back by `pause` (time spent in the
+    /// inner exchange that the outer bound does not count).
+    pub fn restore_bound(&mut self, prev: Option<Bound>, pause: protocol::time::Duration) {
+        self.bound = prev.map(|mut b| {
+            b.until += pause;
+            b
+        });
+    }
+
+    /// Extends the running bound by `more` (e.g. one more module addressed).
+    pub fn extend_bound(&mut self, more: protocol::time::Duration) {
+        if let Some(b) = &mut self.bound {
+            b.until += more;
+            b.limit += more;
+        }
+    }
+
+    /// Ends the running bound.
+    pub fn clear_bound(&mut self) {
+        self.bound = None;
+    }
+
+    /// `Err` if the stop flag is set or the bound has passed.
+    pub fn check(&self) -> Result<(), BusError> {
+        if self.stopped() {
+            return Err(BusError::Interrupted);
+        }
+        if let Some(b) = &self.bound
+            && self.bus.now() >= b.until
+        {
+            return Err(BusError::Bound {
+                what: b.what.clone(),
+                limit_ms: u64::try_from(b.limit.as_millis()).unwrap_or(u64::MAX),
+            });
+        }
+        Ok(())
     }
 
     /// Worst-case transmission time of `f` on this bus (stuffing included).
@@ -112,12 +221,25 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
     }
 
     /// The next frame until `deadline`; boot-ups and heartbeats are also noted (see
-    /// [`Link::take_unsolicited`]) and still returned.
+    /// [`Link::take_unsolicited`]) and still returned. Waits in slices of [`STOP_SLICE`]; ends
+    /// with an error when the stop flag is set or the running bound passes (module docs).
     pub fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
-        let t0 = thread_cpu();
-        let r = self.bus.recv(deadline);
-        self.io_cpu += thread_cpu().saturating_sub(t0);
-        let f = r?;
+        let f = loop {
+            self.check()?;
+            let now = self.bus.now();
+            let mut until = deadline.min(now + STOP_SLICE);
+            if let Some(b) = &self.bound {
+                until = until.min(b.until);
+            }
+            let t0 = thread_cpu();
+            let r = self.bus.recv(until);
+            self.io_cpu += thread_cpu().saturating_sub(t0);
+            match r? {
+                Some(f) => break Some(f),
+                None if self.bus.now() >= deadline => break None,
+                None => {}
+            }
+        };
         if let Some(f) = &f {
             self.received += 1;
             let now = self.bus.now();
@@ -131,6 +253,13 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
     }
 
     fn note(&mut self, f: &CanFrame) {
+        let raw = f.raw_id();
+        if f.cob_id() != Some(cob::LSS_SLAVE_TO_MASTER) {
+            self.foreign += 1;
+            if self.foreign_ids.len() < FOREIGN_IDS && !self.foreign_ids.contains(&raw) {
+                self.foreign_ids.push(raw);
+            }
+        }
         let Some(id) = f.cob_id() else { return };
         if id == cob::LSS_SLAVE_TO_MASTER && f.payload().first() == Some(&0x4F) {
             self.identify_answers += 1;

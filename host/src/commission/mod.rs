@@ -35,7 +35,11 @@
 //! Every wait has a timeout and every exchange bounded retries (LSS: [`LssTiming`], SDO:
 //! `protocol::sdo::client::ClientConfig`, the whole sequence: [`CommissionOptions::attempts`] for
 //! the faults a restart can cure — a node that reset, a module lost during Fastscan, a missing
-//! boot-up). Errors ([`CommissionError`]) name the node, the serial when known, and the phase.
+//! boot-up). On top of that **every phase has a total time bound** ([`PhaseTimeouts`], bus
+//! clock; scaled to the number of modules), enforced by the [`Link`] whatever the bus carries —
+//! a flood of frames cannot keep a phase alive — and exceeding it is an error naming the phase
+//! and the node ([`link::Bound`]); with [`CommissionOptions::stop`] set (the CLI passes its
+//! SIGINT/SIGTERM flag) every wait ends within [`link::STOP_SLICE`] of a signal. Errors ([`CommissionError`]) name the node, the serial when known, and the phase.
 //! **Nothing half-applied:** a [`Commissioned`] (with its model) exists only if every record
 //! decoded, validated and synthesized.
 //!
@@ -60,7 +64,7 @@ use protocol::time::Duration;
 
 pub use addressing::{Assigned, LssTiming};
 pub use error::{CommissionError, Phase};
-pub use link::Link;
+pub use link::{Link, StopFlag};
 pub use watch::{Change, WatchOptions, WatchOutcome, watch};
 
 use crate::bus::CanBus;
@@ -107,6 +111,69 @@ pub struct CommissionOptions {
     pub attempts: u8,
     /// Model synthesis options.
     pub synthesis: SynthesisOptions,
+    /// Total time bound of every phase (bus clock).
+    pub timeouts: PhaseTimeouts,
+    /// Stop request (SIGINT/SIGTERM): every wait ends with [`crate::bus::BusError::Interrupted`]
+    /// once it is set.
+    pub stop: Option<StopFlag>,
+}
+
+/// Total time bounds of the commissioning phases, bus clock (virtual time on the simulated bus,
+/// wall time on a real one). Each counts from the start of its phase, whatever frames arrive;
+/// exceeding one ends commissioning with an error naming the phase and the node
+/// (`… did not end within its bound of N ms`). The boot-up wait is bounded by
+/// [`CommissionOptions::boot_up_timeout`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PhaseTimeouts {
+    /// The reset: NMT reset communication, the LSS un-configure, the boot-ups of nodes that
+    /// kept a node-ID, until the bus was quiet for one LSS window.
+    pub reset: Duration,
+    /// LSS addressing: this much for the scan, plus [`PhaseTimeouts::addressing_per_module`]
+    /// for every module addressed (record uploads interleaved with the scan are not counted).
+    pub addressing: Duration,
+    /// Added to the addressing bound per module addressed.
+    pub addressing_per_module: Duration,
+    /// The record upload of one module (every retry of the SDO client included).
+    pub upload_per_module: Duration,
+    /// The configuration (heartbeat objects) of one module.
+    pub configure_per_module: Duration,
+}
+
+impl PhaseTimeouts {
+    /// For a real bus: reset 2 s, addressing 2 s + 2 s per module, upload 2 s per module,
+    /// configuration 1 s per module — 10–100× what each takes on a healthy bus.
+    pub const fn real_bus() -> Self {
+        PhaseTimeouts {
+            reset: Duration::from_secs(2),
+            addressing: Duration::from_secs(2),
+            addressing_per_module: Duration::from_secs(2),
+            upload_per_module: Duration::from_secs(2),
+            configure_per_module: Duration::from_secs(1),
+        }
+    }
+
+    /// For the simulated bus (virtual time): reset 0.5 s, addressing 0.5 s + 1 s per module,
+    /// upload 0.2 s per module, configuration 0.1 s per module.
+    pub const fn virtual_time() -> Self {
+        PhaseTimeouts {
+            reset: Duration::from_millis(500),
+            addressing: Duration::from_millis(500),
+            addressing_per_module: Duration::from_secs(1),
+            upload_per_module: Duration::from_millis(200),
+            configure_per_module: Duration::from_millis(100),
+        }
+    }
+
+    /// Every bound (the per-module ones per module) set to `d` (`--phase-timeout-ms`).
+    pub const fn all(d: Duration) -> Self {
+        PhaseTimeouts {
+            reset: d,
+            addressing: d,
+            addressing_per_module: d,
+            upload_per_module: d,
+            configure_per_module: d,
+        }
+    }
 }
 
 impl CommissionOptions {
@@ -138,6 +205,8 @@ impl CommissionOptions {
             host_heartbeat: None,
             attempts: 2,
             synthesis: SynthesisOptions::default(),
+            timeouts: PhaseTimeouts::real_bus(),
+            stop: None,
         }
     }
 
@@ -167,6 +236,7 @@ impl CommissionOptions {
                 crc: true,
             },
             boot_up_timeout: Duration::from_millis(5),
+            timeouts: PhaseTimeouts::virtual_time(),
             ..Self::real_bus()
         }
     }
@@ -257,7 +327,11 @@ pub fn commission<B: CanBus + ?Sized>(
                 c.notes = notes;
                 return Ok(c);
             }
-            Err(e) if e.is_retryable() && attempt < attempts => {
+            Err(e)
+                if e.is_retryable()
+                    && attempt < attempts
+                    && !opts.stop.is_some_and(StopFlag::is_set) =>
+            {
                 log::warn!("commissioning attempt {attempt} failed, restarting: {e}");
                 notes.push(format!("attempt {attempt} restarted: {e}"));
             }
@@ -273,6 +347,7 @@ fn attempt_once<B: CanBus + ?Sized>(
 ) -> Result<Commissioned, CommissionError> {
     let cpu0 = link::thread_cpu();
     let mut link = Link::new(bus);
+    link.set_stop(opts.stop);
     let t0 = link.now();
     let mut phases: Vec<(String, f64)> = Vec::with_capacity(6);
     let mut mark = t0;
@@ -299,12 +374,21 @@ fn attempt_once<B: CanBus + ?Sized>(
     let mut lss = opts.lss.clone();
     let mut up;
     let mut scan_time;
+    let tmo = opts.timeouts;
+    link.bound("reset".into(), tmo.reset);
     let assigned = loop {
         // The global un-configure is queued right behind the reset (every node acts on the
         // frames in order), so the wait for boot-ups overlaps it.
         let stale = reset_communication(&mut link, opts, true)?;
         if stale_rounds == 0 {
             phase_done("reset", &link, &mut phases, 0.0);
+            let limit = match &opts.addressing {
+                Addressing::Chain => tmo.addressing,
+                Addressing::Ordered(order) => {
+                    tmo.addressing + tmo.addressing_per_module * order.len().max(1) as u32
+                }
+            };
+            link.bound("addressing".into(), limit);
         }
         let mut still: Vec<NodeId> = Vec::new();
         if !stale.is_empty() {
@@ -338,6 +422,7 @@ fn attempt_once<B: CanBus + ?Sized>(
         let scan_t0 = link.now();
         let assigned = match &opts.addressing {
             Addressing::Chain => addressing::chain_scan(&mut link, &lss, &mut |l, a| {
+                l.extend_bound(tmo.addressing_per_module);
                 if interleave {
                     up.catch_up(l, a)
                 } else {
@@ -350,7 +435,20 @@ fn attempt_once<B: CanBus + ?Sized>(
             }),
             Addressing::Ordered(order) => addressing::ordered_scan(&mut link, &lss, order)
                 .map_err(CommissionError::from_addressing),
-        }?;
+        };
+        // Nobody answered before the bound while other traffic was seen: say what was seen.
+        let assigned = match assigned {
+            Err(CommissionError::Bus {
+                source: crate::bus::BusError::Bound { .. },
+                ..
+            }) if link.identify_answers == 0 && link.foreign > 0 => {
+                return Err(CommissionError::NoAnswerBusBusy {
+                    frames: link.foreign,
+                    ids: link.foreign_ids.clone(),
+                });
+            }
+            r => r?,
+        };
         scan_time = link.now() - scan_t0;
         // Still-configured nodes that were not reached?
         let reached = |n: &NodeId| assigned.iter().any(|a| a.node == *n);
@@ -372,11 +470,18 @@ fn attempt_once<B: CanBus + ?Sized>(
             still.iter().map(|n| n.get()).collect::<Vec<_>>()
         ));
     };
+    if assigned.is_empty() && link.foreign > 0 {
+        return Err(CommissionError::NoAnswerBusBusy {
+            frames: link.foreign,
+            ids: link.foreign_ids.clone(),
+        });
+    }
     check_assigned(&assigned, opts)?;
     // Bus time of the uploads interleaved with the last scan is reported as upload time.
     let interleaved = ms(up.bus_time.min(scan_time));
     phase_done("addressing", &link, &mut phases, interleaved);
     let chain_end = assigned.len();
+    link.clear_bound();
 
     // 3. boot-ups
     wait_boot_ups(&mut link, &assigned, opts, &mut up.booted)?;
@@ -405,6 +510,10 @@ fn attempt_once<B: CanBus + ?Sized>(
     phase_done("synthesis", &link, &mut phases, 0.0);
 
     // 6. configuration
+    link.bound(
+        "configuration".into(),
+        tmo.configure_per_module * assigned.len() as u32,
+    );
     for a in &assigned {
         if let Some(p) = opts.heartbeat_period {
             let v = u16::try_from(p.as_millis()).unwrap_or(u16::MAX);
@@ -437,6 +546,7 @@ fn attempt_once<B: CanBus + ?Sized>(
         }
     }
     check_resets(&mut link, &assigned, Phase::Configure)?;
+    link.clear_bound();
     phase_done("configure", &link, &mut phases, 0.0);
 
     let frames = link.sent + link.received;
@@ -684,7 +794,13 @@ impl<'o> Uploader<'o> {
         a: &Assigned,
     ) -> Result<(ModuleInfo, ModuleRecord), CommissionError> {
         let serial = a.address.serial;
-        let (len, n) = sdo::upload(
+        // Its own bound; time spent here does not count against the addressing bound.
+        let t0 = link.now();
+        let outer = link.bound(
+            format!("record upload of node {} (serial {serial})", a.node.get()),
+            self.opts.timeouts.upload_per_module,
+        );
+        let r = sdo::upload(
             link,
             a.node,
             self.opts.sdo,
@@ -692,8 +808,11 @@ impl<'o> Uploader<'o> {
             0,
             Mode::Block,
             &mut self.buf,
-        )
-        .map_err(|e| CommissionError::sdo(Phase::Upload, a, objects::RECORD, 0, e))?;
+        );
+        let pause = link.now() - t0;
+        link.restore_bound(outer, pause);
+        let (len, n) =
+            r.map_err(|e| CommissionError::sdo(Phase::Upload, a, objects::RECORD, 0, e))?;
         if n.retries > 0 {
             self.notes.push(format!(
                 "node {} (serial {serial}): record upload retried {} time(s)",

@@ -148,13 +148,19 @@ enum Seen {
     Quiet,
 }
 
+/// Longest a `--watch` probe may take, in probe windows (it waits one window, extended by at
+/// most 16 frames that may have delayed it): past it, [`BusError::Bound`].
+pub const PROBE_BOUND_WINDOWS: u32 = 20;
+
 fn observe<B: CanBus + ?Sized>(
     bus: &mut B,
     nodes: &[(u8, u32)],
     w: &WatchOptions,
     stop_at: Option<Instant>,
+    stop: Option<super::StopFlag>,
 ) -> Result<Option<(Instant, Change)>, BusError> {
     let mut link = Link::new(bus);
+    link.set_stop(stop);
     let start = link.now();
     let mut last: Vec<Instant> = vec![start; nodes.len()];
     let mut next_probe = start + w.probe_period;
@@ -197,7 +203,13 @@ fn observe<B: CanBus + ?Sized>(
             return Ok(Some((now, Change::Lost { node, serial })));
         }
         if now >= next_probe {
-            if addressing::any_unconfigured(&mut link, w.probe_window)? {
+            link.bound(
+                "watch: the LSS probe for a new module".into(),
+                w.probe_window * PROBE_BOUND_WINDOWS,
+            );
+            let answered = addressing::any_unconfigured(&mut link, w.probe_window)?;
+            link.clear_bound();
+            if answered {
                 return Ok(Some((link.now(), Change::NewModule)));
             }
             next_probe = link.now() + w.probe_period;
@@ -236,7 +248,7 @@ pub fn watch<B: CanBus + ?Sized>(
                 bus_error: None,
             };
         }
-        let seen = match observe(bus, &nodes, w, w.until) {
+        let seen = match observe(bus, &nodes, w, w.until, opts.stop) {
             Ok(s) => s,
             Err(e) => {
                 return WatchOutcome {

@@ -130,6 +130,11 @@ pub fn configure<B: CanBus + ?Sized>(
         heartbeat: None,
         feed: None,
     };
+    s.link.set_stop(opts.stop);
+    s.link.bound(
+        "drive configuration".into(),
+        opts.configure_per_joint * joints.len() as u32,
+    );
     // 1. Refusals first: nothing is written to any module before every joint passed.
     for jt in &joints {
         let st = s.read_u32(jt.node, jt.serial, objects::MODULE_STATUS, 0, 4)?;
@@ -225,6 +230,10 @@ pub fn configure<B: CanBus + ?Sized>(
     // 4. CiA 402 enable, the watchdog of the joints enabled so far fed with zero torque.
     s.feed = Some((zero_feed(&groups, sync), period, s.link.now()));
     if let Err(e) = enable_all(&mut s, &joints) {
+        // Disable what was enabled, even after a stop request or past the bound (each write
+        // is bounded by the SDO client's timeouts).
+        s.link.set_stop(None);
+        s.link.clear_bound();
         for jt in &joints {
             let _ = s.write(
                 jt.node,
@@ -237,6 +246,7 @@ pub fn configure<B: CanBus + ?Sized>(
         }
         return Err(e);
     }
+    s.link.clear_bound();
     let next_heartbeat = s.heartbeat.as_ref().map_or(s.link.now(), |h| h.2);
     // SYNC on whole multiples of the period of the bus clock (deterministic phase).
     let now = s.link.now();

@@ -157,6 +157,12 @@ pub struct CyclicOptions {
     pub max_consecutive_misses: u32,
     /// SDO client settings for configuration and stop.
     pub sdo: ClientConfig,
+    /// Total time bound of the drive configuration ([`configure`]) per joint, bus clock;
+    /// exceeding it is an error naming the joint's node being configured.
+    pub configure_per_joint: Duration,
+    /// Stop request (SIGINT/SIGTERM): [`configure`]'s waits end once it is set; drives already
+    /// enabled are disabled again (controlword 0, NMT pre-operational).
+    pub stop: Option<crate::commission::StopFlag>,
 }
 
 impl CyclicOptions {
@@ -178,16 +184,20 @@ impl CyclicOptions {
                 blksize: 127,
                 crc: true,
             },
+            configure_per_joint: Duration::from_millis(200),
+            stop: None,
         }
     }
 
-    /// For a real bus: as [`Self::virtual_time`] with an SDO timeout of 100 ms.
+    /// For a real bus: as [`Self::virtual_time`] with an SDO timeout of 100 ms and a drive
+    /// configuration bound of 2 s per joint.
     pub fn real_bus(rate_hz: f64) -> Self {
         CyclicOptions {
             sdo: ClientConfig {
                 timeout: Duration::from_millis(100),
                 ..Self::virtual_time(rate_hz).sdo
             },
+            configure_per_joint: Duration::from_secs(2),
             ..Self::virtual_time(rate_hz)
         }
     }

@@ -372,6 +372,12 @@ pub fn run_controller(
         {
             break *s.payload();
         }
+        if stop.load(Ordering::Relaxed) {
+            bail!(
+                "interrupted by SIGINT/SIGTERM while waiting for the bus-cycle process of arm {:?}",
+                opts.arm
+            );
+        }
         if clock::now_ns() - start > opts.connect_timeout_ms * 1_000_000 {
             bail!(
                 "no bus-cycle process for arm {:?} within {} ms (no status on {})",
@@ -390,6 +396,12 @@ pub fn run_controller(
             let m = loop {
                 if let Some(m) = ports.model.receive().map_err(|e| anyhow!("model: {e:?}"))? {
                     break *m.payload();
+                }
+                if stop.load(Ordering::Relaxed) {
+                    bail!(
+                        "interrupted by SIGINT/SIGTERM while waiting for the model of arm {:?}",
+                        opts.arm
+                    );
                 }
                 if clock::now_ns() - start > opts.connect_timeout_ms * 1_000_000 {
                     bail!(

@@ -792,6 +792,13 @@ impl SdoClient {
             ) => self.done(ClientEvent::Downloaded { index, sub }),
             // Frames from an earlier attempt or for another object: ignore.
             (_, SdoResponse::InitiateUpload { .. } | SdoResponse::InitiateDownload { .. }) => {}
+            // Segments of an earlier attempt still arriving while this one is initiated (a
+            // block the server was streaming when our abort crossed it): ignore. Ignored frames
+            // do not restart the timeout, so they cannot keep the attempt alive.
+            (
+                Phase::InitUp | Phase::BlkUpInit,
+                SdoResponse::UploadSegment(_) | SdoResponse::DownloadSegment { .. },
+            ) => {}
             _ => self.fail_local(AbortCode::InvalidCommand),
         }
     }

@@ -209,6 +209,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
                 script: None,
                 command_deadline_ms: 10,
                 seed: 1,
+                bounds: crate::cli::commission::BoundArgs::default(),
             };
             let (rec, arm, event) =
                 canopen_arm(asm, &arm_name, &can, a.rate, true, &Known::default())?;
