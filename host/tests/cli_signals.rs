@@ -256,10 +256,70 @@ fn control_waiting_for_its_bus_ends_on_sigterm_within_1_s() {
         "60000",
     ]);
     std::thread::sleep(Duration::from_millis(1500));
-    assert!(p.child.try_wait().unwrap().is_none(), "control ended on its own");
+    assert!(
+        p.child.try_wait().unwrap().is_none(),
+        "control ended on its own"
+    );
     let (code, took) = p.signal_and_wait(libc::SIGTERM, Duration::from_secs(1));
     eprintln!("modrob control waiting for the bus: SIGTERM → exit {code} in {took:?}");
     assert_eq!(code, 1);
     let err = p.stderr();
-    assert!(err.contains("interrupted by SIGINT/SIGTERM"), "stderr: {err}");
+    assert!(
+        err.contains("interrupted by SIGINT/SIGTERM"),
+        "stderr: {err}"
+    );
+}
+
+/// The phase bounds hold in wall time too (socketcand): with the SDO timeout at 10 minutes, the
+/// jammed upload ends at its 300 ms bound, naming the phase and the node.
+#[test]
+fn commission_phase_bound_ends_a_jammed_upload_in_wall_time() {
+    let _s = serial();
+    let (_sim, port) = jammed_sim();
+    let spec = format!("socketcand:127.0.0.1:{port}/can0");
+    let t = Instant::now();
+    let mut p = Cmd::spawn(&[
+        "commission",
+        "--bus",
+        &spec,
+        "--phase-timeout-ms",
+        "300",
+        "--sdo-timeout-ms",
+        "600000",
+    ]);
+    let code = loop {
+        if let Some(s) = p.child.try_wait().unwrap() {
+            break s.code().unwrap_or(-1);
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "commission did not end"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    eprintln!(
+        "modrob commission, jammed upload, 300 ms bound: exit {code} after {:?}",
+        t.elapsed()
+    );
+    assert_eq!(code, 1);
+    let err = p.stderr();
+    assert!(
+        err.contains(
+            "record upload: record upload of node 2 (serial 1002) did not end within its bound of 300 ms"
+        ),
+        "stderr: {err}"
+    );
+}
+
+#[test]
+fn sim_serving_socketcand_ends_on_sigterm_within_1_s() {
+    let _s = serial();
+    let (mut sim, _port) = jammed_sim();
+    let t = Instant::now();
+    sim.sigterm();
+    let (code, _) = sim.finish(Duration::from_secs(1));
+    eprintln!(
+        "modrob sim --socketcand: SIGTERM → exit {code} in {:?}",
+        t.elapsed()
+    );
 }
