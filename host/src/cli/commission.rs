@@ -281,8 +281,12 @@ fn run_on<B: CanBus + ?Sized>(
                 Err(e) => eprintln!("  re-commissioning failed: {e}"),
             }
         });
-        if let Some(e) = out.bus_error {
-            anyhow::bail!("watch: bus failure: {e}");
+        match out.bus_error {
+            Some(e @ (crate::bus::BusError::Interrupted | crate::bus::BusError::Bound { .. })) => {
+                anyhow::bail!("watch: {e}")
+            }
+            Some(e) => anyhow::bail!("watch: bus failure: {e}"),
+            None => {}
         }
     }
     Ok(ExitCode::SUCCESS)
