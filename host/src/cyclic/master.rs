@@ -14,6 +14,10 @@ use super::{
     CycleBudget, CycleStats, CyclicError, CyclicMaster, Group, JointSample, TpdoLayout, objects,
 };
 use crate::bus::CanBus;
+
+/// Total time bound of [`CyclicMaster::stop`], bus clock: well inside the 1 s in which a
+/// signal must end `modrob bus` (a healthy arm comes to rest in a few ms).
+pub const STOP_BOUND: Duration = Duration::from_millis(600);
 use crate::commission::link::Link;
 
 impl CyclicMaster {
@@ -471,7 +475,8 @@ impl CyclicMaster {
 
     /// Brings the arm to rest: zero torque (RPDOs + SYNC), CiA 402 quick stop (controlword
     /// 0x02) then disable voltage (0x00), the host heartbeat consumer off (0x1016:1 = 0), NMT
-    /// pre-operational. Tries every joint even when one fails; returns the first error.
+    /// pre-operational. Tries every joint even when one fails; returns the first error. Takes at
+    /// most [`STOP_BOUND`] (bus clock) whatever the modules do.
     pub fn stop<B: CanBus + ?Sized>(&mut self, bus: &mut B) -> Result<(), CyclicError> {
         let zeros = [0i16; TorqueGroup::JOINTS_PER_FRAME];
         for g in 0..self.groups.len() {
@@ -483,6 +488,11 @@ impl CyclicMaster {
         let sync = self.sync;
         self.send(bus, &sync)?;
         let mut s = self.sdo(bus);
+        // Bounded whatever the modules do (a signal must end the process within 1 s): past the
+        // bound the remaining writes fail at once; the NMT pre-operational frames below are sent
+        // in any case, and the host heartbeat stops, which faults every drive whose consumer
+        // entry could not be cleared.
+        s.link.bound("bringing the arm to rest".into(), STOP_BOUND);
         let mut first: Option<CyclicError> = None;
         for jt in &self.joints {
             let r = (|| {

@@ -95,6 +95,7 @@ use protocol::wire::CanFrame;
 pub use budget::{CycleBudget, TpdoLayout, choose_layout, cycle_budget};
 pub use configure::configure;
 pub use error::CyclicError;
+pub use master::STOP_BOUND;
 
 #[cfg(doc)]
 use crate::commission::Commissioned;
