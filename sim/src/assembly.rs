@@ -30,7 +30,8 @@ use protocol::record::{self, EncodeError, MAX_ENCODED_LEN, ModuleRecord};
 use protocol::time::{Duration, Instant};
 
 use crate::bus::{BusConfig, NodeConfig};
-use crate::gpio::{ChainLine, ChainOutput, daisy_chain};
+use crate::flash::CutMode;
+use crate::gpio::{ChainLine, ChainOutput, Stuck, daisy_chain};
 use crate::hw::{JointCell, SimActuator, SimEncoder, joint_cell};
 use crate::module::{ModuleFlash, ModuleHandle, SharedFlash, SimModule};
 use crate::plant::{DEFAULT_COUNTS_PER_REV, Plant, PlantConfig, PlantError};
@@ -232,6 +233,122 @@ impl Device for PlantDevice {
     }
 }
 
+/// A fault that a [`SimAssembly::schedule`] applies at a given virtual time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScheduledFault {
+    /// Switch module `module`'s supply (a reboot is `on: false` then later `on: true`).
+    Power {
+        /// Chain index.
+        module: usize,
+        /// Supply on.
+        on: bool,
+    },
+    /// Set or clear a stuck-at fault on chain line `line` (line k feeds module k).
+    Stuck {
+        /// Line index, 0..=modules.
+        line: usize,
+        /// The fault; `None` clears it.
+        stuck: Option<Stuck>,
+    },
+    /// Arm a flash power cut on module `module`: `after_ops` more operations complete, the next
+    /// is interrupted ([`crate::flash::SimFlash::cut_power_after`]); the module reboots (its
+    /// supply fails) when the cut happens, see [`SimAssembly::schedule`].
+    FlashCut {
+        /// Chain index.
+        module: usize,
+        /// Operations that still complete.
+        after_ops: u64,
+        /// What the interrupted operation leaves.
+        mode: CutMode,
+    },
+}
+
+/// The device applying a [`SimAssembly::schedule`].
+struct FaultSchedule {
+    /// (time, fault), sorted by time; `next` is the first not yet applied.
+    plan: Vec<(Instant, ScheduledFault)>,
+    next: usize,
+    modules: Vec<Rc<ModuleHandle>>,
+    devices: Vec<DeviceId>,
+    lines: Vec<ChainLine>,
+    /// Modules with an armed flash cut: power off when the flash died, on again 1 ms later.
+    cuts: Vec<(usize, Option<Instant>)>,
+}
+
+/// How long a module whose flash lost power stays off before its supply returns.
+pub const FLASH_CUT_OFF_TIME: Duration = Duration::from_millis(1);
+/// Period at which a schedule with an armed flash cut checks whether the cut happened.
+const CUT_WATCH: Duration = Duration::from_micros(100);
+
+impl Device for FaultSchedule {
+    fn poll(&mut self, now: Instant, ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
+        while let Some(&(t, f)) = self.plan.get(self.next) {
+            if t > now {
+                break;
+            }
+            self.next += 1;
+            match f {
+                ScheduledFault::Power { module, on } => {
+                    if let (Some(m), Some(d)) = (self.modules.get(module), self.devices.get(module))
+                    {
+                        m.set_power(on);
+                        ctx.wake(*d, now);
+                    }
+                }
+                ScheduledFault::Stuck { line, stuck } => {
+                    if let Some(l) = self.lines.get(line) {
+                        l.set_stuck(stuck);
+                        for d in &self.devices {
+                            ctx.wake(*d, now);
+                        }
+                    }
+                }
+                ScheduledFault::FlashCut {
+                    module,
+                    after_ops,
+                    mode,
+                } => {
+                    if let Some(m) = self.modules.get(module) {
+                        m.flash.0.borrow_mut().cut_power_after(after_ops, mode);
+                        self.cuts.push((module, None));
+                    }
+                }
+            }
+        }
+        // A flash that lost its supply: the module's supply is gone too — off now, back on
+        // after FLASH_CUT_OFF_TIME (a brown-out reboot).
+        let mut i = 0;
+        while i < self.cuts.len() {
+            let (k, off_since) = self.cuts[i];
+            let (Some(m), Some(d)) = (self.modules.get(k), self.devices.get(k)) else {
+                self.cuts.swap_remove(i);
+                continue;
+            };
+            match off_since {
+                None if m.flash.0.borrow().is_dead() => {
+                    m.set_power(false);
+                    ctx.wake(*d, now);
+                    self.cuts[i].1 = Some(now);
+                }
+                Some(t) if now >= t + FLASH_CUT_OFF_TIME => {
+                    m.set_power(true);
+                    ctx.wake(*d, now);
+                    self.cuts.swap_remove(i);
+                    continue;
+                }
+                _ => {}
+            }
+            i += 1;
+        }
+        let next_plan = self.plan.get(self.next).map(|(t, _)| *t);
+        let watch = (!self.cuts.is_empty()).then_some(now + CUT_WATCH);
+        match (next_plan, watch) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+}
+
 /// A simulated assembly with its host endpoint. See the module documentation.
 pub struct SimAssembly {
     client: SimBusClient,
@@ -415,6 +532,34 @@ impl SimAssembly {
     /// The plant, if any.
     pub fn plant(&self) -> Option<&Rc<RefCell<Plant>>> {
         self.plant.as_ref()
+    }
+
+    /// Module `k`'s shared handle (for an observer device that outlives borrows of the assembly).
+    pub fn module_handle(&self, k: usize) -> Rc<ModuleHandle> {
+        self.modules[k].clone()
+    }
+
+    /// The world device of module `k`.
+    pub fn module_device(&self, k: usize) -> DeviceId {
+        self.devices[k]
+    }
+
+    /// Applies each fault at its virtual time (a device of the world: exact to the µs, whatever
+    /// the host is doing). An armed [`ScheduledFault::FlashCut`] also cuts the module's supply
+    /// when the flash dies (within 100 µs) and restores it [`FLASH_CUT_OFF_TIME`] later, so the
+    /// module reboots from what the flash holds. Faults naming a module or line that does not
+    /// exist are ignored. Call once per assembly (a second call adds a second schedule).
+    pub fn schedule(&mut self, mut plan: Vec<(Instant, ScheduledFault)>) {
+        plan.sort_by_key(|(t, _)| *t);
+        let dev = FaultSchedule {
+            plan,
+            next: 0,
+            modules: self.modules.clone(),
+            devices: self.devices.clone(),
+            lines: self.lines.clone(),
+            cuts: Vec::new(),
+        };
+        self.client.world_mut().add_device(Box::new(dev), None);
     }
 }
 

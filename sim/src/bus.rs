@@ -15,7 +15,9 @@
 //! * Errors ([`crate::fault`]): a corrupted transmission is cut by an error frame and retried; a
 //!   transmission nobody acknowledges (no other node connected) is retried too. Transmit/receive
 //!   error counters follow the fault-confinement rules (TEC +8 per error, −1 per success; REC +1 /
-//!   −1); TEC > 255 makes the node bus-off until [`SimBus::recover`]. The error-passive state is
+//!   −1); TEC > 255 makes the node bus-off until [`SimBus::recover`]. A *duplicated* transmission
+//!   ([`crate::fault::NodeFaults::tx_duplicate_probability`]) is delivered to every receiver and
+//!   then sent again from the same mailbox (TEC +8; the error frame's own bus time is not modelled). The error-passive state is
 //!   not modelled beyond the rule that an unacknowledged error-passive transmitter's TEC stops
 //!   growing at 128.
 //!
@@ -640,12 +642,19 @@ impl SimBus {
         };
         match outcome {
             Outcome::Ok => {
-                let tx = &mut self.nodes[node];
-                tx.tx[slot] = None;
-                tx.tec = tx.tec.saturating_sub(1);
-                tx.stats.tx_frames += 1;
+                // A duplicate: receivers accept the frame, the transmitter keeps its mailbox
+                // and sends the frame again (an error flagged in the last bit of EOF).
+                let duplicate = self.faults.duplicate_on_tx(NodeHandle(node), &mb.frame);
+                if duplicate {
+                    self.tx_error(node, 8);
+                } else {
+                    let tx = &mut self.nodes[node];
+                    tx.tx[slot] = None;
+                    tx.tec = tx.tec.saturating_sub(1);
+                    self.notify.push(NodeHandle(node));
+                }
+                self.nodes[node].stats.tx_frames += 1;
                 self.stats.frames += 1;
-                self.notify.push(NodeHandle(node));
                 for i in 0..self.nodes.len() {
                     if i == node || self.nodes[i].link != LinkState::Active {
                         continue;

@@ -11,6 +11,7 @@ pub mod bus;
 pub mod fault;
 pub mod flash;
 pub mod gpio;
+pub mod hostile;
 pub mod hw;
 pub mod module;
 pub mod plant;

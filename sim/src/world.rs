@@ -43,6 +43,15 @@ pub struct DeviceCtx<'a> {
     pub node: Option<NodeHandle>,
     /// This device's own random stream (forked from the world seed by device index).
     pub rng: &'a mut SimRng,
+    wakes: &'a mut Vec<(DeviceId, Instant)>,
+}
+
+impl DeviceCtx<'_> {
+    /// Wakes device `id` at `at` (or now, if earlier), in addition to its own schedule — e.g. a
+    /// fault schedule that switched a module's supply.
+    pub fn wake(&mut self, id: DeviceId, at: Instant) {
+        self.wakes.push((id, at));
+    }
 }
 
 /// A device of one world, by registration order.
@@ -86,6 +95,7 @@ pub struct World {
     node_device: Vec<Option<usize>>,
     rng: SimRng,
     scratch: Vec<NodeHandle>,
+    wakes: Vec<(DeviceId, Instant)>,
     polls: u64,
 }
 
@@ -103,6 +113,7 @@ impl World {
             node_device: Vec::new(),
             rng,
             scratch: Vec::new(),
+            wakes: Vec::new(),
             polls: 0,
         }
     }
@@ -247,10 +258,12 @@ impl World {
     fn poll_device(&mut self, i: usize) {
         let now = self.now;
         let slot = &mut self.devices[i];
+        let mut wakes = std::mem::take(&mut self.wakes);
         let mut ctx = DeviceCtx {
             id: DeviceId(i),
             node: slot.node,
             rng: &mut slot.rng,
+            wakes: &mut wakes,
         };
         let next = slot.dev.poll(now, &mut ctx);
         slot.generation += 1;
@@ -264,6 +277,12 @@ impl World {
             };
             self.push(t, i, g);
         }
+        for (id, at) in wakes.drain(..) {
+            if id.0 < self.devices.len() {
+                self.push(at.max(now), id.0, NOTIFY);
+            }
+        }
+        self.wakes = wakes;
     }
 
     /// Processes every event up to and including `t`, then sets the clock to `t` (if later).
@@ -462,6 +481,14 @@ impl SimBusClient {
     /// are kept for [`SimBusClient::recv`]).
     pub fn advance_until(&mut self, deadline: Instant) {
         self.world.run_until(deadline);
+    }
+
+    /// The host pauses for `d` of virtual time (a stalled host process: descheduled, swapped,
+    /// stopped in a debugger): the world runs on, the host sends nothing and reads nothing;
+    /// frames received meanwhile wait in its queue (up to [`CLIENT_QUEUE`], then an overrun).
+    pub fn stall(&mut self, d: Duration) {
+        let t = self.world.now() + d;
+        self.world.run_until(t);
     }
 
     /// Advances until the bus is quiet — no frame on the wire, none pending in any mailbox or in

@@ -112,3 +112,64 @@ fn filtered_probabilistic_faults_affect_only_matching_ids() {
     assert_eq!(bus.receive(n[1]), Ok(None));
     assert_eq!(bus.faults().counts().rx_dropped, 1);
 }
+
+#[test]
+fn duplicated_frame_is_delivered_twice_to_every_receiver() {
+    let (mut bus, n) = bus3();
+    bus.enable_trace();
+    bus.faults_mut().node(n[0]).tx_duplicate_next = 1;
+    let x = f(0x581, &[0x60, 0, 0x20, 0, 0, 0, 0, 0]);
+    let y = f(0x582, &[0x43, 0, 0x10, 0, 0, 0, 0, 0]);
+    bus.try_transmit(n[0], &x).unwrap();
+    bus.try_transmit(n[0], &y).unwrap();
+    bus.run_until(Instant::from_millis(1));
+    let t = bus.take_trace();
+    let ids: Vec<u32> = t.iter().map(|e| e.frame.raw_id()).collect();
+    assert_eq!(
+        ids,
+        [0x581, 0x581, 0x582],
+        "the first frame twice, in order"
+    );
+    assert_eq!(bus.rx_len(n[1]), 3);
+    assert_eq!(bus.rx_len(n[2]), 3);
+    assert_eq!(bus.faults().counts().tx_duplicated, 1);
+    // TEC: +8 for the error seen after the first copy, −1 for each of the two final successes.
+    assert_eq!(bus.error_counters(n[0]).0, 6);
+}
+
+#[test]
+fn duplicate_probability_is_reproducible_from_the_seed() {
+    let run = |seed| {
+        let mut bus = SimBus::new(BusConfig::default(), seed);
+        let a = bus.attach(NodeConfig::default());
+        let b = bus.attach(NodeConfig {
+            rx_fifo_depth: 1000,
+            ..NodeConfig::default()
+        });
+        // 10 %: the TEC drifts down (+8 per duplicate, −1 per success), no bus-off.
+        bus.faults_mut().node(a).tx_duplicate_probability = 0.1;
+        let mut t = 0;
+        for i in 0..200u16 {
+            while bus
+                .try_transmit(a, &f(0x100 + (i % 16), &[i as u8]))
+                .is_err()
+            {
+                assert_eq!(bus.link_state(a), LinkState::Active);
+                t += 1;
+                bus.run_until(Instant::from_micros(t * 100));
+            }
+        }
+        bus.run_until(Instant::from_millis(1000));
+        (
+            bus.faults().counts().tx_duplicated,
+            bus.node_stats(b).rx_frames,
+        )
+    };
+    let (d1, rx1) = run(3);
+    assert_eq!(run(3).0, d1, "same seed, same duplicates");
+    assert!(
+        (8..=45).contains(&d1),
+        "about 10 % of 200 frames duplicated: {d1}"
+    );
+    assert_eq!(rx1, 200 + d1, "every duplicate is received");
+}
