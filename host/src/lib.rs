@@ -17,3 +17,4 @@ pub mod eds;
 pub mod experiment;
 pub mod model;
 pub mod rt;
+pub mod swarm;

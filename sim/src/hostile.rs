@@ -29,8 +29,12 @@ pub struct HostileConfig {
     /// Mean frames per second (exponential inter-arrival); ≤ 0 = silent.
     pub rate_hz: f64,
     /// Relative weights of the frame kinds: SDO requests to servers (0x600 + n), forged SDO
-    /// answers (0x580 + n), LSS requests (0x7E5), forged LSS answers (0x7E4), NMT (0x000).
-    pub weights: [u32; 5],
+    /// answers (0x580 + n), LSS requests (0x7E5), forged LSS answers (0x7E4), NMT (0x000), and
+    /// forged SDO *initiate* answers for a random object (0x580 + n: 0x60, 0x41, 0x43, 0x4F) —
+    /// frames a master's SDO client is expected to ignore, as a stale answer of an earlier
+    /// attempt (a babbler of these keeps a client that restarts its timeout on every frame of
+    /// the server's channel waiting forever).
+    pub weights: [u32; 6],
     /// Node-IDs targeted: 1..=`nodes` (NMT also broadcasts, node 0).
     pub nodes: u8,
     /// First injection not before this time.
@@ -43,7 +47,7 @@ pub struct HostileConfig {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct HostileCounts {
     /// Frames per kind.
-    pub sent: [u64; 5],
+    pub sent: [u64; 6],
     /// Frames that found every mailbox full (dropped, not retried).
     pub blocked: u64,
 }
@@ -181,6 +185,10 @@ impl HostileNode {
                 };
                 (0x7E4, 8)
             }
+            5 => {
+                d[0] = [0x60, 0x41, 0x43, 0x4F][self.rng.below(4) as usize];
+                (0x580 + self.node(), 8)
+            }
             _ => {
                 d[0] = [0x01, 0x02, 0x80, 0x81, 0x82][self.rng.below(5) as usize];
                 d[1] = if self.rng.chance(0.2) {
@@ -241,7 +249,7 @@ mod tests {
         let cfg = HostileConfig {
             seed,
             rate_hz: 2000.0,
-            weights: [1, 1, 1, 1, 1],
+            weights: [1, 1, 1, 1, 1, 1],
             nodes: 9,
             start: Instant::from_millis(10),
             stop: Instant::from_millis(510),
@@ -270,7 +278,7 @@ mod tests {
         let (c, trace) = run(7);
         // 2000/s over 0.5 s: about 1000 frames.
         assert!((800..=1200).contains(&c.total()), "{c:?}");
-        assert!(c.sent.iter().all(|&n| n > 100), "every kind: {c:?}");
+        assert!(c.sent.iter().all(|&n| n > 80), "every kind: {c:?}");
         assert_eq!(trace.len() as u64, c.total());
         assert!(trace.iter().all(|(t, _, _)| (10_000..=511_000).contains(t)));
         for (_, id, data) in &trace {

@@ -8,6 +8,7 @@ pub mod control;
 pub mod dynamics;
 pub mod loop_;
 pub mod sim;
+pub mod swarm;
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCmd {
@@ -21,6 +22,8 @@ pub enum BenchCmd {
     Loop(loop_::BenchLoopArgs),
     /// ns per control cycle of each law; simulated s per wall s of the direct plant mode.
     Control(control::BenchControlArgs),
+    /// The seeded swarm campaign (faults + hostile node + invariant checker): outcome table.
+    Swarm(swarm::BenchSwarmArgs),
 }
 
 pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
@@ -30,5 +33,6 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Sim(a) => sim::run(a),
         BenchCmd::Loop(a) => loop_::run(a),
         BenchCmd::Control(a) => control::run(a),
+        BenchCmd::Swarm(a) => swarm::run(a),
     }
 }

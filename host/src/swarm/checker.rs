@@ -1,0 +1,213 @@
+//! The invariant checker of the swarm campaign — outside the code under test.
+//!
+//! It never asks the master: it is a device of the simulated world that samples every module's
+//! drive (CiA 402 state from the firmware, the power stage's effective current from the
+//! simulated hardware) every [`SAMPLE`] of virtual time, and reads the modules' flash images
+//! with its own reader of the record store's slot format (`firmware::storage` layout: magic,
+//! sequence, length, data CRC-32, header CRC-32 — re-implemented here, not called) and
+//! `protocol::record::decode`. A record is *valid* for the checker when it decodes, passes
+//! `protocol::record::validate`, and is physically plausible by the checker's own limits
+//! ([`plausible`]).
+//!
+//! When torque appears on any joint (an *enable episode* starts), the checker decodes every
+//! module's flash at that instant; the campaign later compares those records with the records
+//! the master built the model from that was in force (invariant 1).
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use crc::{CRC_32_ISO_HDLC, Crc};
+use protocol::cia402::DriveState;
+use protocol::record::{self, ModuleBody, ModuleRecord};
+use protocol::time::{Duration, Instant};
+use sim::assembly::SIM_LAYOUT;
+use sim::module::ModuleHandle;
+use sim::world::{Device, DeviceCtx};
+
+/// Sampling period of the drive observer.
+pub const SAMPLE: Duration = Duration::from_micros(100);
+/// Largest plausible |length| (D-H a, p, n, centre of mass), m.
+pub const MAX_LENGTH_M: f32 = 10.0;
+/// Largest plausible mass of one part, kg.
+pub const MAX_MASS_KG: f32 = 1000.0;
+
+const MAGIC: u32 = 0x5352_524D;
+const HEADER_SPACE: usize = 32;
+const CRC32: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
+
+/// The committed record bytes of a flash image (newest valid slot), by the checker's own reader.
+pub fn stored_bytes(flash: &[u8]) -> Result<Vec<u8>, String> {
+    let mut best: Option<(u32, Vec<u8>)> = None;
+    let mut faults = Vec::new();
+    for slot in 0..2u32 {
+        let base = (SIM_LAYOUT.record_base + slot * SIM_LAYOUT.record_slot) as usize;
+        let cap = SIM_LAYOUT.record_slot as usize - HEADER_SPACE;
+        let Some(h) = flash.get(base..base + 20) else {
+            faults.push(format!("slot {slot}: outside the flash"));
+            continue;
+        };
+        let word = |i: usize| u32::from_le_bytes([h[i], h[i + 1], h[i + 2], h[i + 3]]);
+        if h.iter().all(|&b| b == 0xFF) {
+            faults.push(format!("slot {slot}: blank"));
+            continue;
+        }
+        if word(0) != MAGIC {
+            faults.push(format!("slot {slot}: magic {:#010x}", word(0)));
+            continue;
+        }
+        if CRC32.checksum(&h[..16]) != word(16) {
+            faults.push(format!("slot {slot}: header CRC"));
+            continue;
+        }
+        let len = word(8) as usize;
+        if len > cap {
+            faults.push(format!("slot {slot}: length {len}"));
+            continue;
+        }
+        let data = &flash[base + HEADER_SPACE..base + HEADER_SPACE + len];
+        if CRC32.checksum(data) != word(12) {
+            faults.push(format!("slot {slot}: data CRC"));
+            continue;
+        }
+        let seq = word(4);
+        if best.as_ref().is_none_or(|(s, _)| seq > *s) {
+            best = Some((seq, data.to_vec()));
+        }
+    }
+    best.map(|(_, d)| d).ok_or_else(|| faults.join(", "))
+}
+
+/// Physically plausible by the checker's own limits: every real finite, |lengths| ≤
+/// [`MAX_LENGTH_M`], masses in [0, [`MAX_MASS_KG`]].
+pub fn plausible(r: &ModuleRecord) -> Result<(), String> {
+    let mut bad = Vec::new();
+    let mut len = |what: &str, v: f32| {
+        if !v.is_finite() || v.abs() > MAX_LENGTH_M {
+            bad.push(format!("{what} = {v}"));
+        }
+    };
+    let mut masses: Vec<(String, f32)> = Vec::new();
+    match &r.body {
+        ModuleBody::Joint(j) => {
+            for (name, p) in [("proximal", &j.proximal), ("distal", &j.distal)] {
+                len(&format!("{name}.a"), p.kinematics.a);
+                len(&format!("{name}.p"), p.kinematics.p);
+                len(&format!("{name}.n"), p.kinematics.n);
+                for (i, c) in p.mass.com.iter().enumerate() {
+                    len(&format!("{name}.com[{i}]"), *c);
+                }
+                masses.push((format!("{name}.mass"), p.mass.mass));
+            }
+        }
+        ModuleBody::Link(l) | ModuleBody::EndEffector(l) => {
+            len("a", l.a);
+            len("p", l.p);
+            len("n", l.n);
+            for (i, c) in l.mass.com.iter().enumerate() {
+                len(&format!("com[{i}]"), *c);
+            }
+            masses.push(("mass".into(), l.mass.mass));
+        }
+    }
+    for (what, m) in masses {
+        if !(m.is_finite() && (0.0..=MAX_MASS_KG).contains(&m)) {
+            bad.push(format!("{what} = {m}"));
+        }
+    }
+    if bad.is_empty() {
+        Ok(())
+    } else {
+        Err(bad.join(", "))
+    }
+}
+
+/// The record of a flash image if it is valid for the checker, else why not.
+pub fn valid_record(flash: &[u8]) -> Result<ModuleRecord, String> {
+    let bytes = stored_bytes(flash)?;
+    let r = record::decode(&bytes).map_err(|e| format!("does not decode: {e}"))?;
+    record::validate(&r).map_err(|e| format!("invalid: {e}"))?;
+    plausible(&r).map_err(|e| format!("implausible: {e}"))?;
+    Ok(r)
+}
+
+/// Torque appeared at `time`; every module's flash as the checker read it then.
+#[derive(Clone, Debug)]
+pub struct Episode {
+    /// First sample with torque.
+    pub time: Instant,
+    /// Chain indices of the modules with torque (or Operation Enabled) at that sample.
+    pub modules: Vec<usize>,
+    /// Per module (chain order): its valid record, or why it has none.
+    pub records: Vec<Result<ModuleRecord, String>>,
+}
+
+/// What the checker saw.
+#[derive(Clone, Debug, Default)]
+pub struct Observations {
+    /// Enable episodes, in time order.
+    pub episodes: Vec<Episode>,
+    /// Samples taken.
+    pub samples: u64,
+    /// Last sample with torque on some joint.
+    pub last_torque: Option<Instant>,
+}
+
+/// The observer device (see the module documentation).
+pub struct DriveObserver {
+    modules: Vec<Rc<ModuleHandle>>,
+    log: Rc<RefCell<Observations>>,
+    active: bool,
+}
+
+impl DriveObserver {
+    /// Observes `modules` (chain order); the log is shared with the returned handle.
+    pub fn new(modules: Vec<Rc<ModuleHandle>>) -> (DriveObserver, Rc<RefCell<Observations>>) {
+        let log = Rc::new(RefCell::new(Observations::default()));
+        (
+            DriveObserver {
+                modules,
+                log: log.clone(),
+                active: false,
+            },
+            log,
+        )
+    }
+}
+
+impl Device for DriveObserver {
+    fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
+        let on: Vec<usize> = self
+            .modules
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| {
+                let s = m.snapshot();
+                let torque = m
+                    .joint
+                    .as_ref()
+                    .is_some_and(|c| c.get().effective_current() != 0.0);
+                torque || (s.powered && s.drive == DriveState::OperationEnabled)
+            })
+            .map(|(k, _)| k)
+            .collect();
+        let mut log = self.log.borrow_mut();
+        log.samples += 1;
+        if !on.is_empty() {
+            log.last_torque = Some(now);
+            if !self.active {
+                let records = self
+                    .modules
+                    .iter()
+                    .map(|m| valid_record(m.flash.0.borrow().bytes()))
+                    .collect();
+                log.episodes.push(Episode {
+                    time: now,
+                    modules: on.clone(),
+                    records,
+                });
+            }
+        }
+        self.active = !on.is_empty();
+        Some(now + SAMPLE)
+    }
+}
