@@ -3,7 +3,6 @@
 
 #[path = "support/echo_node.rs"]
 mod echo_node;
-#[allow(dead_code)]
 mod plant_support;
 
 use protocol::time::{Duration, Instant};

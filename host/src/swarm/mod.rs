@@ -555,9 +555,9 @@ fn commission_label(e: &CommissionError) -> Outcome {
         CommissionError::Sdo {
             phase,
             index: 0x2000,
-            failure,
+            failure: crate::commission::sdo::SdoFailure::Server { .. },
             ..
-        } if matches!(failure, crate::commission::sdo::SdoFailure::Server { .. }) => {
+        } => {
             return Outcome::RefusedRecord(format!(
                 "{phase}: upload of 0x2000 aborted by the server (no record, or a forged abort)"
             ));
