@@ -33,6 +33,7 @@ fn swarm_seeds_hold_every_invariant() {
     }
     let jobs = std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
     let runs = run_seeds(0, CI_SEEDS, jobs, &file);
+    assert_eq!(runs.len() as u64, CI_SEEDS, "every seed reported");
     println!("{}", table(&runs));
     let bad: Vec<String> = runs
         .iter()

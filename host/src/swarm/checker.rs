@@ -64,7 +64,10 @@ pub fn stored_bytes(flash: &[u8]) -> Result<Vec<u8>, String> {
             faults.push(format!("slot {slot}: length {len}"));
             continue;
         }
-        let data = &flash[base + HEADER_SPACE..base + HEADER_SPACE + len];
+        let Some(data) = flash.get(base + HEADER_SPACE..base + HEADER_SPACE + len) else {
+            faults.push(format!("slot {slot}: data outside the flash"));
+            continue;
+        };
         if CRC32.checksum(data) != word(12) {
             faults.push(format!("slot {slot}: data CRC"));
             continue;
@@ -209,5 +212,62 @@ impl Device for DriveObserver {
         }
         self.active = !on.is_empty();
         Some(now + SAMPLE)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use firmware::storage::RecordStore;
+    use sim::module::ModuleFlash;
+
+    fn store(flash: &mut ModuleFlash, data: &[u8]) {
+        let mut s =
+            RecordStore::new(flash, SIM_LAYOUT.record_base, SIM_LAYOUT.record_slot).unwrap();
+        s.store(data).unwrap();
+    }
+
+    /// The checker's own reader agrees with the firmware's store on committed records, takes the
+    /// newest slot, and falls back to the older one when the newest one's data is damaged.
+    #[test]
+    fn own_reader_finds_the_newest_committed_record() {
+        let mut f = ModuleFlash::new(sim::assembly::SIM_FLASH_SECTORS);
+        assert!(stored_bytes(f.bytes()).unwrap_err().contains("blank"));
+        store(&mut f, b"first record!!");
+        assert_eq!(stored_bytes(f.bytes()).unwrap(), b"first record!!");
+        store(&mut f, b"second one");
+        assert_eq!(stored_bytes(f.bytes()).unwrap(), b"second one");
+        // Damage the newest slot's data: the old one is what a reboot would load.
+        let newest = (0..2)
+            .map(|s| SIM_LAYOUT.record_base as usize + s * SIM_LAYOUT.record_slot as usize)
+            .find(|&b| &f.bytes()[b + HEADER_SPACE..b + HEADER_SPACE + 10] == b"second one")
+            .unwrap();
+        f.bytes_mut()[newest + HEADER_SPACE] ^= 0x01;
+        assert_eq!(stored_bytes(f.bytes()).unwrap(), b"first record!!");
+    }
+
+    #[test]
+    fn plausibility_refuses_absurd_lengths_and_masses() {
+        let file =
+            crate::characterization::CharacterizationFile::load(std::path::Path::new(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../data/modules/schunk-lwa4p.toml"
+            )))
+            .unwrap();
+        for m in file.modules() {
+            assert_eq!(plausible(&m.record), Ok(()), "{}", m.name);
+            let mut r = m.record.clone();
+            match &mut r.body {
+                ModuleBody::Joint(j) => j.distal.kinematics.a = 3e38,
+                ModuleBody::Link(l) | ModuleBody::EndEffector(l) => l.a = 3e38,
+            }
+            assert!(plausible(&r).unwrap_err().contains("a = 3"), "{}", m.name);
+            let mut r = m.record.clone();
+            match &mut r.body {
+                ModuleBody::Joint(j) => j.proximal.mass.mass = 1001.0,
+                ModuleBody::Link(l) | ModuleBody::EndEffector(l) => l.mass.mass = f32::NAN,
+            }
+            assert!(plausible(&r).unwrap_err().contains("mass"), "{}", m.name);
+        }
     }
 }
