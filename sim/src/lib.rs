@@ -12,6 +12,7 @@ pub mod fault;
 pub mod flash;
 pub mod gpio;
 pub mod hostile;
+pub mod hostile_node;
 pub mod hw;
 pub mod module;
 pub mod plant;
