@@ -15,6 +15,15 @@
 //! * joint `torque_limit` = k_τ · k_r · `current_limit` (the actuator map τ(c) at the current limit);
 //! * joint `rated_torque` = `torque_limit`.
 //!
+//! Optional top-level `[plausibility]` table (`max_length_m`, `max_mass_kg`): the plausible ranges
+//! every record of the file and every model synthesized from it must satisfy. Defaults and upper
+//! bounds are the hard bounds of [`Plausibility::HARD`] (10 m, 1000 kg), which every module's
+//! firmware enforces: a file may tighten them, not widen them.
+//!
+//! Module and assembly names must be printable text: no control character (ESC, newline, …) and no
+//! bidirectional override; the error gives the byte offset. A file is read up to
+//! [`crate::input::MAX_CHARACTERIZATION_BYTES`] (4 MiB) and must be UTF-8.
+//!
 //! Every error names the file, the module (name and serial where known), the field path and, for
 //! errors of the TOML layer, the line and column. Nothing is half-loaded: [`CharacterizationFile::parse`]
 //! either returns a file whose every record and assembly is valid, or every problem found.
@@ -25,7 +34,7 @@ use std::path::Path;
 
 use protocol::record::{
     self, Identity, Inertia, JointData, JointModule, JointType, LinkModule, MassProperties,
-    ModuleBody, ModuleName, ModuleRecord, Part, PartKinematics,
+    ModuleBody, ModuleName, ModuleRecord, Part, PartKinematics, Plausibility, printable,
 };
 use serde::Deserialize;
 use serde_json::json;
@@ -57,6 +66,14 @@ struct FileToml {
     module: Vec<toml::Table>,
     #[serde(default)]
     assembly: Vec<AssemblyToml>,
+    plausibility: Option<PlausibilityToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlausibilityToml {
+    max_length_m: Option<f64>,
+    max_mass_kg: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -67,6 +84,8 @@ struct FileTomlTyped {
     #[serde(default)]
     #[allow(dead_code)]
     assembly: Vec<AssemblyToml>,
+    #[allow(dead_code)]
+    plausibility: Option<PlausibilityToml>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -185,6 +204,9 @@ pub enum CharacterizationError {
     /// that a printed error chain names it once.)
     #[error("{path}: cannot read: {cause}")]
     Io { path: String, cause: std::io::Error },
+    /// The file is longer than the limit, or not UTF-8.
+    #[error("{0}")]
+    Unreadable(String),
     /// Not TOML, or not the characterization schema; one problem (TOML stops at the first).
     #[error("{origin}: {problem}")]
     Schema { origin: String, problem: Problem },
@@ -254,15 +276,29 @@ pub struct CharacterizationFile {
     origin: String,
     modules: Vec<ModuleEntry>,
     assemblies: Vec<AssemblyEntry>,
+    plausibility: Plausibility,
 }
 
 impl CharacterizationFile {
     /// Read and parse the file at `path`.
     pub fn load(path: &Path) -> Result<Self, CharacterizationError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|cause| CharacterizationError::Io {
-            path: origin.clone(),
-            cause,
+        let bytes = crate::input::read_limited(
+            path,
+            crate::input::MAX_CHARACTERIZATION_BYTES,
+            "characterization files",
+        )
+        .map_err(|e| match e {
+            crate::input::ReadError::Io { path, cause } => {
+                CharacterizationError::Io { path, cause }
+            }
+            other => CharacterizationError::Unreadable(other.to_string()),
+        })?;
+        let text = String::from_utf8(bytes).map_err(|e| {
+            CharacterizationError::Unreadable(format!(
+                "{origin}: not UTF-8 text: invalid byte at offset {}",
+                e.utf8_error().valid_up_to()
+            ))
         })?;
         Self::parse(&text, &origin)
     }
@@ -285,6 +321,7 @@ impl CharacterizationFile {
             return Err(schema(toml_problem(text, module, &e)));
         }
         let mut problems = Vec::new();
+        let plausibility = plausibility(file.plausibility.as_ref(), &mut problems);
         let mut modules: Vec<ModuleEntry> = Vec::new();
         for table in &file.module {
             let m = match ModuleToml::deserialize(toml::Value::Table(table.clone())) {
@@ -300,9 +337,9 @@ impl CharacterizationFile {
                 }
             };
             if let Some(record) = to_record(&m, &mut problems) {
-                record::validate_each(&record, |v| {
+                record::validate_each_within(&record, &plausibility, |v| {
                     problems.push(Problem {
-                        module: Some(format!("{} (serial {})", v.name, v.serial)),
+                        module: Some(format!("{} (serial {})", printable(&v.name), v.serial)),
                         field: v.field.to_string(),
                         message: v.reason.to_string(),
                     })
@@ -325,7 +362,13 @@ impl CharacterizationFile {
             origin: origin.to_string(),
             modules,
             assemblies,
+            plausibility,
         })
+    }
+
+    /// The plausible ranges of the file (its `[plausibility]` table, else [`Plausibility::HARD`]).
+    pub fn plausibility(&self) -> Plausibility {
+        self.plausibility
     }
 
     /// Where the file came from (as given to `load`/`parse`).
@@ -409,8 +452,38 @@ pub fn round_trip(rec: &ModuleRecord) -> Result<ModuleRecord, String> {
 // ---------------------------------------------------------------------------------------------
 // TOML error location
 
+/// The `[plausibility]` table: each bound finite, > 0 and at most the hard bound.
+fn plausibility(t: Option<&PlausibilityToml>, problems: &mut Vec<Problem>) -> Plausibility {
+    let hard = Plausibility::HARD;
+    let Some(t) = t else {
+        return hard;
+    };
+    let mut bound = |field: &str, v: Option<f64>, max: f64, unit: &str| match v {
+        None => max,
+        Some(v) if v.is_finite() && v > 0.0 && v <= max => v,
+        Some(v) => {
+            problems.push(Problem {
+                module: None,
+                field: format!("plausibility.{field}"),
+                message: format!(
+                    "{v} is out of range 0 < value <= {max} {unit} (the hard bound every module's firmware enforces; a file may only tighten it)"
+                ),
+            });
+            max
+        }
+    };
+    Plausibility {
+        max_length_m: bound("max_length_m", t.max_length_m, hard.max_length_m, "m"),
+        max_mass_kg: bound("max_mass_kg", t.max_mass_kg, hard.max_mass_kg, "kg"),
+    }
+}
+
 fn module_label_from_table(t: &toml::Table) -> String {
-    let name = t.get("name").and_then(|v| v.as_str());
+    let name = t
+        .get("name")
+        .and_then(|v| v.as_str())
+        .map(|n| printable(n).to_string());
+    let name = name.as_deref();
     let serial = t.get("serial").and_then(|v| v.as_integer());
     match (name, serial) {
         (Some(n), Some(s)) => format!("{n} (serial {s})"),
@@ -517,7 +590,7 @@ fn part(p: &PartToml, label: &str, field: &'static str, problems: &mut Vec<Probl
 }
 
 fn to_record(m: &ModuleToml, problems: &mut Vec<Problem>) -> Option<ModuleRecord> {
-    let label = format!("{} (serial {})", m.name, m.serial);
+    let label = format!("{} (serial {})", printable(&m.name), m.serial);
     let mut problem = |field: &str, message: String| {
         problems.push(Problem {
             module: Some(label.clone()),
@@ -659,14 +732,19 @@ fn check_unique(modules: &[ModuleEntry], problems: &mut Vec<Problem>) {
     let mut serials: HashMap<u32, &str> = HashMap::new();
     let mut names: HashMap<&str, u32> = HashMap::new();
     for m in modules {
-        let label = format!("{} (serial {})", m.name, m.record.identity.serial);
+        let label = format!(
+            "{} (serial {})",
+            printable(&m.name),
+            m.record.identity.serial
+        );
         if let Some(first) = serials.insert(m.record.identity.serial, &m.name) {
             problems.push(Problem {
                 module: Some(label.clone()),
                 field: "serial".into(),
                 message: format!(
-                    "duplicate serial {}, also used by module {first}",
-                    m.record.identity.serial
+                    "duplicate serial {}, also used by module {}",
+                    m.record.identity.serial,
+                    printable(first)
                 ),
             });
         }
@@ -690,7 +768,7 @@ fn check_assemblies(
 ) -> Vec<AssemblyEntry> {
     let mut seen_names: Vec<&str> = Vec::new();
     for a in assemblies {
-        let field = format!("assembly {}", a.name);
+        let field = format!("assembly {}", printable(&a.name));
         let mut problem = |message: String| {
             problems.push(Problem {
                 module: None,
@@ -702,6 +780,16 @@ fn check_assemblies(
             problem(format!("duplicate assembly name {:?}", a.name));
         }
         seen_names.push(&a.name);
+        if let Some((offset, ch)) = a
+            .name
+            .char_indices()
+            .find(|&(_, c)| !record::is_printable_char(c))
+        {
+            problem(format!(
+                "name contains the non-printable character {} at byte offset {offset}",
+                ch.escape_unicode()
+            ));
+        }
         if a.modules.is_empty() {
             problem("assembly has no modules".into());
         }

@@ -15,5 +15,6 @@ pub mod control;
 pub mod cyclic;
 pub mod eds;
 pub mod experiment;
+pub mod input;
 pub mod model;
 pub mod rt;

@@ -143,6 +143,7 @@ fn near_parallel_axes_within_the_guard_are_refused_or_warned() {
         &recs,
         &SynthesisOptions {
             warn_on_inconsistency: true,
+            ..SynthesisOptions::default()
         },
     )
     .unwrap();

@@ -405,3 +405,175 @@ fn validate_each_reports_every_problem_in_field_order() {
         ]
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Issue 13 item 5: plausible ranges; item 9: printable names.
+
+use protocol::record::{Plausibility, printable, validate_within};
+
+fn link_mut(rec: &mut ModuleRecord) -> &mut LinkModule {
+    match &mut rec.body {
+        ModuleBody::Link(l) => l,
+        _ => panic!("not a link record"),
+    }
+}
+
+/// A link of 2 kg with its CoM on the origin and a valid inertia.
+fn plain_link() -> ModuleRecord {
+    link_record(MassProperties {
+        mass: 2.0,
+        com: [0.0; 3],
+        inertia: diag(0.01, 0.01, 0.01),
+    })
+}
+
+#[test]
+fn finite_but_absurd_lengths_are_refused_naming_serial_and_field() {
+    // The issue's case: a = 3e38 is finite, so it passed before.
+    for (field, set) in [
+        ("link.a", (|l, v| l.a = v) as fn(&mut LinkModule, f32)),
+        ("link.p", |l, v| l.p = v),
+        ("link.n", |l, v| l.n = v),
+    ] {
+        for bad in [3e38f32, -3e38, 20.0, -10.5] {
+            let mut rec = plain_link();
+            set(link_mut(&mut rec), bad);
+            let e = validate(&rec).unwrap_err();
+            assert_eq!(e.field, field, "{bad}");
+            assert_eq!(e.serial, rec.identity.serial);
+            assert!(
+                matches!(e.reason, Reason::Implausible { max, .. } if max == 10.0),
+                "{field} = {bad}: {e}"
+            );
+            let msg = e.to_string();
+            assert!(
+                msg.contains(field) && msg.contains("plausible range"),
+                "{msg}"
+            );
+        }
+    }
+    // 10 m exactly is still plausible.
+    let mut rec = plain_link();
+    link_mut(&mut rec).a = 10.0;
+    assert_eq!(validate(&rec), Ok(()));
+}
+
+#[test]
+fn absurd_masses_coms_and_inertias_are_refused() {
+    let mut rec = plain_link();
+    link_mut(&mut rec).mass.mass = 5000.0;
+    link_mut(&mut rec).mass.inertia = diag(25.0, 25.0, 25.0);
+    let e = validate(&rec).unwrap_err();
+    assert_eq!(e.field, "link.mass", "{e}");
+    assert!(
+        matches!(e.reason, Reason::Implausible { max, .. } if max == 1000.0),
+        "{e}"
+    );
+
+    let mut rec = plain_link();
+    link_mut(&mut rec).mass.com = [0.0, 3e38, 0.0];
+    assert_eq!(validate(&rec).unwrap_err().field, "link.com");
+
+    // 1e30 kg*m^2 about the origin of a 2 kg part: beyond 4 m_max L_max^2 = 4e5.
+    let mut rec = plain_link();
+    link_mut(&mut rec).mass.inertia = diag(1e30, 1e30, 1e30);
+    let e = validate(&rec).unwrap_err();
+    assert_eq!(e.field, "link.inertia", "{e}");
+    assert!(matches!(e.reason, Reason::Implausible { .. }), "{e}");
+
+    // A joint's distal part of 5000 kg.
+    let mut rec = joint_record();
+    joint_mut(&mut rec).distal.mass.mass = 5000.0;
+    assert_eq!(validate(&rec).unwrap_err().field, "distal.mass");
+}
+
+#[test]
+fn absurd_joint_data_is_refused() {
+    type Setter = fn(&mut JointModule);
+    let cases: [(&str, Setter); 8] = [
+        ("joint.gear_ratio", |j| j.joint.gear_ratio = 1e6),
+        ("joint.rotor_inertia", |j| j.joint.rotor_inertia = 1e3),
+        ("joint.viscous_friction", |j| j.joint.viscous_friction = 1e9),
+        ("joint.coulomb_friction", |j| j.joint.coulomb_friction = 1e9),
+        ("joint.torque_constant", |j| j.joint.torque_constant = 1e4),
+        ("joint.velocity_limit", |j| j.joint.velocity_limit = 1e6),
+        ("joint.upper_limit", |j| j.joint.upper_limit = 1e30),
+        ("distal.alpha", |j| j.distal.kinematics.alpha = 1e30),
+    ];
+    for (field, set) in cases {
+        let mut rec = joint_record();
+        set(joint_mut(&mut rec));
+        let e = validate(&rec).unwrap_err();
+        assert_eq!(e.field, field, "{e}");
+        assert!(matches!(e.reason, Reason::Implausible { .. }), "{e}");
+    }
+    // A prismatic joint's limits are lengths: 20 m of travel is refused.
+    let mut rec = joint_record();
+    joint_mut(&mut rec).joint.joint_type = JointType::Prismatic;
+    joint_mut(&mut rec).joint.lower_limit = -0.5;
+    joint_mut(&mut rec).joint.upper_limit = 20.0;
+    assert_eq!(validate(&rec).unwrap_err().field, "joint.upper_limit");
+}
+
+#[test]
+fn tighter_bounds_refuse_more_wider_bounds_are_clamped_to_the_hard_ones() {
+    let mut rec = plain_link();
+    link_mut(&mut rec).a = 5.0;
+    assert_eq!(validate(&rec), Ok(()));
+    let tight = Plausibility {
+        max_length_m: 2.0,
+        max_mass_kg: 1.0,
+    };
+    let all: Vec<&'static str> = {
+        let mut v = Vec::new();
+        protocol::record::validate_each_within(&rec, &tight, |e| v.push(e.field));
+        v
+    };
+    assert_eq!(all, ["link.a", "link.mass"]);
+    // A wider bound than the hard one has no effect: 20 m stays refused.
+    let wide = Plausibility {
+        max_length_m: 1e9,
+        max_mass_kg: 1e9,
+    };
+    link_mut(&mut rec).a = 20.0;
+    assert_eq!(validate_within(&rec, &wide).unwrap_err().field, "link.a");
+}
+
+#[test]
+fn names_with_control_characters_are_refused_with_the_byte_offset() {
+    for (name, offset) in [
+        ("PB\u{1b}[31m", 2),
+        ("PB1\n.1", 3),
+        ("\rX", 0),
+        ("A\u{7f}", 1),
+        ("é\u{9b}x", 2),
+        ("ab\u{202e}cd", 2),
+    ] {
+        let mut rec = joint_record();
+        rec.name = ModuleName::try_from(name).unwrap();
+        let e = validate(&rec).unwrap_err();
+        assert_eq!(e.field, "name", "{name:?}");
+        match e.reason {
+            Reason::NameNotPrintable { offset: o, .. } => assert_eq!(o, offset, "{name:?}"),
+            other => panic!("{name:?}: {other:?}"),
+        }
+        // The message itself never carries the raw character.
+        let msg = e.to_string();
+        assert!(
+            !msg.chars().any(|c| c.is_control() || c == '\u{202e}'),
+            "{msg:?}"
+        );
+        assert!(msg.contains(&format!("byte offset {offset}")), "{msg}");
+    }
+    let mut rec = joint_record();
+    rec.name = ModuleName::try_from("Gelenk-ä 1.1").unwrap();
+    assert_eq!(validate(&rec), Ok(()));
+}
+
+#[test]
+fn printable_escapes_control_characters() {
+    assert_eq!(printable("PB1.1").to_string(), "PB1.1");
+    assert_eq!(printable("a\u{1b}[2Jb").to_string(), "a\\u{1b}[2Jb");
+    assert_eq!(printable("x\ny").to_string(), "x\\u{a}y");
+    assert_eq!(printable("a\\b").to_string(), "a\\\\b");
+}

@@ -117,7 +117,10 @@ impl SocketcandBus {
                 } else {
                     Err(BusError::Protocol {
                         what: self.what.clone(),
-                        detail: format!("{during}: expected '{want}', got '{msg}'"),
+                        detail: format!(
+                            "{during}: expected '{want}', got '{}'",
+                            protocol::record::printable(&msg)
+                        ),
                     })
                 };
             }
@@ -188,7 +191,7 @@ impl SocketcandBus {
                 None => log::warn!(
                     "{}: ignoring '<{}>'",
                     self.what,
-                    String::from_utf8_lossy(inner)
+                    protocol::record::printable(&String::from_utf8_lossy(inner))
                 ),
             }
             used = from + len + 1;

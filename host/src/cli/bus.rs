@@ -37,10 +37,10 @@ pub struct RtArgs {
     #[arg(long)]
     pub rt: bool,
     /// SCHED_FIFO priority with --rt (1..=99).
-    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(i32).range(1..=99))]
+    #[arg(long, default_value_t = 50, value_parser = crate::cli::args::int::<i32>(1, 99, "PRIO", ""))]
     pub rt_priority: i32,
     /// Pin the real-time thread to this CPU (with --rt).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::int::<usize>(0, 4095, "CPU", ""))]
     pub cpu: Option<usize>,
 }
 
@@ -65,7 +65,7 @@ pub struct PlantArgs {
     #[arg(long)]
     pub plant_seed: Option<u64>,
     /// Gaussian encoder noise σ, rad.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = crate::cli::args::real(0.0, false, 1.0, "SIGMA", "rad"))]
     pub encoder_noise: f64,
 }
 
@@ -92,13 +92,13 @@ pub struct BusArgs {
     #[arg(long)]
     pub bus: String,
     /// Cycle rate, Hz.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = crate::cli::args::rate_hz::<u32>())]
     pub rate: u32,
     /// Consecutive late, stale or absent commands that put the arm into safe stop.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = crate::cli::args::int::<u32>(1, 10_000_000, "N", "cycles"))]
     pub max_missed: u32,
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::secs())]
     pub duration: Option<f64>,
     /// Spin until each cycle's deadline instead of sleeping.
     #[arg(long)]
@@ -107,7 +107,7 @@ pub struct BusArgs {
     #[arg(long)]
     pub auto_enable: bool,
     /// Period of the dead-controller check, ms.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = crate::cli::args::ms(1, 3_600_000))]
     pub watchdog_ms: u64,
     #[command(flatten)]
     pub can: CanArgs,
@@ -126,7 +126,7 @@ pub struct CanArgs {
     #[arg(long)]
     pub assembly: Option<String>,
     /// Modules expected on the bus (commissioning refuses another count).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::modules())]
     pub expect: Option<usize>,
     /// `FILE.toml[#ASSEMBLY]`: modules that may be on the bus, tried first while addressing
     /// (as `modrob commission --known`).
@@ -134,22 +134,22 @@ pub struct CanArgs {
     pub known: Option<String>,
     /// TPDO collection window after SYNC on a wall-clock bus, µs (default: ¾ of the period).
     /// TPDOs arriving later count as late and mark the joint stale for that cycle.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::int::<u64>(1, 1_000_000, "US", "us"))]
     pub collect_us: Option<u64>,
     /// Host heartbeat consumer time written to every joint (0x1016:1), ms: a module that misses
     /// the host heartbeat this long stops its drive.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = crate::cli::args::ms(1, 65_535))]
     pub consumer_timeout_ms: u64,
     /// A module whose heartbeat is silent this long stops the arm, ms (default: three
     /// heartbeat producer periods as commissioning set them).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::ms(1, 65_535))]
     pub heartbeat_timeout_ms: Option<u64>,
     /// A joint may miss this many TPDOs in a row; one more stops the arm (the module is gone or
     /// the bus broke).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = crate::cli::args::int::<u32>(0, 10_000, "N", "TPDOs"))]
     pub max_tpdo_misses: u32,
     /// Torque command deadline of the simulated modules' firmware (sim: only), ms.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = crate::cli::args::ms(1, 60_000))]
     pub command_deadline_ms: u64,
     /// Seed of the simulated bus (sim: only).
     #[arg(long, default_value_t = 1)]
@@ -331,7 +331,7 @@ fn run_can<B: CanBus>(
         };
         let (records, mut arm) = if recommissions == 0 {
             let (r, arm, event) = canopen_arm(b, &a.arm, &a.can, a.rate, virtual_time, &known)?;
-            println!("{event}");
+            crate::outln!("{event}");
             (r, arm)
         } else {
             recommission(a, b, virtual_time, &known.with_previous(&previous))?
@@ -350,7 +350,7 @@ fn run_can<B: CanBus>(
             let e = report.err().map(|e| format!("{e:#}")).unwrap_or_default();
             done_cycles += stats.cycles;
             let (b, stopped) = arm.release();
-            println!(
+            crate::outln!(
                 "{}",
                 serde_json::json!({
                     "arm": a.arm,
@@ -366,7 +366,7 @@ fn run_can<B: CanBus>(
         let shutdown = arm.shutdown();
         let report = report?;
         shutdown?;
-        println!(
+        crate::outln!(
             "{}",
             serde_json::json!({ "summary": report, "recommissions": recommissions, "can": {
                 "cycles": stats.cycles,
@@ -400,7 +400,7 @@ fn recommission<B: CanBus>(
         {}
         match prepare(&mut bus, &a.arm, &a.can, a.rate, virtual_time, known) {
             Ok((records, master, pacing, event)) => {
-                println!("{event}");
+                crate::outln!("{event}");
                 let arm = CanopenArm::new(&a.arm, bus, master, pacing)?;
                 return Ok((records, arm));
             }
@@ -470,6 +470,6 @@ pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
     a.rt.apply();
     let stop = AtomicBool::new(false);
     let report = bus_cycle::run_bus(&opts, &mut arm, &stop)?;
-    println!("{}", serde_json::json!({ "summary": report }));
+    crate::outln!("{}", serde_json::json!({ "summary": report }));
     Ok(ExitCode::SUCCESS)
 }

@@ -42,7 +42,7 @@ pub struct CommissionArgs {
     #[arg(long)]
     pub watch: bool,
     /// Stop watching after this many seconds of bus time (default: watch forever).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::secs_or_zero())]
     pub watch_for: Option<f64>,
     /// Simulated bus only: physical changes, `SECONDS:off|on:K,…` (K = chain index from 0).
     #[arg(long)]
@@ -51,7 +51,7 @@ pub struct CommissionArgs {
     #[arg(long, value_delimiter = ',')]
     pub order: Option<Vec<u32>>,
     /// Number of modules expected (fewer found is an error naming the gap).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::modules())]
     pub expect: Option<usize>,
     /// `FILE.toml[#ASSEMBLY]`: modules that may be on the bus. Their identities are tried
     /// first during addressing (types, then serials of a type); with `#ASSEMBLY`, that
@@ -229,9 +229,14 @@ fn run_on<B: CanBus + ?Sized>(
             heartbeat_timeout: period * 3,
             probe_period: period,
             probe_window: opts.lss.window,
-            until: args
-                .watch_for
-                .map(|s| bus.now() + Duration::from_secs_f64(s.max(0.0))),
+            until: match args.watch_for {
+                Some(s) => Some(
+                    bus.now()
+                        + crate::input::duration_from_secs(s, crate::input::MAX_DURATION_S)
+                            .map_err(|e| anyhow::anyhow!("--watch-for: {e}"))?,
+                ),
+                None => None,
+            },
             max_recommissions: usize::MAX,
         };
         let out = watch(bus, opts, &w, &c, &mut |ev| {

@@ -31,7 +31,7 @@ pub struct ControlArgs {
     #[arg(long, value_enum, default_value_t = ControllerKind::Id)]
     pub controller: ControllerKind,
     /// Stop after this many seconds of running (default: until the bus stops or a signal).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::secs())]
     pub duration: Option<f64>,
     /// Spin on the state subscriber instead of sleeping on the wake event.
     #[arg(long)]
@@ -40,17 +40,17 @@ pub struct ControlArgs {
     #[arg(long)]
     pub enable: bool,
     /// No state for this long → report the bus dead or stalled and stop, ms.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = crate::cli::args::ms(1, 60_000))]
     pub stall_timeout_ms: u64,
     /// How long to wait for the bus-cycle process at start, ms.
-    #[arg(long, default_value_t = 5000)]
+    #[arg(long, default_value_t = 5000, value_parser = crate::cli::args::ms(1, 3_600_000))]
     pub connect_timeout_ms: u64,
     /// No IPC: run the same controller on the simulated plant in this process (the reference
     /// for the two-process run) and print its tracking figures.
     #[arg(long)]
     pub in_process: bool,
     /// Cycle rate of the --in-process run, Hz.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = crate::cli::args::rate_hz::<u32>())]
     pub rate: u32,
     #[command(flatten)]
     pub plant: PlantArgs,
@@ -84,7 +84,7 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
             a.rate,
             duration,
         )?;
-        println!(
+        crate::outln!(
             "{}",
             serde_json::json!({ "exit": "in-process", "tracking": summary })
         );
@@ -108,7 +108,7 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
     };
     let report = control_loop::run_controller(&opts, source, a.controller, stop)?;
     eprintln!("control: {}", report.detail);
-    println!("{}", serde_json::to_string(&report)?);
+    crate::outln!("{}", serde_json::to_string(&report)?);
     Ok(match report.exit {
         ControlExit::Duration | ControlExit::BusShutdown | ControlExit::Signal => ExitCode::SUCCESS,
         ControlExit::BusDead

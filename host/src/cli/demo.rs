@@ -18,7 +18,7 @@ pub struct DemoArgs {
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
     /// Simulated duration, s.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = crate::cli::args::secs())]
     pub duration: f64,
     /// Full stack (default) or direct plant mode.
     #[arg(long, value_enum, default_value_t = StackArg::Full)]

@@ -25,8 +25,11 @@ pub struct DynamicsArgs {
 
 pub fn run(args: DynamicsArgs) -> anyhow::Result<ExitCode> {
     let (_, model) = args.asm.load()?;
-    let text = std::fs::read_to_string(&args.states)
-        .with_context(|| format!("reading {}", args.states.display()))?;
+    let text = crate::input::read_text_limited(
+        &args.states,
+        crate::input::MAX_JSON_BYTES,
+        "JSON state files",
+    )?;
     let states: Vec<StateJson> = serde_json::from_str(&text)
         .with_context(|| format!("parsing {}", args.states.display()))?;
     let n = model.dof();

@@ -74,10 +74,10 @@ pub struct ExperimentArgs {
     #[arg(long, value_enum)]
     pub controller: Option<ControllerChoice>,
     /// Control rate, Hz.
-    #[arg(long, default_value_t = 500.0)]
+    #[arg(long, default_value_t = 500.0, value_parser = crate::cli::args::real(0.0, true, 10_000.0, "HZ", "Hz"))]
     pub rate: f64,
     /// Simulated duration, s.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = crate::cli::args::secs())]
     pub duration: f64,
     /// Initial friction coefficients of the controller.
     #[arg(long, value_enum, default_value_t = FrictionInitArg::Nominal)]
@@ -89,7 +89,7 @@ pub struct ExperimentArgs {
     #[arg(long, value_enum, default_value_t = VelocitySource::Kalman)]
     pub velocity: VelocitySource,
     /// Encoder noise σ (rad) added before quantization.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = crate::cli::args::real(0.0, false, 1.0, "SIGMA", "rad"))]
     pub encoder_noise: f64,
     /// True plant friction: assembly-dependent (seeded factors in [0.7, 1.4) of nominal),
     /// nominal, or zero.
@@ -100,22 +100,22 @@ pub struct ExperimentArgs {
     #[arg(long)]
     pub commission: bool,
     /// Extra actuation delay in control periods (1 ≈ a SYNC/PDO bus cycle).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = crate::cli::args::int::<u32>(0, 1000, "N", "periods"))]
     pub delay_cycles: u32,
     /// Seed of the encoder noise and of the assembly-dependent true friction.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// ID/PID natural frequency ω_n, rad/s (default: paper's 55; Fig. 8 uses 50).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::real(0.0, true, 1000.0, "W", "rad/s"))]
     pub omega_n: Option<f64>,
     /// ID/PID damping ratio ζ (default 0.65).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::real(0.0, true, 10.0, "ZETA", ""))]
     pub zeta: Option<f64>,
     /// PB/PBAFC K = K_V (default 30).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::real(0.0, true, 10_000.0, "K", ""))]
     pub pb_gain: Option<f64>,
     /// PBAFC K_Δβ (default 1).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::real(0.0, false, 10_000.0, "K", ""))]
     pub k_delta_beta: Option<f64>,
     /// Where the controller runs: on the plant directly, or over the full stack (simulated bus,
     /// firmware, SYNC/PDO).

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+pub mod args;
 pub mod bench;
 pub mod bus;
 pub mod commission;
@@ -54,9 +55,49 @@ pub enum Command {
     Demo(demo::DemoArgs),
 }
 
+/// Writes one line to stdout; a closed stdout (broken pipe) or any other write error is ignored,
+/// so a long-running process (`bus`, `control`, `sim`) keeps doing its job and ends as it would
+/// have, instead of panicking, when the reader of its output goes away. Use through [`outln!`].
+pub fn stdout_line(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = out.write_fmt(args).and_then(|()| out.write_all(b"\n"));
+    let _ = out.flush();
+}
+
+/// `println!` that never panics on a closed stdout (see [`stdout_line`]).
+#[macro_export]
+macro_rules! outln {
+    ($($t:tt)*) => {
+        $crate::cli::stdout_line(format_args!($($t)*))
+    };
+}
+
+/// A closed stdout ends a one-shot command quietly, like `ls | head`: the default action of SIGPIPE
+/// (the process ends by the signal; a shell reports status 141), instead of Rust's ignored SIGPIPE
+/// and a panic on the next `println!`. The long-running processes (`bus`, `control`, `sim`) keep
+/// SIGPIPE ignored and print through [`outln!`], so they never die half-way with the arm enabled.
+#[cfg(unix)]
+fn default_sigpipe() {
+    // SAFETY: `signal` with SIG_DFL installs no handler code; it only resets the disposition of
+    // SIGPIPE, before any other thread of this process exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+#[cfg(not(unix))]
+fn default_sigpipe() {}
+
 /// Parse the command line, run, and map errors to a non-zero exit with a message on stderr.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !matches!(
+        cli.command,
+        Command::Bus(_) | Command::Control(_) | Command::Sim(_)
+    ) {
+        default_sigpipe();
+    }
     let result = match cli.command {
         Command::Record(c) => record::run(c),
         Command::Model(a) => model::run(a),

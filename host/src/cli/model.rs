@@ -34,12 +34,14 @@ impl AssemblyArgs {
     /// Records through encode → decode (as on the real arm), and the synthesized model.
     pub fn load(&self) -> anyhow::Result<(Vec<ModuleRecord>, Model)> {
         let path = self.modules_path();
-        let records =
-            crate::characterization::load_assembly(&path, &self.assembly).with_context(|| {
-                format!("loading assembly {} from {}", self.assembly, path.display())
-            })?;
+        let file = crate::characterization::CharacterizationFile::load(&path)
+            .with_context(|| format!("loading {}", path.display()))?;
+        let records = file.assembly(&self.assembly).with_context(|| {
+            format!("loading assembly {} from {}", self.assembly, path.display())
+        })?;
         let opts = SynthesisOptions {
             warn_on_inconsistency: self.allow_inconsistent,
+            plausibility: file.plausibility(),
         };
         let model = Model::from_records(&records, &opts)
             .with_context(|| format!("synthesizing assembly {}", self.assembly))?;

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Subcommand;
-use protocol::record::{self, ModuleBody, ModuleRecord, Part};
+use protocol::record::{self, ModuleBody, ModuleRecord, Part, printable};
 
 use crate::characterization::{CharacterizationError, CharacterizationFile, record_to_toml_json};
 
@@ -77,7 +77,8 @@ fn encoded(rec: &ModuleRecord) -> anyhow::Result<Vec<u8>> {
     let n = record::encode(rec, &mut buf).with_context(|| {
         format!(
             "encoding module {} (serial {})",
-            rec.name, rec.identity.serial
+            printable(&rec.name),
+            rec.identity.serial
         )
     })?;
     Ok(buf[..n].to_vec())
@@ -99,7 +100,7 @@ fn check(file: &Path) -> anyhow::Result<ExitCode> {
         let (lo, hi) = upload_micros(len);
         println!(
             "  {:<16} serial {:>6}  {:<12} {:>3} bytes  SDO upload at 1 Mbit/s {:.2}-{:.2} ms",
-            m.name,
+            printable(&m.name).to_string(),
             m.record.identity.serial,
             format!("{:?}", m.record.kind()),
             len,
@@ -140,13 +141,14 @@ fn encode(file: &Path, module: &str, output: &Path) -> anyhow::Result<ExitCode> 
         );
     };
     // `load` validated every record; validate again so this command never writes an invalid one.
-    record::validate(rec).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    record::validate_within(rec, &f.plausibility())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     let bytes = encoded(rec)?;
     std::fs::write(output, &bytes).with_context(|| format!("writing {}", output.display()))?;
     println!(
         "{}: module {} (serial {}): {} bytes",
         output.display(),
-        rec.name,
+        printable(&rec.name),
         rec.identity.serial,
         bytes.len()
     );
@@ -154,7 +156,13 @@ fn encode(file: &Path, module: &str, output: &Path) -> anyhow::Result<ExitCode> 
 }
 
 fn decode(file: &Path, json: bool) -> anyhow::Result<ExitCode> {
-    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    // At most the record's maximum size (+1 to tell a longer file): `/dev/zero` or a 2 GB file are
+    // refused after reading MAX_ENCODED_LEN + 1 bytes.
+    let bytes = crate::input::read_limited(
+        file,
+        crate::input::MAX_RECORD_FILE_BYTES,
+        "an encoded module record (its maximum encoded size)",
+    )?;
     let rec = record::decode(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     if json {
         println!(
@@ -194,7 +202,7 @@ fn print_text(rec: &ModuleRecord, len: usize) {
     let id = &rec.identity;
     println!(
         "module {} (serial {}), kind {:?}, record version {}, {len} bytes",
-        rec.name,
+        printable(&rec.name),
         id.serial,
         rec.kind(),
         record::RECORD_VERSION

@@ -41,7 +41,7 @@ pub struct SimArgs {
     #[arg(long)]
     pub assembly: String,
     /// Simulated seconds to run (default 1 in virtual time; until killed with --socketcand).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::secs())]
     pub duration: Option<f64>,
     /// Write every frame to this candump log file.
     #[arg(long)]
@@ -61,7 +61,7 @@ pub struct SimArgs {
     /// Torque command deadline of the modules' firmware, ms: an enabled drive that gets no
     /// torque at a SYNC for this long stops (EMCY 0x8250). Raise it when the host runs on a
     /// loaded machine that stalls for longer than the deadline.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = crate::cli::args::ms(1, 60_000))]
     pub command_deadline_ms: u64,
     /// True friction drawn per joint around the nominal values (factor in [0.7, 1.4)) with this
     /// seed; default: the records' nominal friction.
@@ -72,7 +72,9 @@ pub struct SimArgs {
 fn duration_arg(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
     match s {
         None => Ok(None),
-        Some(v) if v.is_finite() && v > 0.0 => Ok(Some(Duration::from_secs_f64(v))),
+        Some(v) if v > 0.0 => crate::input::duration_from_secs(v, crate::input::MAX_DURATION_S)
+            .map(Some)
+            .map_err(|e| anyhow::anyhow!("--duration: {e}")),
         Some(v) => anyhow::bail!("--duration {v}: must be a positive number of seconds"),
     }
 }
@@ -147,7 +149,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
     if let Some(addr) = &args.socketcand {
         let server = SocketcandServer::bind(addr.as_str(), "can0")
             .with_context(|| format!("socketcand: binding {addr}"))?;
-        println!(
+        crate::outln!(
             "modrob sim: serving assembly {} ({n} modules, seed {}) on socketcand {} channel can0",
             args.assembly,
             args.seed,
@@ -188,7 +190,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
         }
         let el = wall.elapsed().as_secs_f64();
         let stats = asm.client_ref().world().bus().borrow().stats();
-        println!(
+        crate::outln!(
             "modrob sim: assembly {} ({n} modules, seed {}): {:.3} s simulated in {:.3} s wall ({:.0}x real time), {} frames, bus load {:.1} %",
             args.assembly,
             args.seed,
@@ -202,7 +204,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
     if let Some(mut t) = trace {
         t.w.flush()
             .with_context(|| format!("writing {}", t.path.display()))?;
-        println!(
+        crate::outln!(
             "modrob sim: {} frames written to {}",
             t.frames,
             t.path.display()

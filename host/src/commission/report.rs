@@ -129,7 +129,8 @@ pub fn text(c: &Commissioned) -> String {
             "  {:>4}  {:<10}  {:<16}  {:<12}  v{} {} B",
             m.node_id,
             m.serial,
-            m.name,
+            // Validated as printable at upload; escaped again here as it came from a bus.
+            protocol::record::printable(&m.name).to_string(),
             kind_name(m.kind),
             m.record_version,
             m.record_len

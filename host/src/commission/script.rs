@@ -3,7 +3,7 @@
 //! exercise re-commissioning. Script syntax (`--script`): comma-separated `SECONDS:off:K` /
 //! `SECONDS:on:K`, K = chain index from 0 (base), e.g. `0.5:off:8,1.0:on:8`.
 
-use protocol::time::{Duration, Instant};
+use protocol::time::Instant;
 use protocol::wire::CanFrame;
 use sim::assembly::SimAssembly;
 
@@ -47,9 +47,12 @@ pub fn parse(s: &str, modules: usize) -> Result<Vec<Step>, String> {
             return Err(bad("three fields separated by ':'"));
         };
         let t: f64 = t.parse().map_err(|_| bad("SECONDS is not a number"))?;
-        if !(t.is_finite() && t >= 0.0) {
-            return Err(bad("SECONDS must be ≥ 0"));
-        }
+        let Ok(at) = crate::input::duration_from_secs(t, crate::input::MAX_DURATION_S) else {
+            return Err(bad(&format!(
+                "SECONDS must be in [0, {}]",
+                crate::input::MAX_DURATION_S
+            )));
+        };
         let k: usize = k.parse().map_err(|_| bad("K is not a module index"))?;
         if k >= modules {
             return Err(bad(&format!(
@@ -62,7 +65,7 @@ pub fn parse(s: &str, modules: usize) -> Result<Vec<Step>, String> {
             _ => return Err(bad("the action must be `off` or `on`")),
         };
         out.push(Step {
-            at: Instant::ZERO + Duration::from_secs_f64(t),
+            at: Instant::ZERO + at,
             action,
         });
     }

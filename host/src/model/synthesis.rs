@@ -3,7 +3,10 @@
 //! normal, last-row rules, body composition, FK consistency check at 1e-6·L).
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
-use protocol::record::{JointModule, JointType, LinkModule, ModuleBody, ModuleRecord};
+use protocol::record::{
+    self as record, INERTIA_REL_TOL, JointModule, JointType, LinkModule, ModuleBody, ModuleRecord,
+    Plausibility, ValidationError, printable,
+};
 
 use super::arm::{Body, DhRow, JointInfo, Link, Model};
 use super::transform::{self as tf, MassAcc, rot, rz, trans};
@@ -14,12 +17,25 @@ pub const EPS: f64 = 1e-3;
 pub const CONSISTENCY_REL: f64 = 1e-6;
 
 /// Options of [`Model::from_records`].
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SynthesisOptions {
     /// Warn (log + [`Model::warnings`]) instead of refusing the assembly when the D-H table
     /// does not reproduce the module chain within 1e-6·L.
     pub warn_on_inconsistency: bool,
+    /// Plausible ranges every record and every synthesized body must satisfy (default: the hard
+    /// bounds the modules' firmware enforces, [`Plausibility::HARD`]; tighter from a
+    /// characterization file's `[plausibility]` table).
+    pub plausibility: Plausibility,
 }
+
+/// Relative tolerance of the synthesized bodies' inertia checks: ten times the per-record
+/// [`INERTIA_REL_TOL`], as a body sums several parts each checked to that tolerance.
+pub const BODY_INERTIA_REL_TOL: f64 = 10.0 * INERTIA_REL_TOL;
+
+/// Bound on the distance of a synthesized body's centre of mass from its D-H frame origin, in
+/// units of the plausible length per part of the body: a part moves the frame by at most
+/// |a| + |p| + |n| ≤ 3 L and has its CoM within √3 L of its own frame.
+pub const BODY_REACH_PER_PART: f64 = 5.0;
 
 /// Why an assembly cannot be synthesized.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -52,6 +68,22 @@ pub enum SynthesisError {
     },
     #[error("kinematic consistency check failed: {0}")]
     Inconsistent(String),
+    /// A record breaks a validation rule or its plausible range (see [`record::validate_within`]).
+    #[error("{0}")]
+    Record(ValidationError),
+    /// A synthesized body is not physical or not plausible; torque must not be enabled from it.
+    #[error(
+        "synthesized body {body} (from {modules}): {field}: {what}; the model is refused (no torque is enabled from it)"
+    )]
+    ImplausibleBody {
+        /// 0 = the fixed base body, i = body of joint i.
+        body: usize,
+        /// The modules whose parts the body is made of, with serials and parts.
+        modules: String,
+        /// `mass`, `com` or `inertia_com`.
+        field: &'static str,
+        what: String,
+    },
 }
 
 struct JointEntry<'a> {
@@ -269,7 +301,16 @@ impl Model {
         }
         for r in records {
             validate(r)?;
+            record::validate_within(r, &opts.plausibility).map_err(SynthesisError::Record)?;
         }
+        Self::synthesize(records, opts)
+    }
+
+    /// Synthesis proper, after the per-record checks; ends with the whole-model check.
+    fn synthesize(
+        records: &[ModuleRecord],
+        opts: &SynthesisOptions,
+    ) -> Result<Model, SynthesisError> {
         // Split the chain: leading links, then joints each with the links that follow them.
         let mut leading: Vec<&LinkModule> = Vec::new();
         let mut joints: Vec<JointEntry> = Vec::new();
@@ -451,6 +492,7 @@ impl Model {
             warnings: Vec::new(),
         };
 
+        check_bodies(&model, &leading, &joints, &opts.plausibility)?;
         if let Some(msg) = consistency(&model, &leading, &joints) {
             if opts.warn_on_inconsistency {
                 log::warn!("{msg}");
@@ -461,6 +503,143 @@ impl Model {
         }
         Ok(model)
     }
+}
+
+fn module_label(rec: &ModuleRecord, part: &str) -> String {
+    format!(
+        "{} (serial {}) {part}",
+        printable(&rec.name),
+        rec.identity.serial
+    )
+}
+
+/// The whole-model check: every body (base body 0 and bodies 1..N) has a finite, non-negative mass
+/// within the plausible mass per part, a finite CoM within [`BODY_REACH_PER_PART`] plausible lengths
+/// per part of its frame origin, and a finite inertia about its CoM that is zero for a massless body
+/// and otherwise positive semidefinite, satisfies the triangle inequality (tolerance
+/// [`BODY_INERTIA_REL_TOL`] of `|tr I_c| + 2 m |c|²`) and is at most `m r²` for the reach r.
+/// Errors name the body and the modules (serial, part) it is made of.
+fn check_bodies(
+    model: &Model,
+    leading: &[&LinkModule],
+    joints: &[JointEntry],
+    bounds: &Plausibility,
+) -> Result<(), SynthesisError> {
+    for i in 0..=joints.len() {
+        // Modules of body i: body 0 = leading links + proximal part of joint 1; body i = distal part
+        // of joint i + the links after it + the proximal part of joint i+1.
+        let (body, parts, modules) = if i == 0 {
+            let mut names: Vec<String> = Vec::new();
+            if !leading.is_empty() {
+                names.push(format!("{} leading link module(s)", leading.len()));
+            }
+            names.push(module_label(joints[0].rec, "proximal"));
+            (model.base_body(), leading.len() + 1, names.join(", "))
+        } else {
+            let e = &joints[i - 1];
+            let mut names = vec![module_label(e.rec, "distal")];
+            if !e.after.is_empty() {
+                names.push(format!("{} link module(s) after it", e.after.len()));
+            }
+            let mut parts = 1 + e.after.len();
+            if let Some(next) = joints.get(i) {
+                names.push(module_label(next.rec, "proximal"));
+                parts += 1;
+            }
+            (&model.bodies()[i - 1], parts, names.join(", "))
+        };
+        check_body(body, parts as f64, bounds).map_err(|(field, what)| {
+            SynthesisError::ImplausibleBody {
+                body: i,
+                modules,
+                field,
+                what,
+            }
+        })?;
+    }
+    Ok(())
+}
+
+/// One body of [`check_bodies`]: `Err((field, why))`.
+pub(crate) fn check_body(
+    b: &super::arm::Body,
+    parts: f64,
+    bounds: &Plausibility,
+) -> Result<(), (&'static str, String)> {
+    let max_mass = bounds.max_mass_kg * parts;
+    let reach = BODY_REACH_PER_PART * bounds.max_length_m * parts;
+    if !b.mass.is_finite() || b.mass < 0.0 || b.mass > max_mass {
+        return Err((
+            "mass",
+            format!(
+                "{:e} kg is not a finite mass in [0, {max_mass}] kg ({parts} part(s) of at most {} kg)",
+                b.mass, bounds.max_mass_kg
+            ),
+        ));
+    }
+    let c = b.com.norm();
+    if !c.is_finite() || c > reach {
+        return Err((
+            "com",
+            format!(
+                "|com| = {c:e} m is not finite or beyond the plausible reach {reach} m of {parts} part(s)"
+            ),
+        ));
+    }
+    let ic = &b.inertia_com;
+    if ic.iter().any(|v| !v.is_finite()) {
+        return Err((
+            "inertia_com",
+            format!(
+                "inertia about the centre of mass is not finite: {:?}",
+                ic.as_slice()
+            ),
+        ));
+    }
+    if b.mass == 0.0 {
+        let max = ic.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        if max > 1e-12 {
+            return Err((
+                "inertia_com",
+                format!("massless body with inertia {max:e} kg*m^2 about its centre of mass"),
+            ));
+        }
+        return Ok(());
+    }
+    let sym = (ic + ic.transpose()) * 0.5;
+    let mut l: Vec<f64> = sym.symmetric_eigenvalues().iter().copied().collect();
+    l.sort_by(f64::total_cmp);
+    let scale = ic.trace().abs() + 2.0 * b.mass * c * c;
+    let tol = BODY_INERTIA_REL_TOL * scale;
+    let max_moment = b.mass * reach * reach;
+    if l[2] > max_moment + tol {
+        return Err((
+            "inertia_com",
+            format!(
+                "principal moment {:e} kg*m^2 about the centre of mass exceeds m r^2 = {max_moment:e} kg*m^2 (mass {} kg, reach {reach} m)",
+                l[2], b.mass
+            ),
+        ));
+    }
+    if l[0] < -tol {
+        return Err((
+            "inertia_com",
+            format!(
+                "principal moments about the centre of mass {:e}, {:e}, {:e} kg*m^2: one is negative (not positive semidefinite)",
+                l[0], l[1], l[2]
+            ),
+        ));
+    }
+    if l[2] > l[0] + l[1] + tol {
+        return Err((
+            "inertia_com",
+            format!(
+                "principal moments about the centre of mass {:e}, {:e}, {:e} kg*m^2 violate the triangle inequality",
+                l[0], l[1], l[2]
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The q-independent pieces of the module chain of §1: the leading links' product, and per joint
@@ -589,4 +768,116 @@ fn consistency(model: &Model, leading: &[&LinkModule], joints: &[JointEntry]) ->
         }
     }
     None
+}
+
+#[cfg(test)]
+mod plausibility_tests {
+    use super::*;
+    use crate::model::arm::Body;
+
+    fn lwa4p_i() -> Vec<ModuleRecord> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../data/modules/schunk-lwa4p.toml");
+        crate::characterization::load_assembly(&path, "I").unwrap()
+    }
+
+    fn set_l1_a(recs: &mut [ModuleRecord], a: f32) {
+        match &mut recs[2].body {
+            ModuleBody::Link(l) => l.a = a,
+            _ => panic!("module 3 of assembly I is the link L1"),
+        }
+    }
+
+    #[test]
+    fn a_huge_link_length_is_refused_per_record_naming_serial_and_field() {
+        let mut recs = lwa4p_i();
+        set_l1_a(&mut recs, 3e38);
+        match Model::from_records(&recs, &SynthesisOptions::default()) {
+            Err(SynthesisError::Record(e)) => {
+                assert_eq!((e.serial, e.field), (1007, "link.a"), "{e}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn the_whole_model_check_refuses_the_body_the_huge_link_makes() {
+        // Past the per-record checks (as a caller skipping them would be), synthesis of the
+        // issue's record gives body 2 a CoM ~1e38 m away and a negative inertia about it.
+        let mut recs = lwa4p_i();
+        set_l1_a(&mut recs, 3e38);
+        match Model::synthesize(&recs, &SynthesisOptions::default()) {
+            Err(e @ SynthesisError::ImplausibleBody { .. }) => {
+                let msg = e.to_string();
+                let SynthesisError::ImplausibleBody { body, modules, .. } = &e else {
+                    unreachable!()
+                };
+                assert_eq!(*body, 2, "{msg}");
+                assert!(
+                    modules.contains("serial 1002") && modules.contains("serial 1003"),
+                    "{msg}"
+                );
+                assert!(msg.contains("no torque is enabled"), "{msg}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // The unmodified assembly passes the same check.
+        assert!(Model::synthesize(&lwa4p_i(), &SynthesisOptions::default()).is_ok());
+    }
+
+    #[test]
+    fn a_file_bound_tighter_than_the_hard_one_refuses_a_heavy_body() {
+        // A 3 kg bound (tighter than the hard 1000 kg) refuses PB1.1's 3.9 kg distal part, the
+        // first part over it in chain order, naming it.
+        let opts = SynthesisOptions {
+            plausibility: Plausibility {
+                max_length_m: 10.0,
+                max_mass_kg: 3.0,
+            },
+            ..SynthesisOptions::default()
+        };
+        match Model::from_records(&lwa4p_i(), &opts) {
+            Err(SynthesisError::Record(e)) => {
+                assert_eq!((e.serial, e.field), (1001, "distal.mass"), "{e}")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    fn body(mass: f64, com: [f64; 3], ic: [f64; 3]) -> Body {
+        Body {
+            mass,
+            com: Vector3::from(com),
+            inertia_com: Matrix3::from_diagonal(&Vector3::from(ic)),
+        }
+    }
+
+    #[test]
+    fn check_body_refuses_each_kind_of_unphysical_body() {
+        let b = Plausibility::HARD;
+        assert_eq!(
+            check_body(&body(3.0, [0.1, 0.0, 0.0], [0.02, 0.03, 0.04]), 2.0, &b),
+            Ok(())
+        );
+        assert_eq!(check_body(&body(0.0, [0.0; 3], [0.0; 3]), 1.0, &b), Ok(()));
+        let cases = [
+            (body(f64::NAN, [0.0; 3], [1.0; 3]), "mass"),
+            (body(-1.0, [0.0; 3], [1.0; 3]), "mass"),
+            (body(3000.0, [0.0; 3], [1.0; 3]), "mass"),
+            (body(1.0, [f64::NAN, 0.0, 0.0], [1.0; 3]), "com"),
+            (body(1.0, [1e38, 0.0, 0.0], [1.0; 3]), "com"),
+            (body(1.0, [0.0; 3], [f64::NAN, 1.0, 1.0]), "inertia_com"),
+            (body(1.0, [0.0; 3], [-6.7e46, 1.0, 1.0]), "inertia_com"),
+            (body(1.0, [0.0; 3], [-0.01, 0.02, 0.02]), "inertia_com"),
+            (body(1.0, [0.0; 3], [0.01, 0.01, 0.05]), "inertia_com"),
+            (body(1.0, [0.0; 3], [1e9, 1e9, 1e9]), "inertia_com"),
+            (body(0.0, [0.0; 3], [0.01, 0.01, 0.01]), "inertia_com"),
+        ];
+        for (k, (bd, field)) in cases.iter().enumerate() {
+            match check_body(bd, 2.0, &b) {
+                Err((f, why)) => assert_eq!(f, *field, "case {k}: {why}"),
+                Ok(()) => panic!("case {k} accepted: {bd:?}"),
+            }
+        }
+    }
 }

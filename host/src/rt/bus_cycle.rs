@@ -126,7 +126,7 @@ fn print_event(to_stderr: bool, arm: &str, cycle: u64, event: ArmEvent, extra: &
     if to_stderr {
         eprintln!("{line}");
     } else {
-        println!("{line}");
+        crate::outln!("{line}");
     }
 }
 

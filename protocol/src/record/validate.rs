@@ -11,7 +11,13 @@
 //!   the tensor's scale `tr(I_o) + 2 m |c|²`, about a hundred f32 rounding steps;
 //! * joint: `lower_limit < upper_limit`; `velocity_limit`, `torque_limit`, `current_limit`,
 //!   `rated_torque`, `gear_ratio`, `torque_constant` are `> 0`; `rotor_inertia`,
-//!   `viscous_friction`, `coulomb_friction` are `≥ 0`.
+//!   `viscous_friction`, `coulomb_friction` are `≥ 0`;
+//! * every number lies within the plausible physical range of [`Plausibility`] ([`Plausibility::HARD`]
+//!   by default: |length| ≤ 10 m, mass ≤ 1000 kg, …). A finite but absurd value such as `a = 3e38`
+//!   would otherwise synthesize a model whose inertias are not finite or not physical;
+//! * `name` is printable text: no control character (C0, DEL, C1: ESC, newline, …) and no
+//!   bidirectional-override character, so a name can never drive a terminal ([`Reason::NameNotPrintable`]
+//!   gives the byte offset). [`printable`] escapes any other string for display.
 //!
 //! Joint data exists exactly for joint modules by construction of [`ModuleBody`].
 //! The checks widen to `f64`; principal moments come from a cyclic Jacobi eigenvalue iteration
@@ -20,11 +26,100 @@
 use core::fmt;
 
 use super::{
-    Inertia, JointData, LinkModule, MassProperties, ModuleBody, ModuleName, ModuleRecord, Part,
+    Inertia, JointData, JointType, LinkModule, MassProperties, ModuleBody, ModuleName,
+    ModuleRecord, Part,
 };
 
 /// Relative tolerance of the inertia consistency checks (see the module docs).
 pub const INERTIA_REL_TOL: f64 = 1e-5;
+
+/// Plausible physical ranges of the numbers of a record (magnitudes; SI units as in the record).
+///
+/// [`Plausibility::HARD`] is what every module's firmware enforces before it stores a record and
+/// what [`validate`] checks: the hard physical bound of this system. A host may check a record and
+/// its synthesized model against tighter bounds (a characterization file's `[plausibility]` table),
+/// never against wider ones — a record beyond the hard bounds could not be stored in a module anyway.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Plausibility {
+    /// Largest |a|, |p|, |n| of a part or link and largest |component| of a centre of mass, m;
+    /// also the largest travel of a prismatic joint's limits.
+    pub max_length_m: f64,
+    /// Largest mass of one rigid part, kg.
+    pub max_mass_kg: f64,
+}
+
+impl Plausibility {
+    /// The hard bounds: |length| ≤ 10 m, mass ≤ 1000 kg (the ranges of the constants below are fixed).
+    pub const HARD: Plausibility = Plausibility {
+        max_length_m: 10.0,
+        max_mass_kg: 1000.0,
+    };
+
+    /// Largest |component| of an inertia tensor about its frame origin, kg·m²: `4 m_max L_max²` —
+    /// a part of mass ≤ m_max whose points lie within L_max of its CoM has principal moments about
+    /// the CoM ≤ m_max L_max², and Steiner adds at most `m |c|²` ≤ 3 m_max L_max².
+    pub fn max_inertia_kg_m2(&self) -> f64 {
+        4.0 * self.max_mass_kg * self.max_length_m * self.max_length_m
+    }
+}
+
+impl Default for Plausibility {
+    fn default() -> Self {
+        Plausibility::HARD
+    }
+}
+
+/// Largest |angle| (α, δ, δ^J, δ_in, δ_out), rad: two full turns either way.
+pub const MAX_ANGLE_RAD: f64 = 4.0 * core::f64::consts::PI;
+/// Largest |position limit| of a revolute joint, rad (16 turns; prismatic joints use the length bound).
+pub const MAX_REVOLUTE_TRAVEL_RAD: f64 = 100.0;
+/// Largest joint velocity limit, rad/s (m/s).
+pub const MAX_VELOCITY_RAD_S: f64 = 1000.0;
+/// Largest torque (torque_limit, rated_torque, coulomb_friction), N·m (N for prismatic joints).
+pub const MAX_TORQUE_NM: f64 = 1.0e5;
+/// Largest viscous friction β_v, N·m·s/rad.
+pub const MAX_VISCOUS_FRICTION: f64 = 1.0e5;
+/// Largest motor current limit, A.
+pub const MAX_CURRENT_A: f64 = 1000.0;
+/// Largest motor-side rotor inertia I_m, kg·m² (kg for prismatic joints).
+pub const MAX_ROTOR_INERTIA_KG_M2: f64 = 10.0;
+/// Largest gear ratio k_r.
+pub const MAX_GEAR_RATIO: f64 = 1.0e4;
+/// Largest motor torque constant k_τ, N·m/A.
+pub const MAX_TORQUE_CONSTANT: f64 = 100.0;
+
+/// Is `c` allowed in a module name? Not a control character (C0, DEL, C1) and not a bidirectional
+/// embedding/override/isolate mark (U+202A–U+202E, U+2066–U+2069) or U+200E/U+200F.
+pub fn is_printable_char(c: char) -> bool {
+    !(c.is_control()
+        || matches!(c, '\u{200e}' | '\u{200f}' | '\u{202a}'..='\u{202e}' | '\u{2066}'..='\u{2069}'))
+}
+
+/// Displays `s` with every character that is not [`is_printable_char`] escaped (`\u{1b}`), and
+/// backslashes doubled, so text from a file or from a bus cannot drive a terminal.
+pub fn printable(s: &str) -> Printable<'_> {
+    Printable(s)
+}
+
+/// See [`printable`].
+#[derive(Clone, Copy, Debug)]
+pub struct Printable<'a>(pub &'a str);
+
+impl fmt::Display for Printable<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        use core::fmt::Write;
+        for c in self.0.chars() {
+            if c == '\\' {
+                f.write_str("\\\\")?;
+            } else if is_printable_char(c) {
+                f.write_char(c)?;
+            } else {
+                write!(f, "{}", c.escape_unicode())?;
+            }
+        }
+        Ok(())
+    }
+}
 
 /// What is wrong with a field.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -45,6 +140,14 @@ pub enum Reason {
     TriangleInequality { principal_moments: [f64; 3] },
     /// The module name is empty.
     EmptyName,
+    /// The module name contains `ch`, a control or bidirectional-override character, at byte `offset`.
+    NameNotPrintable { offset: usize, ch: char },
+    /// Finite but outside the plausible range: `|value| ≤ max` (`unit`), see [`Plausibility`].
+    Implausible {
+        value: f32,
+        max: f64,
+        unit: &'static str,
+    },
 }
 
 impl fmt::Display for Reason {
@@ -75,6 +178,15 @@ impl fmt::Display for Reason {
                  {a:.6e}, {b:.6e}, {c:.6e} kg*m^2 violate the triangle inequality"
             ),
             Reason::EmptyName => write!(f, "module name is empty"),
+            Reason::NameNotPrintable { offset, ch } => write!(
+                f,
+                "name contains the non-printable character {} at byte offset {offset}",
+                ch.escape_unicode()
+            ),
+            Reason::Implausible { value, max, unit } => write!(
+                f,
+                "implausible: {value:e} {unit} is outside the plausible range |value| <= {max} {unit}"
+            ),
         }
     }
 }
@@ -97,17 +209,25 @@ impl fmt::Display for ValidationError {
         write!(
             f,
             "module {} (serial {}): {}: {}",
-            self.name, self.serial, self.field, self.reason
+            printable(&self.name),
+            self.serial,
+            self.field,
+            self.reason
         )
     }
 }
 
 impl core::error::Error for ValidationError {}
 
-/// Check `rec`; the first problem found is returned.
+/// Check `rec` against the rules and [`Plausibility::HARD`]; the first problem found is returned.
 pub fn validate(rec: &ModuleRecord) -> Result<(), ValidationError> {
+    validate_within(rec, &Plausibility::HARD)
+}
+
+/// [`validate`] with the plausible ranges `bounds` (each clamped to [`Plausibility::HARD`]).
+pub fn validate_within(rec: &ModuleRecord, bounds: &Plausibility) -> Result<(), ValidationError> {
     let mut first = None;
-    validate_each(rec, |e| {
+    validate_each_within(rec, bounds, |e| {
         if first.is_none() {
             first = Some(e);
         }
@@ -118,8 +238,23 @@ pub fn validate(rec: &ModuleRecord) -> Result<(), ValidationError> {
     }
 }
 
-/// Check `rec` and call `f` once for every problem, in field order.
-pub fn validate_each(rec: &ModuleRecord, mut f: impl FnMut(ValidationError)) {
+/// Check `rec` against the rules and [`Plausibility::HARD`]; call `f` once for every problem, in
+/// field order.
+pub fn validate_each(rec: &ModuleRecord, f: impl FnMut(ValidationError)) {
+    validate_each_within(rec, &Plausibility::HARD, f)
+}
+
+/// [`validate_each`] with the plausible ranges `bounds` (each clamped to [`Plausibility::HARD`]:
+/// a wider bound than the hard one has no effect).
+pub fn validate_each_within(
+    rec: &ModuleRecord,
+    bounds: &Plausibility,
+    mut f: impl FnMut(ValidationError),
+) {
+    let b = Plausibility {
+        max_length_m: clamp_bound(bounds.max_length_m, Plausibility::HARD.max_length_m),
+        max_mass_kg: clamp_bound(bounds.max_mass_kg, Plausibility::HARD.max_mass_kg),
+    };
     let mut report = |field: &'static str, reason: Reason| {
         f(ValidationError {
             serial: rec.identity.serial,
@@ -131,13 +266,29 @@ pub fn validate_each(rec: &ModuleRecord, mut f: impl FnMut(ValidationError)) {
     if rec.name.is_empty() {
         report("name", Reason::EmptyName);
     }
+    if let Some((offset, ch)) = rec
+        .name
+        .char_indices()
+        .find(|&(_, c)| !is_printable_char(c))
+    {
+        report("name", Reason::NameNotPrintable { offset, ch });
+    }
     match &rec.body {
         ModuleBody::Joint(j) => {
-            check_part(&j.proximal, &PROXIMAL, &mut report);
-            check_joint(&j.joint, &mut report);
-            check_part(&j.distal, &DISTAL, &mut report);
+            check_part(&j.proximal, &PROXIMAL, &b, &mut report);
+            check_joint(&j.joint, &b, &mut report);
+            check_part(&j.distal, &DISTAL, &b, &mut report);
         }
-        ModuleBody::Link(l) | ModuleBody::EndEffector(l) => check_link(l, &mut report),
+        ModuleBody::Link(l) | ModuleBody::EndEffector(l) => check_link(l, &b, &mut report),
+    }
+}
+
+/// `bound` if it is a positive number no larger than `hard`, else `hard`.
+fn clamp_bound(bound: f64, hard: f64) -> f64 {
+    if bound > 0.0 && bound <= hard {
+        bound
+    } else {
+        hard
     }
 }
 
@@ -195,6 +346,36 @@ fn non_negative(field: &'static str, v: f32, report: &mut Report<'_>) {
     }
 }
 
+/// `|v| ≤ max`, for a finite `v` (non-finite values are reported by [`finite`]).
+fn within(field: &'static str, v: f32, max: f64, unit: &'static str, report: &mut Report<'_>) {
+    if v.is_finite() && f64::from(v).abs() > max {
+        report(
+            field,
+            Reason::Implausible {
+                value: v,
+                max,
+                unit,
+            },
+        );
+    }
+}
+
+/// [`within`] for the first out-of-range component of `vs`.
+fn all_within(
+    field: &'static str,
+    vs: &[f32],
+    max: f64,
+    unit: &'static str,
+    report: &mut Report<'_>,
+) {
+    if let Some(&v) = vs
+        .iter()
+        .find(|v| v.is_finite() && f64::from(**v).abs() > max)
+    {
+        within(field, v, max, unit, report);
+    }
+}
+
 fn all_finite(field: &'static str, vs: &[f32], report: &mut Report<'_>) -> bool {
     match vs.iter().find(|v| !v.is_finite()) {
         Some(&value) => {
@@ -205,30 +386,60 @@ fn all_finite(field: &'static str, vs: &[f32], report: &mut Report<'_>) -> bool 
     }
 }
 
-fn check_part(part: &Part, fields: &PartFields, report: &mut Report<'_>) {
+fn length(field: &'static str, v: f32, b: &Plausibility, report: &mut Report<'_>) {
+    if finite(field, v, report) {
+        within(field, v, b.max_length_m, "m", report);
+    }
+}
+
+fn angle(field: &'static str, v: f32, report: &mut Report<'_>) {
+    if finite(field, v, report) {
+        within(field, v, MAX_ANGLE_RAD, "rad", report);
+    }
+}
+
+fn check_part(part: &Part, fields: &PartFields, b: &Plausibility, report: &mut Report<'_>) {
     let k = &part.kinematics;
-    finite(fields.a, k.a, report);
-    finite(fields.alpha, k.alpha, report);
-    finite(fields.p, k.p, report);
-    finite(fields.n, k.n, report);
-    finite(fields.delta, k.delta, report);
-    check_mass(&part.mass, fields, report);
+    length(fields.a, k.a, b, report);
+    angle(fields.alpha, k.alpha, report);
+    length(fields.p, k.p, b, report);
+    length(fields.n, k.n, b, report);
+    angle(fields.delta, k.delta, report);
+    check_mass(&part.mass, fields, b, report);
 }
 
-fn check_link(l: &LinkModule, report: &mut Report<'_>) {
-    finite(LINK.a, l.a, report);
-    finite(LINK.alpha, l.alpha, report);
-    finite(LINK.p, l.p, report);
-    finite(LINK.n, l.n, report);
-    finite("link.delta_in", l.delta_in, report);
-    finite("link.delta_out", l.delta_out, report);
-    check_mass(&l.mass, &LINK, report);
+fn check_link(l: &LinkModule, b: &Plausibility, report: &mut Report<'_>) {
+    length(LINK.a, l.a, b, report);
+    angle(LINK.alpha, l.alpha, report);
+    length(LINK.p, l.p, b, report);
+    length(LINK.n, l.n, b, report);
+    angle("link.delta_in", l.delta_in, report);
+    angle("link.delta_out", l.delta_out, report);
+    check_mass(&l.mass, &LINK, b, report);
 }
 
-fn check_joint(j: &JointData, report: &mut Report<'_>) {
-    finite("joint.delta", j.delta, report);
+fn check_joint(j: &JointData, b: &Plausibility, report: &mut Report<'_>) {
+    angle("joint.delta", j.delta, report);
     let lo = finite("joint.lower_limit", j.lower_limit, report);
     let hi = finite("joint.upper_limit", j.upper_limit, report);
+    let (travel, travel_unit) = match j.joint_type {
+        JointType::Revolute => (MAX_REVOLUTE_TRAVEL_RAD, "rad"),
+        JointType::Prismatic => (b.max_length_m, "m"),
+    };
+    within(
+        "joint.lower_limit",
+        j.lower_limit,
+        travel,
+        travel_unit,
+        report,
+    );
+    within(
+        "joint.upper_limit",
+        j.upper_limit,
+        travel,
+        travel_unit,
+        report,
+    );
     if lo && hi && j.lower_limit >= j.upper_limit {
         report(
             "joint.upper_limit",
@@ -247,13 +458,51 @@ fn check_joint(j: &JointData, report: &mut Report<'_>) {
     non_negative("joint.coulomb_friction", j.coulomb_friction, report);
     positive("joint.torque_constant", j.torque_constant, report);
     positive("joint.rated_torque", j.rated_torque, report);
+    for (field, v, max, unit) in [
+        (
+            "joint.velocity_limit",
+            j.velocity_limit,
+            MAX_VELOCITY_RAD_S,
+            "rad/s",
+        ),
+        ("joint.torque_limit", j.torque_limit, MAX_TORQUE_NM, "N*m"),
+        ("joint.current_limit", j.current_limit, MAX_CURRENT_A, "A"),
+        (
+            "joint.rotor_inertia",
+            j.rotor_inertia,
+            MAX_ROTOR_INERTIA_KG_M2,
+            "kg*m^2",
+        ),
+        ("joint.gear_ratio", j.gear_ratio, MAX_GEAR_RATIO, ""),
+        (
+            "joint.viscous_friction",
+            j.viscous_friction,
+            MAX_VISCOUS_FRICTION,
+            "N*m*s/rad",
+        ),
+        (
+            "joint.coulomb_friction",
+            j.coulomb_friction,
+            MAX_TORQUE_NM,
+            "N*m",
+        ),
+        (
+            "joint.torque_constant",
+            j.torque_constant,
+            MAX_TORQUE_CONSTANT,
+            "N*m/A",
+        ),
+        ("joint.rated_torque", j.rated_torque, MAX_TORQUE_NM, "N*m"),
+    ] {
+        within(field, v, max, unit, report);
+    }
 }
 
 fn inertia_components(i: &Inertia) -> [f32; 6] {
     [i.xx, i.yy, i.zz, i.xy, i.xz, i.yz]
 }
 
-fn check_mass(m: &MassProperties, fields: &PartFields, report: &mut Report<'_>) {
+fn check_mass(m: &MassProperties, fields: &PartFields, b: &Plausibility, report: &mut Report<'_>) {
     let mass_ok = finite(fields.mass, m.mass, report);
     if mass_ok && m.mass < 0.0 {
         report(fields.mass, Reason::Negative { value: m.mass });
@@ -262,6 +511,16 @@ fn check_mass(m: &MassProperties, fields: &PartFields, report: &mut Report<'_>) 
     let inertia = inertia_components(&m.inertia);
     let inertia_ok = all_finite(fields.inertia, &inertia, report);
     if !(mass_ok && com_ok && inertia_ok) || m.mass < 0.0 {
+        return;
+    }
+    within(fields.mass, m.mass, b.max_mass_kg, "kg", report);
+    all_within(fields.com, &m.com, b.max_length_m, "m", report);
+    let max_inertia = b.max_inertia_kg_m2();
+    all_within(fields.inertia, &inertia, max_inertia, "kg*m^2", report);
+    if f64::from(m.mass) > b.max_mass_kg
+        || m.com.iter().any(|&c| f64::from(c).abs() > b.max_length_m)
+        || inertia.iter().any(|&v| f64::from(v).abs() > max_inertia)
+    {
         return;
     }
     if m.mass == 0.0 {

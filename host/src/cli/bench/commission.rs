@@ -27,7 +27,7 @@ pub struct BenchCommissionArgs {
     #[arg(long, default_value = "I")]
     pub assembly: String,
     /// Runs per configuration.
-    #[arg(long, default_value_t = 21)]
+    #[arg(long, default_value_t = 21, value_parser = crate::cli::args::int::<usize>(1, 100_000, "N", "runs"))]
     pub runs: usize,
     /// JSON output.
     #[arg(long)]

@@ -96,6 +96,7 @@ pub fn run(args: BenchDynamicsArgs) -> anyhow::Result<ExitCode> {
     let (records, model) = args.asm.load()?;
     let opts = SynthesisOptions {
         warn_on_inconsistency: args.asm.allow_inconsistent,
+        ..SynthesisOptions::default()
     };
     let n = model.dof();
     let mut rng = Rng(0x5EED);

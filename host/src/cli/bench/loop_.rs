@@ -27,10 +27,10 @@ use crate::rt::control_loop::ControllerKind;
 #[derive(Debug, clap::Args)]
 pub struct BenchLoopArgs {
     /// Cycle rate, Hz.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = crate::cli::args::rate_hz::<u32>())]
     pub rate: u32,
     /// Seconds of running cycles to measure.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = crate::cli::args::secs())]
     pub duration: f64,
     /// Print the JSON figures only.
     #[arg(long)]
@@ -233,7 +233,10 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
         "--controller",
         &format!("{:?}", a.controller).to_lowercase(),
     ])
-    .args(["--duration", &format!("{}", a.duration + 10.0)])
+    .args([
+        "--duration",
+        &format!("{}", (a.duration + 10.0).min(crate::input::MAX_DURATION_S)),
+    ])
     // A measuring run rides out stalls of the machine instead of stopping at 100 ms.
     .args(["--stall-timeout-ms", "5000"])
     .stdout(Stdio::null())

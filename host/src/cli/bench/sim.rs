@@ -33,7 +33,7 @@ pub struct BenchSimArgs {
     #[arg(long, default_value = "I")]
     pub assembly: String,
     /// Simulated seconds of 1 kHz cycles.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = crate::cli::args::secs())]
     pub seconds: f64,
     /// Without the physics plant (joints at rest): the cost of firmware + bus alone.
     #[arg(long)]
