@@ -71,11 +71,11 @@ pub struct BoundArgs {
     /// much again per module addressed), each module's record upload, each module's
     /// configuration, and (`modrob bus`) the drive configuration per joint. Default: see
     /// `host::commission::PhaseTimeouts` (real bus: 2 s per phase and per module).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=3_600_000))]
+    #[arg(long, value_parser = crate::cli::args::ms(1, 3_600_000))]
     pub phase_timeout_ms: Option<u64>,
     /// Longest wait of the SDO client for the module's next frame, ms (default: 100 on a real
     /// bus, 5 on the simulated one); a transfer fails after 3 such timeouts.
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=600_000))]
+    #[arg(long, value_parser = crate::cli::args::ms(1, 600_000))]
     pub sdo_timeout_ms: Option<u64>,
 }
 

@@ -70,7 +70,7 @@ pub struct SimArgs {
     /// Test-only hostile module: once the host starts a block upload from this node-ID, the
     /// module stalls for good and a jammer sends out-of-sequence block segments on
     /// 0x580 + node every millisecond (`sim::hostile::SdoJammer`).
-    #[arg(long, hide = true, value_parser = clap::value_parser!(u8).range(1..=127))]
+    #[arg(long, hide = true, value_parser = crate::cli::args::int::<u8>(1, 127, "NODE", ""))]
     pub jam_sdo: Option<u8>,
 }
 

@@ -16,13 +16,13 @@ pub struct BenchSwarmArgs {
     #[arg(long, default_value = "data/modules/schunk-lwa4p.toml")]
     pub modules: PathBuf,
     /// Number of seeds (1..=10000000).
-    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    #[arg(long, default_value_t = 2000, value_parser = crate::cli::args::int::<u64>(1, 10_000_000, "N", "seeds"))]
     pub seeds: u64,
-    /// First seed.
-    #[arg(long, default_value_t = 0)]
+    /// First seed (0..=2^63: the campaign's seeds are `first..first + seeds`).
+    #[arg(long, default_value_t = 0, value_parser = crate::cli::args::int::<u64>(0, 1 << 63, "SEED", ""))]
     pub first: u64,
     /// Worker threads (1..=64; default: available cores).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=64))]
+    #[arg(long, value_parser = crate::cli::args::int::<u64>(1, 64, "J", "threads"))]
     pub jobs: Option<u64>,
     /// Print every seed: fault mix, outcome, the message that ended it.
     #[arg(long)]
