@@ -21,6 +21,12 @@
 //! 5. Safety: host heartbeat lost (0x1016), or no torque command within
 //!    [`ModuleConfig::command_deadline`] while enabled → zero current, brake, CiA 402 fault, EMCY
 //!    (0x8130 heartbeat, 0x8250 RPDO timeout). Leaving operational while enabled is a fault too.
+//!    Joint limits ([`crate::drive`] module docs): beyond the record's position or velocity limit
+//!    outward torque is refused; beyond limit + margin → CiA 402 fault, EMCY 0x8612 (position,
+//!    CiA 402 "reference limit") or 0x8400 (velocity, CiA 402 "velocity speed controller") with
+//!    manufacturer bytes `[limit, measured value f32 LE]` (`protocol::emcy::JointLimit`), status
+//!    bit [`crate::od::status::JOINT_LIMIT`]; only the fault reset (controlword 0x80) recovers. The
+//!    limits are readable at 0x607D (counts) and 0x607F (counts/s).
 //!
 //! # Writing a record over CAN (characterization state)
 //! In pre-operational, write [`crate::od::UNLOCK_KEY`] ("char") to 0x2003: the module is in the

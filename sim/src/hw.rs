@@ -141,6 +141,11 @@ mod tests {
             torque_limit: 10.0,
             current_limit: 5.0,
             torque_per_amp: 4.0,
+            lower: -10.0,
+            upper: 10.0,
+            velocity: 100.0,
+            position_margin: 0.1,
+            velocity_margin: 10.0,
         }
     }
 
