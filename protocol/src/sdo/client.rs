@@ -747,6 +747,17 @@ impl SdoClient {
         let Ok(seg) = BlockSegment::parse(bytes) else {
             return self.fail_local(AbortCode::InvalidSequence);
         };
+        // A frame that cannot belong to the running sub-block (sequence number beyond the block
+        // size, or a "last" segment at a position other than the transfer's last one —
+        // e.g. a late duplicate of the initiate response, 0xC6 = seqno 70 + last) is ignored:
+        // acknowledging it while the server is still streaming would desynchronize the
+        // sub-block count and, without CRC, accept misplaced data.
+        let remaining = size.map(|s| segments_for(s).saturating_sub(acked));
+        if seg.seqno > self.cfg.blksize
+            || (seg.last && remaining.is_some_and(|r| usize::from(seg.seqno) != r))
+        {
+            return;
+        }
         let mut at_end = false;
         if seg.seqno == expected {
             let g = acked + usize::from(seg.seqno) - 1;
