@@ -22,6 +22,7 @@ pub mod od;
 pub mod pdo;
 pub mod record;
 pub mod sdo;
+pub mod socketcand;
 pub mod sync;
 pub mod time;
 pub mod wire;

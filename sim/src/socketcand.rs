@@ -17,17 +17,31 @@
 //!   once), every frame on the simulated bus goes to every TCP client, time-stamped with virtual
 //!   time (seconds since the start of the simulation).
 //!
-//! Threads: one acceptor, one reader per client; writes happen from the caller's thread.
+//! Threads: one acceptor, and per client a reader and a writer. The caller's thread (the
+//! simulation) never blocks on a client:
+//!
+//! * **Outgoing**: every line for a client goes into its bounded queue ([`CLIENT_QUEUE`] lines,
+//!   one second of the fastest traffic a 1 Mbit/s bus carries) without waiting and without
+//!   allocating; the client's writer thread writes it (kernel send buffer [`SEND_BUFFER`]). A
+//!   client whose queue overflows, or whose socket takes nothing for [`STALL_TIMEOUT`], is
+//!   disconnected and logged (`warn`) with its address and why; the others and the bus go on.
+//! * **Incoming**: the reader cuts the stream with [`protocol::socketcand::Scanner`] (fixed
+//!   buffer): bytes before a `<` are discarded at once, an element longer than
+//!   [`MAX_ELEMENT`] bytes is refused with `< error element longer than 128 bytes >` and skipped.
+//!   Frames wait for the simulation in a bounded queue ([`INCOMING_QUEUE`]); when it is full the
+//!   reader waits, and TCP flow control slows that client down.
 
 use std::io::{self, Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream, ToSocketAddrs};
+use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration as StdDuration, Instant as StdInstant, SystemTime, UNIX_EPOCH};
 
 use embedded_can::{ExtendedId, Frame, Id, StandardId};
+use protocol::socketcand::{MAX_ELEMENT, Piece, Scanner};
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 
@@ -35,8 +49,20 @@ use crate::world::SimBusClient;
 
 /// Delay between the rawmode `< ok >` and the first frame pushed to a client.
 const HANDSHAKE_GRACE: StdDuration = StdDuration::from_millis(10);
-/// Longest command accepted before the connection is dropped (bytes).
-const MAX_COMMAND: usize = 512;
+/// Lines queued per client before it is dropped: one second of the densest traffic of a
+/// 1 Mbit/s bus (0-byte standard frames: 47 bits + 3 bits intermission = 50 µs each, 20 000
+/// frames/s; 8-byte frames are ≤ 8 900/s). About 1.6 MB per client, allocated at connection.
+pub const CLIENT_QUEUE: usize = 20_000;
+/// A client whose socket accepts nothing for this long (it does not read) is dropped.
+pub const STALL_TIMEOUT: StdDuration = StdDuration::from_secs(1);
+/// Kernel send buffer per client socket, bytes (about 1 200 frame lines; the kernel doubles it
+/// for bookkeeping). Fixed, so that what waits for a client is bounded by this plus
+/// [`CLIENT_QUEUE`] and a client that stops reading is noticed within [`STALL_TIMEOUT`].
+pub const SEND_BUFFER: usize = 64 * 1024;
+/// Frames from clients waiting for the simulation thread.
+pub const INCOMING_QUEUE: usize = 4096;
+/// Longest frame line: `< frame 1FFFFFFF 18446744073709551615.999999 0011223344556677 >`.
+const LINE_MAX: usize = 72;
 
 /// A frame sent by one TCP client.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -47,8 +73,52 @@ pub struct Incoming {
     pub frame: CanFrame,
 }
 
+/// One formatted `< frame … >` line (fixed size: queued without allocating).
+#[derive(Clone, Copy)]
+struct Line {
+    len: u8,
+    buf: [u8; LINE_MAX],
+}
+
+impl Line {
+    fn frame(frame: &CanFrame, ts: StdDuration) -> Line {
+        struct W<'a>(&'a mut Line);
+        impl std::fmt::Write for W<'_> {
+            fn write_str(&mut self, s: &str) -> std::fmt::Result {
+                let at = usize::from(self.0.len);
+                let end = at + s.len();
+                if end > LINE_MAX {
+                    return Err(std::fmt::Error);
+                }
+                self.0.buf[at..end].copy_from_slice(s.as_bytes());
+                self.0.len = end as u8;
+                Ok(())
+            }
+        }
+        let mut l = Line {
+            len: 0,
+            buf: [0; LINE_MAX],
+        };
+        // Cannot overflow: LINE_MAX is the longest line.
+        let _ = write_frame(&mut W(&mut l), frame, ts);
+        l
+    }
+
+    fn bytes(&self) -> &[u8] {
+        &self.buf[..usize::from(self.len)]
+    }
+}
+
+/// What a client's writer thread sends.
+enum Out {
+    Frame(Line),
+    Reply(String),
+}
+
 struct Conn {
     id: u64,
+    addr: SocketAddr,
+    tx: SyncSender<Out>,
     stream: TcpStream,
 }
 
@@ -57,6 +127,7 @@ struct Shared {
     clients: Mutex<Vec<Conn>>,
     stop: AtomicBool,
     next_id: AtomicU64,
+    dropped: AtomicU64,
 }
 
 impl Shared {
@@ -84,8 +155,9 @@ impl SocketcandServer {
             clients: Mutex::new(Vec::new()),
             stop: AtomicBool::new(false),
             next_id: AtomicU64::new(1),
+            dropped: AtomicU64::new(0),
         });
-        let (tx, rx) = mpsc::channel();
+        let (tx, rx) = mpsc::sync_channel(INCOMING_QUEUE);
         let sh = shared.clone();
         let acceptor = std::thread::Builder::new()
             .name("socketcand-accept".into())
@@ -108,6 +180,11 @@ impl SocketcandServer {
         self.shared.clients().len()
     }
 
+    /// Clients disconnected because they fell behind (queue overflow or stalled socket).
+    pub fn dropped_clients(&self) -> u64 {
+        self.shared.dropped.load(Ordering::Relaxed)
+    }
+
     /// Next frame from a client, waiting at most `timeout`.
     pub fn recv_timeout(&self, timeout: StdDuration) -> Option<Incoming> {
         self.rx.recv_timeout(timeout).ok()
@@ -118,23 +195,30 @@ impl SocketcandServer {
         self.rx.try_recv().ok()
     }
 
-    /// Sends `frame` to every raw-mode client except `except`, time-stamped `ts` (since the
-    /// Unix epoch for a hub, since simulation start for a simulated bus). Clients whose socket
-    /// fails are dropped.
+    /// Queues `frame` for every raw-mode client except `except`, time-stamped `ts` (since the
+    /// Unix epoch for a hub, since simulation start for a simulated bus). Never waits and does
+    /// not allocate; a client whose queue is full is disconnected (logged with its address).
     pub fn broadcast(&self, frame: &CanFrame, ts: StdDuration, except: Option<u64>) {
-        let line = format_frame(frame, ts);
+        let line = Line::frame(frame, ts);
         let mut clients = self.shared.clients();
-        clients.retain_mut(|c| {
+        clients.retain(|c| {
             if Some(c.id) == except {
                 return true;
             }
-            match c.stream.write_all(line.as_bytes()) {
+            match c.tx.try_send(Out::Frame(line)) {
                 Ok(()) => true,
-                Err(e) => {
-                    log::info!("socketcand: dropping client {}: {e}", c.id);
+                Err(TrySendError::Full(_)) => {
+                    log::warn!(
+                        "socketcand: dropping client {} ({}): it fell {CLIENT_QUEUE} frames behind (not reading)",
+                        c.id,
+                        c.addr
+                    );
+                    self.shared.dropped.fetch_add(1, Ordering::Relaxed);
                     let _ = c.stream.shutdown(Shutdown::Both);
                     false
                 }
+                // Its writer ended (and said why).
+                Err(TrySendError::Disconnected(_)) => false,
             }
         });
     }
@@ -206,33 +290,97 @@ impl Drop for HubHandle {
     }
 }
 
-fn accept_loop(listener: TcpListener, shared: Arc<Shared>, tx: Sender<Incoming>) {
+fn accept_loop(listener: TcpListener, shared: Arc<Shared>, tx: SyncSender<Incoming>) {
     for conn in listener.incoming() {
         if shared.stop.load(Ordering::Relaxed) {
             break;
         }
         let Ok(stream) = conn else { continue };
+        let addr = match stream.peer_addr() {
+            Ok(a) => a,
+            Err(_) => continue,
+        };
         let _ = stream.set_nodelay(true);
+        set_send_buffer(&stream, SEND_BUFFER);
         let sh = shared.clone();
         let tx = tx.clone();
         let id = shared.next_id.fetch_add(1, Ordering::Relaxed);
         let spawned = std::thread::Builder::new()
             .name(format!("socketcand-client-{id}"))
             .spawn(move || {
-                if let Err(e) = serve_client(stream, id, &sh, &tx) {
-                    log::info!("socketcand: client {id} closed: {e}");
+                if let Err(e) = serve_client(stream, id, addr, &sh, &tx) {
+                    log::info!("socketcand: client {id} ({addr}) closed: {e}");
                 }
                 sh.clients().retain(|c| c.id != id);
             });
         if let Err(e) = spawned {
-            log::warn!("socketcand: cannot spawn client thread: {e}");
+            log::warn!("socketcand: cannot spawn client thread for {addr}: {e}");
         }
     }
 }
 
-fn reply(stream: &mut TcpStream, text: &str) -> io::Result<()> {
-    stream.write_all(text.as_bytes())?;
-    stream.flush()
+/// Sets `SO_SNDBUF` (best effort: a failure leaves the kernel's default, logged).
+fn set_send_buffer(stream: &TcpStream, bytes: usize) {
+    let v = libc::c_int::try_from(bytes).unwrap_or(libc::c_int::MAX);
+    // SAFETY: `stream` owns a valid socket fd for the duration of the call; `v` is a c_int that
+    // lives across it and its size is passed.
+    let rc = unsafe {
+        libc::setsockopt(
+            stream.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_SNDBUF,
+            (&v as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc != 0 {
+        log::warn!(
+            "socketcand: SO_SNDBUF {bytes}: {}",
+            io::Error::last_os_error()
+        );
+    }
+}
+
+/// A client's writer: sends its queue; ends (disconnecting the client) when the socket takes
+/// nothing for [`STALL_TIMEOUT`], on a write error, or when the queue's senders are gone.
+fn write_loop(
+    mut stream: TcpStream,
+    rx: Receiver<Out>,
+    id: u64,
+    addr: SocketAddr,
+    shared: &Shared,
+) {
+    if let Err(e) = stream.set_write_timeout(Some(STALL_TIMEOUT)) {
+        log::warn!("socketcand: client {id} ({addr}): cannot set a write timeout: {e}");
+        let _ = stream.shutdown(Shutdown::Both);
+        return;
+    }
+    while let Ok(out) = rx.recv() {
+        let bytes = match &out {
+            Out::Frame(l) => l.bytes(),
+            Out::Reply(r) => r.as_bytes(),
+        };
+        match stream.write_all(bytes) {
+            Ok(()) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                ) =>
+            {
+                log::warn!(
+                    "socketcand: dropping client {id} ({addr}): it read nothing for {STALL_TIMEOUT:?}"
+                );
+                shared.dropped.fetch_add(1, Ordering::Relaxed);
+                break;
+            }
+            Err(e) => {
+                log::info!("socketcand: client {id} ({addr}): write failed: {e}");
+                break;
+            }
+        }
+    }
+    let _ = stream.shutdown(Shutdown::Both);
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -242,52 +390,72 @@ enum State {
     Raw,
 }
 
+/// A client's reader: the handshake, then `send` commands into the incoming queue.
 fn serve_client(
     mut stream: TcpStream,
     id: u64,
-    shared: &Shared,
-    tx: &Sender<Incoming>,
+    addr: SocketAddr,
+    shared: &Arc<Shared>,
+    tx: &SyncSender<Incoming>,
 ) -> io::Result<()> {
-    reply(&mut stream, "< hi >")?;
+    let (out, out_rx) = mpsc::sync_channel::<Out>(CLIENT_QUEUE);
+    {
+        let w = stream.try_clone()?;
+        let sh = shared.clone();
+        std::thread::Builder::new()
+            .name(format!("socketcand-write-{id}"))
+            .spawn(move || write_loop(w, out_rx, id, addr, &sh))?;
+    }
+    let closed = || io::Error::new(io::ErrorKind::BrokenPipe, "writer ended");
+    let reply = |text: &str| out.send(Out::Reply(text.to_string())).map_err(|_| closed());
+    reply("< hi >")?;
     let mut state = State::Greeted;
-    let mut buf: Vec<u8> = Vec::with_capacity(1024);
-    let mut chunk = [0u8; 1024];
+    let mut scanner = Scanner::new();
+    let mut chunk = [0u8; 4096];
+    let mut cmds: Vec<Option<String>> = Vec::with_capacity(64);
     loop {
         let n = stream.read(&mut chunk)?;
         if n == 0 || shared.stop.load(Ordering::Relaxed) {
             return Ok(());
         }
-        buf.extend_from_slice(&chunk[..n]);
-        while let Some(start) = buf.iter().position(|&c| c == b'<') {
-            let Some(len) = buf[start..].iter().position(|&c| c == b'>') else {
-                if buf.len() - start > MAX_COMMAND {
-                    return Err(io::Error::new(
-                        io::ErrorKind::InvalidData,
-                        "command longer than 512 bytes without '>'",
-                    ));
-                }
-                buf.drain(..start);
-                break;
+        cmds.clear();
+        scanner.feed(&chunk[..n], |p| {
+            cmds.push(match p {
+                Piece::Element(e) => Some(String::from_utf8_lossy(e).into_owned()),
+                Piece::TooLong => None,
+            })
+        });
+        for cmd in cmds.drain(..) {
+            let Some(cmd) = cmd else {
+                log::info!(
+                    "socketcand: client {id} ({addr}): element longer than {MAX_ELEMENT} bytes refused"
+                );
+                reply(&format!(
+                    "< error element longer than {MAX_ELEMENT} bytes >"
+                ))?;
+                continue;
             };
-            let cmd = String::from_utf8_lossy(&buf[start + 1..start + len]).into_owned();
-            buf.drain(..start + len + 1);
             let words: Vec<&str> = cmd.split_whitespace().collect();
             match (state, words.as_slice()) {
-                (_, ["echo"]) => reply(&mut stream, "< echo >")?,
+                (_, ["echo"]) => reply("< echo >")?,
                 (State::Greeted, ["open", bus]) => {
                     if *bus == shared.channel {
                         state = State::Opened;
-                        reply(&mut stream, "< ok >")?;
+                        reply("< ok >")?;
                     } else {
-                        reply(&mut stream, "< error could not open bus >")?;
+                        reply("< error could not open bus >")?;
                     }
                 }
                 (State::Opened, ["rawmode"]) => {
                     state = State::Raw;
-                    reply(&mut stream, "< ok >")?;
+                    reply("< ok >")?;
                     std::thread::sleep(HANDSHAKE_GRACE);
-                    let w = stream.try_clone()?;
-                    shared.clients().push(Conn { id, stream: w });
+                    shared.clients().push(Conn {
+                        id,
+                        addr,
+                        tx: out.clone(),
+                        stream: stream.try_clone()?,
+                    });
                 }
                 (State::Raw, ["send", rest @ ..]) => match parse_send(rest) {
                     Ok(frame) => {
@@ -295,9 +463,9 @@ fn serve_client(
                             return Ok(());
                         }
                     }
-                    Err(e) => reply(&mut stream, &format!("< error {e} >"))?,
+                    Err(e) => reply(&format!("< error {e} >"))?,
                 },
-                _ => reply(&mut stream, "< error unknown command >")?,
+                _ => reply("< error unknown command >")?,
             }
         }
     }
@@ -335,24 +503,26 @@ pub fn parse_send(words: &[&str]) -> Result<CanFrame, String> {
 
 /// `< frame ID SEC.USEC DATA >` for `frame` at `ts`.
 pub fn format_frame(frame: &CanFrame, ts: StdDuration) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::with_capacity(48);
-    let id = if frame.is_extended() {
-        format!("{:08X}", frame.raw_id())
-    } else {
-        format!("{:03X}", frame.raw_id())
-    };
-    let _ = write!(
-        s,
-        "< frame {id} {}.{:06} ",
-        ts.as_secs(),
-        ts.subsec_micros()
-    );
-    for b in frame.payload() {
-        let _ = write!(s, "{b:02X}");
-    }
-    s.push_str(" >");
+    let mut s = String::with_capacity(LINE_MAX);
+    let _ = write_frame(&mut s, frame, ts);
     s
+}
+
+fn write_frame(
+    w: &mut impl std::fmt::Write,
+    frame: &CanFrame,
+    ts: StdDuration,
+) -> std::fmt::Result {
+    if frame.is_extended() {
+        write!(w, "< frame {:08X} ", frame.raw_id())?;
+    } else {
+        write!(w, "< frame {:03X} ", frame.raw_id())?;
+    }
+    write!(w, "{}.{:06} ", ts.as_secs(), ts.subsec_micros())?;
+    for b in frame.payload() {
+        write!(w, "{b:02X}")?;
+    }
+    w.write_str(" >")
 }
 
 /// How long [`serve_realtime`] runs.

@@ -203,3 +203,216 @@ fn realtime_bridge_puts_tcp_clients_on_the_simulated_bus() {
         "{t:?}"
     );
 }
+
+/// `< frame … >` messages read by a [`Raw`] client until `n` frames arrived; returns their data.
+fn frames(r: &mut Raw, n: usize) -> Vec<String> {
+    let mut got = Vec::with_capacity(n);
+    while got.len() < n {
+        let m = r.msg();
+        if m.starts_with("< frame ") {
+            got.push(m);
+        }
+    }
+    got
+}
+
+/// Reads until the server closes the connection (EOF or reset) within `within`; `false` if it
+/// is still open then.
+fn closed_within(s: &mut TcpStream, within: StdDuration) -> bool {
+    s.set_read_timeout(Some(StdDuration::from_millis(200)))
+        .unwrap();
+    let end = std::time::Instant::now() + within;
+    let mut chunk = vec![0u8; 1 << 16];
+    while std::time::Instant::now() < end {
+        match s.read(&mut chunk) {
+            Ok(0) => return true,
+            Ok(_) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+            Err(_) => return true,
+        }
+    }
+    false
+}
+
+/// Issue 13 item 6: a client that subscribes and never reads used to block the relay (a blocking
+/// write on the hub's / simulation's thread) once its socket buffers were full (~4 MB). Now it is
+/// dropped when its queue overflows, and the other clients keep receiving in order.
+#[test]
+fn a_client_that_never_reads_is_dropped_and_the_hub_keeps_relaying() {
+    let hub = SocketcandServer::spawn_hub("127.0.0.1:0", "can0").unwrap();
+    let mut stalled = Raw::connect(hub.local_addr(), "can0");
+    let mut a = Raw::connect(hub.local_addr(), "can0");
+    let mut b = Raw::connect(hub.local_addr(), "can0");
+    // 150 000 8-byte frames (~7 MB of frame lines for the stalled client), in batches that b
+    // must receive, in order, before the next one is sent.
+    const BATCH: usize = 1000;
+    let t0 = std::time::Instant::now();
+    let mut worst = StdDuration::ZERO;
+    for batch in 0..150u32 {
+        let mut text = String::with_capacity(BATCH * 40);
+        for i in 0..BATCH as u32 {
+            let [s0, s1, s2, s3] = (batch * BATCH as u32 + i).to_le_bytes();
+            text.push_str(&format!(
+                "< send 123 8 {s0:02X} {s1:02X} {s2:02X} {s3:02X} 0 0 0 0 >"
+            ));
+        }
+        let tb = std::time::Instant::now();
+        a.cmd(&text);
+        let got = frames(&mut b, BATCH);
+        worst = worst.max(tb.elapsed());
+        for (i, m) in got.iter().enumerate() {
+            let [s0, s1, s2, s3] = (batch * BATCH as u32 + i as u32).to_le_bytes();
+            assert!(
+                m.ends_with(&format!(" {s0:02X}{s1:02X}{s2:02X}{s3:02X}00000000 >")),
+                "batch {batch} frame {i}: {m}"
+            );
+        }
+    }
+    eprintln!(
+        "150 000 frames relayed in {:?}, slowest batch of {BATCH} {worst:?}",
+        t0.elapsed()
+    );
+    assert!(
+        closed_within(&mut stalled.s, StdDuration::from_secs(10)),
+        "the stalled client is still connected"
+    );
+}
+
+/// Issue 13 item 6 on the real-time bridge: while a subscribed client never reads, a flood of
+/// 150 000 frames from another client goes through the simulation thread; the stalled client is
+/// dropped, and a third client then exchanges frames with node 5 in the usual time.
+#[test]
+fn a_stalled_client_does_not_freeze_the_simulated_bus() {
+    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let st = stop.clone();
+    let sim = std::thread::spawn(move || {
+        let server = SocketcandServer::bind("127.0.0.1:0", "can0").unwrap();
+        addr_tx.send(server.local_addr()).unwrap();
+        let mut client = node5_world(3);
+        let stats = serve_realtime(
+            &mut client,
+            &server,
+            &RealtimeOptions {
+                duration: Some(Duration::from_secs(60)),
+                stop: Some(st),
+            },
+        );
+        (stats, server.dropped_clients())
+    });
+    let addr = addr_rx.recv().unwrap();
+    let mut stalled = Raw::connect(addr, "can0");
+    let mut flood = Raw::connect(addr, "can0");
+    let line = "< send 7FF 8 11 22 33 44 55 66 77 88 >".repeat(1000);
+    for _ in 0..150 {
+        flood.cmd(&line);
+    }
+    // The simulated bus carries what fits of the flood (the host port's queue is bounded);
+    // give it a moment to drain.
+    std::thread::sleep(StdDuration::from_millis(1500));
+    let mut c = Raw::connect(addr, "can0");
+    let mut worst = StdDuration::ZERO;
+    for i in 0..20u8 {
+        let t = std::time::Instant::now();
+        c.cmd(&format!("< send 605 4 40 {i:02X} 10 0 >"));
+        let want = format!(" 40{i:02X}1000 >");
+        loop {
+            let m = c.msg();
+            if m.starts_with("< frame 585 ") {
+                assert!(m.ends_with(&want), "{m}");
+                break;
+            }
+        }
+        worst = worst.max(t.elapsed());
+    }
+    eprintln!("node 5 round trip after the flood: worst of 20 {worst:?}");
+    assert!(
+        worst < StdDuration::from_millis(500),
+        "round trip {worst:?}"
+    );
+    stop.store(true, Ordering::Relaxed);
+    let (stats, dropped) = sim.join().unwrap();
+    assert!(
+        closed_within(&mut stalled.s, StdDuration::from_secs(10)),
+        "the stalled client is still connected"
+    );
+    assert!(dropped >= 1, "no client reported dropped");
+    assert!(stats.frames_in >= 20, "{stats:?}");
+}
+
+/// Resident memory of this process, bytes.
+fn rss() -> u64 {
+    let s = std::fs::read_to_string("/proc/self/status").unwrap();
+    let kb: u64 = s
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().strip_suffix("kB"))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap();
+    kb * 1024
+}
+
+/// CPU time of this process (all threads), user + system.
+fn process_cpu() -> StdDuration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_PROCESS_CPUTIME_ID exists on Linux.
+    assert_eq!(
+        unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) },
+        0
+    );
+    StdDuration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+/// Issue 13 item 6: 10 MB without a `<` used to be buffered and rescanned on every read (60 s of
+/// CPU, the whole 10 MB held). Now it is discarded as it arrives: O(n) once, nothing kept.
+#[test]
+fn ten_megabytes_of_garbage_cost_little_cpu_and_no_memory() {
+    let hub = SocketcandServer::spawn_hub("127.0.0.1:0", "can0").unwrap();
+    let mut g = Raw::connect(hub.local_addr(), "can0");
+    let chunk = vec![b'A'; 1 << 16];
+    let rss0 = rss();
+    let cpu0 = process_cpu();
+    let t0 = std::time::Instant::now();
+    for _ in 0..160 {
+        g.cmd(std::str::from_utf8(&chunk).unwrap());
+    }
+    g.cmd("< echo >");
+    assert_eq!(g.msg(), "< echo >");
+    let wall = t0.elapsed();
+    let cpu = process_cpu() - cpu0;
+    let grown = rss().saturating_sub(rss0);
+    eprintln!(
+        "10 MB of garbage: {wall:?} wall, {cpu:?} CPU (server and this client), RSS +{} kB",
+        grown / 1024
+    );
+    assert!(cpu < StdDuration::from_secs(1), "CPU {cpu:?}");
+    assert!(grown < 4 << 20, "RSS grew by {grown} bytes");
+}
+
+/// Issue 13 item 6: an element longer than the protocol's longest (128 bytes with brackets) is
+/// refused and skipped; the connection goes on. Also one that never ends before the next `<`.
+#[test]
+fn an_over_long_element_is_refused_and_the_connection_goes_on() {
+    let hub = SocketcandServer::spawn_hub("127.0.0.1:0", "can0").unwrap();
+    let mut c = Raw::connect(hub.local_addr(), "can0");
+    c.cmd(&format!("< {} >", "x".repeat(200)));
+    assert_eq!(c.msg(), "< error element longer than 128 bytes >");
+    c.cmd("< echo >");
+    assert_eq!(c.msg(), "< echo >");
+    // 100 kB after a `<` with no `>`: refused once; the next `<` starts a new element.
+    c.cmd(&format!("<{}", "y".repeat(100_000)));
+    c.cmd("< echo >");
+    assert_eq!(c.msg(), "< error element longer than 128 bytes >");
+    assert_eq!(c.msg(), "< echo >");
+    // The longest real command still passes.
+    let mut other = Raw::connect(hub.local_addr(), "can0");
+    c.cmd("< send 1FFFFFFF 8 00 11 22 33 44 55 66 77 >");
+    assert!(
+        other.msg().ends_with(" 0011223344556677 >"),
+        "longest send relayed"
+    );
+}
