@@ -4,6 +4,10 @@
 //! Handshake: server `< hi >`; `< open CHANNEL >` → `< ok >`; `< rawmode >` → `< ok >`. Then
 //! `< send ID DLC B0 … >` out and `< frame ID SEC.USEC DATA >` in (contiguous hex data).
 //! Server timestamps are ignored: [`CanBus::now`] is this host's monotonic clock.
+//!
+//! Input is cut with [`protocol::socketcand::Scanner`] (a fixed buffer): bytes outside `< … >`
+//! are discarded as they arrive, an element longer than [`MAX_ELEMENT`] bytes is refused
+//! (logged) and skipped, so whatever a server sends costs O(n) once and no memory.
 
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
@@ -12,6 +16,7 @@ use std::os::fd::AsRawFd;
 use std::time::Duration;
 
 use embedded_can::{ExtendedId, Frame, Id, StandardId};
+use protocol::socketcand::{MAX_ELEMENT, Piece, Scanner};
 use protocol::time::Instant;
 use protocol::wire::CanFrame;
 
@@ -27,10 +32,21 @@ pub struct SocketcandBus {
     stream: TcpStream,
     what: String,
     clock: WallClock,
-    buf: Vec<u8>,
+    scanner: Scanner,
+    /// Handshake replies (normalized `< … >`) until raw mode is on.
+    replies: Option<VecDeque<String>>,
+    /// Received frames not yet returned: at most one read's worth ([`READ_CHUNK`] / 14 bytes,
+    /// the shortest frame element) — `recv` reads only when this is empty.
     frames: VecDeque<CanFrame>,
     line: String,
+    /// Elements that were not frames (or too long), logged individually up to [`LOGGED`].
+    ignored: u64,
 }
+
+/// Bytes read per `read` call.
+const READ_CHUNK: usize = 2048;
+/// Ignored elements logged one by one; after that only every 1000th.
+const LOGGED: u64 = 20;
 
 impl SocketcandBus {
     /// Connects to `host:port` and opens `channel` in raw mode.
@@ -69,15 +85,24 @@ impl SocketcandBus {
             stream,
             what,
             clock: WallClock::start(),
-            buf: Vec::with_capacity(4096),
-            frames: VecDeque::with_capacity(256),
+            scanner: Scanner::new(),
+            replies: Some(VecDeque::new()),
+            frames: VecDeque::with_capacity(READ_CHUNK / 14 + 1),
             line: String::with_capacity(64),
+            ignored: 0,
         };
         bus.expect("< hi >", "greeting")?;
         bus.write_cmd(&format!("< open {channel} >"))?;
         bus.expect("< ok >", "reply to open")?;
         bus.write_cmd("< rawmode >")?;
         bus.expect("< ok >", "reply to rawmode")?;
+        // Raw mode: what came with the last reply are frames.
+        for msg in bus.replies.take().unwrap_or_default() {
+            match parse_frame_msg(&msg) {
+                Some(f) => bus.frames.push_back(f),
+                None => bus.ignore(msg.as_bytes()),
+            }
+        }
         Ok(bus)
     }
 
@@ -130,14 +155,22 @@ impl SocketcandBus {
         }
     }
 
-    /// Removes the next complete `< … >` message from the buffer (normalized spacing).
+    /// The next handshake reply (normalized spacing).
     fn take_message(&mut self) -> Option<String> {
-        let start = self.buf.iter().position(|&c| c == b'<')?;
-        let len = self.buf[start..].iter().position(|&c| c == b'>')?;
-        let inner = String::from_utf8_lossy(&self.buf[start + 1..start + len]).into_owned();
-        self.buf.drain(..start + len + 1);
-        let words: Vec<&str> = inner.split_whitespace().collect();
-        Some(format!("< {} >", words.join(" ")))
+        self.replies.as_mut()?.pop_front()
+    }
+
+    /// Logs an element that is not a frame (the first [`LOGGED`], then every 1000th).
+    fn ignore(&mut self, inner: &[u8]) {
+        self.ignored += 1;
+        if self.ignored <= LOGGED || self.ignored.is_multiple_of(1000) {
+            log::warn!(
+                "{}: ignoring '<{}>' ({} ignored so far)",
+                self.what,
+                String::from_utf8_lossy(inner),
+                self.ignored
+            );
+        }
     }
 
     /// Reads what arrives before `deadline`; `Ok(false)` when nothing did.
@@ -157,11 +190,11 @@ impl SocketcandBus {
                 });
             }
         }
-        let mut chunk = [0u8; 2048];
+        let mut chunk = [0u8; READ_CHUNK];
         match self.stream.read(&mut chunk) {
             Ok(0) => Err(BusError::Closed(self.what.clone())),
             Ok(n) => {
-                self.buf.extend_from_slice(&chunk[..n]);
+                self.scan(&chunk[..n]);
                 Ok(true)
             }
             Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => Ok(false),
@@ -173,27 +206,29 @@ impl SocketcandBus {
         }
     }
 
-    /// Moves every complete `< frame … >` message of the buffer into the frame queue, without
-    /// allocating (the bus cycle calls this every period).
-    fn parse_pending(&mut self) {
-        let mut used = 0;
-        while let Some(start) = self.buf[used..].iter().position(|&c| c == b'<') {
-            let from = used + start;
-            let Some(len) = self.buf[from..].iter().position(|&c| c == b'>') else {
-                break;
-            };
-            let inner = &self.buf[from + 1..from + len];
-            match core::str::from_utf8(inner).ok().and_then(parse_frame_words) {
-                Some(f) => self.frames.push_back(f),
-                None => log::warn!(
-                    "{}: ignoring '<{}>'",
-                    self.what,
-                    String::from_utf8_lossy(inner)
-                ),
+    /// Cuts `bytes` into elements: handshake replies while connecting, frames (into the frame
+    /// queue, without allocating) in raw mode.
+    fn scan(&mut self, bytes: &[u8]) {
+        let mut scanner = std::mem::take(&mut self.scanner);
+        scanner.feed(bytes, |p| match p {
+            Piece::Element(inner) => {
+                if let Some(replies) = self.replies.as_mut() {
+                    let words: Vec<String> = protocol::socketcand::words(inner)
+                        .map(|w| String::from_utf8_lossy(w).into_owned())
+                        .collect();
+                    replies.push_back(format!("< {} >", words.join(" ")));
+                    return;
+                }
+                match core::str::from_utf8(inner).ok().and_then(parse_frame_words) {
+                    Some(f) => self.frames.push_back(f),
+                    None => self.ignore(inner),
+                }
             }
-            used = from + len + 1;
-        }
-        self.buf.drain(..used);
+            Piece::TooLong => {
+                self.ignore(format!("element longer than {MAX_ELEMENT} bytes").as_bytes())
+            }
+        });
+        self.scanner = scanner;
     }
 }
 
@@ -250,12 +285,10 @@ impl CanBus for SocketcandBus {
 
     fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
         loop {
-            self.parse_pending();
             if let Some(f) = self.frames.pop_front() {
                 return Ok(Some(f));
             }
             if !self.fill(deadline)? {
-                self.parse_pending();
                 return Ok(self.frames.pop_front());
             }
         }
