@@ -232,6 +232,22 @@ impl SocketcandBus {
     }
 }
 
+/// `< send ID DLC B0 … >` for `frame` into `out` (cleared first; no allocation once `out` has
+/// 44 bytes of capacity).
+pub fn format_send(frame: &CanFrame, out: &mut String) {
+    use std::fmt::Write as _;
+    out.clear();
+    if frame.is_extended() {
+        let _ = write!(out, "< send {:08X} {}", frame.raw_id(), frame.dlc());
+    } else {
+        let _ = write!(out, "< send {:03X} {}", frame.raw_id(), frame.dlc());
+    }
+    for b in frame.payload() {
+        let _ = write!(out, " {b:02X}");
+    }
+    out.push_str(" >");
+}
+
 /// Parses `< frame ID SEC.USEC DATA >` (any spacing); `None` for anything else.
 pub fn parse_frame_msg(msg: &str) -> Option<CanFrame> {
     parse_frame_words(msg.trim().strip_prefix('<')?.strip_suffix('>')?)
@@ -266,17 +282,7 @@ fn parse_frame_words(inner: &str) -> Option<CanFrame> {
 
 impl CanBus for SocketcandBus {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
-        use std::fmt::Write as _;
-        self.line.clear();
-        if frame.is_extended() {
-            let _ = write!(self.line, "< send {:08X} {}", frame.raw_id(), frame.dlc());
-        } else {
-            let _ = write!(self.line, "< send {:03X} {}", frame.raw_id(), frame.dlc());
-        }
-        for b in frame.payload() {
-            let _ = write!(self.line, " {b:02X}");
-        }
-        self.line.push_str(" >");
+        format_send(frame, &mut self.line);
         let line = std::mem::take(&mut self.line);
         let r = self.write_cmd(&line);
         self.line = line;
