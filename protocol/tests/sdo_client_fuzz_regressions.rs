@@ -111,3 +111,91 @@ fn impossible_segments_are_ignored() {
     assert_eq!(rx, [0u8; 64], "stored data of an impossible segment");
     assert!(c.is_busy());
 }
+
+/// Fuzzer finding (crash-1f8bada0…), the server side of the same bug: a late duplicate of the
+/// block download initiate request (`0xC2 …`, the client retried) reads as "segment 66, last";
+/// the server acknowledged it (ackseq 0) while the client was streaming, the client resent the
+/// sub-block and — without CRC — the server committed misplaced data.
+#[test]
+fn server_ignores_a_late_duplicate_initiate_during_block_download() {
+    use protocol::od::ObjectDictionary;
+    use protocol::sdo::AbortCode;
+    use protocol::sdo::server::{SdoServer, ServerConfig};
+
+    #[derive(Default)]
+    struct Od {
+        stage: Vec<u8>,
+        committed: Option<Vec<u8>>,
+    }
+    impl ObjectDictionary for Od {
+        fn size(&self, _: u16, _: u8) -> Result<usize, AbortCode> {
+            Ok(0)
+        }
+        fn read(&mut self, _: u16, _: u8, _: usize, _: &mut [u8]) -> Result<usize, AbortCode> {
+            Err(AbortCode::WriteOnly)
+        }
+        fn begin_write(&mut self, _: u16, _: u8, _: Option<usize>) -> Result<(), AbortCode> {
+            self.stage.clear();
+            Ok(())
+        }
+        fn write(
+            &mut self,
+            _: u16,
+            _: u8,
+            offset: usize,
+            data: &[u8],
+            last: bool,
+        ) -> Result<(), AbortCode> {
+            assert_eq!(offset, self.stage.len(), "chunks in order");
+            self.stage.extend_from_slice(data);
+            if last {
+                self.committed = Some(self.stage.clone());
+            }
+            Ok(())
+        }
+    }
+    let mut s = SdoServer::new(NodeId::new(5).unwrap(), ServerConfig::default());
+    let mut od = Od::default();
+    let t = Instant::from_micros(1000);
+    let f605 = |b: [u8; 8]| CanFrame::new_standard(0x605, &b).unwrap();
+    let mut answers = |s: &mut SdoServer, od: &mut Od| {
+        let mut v = Vec::new();
+        while let Some(f) = s.poll_transmit(od) {
+            v.push(f.payload().to_vec());
+        }
+        v
+    };
+    // Initiate block download of 21 bytes, no CRC.
+    let init = [0xC2, 0x00, 0x20, 0x00, 21, 0, 0, 0];
+    s.handle_frame(t, &f605(init), &mut od);
+    assert_eq!(
+        answers(&mut s, &mut od),
+        vec![vec![0xA4, 0x00, 0x20, 0x00, 127, 0, 0, 0]]
+    );
+    // The late duplicate: no acknowledgement.
+    s.handle_frame(t, &f605(init), &mut od);
+    assert_eq!(
+        answers(&mut s, &mut od),
+        Vec::<Vec<u8>>::new(),
+        "acknowledged a non-segment"
+    );
+    for (i, b) in [seg(1, false, 0), seg(2, false, 7), seg(3, true, 14)]
+        .into_iter()
+        .enumerate()
+    {
+        s.handle_frame(t, &f605(b), &mut od);
+        let a = answers(&mut s, &mut od);
+        if i < 2 {
+            assert!(a.is_empty(), "{a:?}");
+        } else {
+            assert_eq!(a, vec![vec![0xA2, 3, 127, 0, 0, 0, 0, 0]]);
+        }
+    }
+    // End: 0 unused bytes, CRC 0.
+    s.handle_frame(t, &f605([0xC1, 0, 0, 0, 0, 0, 0, 0]), &mut od);
+    assert_eq!(
+        answers(&mut s, &mut od),
+        vec![vec![0xA1, 0, 0, 0, 0, 0, 0, 0]]
+    );
+    assert_eq!(od.committed.as_deref(), Some(&OBJECT[..]));
+}

@@ -717,6 +717,18 @@ impl SdoServer {
         let Ok(seg) = BlockSegment::parse(bytes) else {
             return self.fail(od, AbortCode::InvalidSequence);
         };
+        // A frame that cannot belong to the running sub-block (sequence number beyond the block
+        // size, or a "last" segment at a position other than the transfer's last one — e.g. a
+        // late duplicate of the initiate request, 0xC2 = seqno 66 + last) is ignored:
+        // acknowledging it while the client streams desynchronizes the sub-block count and,
+        // without CRC, stores misplaced data.
+        let before = (offset / 7 + 1).saturating_sub(usize::from(expected));
+        let remaining = size.map(|s| segments_for(s).saturating_sub(before));
+        if seg.seqno > self.cfg.blksize
+            || (seg.last && remaining.is_some_and(|r| usize::from(seg.seqno) != r))
+        {
+            return;
+        }
         let mut held = None;
         if seg.seqno == expected {
             if seg.last {
