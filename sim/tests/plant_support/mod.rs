@@ -120,15 +120,21 @@ pub fn lwa4p(assembly: &str) -> Vec<ModuleRecord> {
                             delta: f(j, "delta"),
                             lower_limit: f(j, "lower_limit"),
                             upper_limit: f(j, "upper_limit"),
-                            velocity_limit: 0.0,
-                            torque_limit: 0.0,
+                            // The characterization loader's defaults (a valid record: the host
+                            // validates every record it synthesizes from).
+                            velocity_limit: core::f32::consts::FRAC_PI_2,
+                            torque_limit: f(j, "torque_constant")
+                                * f(j, "gear_ratio")
+                                * f(j, "current_limit"),
                             current_limit: f(j, "current_limit"),
                             rotor_inertia: f(j, "rotor_inertia"),
                             gear_ratio: f(j, "gear_ratio"),
                             viscous_friction: f(j, "viscous_friction"),
                             coulomb_friction: f(j, "coulomb_friction"),
                             torque_constant: f(j, "torque_constant"),
-                            rated_torque: 0.0,
+                            rated_torque: f(j, "torque_constant")
+                                * f(j, "gear_ratio")
+                                * f(j, "current_limit"),
                         },
                     })
                 }
@@ -167,12 +173,14 @@ pub fn joint_data(joint_type: JointType, delta: f32, rotor: f32, kr: f32) -> Joi
         upper_limit: 3.0,
         velocity_limit: 2.0,
         torque_limit: 100.0,
-        current_limit: 0.0,
+        // A valid record needs a motor stage; k_τ k_r I_max = 1000 k_r N·m stays above the
+        // 100 N·m torque limit for every gear ratio the tests use (≥ 0.1), so that limit rules.
+        current_limit: 1000.0,
         rotor_inertia: rotor,
         gear_ratio: kr,
         viscous_friction: 0.0,
         coulomb_friction: 0.0,
-        torque_constant: 0.0,
+        torque_constant: 1.0,
         rated_torque: 100.0,
     }
 }
@@ -225,15 +233,18 @@ fn random_mass(rng: &mut SimRng, scale: f64) -> MassProperties {
         rng.uniform(-scale, scale) as f32,
         rng.uniform(-scale, scale) as f32,
     ];
-    // A diagonal barycentric tensor (random but physical), then a few products of inertia
-    // small enough to stay positive definite.
-    let ic = [
-        rng.uniform(0.002, 0.05) as f32,
-        rng.uniform(0.002, 0.05) as f32,
-        rng.uniform(0.002, 0.05) as f32,
+    // A diagonal barycentric tensor of a real body: from the second moments s_x, s_y, s_z
+    // (∫x² dm, …) the principal moments are I_xx = s_y + s_z, … — so each is at most the sum of
+    // the other two, with a margin of 2·min(s). The products of inertia added below move the
+    // principal moments by at most √2 · 0.2 · min(s) each, inside that margin.
+    let sm = [
+        rng.uniform(0.001, 0.025) as f32,
+        rng.uniform(0.001, 0.025) as f32,
+        rng.uniform(0.001, 0.025) as f32,
     ];
+    let ic = [sm[1] + sm[2], sm[0] + sm[2], sm[0] + sm[1]];
     let mut mp = point_mass(m, com, ic);
-    let e = 0.2 * ic.iter().copied().fold(f32::INFINITY, f32::min);
+    let e = 0.2 * sm.iter().copied().fold(f32::INFINITY, f32::min);
     mp.inertia.xy += rng.uniform(-1.0, 1.0) as f32 * e;
     mp.inertia.yz += rng.uniform(-1.0, 1.0) as f32 * e;
     mp
