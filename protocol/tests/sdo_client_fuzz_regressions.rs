@@ -158,7 +158,7 @@ fn server_ignores_a_late_duplicate_initiate_during_block_download() {
     let mut od = Od::default();
     let t = Instant::from_micros(1000);
     let f605 = |b: [u8; 8]| CanFrame::new_standard(0x605, &b).unwrap();
-    let mut answers = |s: &mut SdoServer, od: &mut Od| {
+    let answers = |s: &mut SdoServer, od: &mut Od| {
         let mut v = Vec::new();
         while let Some(f) = s.poll_transmit(od) {
             v.push(f.payload().to_vec());
