@@ -15,8 +15,9 @@
 //!
 //! **Lossy**: the real SDO server (`protocol::sdo::server`) with a known object; every frame in
 //! either direction consumes one byte of `rest`: `b & 7 == 0` drops it, `b >> 4` ms of delay
-//! before delivery. Asserts additionally: a reported upload is exactly the server's object, a
-//! reported download is exactly what the server's object holds afterwards; once `rest` is used
+//! before delivery. Asserts additionally (segmented transfers, and block transfers with CRC): a
+//! reported upload is exactly the server's object, a reported download is exactly what the
+//! server's object holds afterwards; once `rest` is used
 //! up (a perfect channel) the transfer ends within `(retries + 1) × timeout` and a bounded
 //! number of frames.
 #![no_main]
@@ -161,7 +162,7 @@ fuzz_target!(|data: &[u8]| {
         client.download(now, 0x2000, 0, &object, xfer).unwrap();
     }
     if lossy {
-        run_lossy(client, cfg, upload, &object, rest);
+        run_lossy(client, cfg, upload, xfer == Mode::Block, &object, rest);
     } else {
         run_hostile(&mut client, cfg, upload, &object, rest, &mut now);
     }
@@ -274,7 +275,14 @@ fn channel(rest: &mut &[u8]) -> Option<Duration> {
     }
 }
 
-fn run_lossy(mut client: SdoClient, cfg: ClientConfig, upload: bool, object: &[u8], rest: &[u8]) {
+fn run_lossy(
+    mut client: SdoClient,
+    cfg: ClientConfig,
+    upload: bool,
+    block: bool,
+    object: &[u8],
+    rest: &[u8],
+) {
     let mut od = Od {
         domain: [0; CAP],
         len: 0,
@@ -335,7 +343,13 @@ fn run_lossy(mut client: SdoClient, cfg: ClientConfig, upload: bool, object: &[u
             }
         }
         if let Some(ev) = event {
-            check_lossy(&ev, upload, object, &od, &rx_buf);
+            // Block transfers without CRC cannot tell a late duplicate of the initiate answer
+            // (0xC6 / 0xC2) from the genuine "last" segment 70 / 66 when the object has exactly
+            // that many segments (seed crash-dfdb5c18…): CiA 301 leaves such a desync to the
+            // CRC. Data are checked for segmented transfers and block transfers with CRC.
+            if !(block && !cfg.crc) {
+                check_lossy(&ev, upload, object, &od, &rx_buf);
+            }
             return;
         }
         if rest.is_empty() && perfect_from.is_none() {
