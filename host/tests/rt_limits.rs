@@ -10,13 +10,13 @@
 //! Debug builds on a shared 2-core VM: 250 Hz, tolerant CAN timeouts (as `rt_can.rs`).
 
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde_json::Value;
 
 #[path = "support/procs.rs"]
 mod procs;
-use procs::{Proc, modules, serial};
+use procs::{Proc, modules, observe_state, serial};
 
 fn arm(name: &str) -> String {
     procs::arm_name("l", name)
@@ -94,35 +94,6 @@ fn check_limit_event(ev: &Value, overshoot_pos: f64, overshoot_vel: f64) -> (u64
     (joint, limit)
 }
 
-/// Reads the arm's published state over iceoryx2 (independent of the bus's event lines).
-fn observe_state(arm: &str, timeout: Duration) -> host::rt::payload::JointState {
-    use iceoryx2::prelude::*;
-    host::rt::services::quiet_iceoryx_log();
-    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-    let name: ServiceName = host::rt::services::service_name(arm, "state")
-        .as_str()
-        .try_into()
-        .unwrap();
-    let svc = node
-        .service_builder(&name)
-        .publish_subscribe::<host::rt::payload::JointState>()
-        .subscriber_max_buffer_size(1)
-        .enable_safe_overflow(true)
-        .history_size(0)
-        .max_publishers(4)
-        .open()
-        .unwrap();
-    let sub = svc.subscriber_builder().buffer_size(1).create().unwrap();
-    let end = Instant::now() + timeout;
-    loop {
-        if let Some(s) = sub.receive().unwrap() {
-            return *s.payload();
-        }
-        assert!(Instant::now() < end, "no state on {arm} within {timeout:?}");
-        std::thread::sleep(Duration::from_millis(2));
-    }
-}
-
 /// After the stop: the published state is safe stop, every joint braked, |q| within the limit
 /// plus `overshoot`.
 fn check_stopped_within(arm: &str, overshoot: f64) {
@@ -157,6 +128,41 @@ fn check_controller(ctl: &mut Proc) {
     assert!(d.contains("limit") && d.contains("joint"), "{d}");
 }
 
+/// The bus process on the plant alone (`sim-plant:`), 250 Hz, misses never stopping the arm.
+fn plant_bus(arm: &str, spec: &str) -> Proc {
+    Proc::spawn(&[
+        "bus",
+        "--arm",
+        arm,
+        "--bus",
+        spec,
+        "--rate",
+        "250",
+        "--max-missed",
+        "100000",
+        "--duration",
+        "60",
+    ])
+}
+
+/// The ID controller with assembly II of the tight file `file`.
+fn file_controller(arm: &str, file: &str) -> Proc {
+    Proc::spawn(&[
+        "control",
+        "--arm",
+        arm,
+        "--modules",
+        file,
+        "--assembly",
+        "II",
+        "--controller",
+        "id",
+        "--enable",
+        "--duration",
+        "10",
+    ])
+}
+
 #[test]
 fn a_tight_file_passes_record_check() {
     let f = tight_file("check", POS, Some(VEL));
@@ -171,33 +177,8 @@ fn sim_plant_bus_safe_stops_at_the_velocity_limit_naming_joint_limit_and_value()
     let file = f.display().to_string();
     let arm = arm("plant-v");
     let spec = format!("sim-plant:{file}#II");
-    let mut bus = Proc::spawn(&[
-        "bus",
-        "--arm",
-        &arm,
-        "--bus",
-        &spec,
-        "--rate",
-        "250",
-        "--max-missed",
-        "100000",
-        "--duration",
-        "60",
-    ]);
-    let mut ctl = Proc::spawn(&[
-        "control",
-        "--arm",
-        &arm,
-        "--modules",
-        &file,
-        "--assembly",
-        "II",
-        "--controller",
-        "id",
-        "--enable",
-        "--duration",
-        "10",
-    ]);
+    let mut bus = plant_bus(&arm, &spec);
+    let mut ctl = file_controller(&arm, &file);
     bus.wait_event("enabled", Duration::from_secs(30));
     let ev = bus.wait_event("safe-stop", Duration::from_secs(30));
     eprintln!("sim-plant: {ev}");
@@ -221,33 +202,8 @@ fn sim_plant_bus_safe_stops_at_the_position_limit() {
     let file = f.display().to_string();
     let arm = arm("plant-p");
     let spec = format!("sim-plant:{file}#II");
-    let mut bus = Proc::spawn(&[
-        "bus",
-        "--arm",
-        &arm,
-        "--bus",
-        &spec,
-        "--rate",
-        "250",
-        "--max-missed",
-        "100000",
-        "--duration",
-        "60",
-    ]);
-    let mut ctl = Proc::spawn(&[
-        "control",
-        "--arm",
-        &arm,
-        "--modules",
-        &file,
-        "--assembly",
-        "II",
-        "--controller",
-        "id",
-        "--enable",
-        "--duration",
-        "10",
-    ]);
+    let mut bus = plant_bus(&arm, &spec);
+    let mut ctl = file_controller(&arm, &file);
     let ev = bus.wait_event("safe-stop", Duration::from_secs(30));
     eprintln!("sim-plant: {ev}");
     // Joint speeds near 0.05 rad are below 0.5 rad/s: one 4 ms period moves < 2 mrad.

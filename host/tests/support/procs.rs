@@ -141,3 +141,33 @@ impl Drop for Proc {
         let _ = self.child.wait();
     }
 }
+
+/// Reads the arm's published state directly over iceoryx2 (an observer independent of the
+/// bus's own event lines).
+pub fn observe_state(arm: &str, timeout: Duration) -> host::rt::payload::JointState {
+    use iceoryx2::prelude::*;
+    host::rt::services::quiet_iceoryx_log();
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let name: ServiceName = host::rt::services::service_name(arm, "state")
+        .as_str()
+        .try_into()
+        .unwrap();
+    let svc = node
+        .service_builder(&name)
+        .publish_subscribe::<host::rt::payload::JointState>()
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .max_publishers(4)
+        .open()
+        .unwrap();
+    let sub = svc.subscriber_builder().buffer_size(1).create().unwrap();
+    let end = Instant::now() + timeout;
+    loop {
+        if let Some(s) = sub.receive().unwrap() {
+            return *s.payload();
+        }
+        assert!(Instant::now() < end, "no state on {arm} within {timeout:?}");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
