@@ -310,6 +310,43 @@ fn a_closed_stdout_does_not_stop_the_long_running_sim() {
     assert!(status.success(), "{status:?}: {err}");
 }
 
+/// The bus process with its stderr (its log) closed at once, as in `modrob bus … 2>&1 | head -c 0`:
+/// it runs its cycles and ends normally with its summary on stdout instead of panicking on the
+/// first log line ("failed printing to stderr") half-way through.
+#[test]
+fn a_closed_stderr_does_not_stop_the_long_running_bus() {
+    let path = data_path();
+    let spec = format!("sim-plant:{}#II", path.display());
+    let arm = format!("closed-stderr-{}", std::process::id());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_modrob"))
+        .args([
+            "bus",
+            "--arm",
+            &arm,
+            "--bus",
+            &spec,
+            "--rate",
+            "250",
+            "--duration",
+            "0.3",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stderr.take()); // the log's reader goes away at once
+    let mut out = String::new();
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?}: {out}");
+    assert!(out.contains("\"summary\""), "{out}");
+}
+
 // ---------------------------------------------------------------------------------------------
 // Item 8: bounded reads.
 

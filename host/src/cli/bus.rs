@@ -433,7 +433,7 @@ fn recommission<B: CanBus>(
                 if bus_cycle::SIGNALLED.load(std::sync::atomic::Ordering::Relaxed) {
                     return Err(e.context("re-commissioning"));
                 }
-                eprintln!("bus: re-commissioning attempt {attempt} of {MAX_ATTEMPTS}: {e:#}");
+                crate::errln!("bus: re-commissioning attempt {attempt} of {MAX_ATTEMPTS}: {e:#}");
                 last = Some(e);
             }
         }

@@ -250,7 +250,7 @@ fn run_on<B: CanBus + ?Sized>(
         let d = format!("differs from --known: {d}");
         if args.json {
             // The JSON object is fixed ({"modules","model","timing"}): on stderr.
-            eprintln!("note: {d}");
+            crate::errln!("note: {d}");
         }
         c.notes.push(d);
     }
@@ -273,17 +273,17 @@ fn run_on<B: CanBus + ?Sized>(
         };
         let out = watch(bus, opts, &w, &c, &mut |ev| {
             let t = ev.at.as_micros() as f64 / 1e6;
-            eprintln!(
+            crate::errln!(
                 "watch {t:.3} s: {}; arm stopped, re-commissioning",
                 ev.change
             );
             match &ev.result {
                 Ok(c) => {
                     let (removed, added) = ev.diff();
-                    eprintln!("  removed serials {removed:?}, added serials {added:?}");
+                    crate::errln!("  removed serials {removed:?}, added serials {added:?}");
                     let _ = print(assembly, c, args.json);
                 }
-                Err(e) => eprintln!("  re-commissioning failed: {e}"),
+                Err(e) => crate::errln!("  re-commissioning failed: {e}"),
             }
         });
         match out.bus_error {

@@ -111,7 +111,7 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
         None => ModelSource::Bus,
     };
     let report = control_loop::run_controller(&opts, source, a.controller, stop)?;
-    eprintln!("control: {}", report.detail);
+    crate::errln!("control: {}", report.detail);
     crate::outln!("{}", serde_json::to_string(&report)?);
     Ok(match report.exit {
         ControlExit::Duration | ControlExit::BusShutdown | ControlExit::Signal => ExitCode::SUCCESS,

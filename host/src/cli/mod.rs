@@ -65,6 +65,23 @@ pub fn stdout_line(args: std::fmt::Arguments<'_>) {
     let _ = out.flush();
 }
 
+/// Writes one line to stderr, ignoring a closed stderr (`modrob bus 2>&1 | head`) like
+/// [`stdout_line`] does for stdout. Use through [`errln!`].
+pub fn stderr_line(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut err = std::io::stderr().lock();
+    let _ = err.write_fmt(args).and_then(|()| err.write_all(b"\n"));
+}
+
+/// `eprintln!` that never panics on a closed stderr (see [`stderr_line`]): the long-running
+/// processes report through it, so the reader of their log going away cannot stop them half-way.
+#[macro_export]
+macro_rules! errln {
+    ($($t:tt)*) => {
+        $crate::cli::stderr_line(format_args!($($t)*))
+    };
+}
+
 /// `println!` that never panics on a closed stdout (see [`stdout_line`]).
 #[macro_export]
 macro_rules! outln {
@@ -115,7 +132,7 @@ pub fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            crate::errln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }

@@ -149,7 +149,7 @@ fn print_event(to_stderr: bool, arm: &str, cycle: u64, event: ArmEvent, extra: &
         event.name()
     );
     if to_stderr {
-        eprintln!("{line}");
+        crate::errln!("{line}");
     } else {
         crate::outln!("{line}");
     }
@@ -175,7 +175,7 @@ impl BusService {
         services::quiet_iceoryx_log();
         let (node, cleaned) = services::create_node(&services::bus_node_name(arm))?;
         if cleaned > 0 {
-            eprintln!("bus: removed the resources of {cleaned} dead iceoryx2 node(s)");
+            crate::errln!("bus: removed the resources of {cleaned} dead iceoryx2 node(s)");
         }
         // iceoryx2 allows two nodes of one name: refuse a second bus process for this arm.
         if services::alive_count(&services::bus_node_name(arm))? > 1 {
@@ -368,7 +368,7 @@ pub fn run_service(
     }
     limits.set_enabled(opts.limit_check);
     if !opts.limit_check {
-        eprintln!(
+        crate::errln!(
             "bus: joint-limit check OFF (--no-limit-check): only the module firmware enforces limits"
         );
     }
@@ -402,7 +402,7 @@ pub fn run_service(
         };
     status.state = ArmState::Ready as u32;
     publish_status(&mut status, &gate, &ownership, 0).map_err(|e| anyhow!("status: {e:?}"))?;
-    eprintln!(
+    crate::errln!(
         "bus: arm {:?} on {}, {} joints, {} Hz, max {} missed",
         opts.arm,
         arm_side.describe(),

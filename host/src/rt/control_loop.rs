@@ -453,7 +453,7 @@ pub fn run_controller(
     services::quiet_iceoryx_log();
     let (node, cleaned) = services::create_node(&services::control_node_name(&opts.arm))?;
     if cleaned > 0 {
-        eprintln!("control: removed the resources of {cleaned} dead iceoryx2 node(s)");
+        crate::errln!("control: removed the resources of {cleaned} dead iceoryx2 node(s)");
     }
     let ports = ControlPorts::open(&node, &opts.arm)?;
     let bus_node = services::bus_node_name(&opts.arm);
@@ -553,7 +553,7 @@ pub fn run_controller(
         opts.connect_timeout_ms * 1_000_000,
         &mut request_seq,
     )?;
-    eprintln!(
+    crate::errln!(
         "control: arm {:?} assembly {:?}, {} joints, {} Hz, state {}, owned by this controller \
          (pid {}) since bus cycle {}",
         opts.arm,
@@ -675,7 +675,7 @@ pub fn run_controller(
         } else if opts.enable && !seen_running && last_state_ns - enable_sent_ns > 50_000_000 {
             send_request(&ports, REQUEST_ENABLE, kind, &mut request_seq)?;
             enable_sent_ns = last_state_ns;
-            eprintln!("control: enable requested (arm {})", st.state().name());
+            crate::errln!("control: enable requested (arm {})", st.state().name());
         }
         let t_start = clock::now_ns();
         cycle

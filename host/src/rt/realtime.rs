@@ -97,8 +97,8 @@ pub fn apply(s: &RtSettings) -> Vec<RtOutcome> {
 pub fn apply_and_report(s: &RtSettings) {
     for o in apply(s) {
         match o.result {
-            Ok(m) => eprintln!("rt: {}: {m}", o.setting),
-            Err(m) => eprintln!("rt: {}: {m}", o.setting),
+            Ok(m) => crate::errln!("rt: {}: {m}", o.setting),
+            Err(m) => crate::errln!("rt: {}: {m}", o.setting),
         }
     }
 }

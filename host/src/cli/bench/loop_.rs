@@ -213,7 +213,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
             };
             let (rec, arm, event) =
                 canopen_arm(asm, &arm_name, &can, a.rate, true, &Known::default())?;
-            eprintln!("{event}");
+            crate::errln!("{event}");
             (a.assembly.clone(), rec, Box::new(arm))
         }
     };
