@@ -406,9 +406,11 @@ impl CyclicMaster {
     /// stop by itself, and an enabled drive without commands would fault on its deadline) — the
     /// drives disable and brake; NMT stays operational, so SYNC/TPDO sampling goes on through
     /// [`Self::cycle`] (its torques are then ignored by the disabled drives). SDO exchanges: not
-    /// a real-time call. Tries every joint; returns the first error.
+    /// a real-time call. Tries every joint; returns the first error. Takes at most
+    /// [`STOP_BOUND`] (bus clock) whatever the modules do.
     pub fn quick_stop<B: CanBus + ?Sized>(&mut self, bus: &mut B) -> Result<(), CyclicError> {
         let mut s = self.sdo(bus);
+        s.link.bound("quick stop".into(), STOP_BOUND);
         let mut first = None;
         for jt in &self.joints {
             for cw in [0x02u16, 0x00] {
@@ -432,9 +434,15 @@ impl CyclicMaster {
 
     /// Re-enables every drive after [`Self::quick_stop`] or a fault: fault reset (controlword
     /// 0x80), then shutdown → switch on → enable operation, statusword checked as in
-    /// [`super::configure`]. On error every joint is disabled again (controlword 0).
+    /// [`super::configure`]. On error every joint is disabled again (controlword 0). Takes at
+    /// most `configure_per_joint` per joint, plus [`STOP_BOUND`] for disabling again after an
+    /// error (bus clock), whatever the modules do.
     pub fn enable<B: CanBus + ?Sized>(&mut self, bus: &mut B) -> Result<(), CyclicError> {
         let mut s = self.sdo(bus);
+        s.link.bound(
+            "enabling the drives".into(),
+            self.opts.configure_per_joint * self.joints.len() as u32,
+        );
         let r = (|| {
             for jt in &self.joints {
                 s.write(
@@ -455,6 +463,7 @@ impl CyclicMaster {
             enable_all(&mut s, &self.joints)
         })();
         if r.is_err() {
+            s.link.bound("disabling the drives".into(), STOP_BOUND);
             for jt in &self.joints {
                 let _ = s.write(
                     jt.node,
