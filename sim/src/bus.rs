@@ -36,9 +36,6 @@ use crate::rng::SimRng;
 /// Number of transmit mailboxes per node (bxCAN and FDCAN both have 3).
 pub const TX_MAILBOXES: usize = 3;
 
-/// Bits after the CRC sequence that are never stuffed: CRC delimiter, ACK slot, ACK delimiter,
-/// 7-bit end of frame, 3-bit intermission.
-const TAIL_BITS: u32 = 1 + 1 + 1 + 7 + 3;
 /// Error flag (6, the superposition of flags assumed to be 6) + error delimiter (8) + intermission (3).
 const ERROR_FRAME_BITS: u32 = 6 + 8 + 3;
 
@@ -180,110 +177,14 @@ pub struct TracedFrame {
     pub frame: CanFrame,
 }
 
-/// The stuffed length of a classic CAN frame, in bits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct FrameBits {
-    /// SOF through the CRC sequence, after bit stuffing.
-    pub stuffed_through_crc: u32,
-    /// Stuff bits inserted.
-    pub stuff_bits: u32,
-    /// Whole frame: `stuffed_through_crc` + CRC delimiter, ACK slot, ACK delimiter, EOF (7) and
-    /// the 3-bit intermission.
-    pub total: u32,
-}
+/// The stuffed length of a classic CAN frame, in bits: the one implementation in `protocol`.
+pub use protocol::wire::bit_time::FrameBits;
 
-/// Exact bit length of `frame` on the wire (ISO 11898-1 classic frame, data or remote).
-///
-/// The bit sequence is SOF, identifier (11 bits; or 11 + SRR + IDE + 18 for extended), RTR, IDE/r1,
-/// r0, DLC (4), data (8·len, none for remote), CRC-15 (polynomial 0x4599, computed over SOF
-/// through data); a complementary stuff bit follows every 5 equal consecutive bits from SOF to the
-/// end of the CRC sequence (stuff bits count toward the next run).
+/// Exact bit length of `frame` on the wire (ISO 11898-1 classic frame, data or remote): SOF,
+/// identifier, control, data and CRC-15 with a stuff bit after every 5 equal bits, then the 13
+/// never-stuffed tail bits ([`protocol::wire::bit_time`]).
 pub fn frame_bits(frame: &CanFrame) -> FrameBits {
-    // At most 1+11+1+1+18+1+1+1+4+64 = 103 bits before the CRC, 15 CRC bits.
-    let mut b = BitBuf {
-        bits: [false; 118],
-        n: 0,
-    };
-    b.push(0, 1); // SOF (dominant)
-    let rtr = u32::from(frame.is_remote_frame());
-    match frame.id() {
-        Id::Standard(s) => {
-            b.push(u32::from(s.as_raw()), 11);
-            b.push(rtr, 1);
-            b.push(0, 1); // IDE
-            b.push(0, 1); // r0
-        }
-        Id::Extended(e) => {
-            let raw = e.as_raw();
-            b.push(raw >> 18, 11);
-            b.push(1, 1); // SRR (recessive)
-            b.push(1, 1); // IDE (recessive)
-            b.push(raw & 0x3_FFFF, 18);
-            b.push(rtr, 1);
-            b.push(0, 1); // r1
-            b.push(0, 1); // r0
-        }
-    }
-    b.push(frame.dlc() as u32, 4);
-    if !frame.is_remote_frame() {
-        for &byte in frame.payload() {
-            b.push(u32::from(byte), 8);
-        }
-    }
-    let crc = crc15(&b.bits[..b.n]);
-    b.push(u32::from(crc), 15);
-    let (bits, n) = (b.bits, b.n);
-
-    let mut stuff = 0u32;
-    let mut run = 0u32;
-    let mut last = None;
-    for &b in &bits[..n] {
-        if Some(b) == last {
-            run += 1;
-        } else {
-            last = Some(b);
-            run = 1;
-        }
-        if run == 5 {
-            stuff += 1;
-            last = Some(!b);
-            run = 1;
-        }
-    }
-    let through_crc = n as u32 + stuff;
-    FrameBits {
-        stuffed_through_crc: through_crc,
-        stuff_bits: stuff,
-        total: through_crc + TAIL_BITS,
-    }
-}
-
-struct BitBuf {
-    bits: [bool; 118],
-    n: usize,
-}
-
-impl BitBuf {
-    /// Appends the low `width` bits of `v`, most significant first.
-    fn push(&mut self, v: u32, width: u32) {
-        for i in (0..width).rev() {
-            self.bits[self.n] = (v >> i) & 1 == 1;
-            self.n += 1;
-        }
-    }
-}
-
-/// CAN CRC-15 (x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1), initial value 0, over a bit string.
-fn crc15(bits: &[bool]) -> u16 {
-    let mut crc: u16 = 0;
-    for &b in bits {
-        let next = b ^ ((crc >> 14) & 1 == 1);
-        crc = (crc << 1) & 0x7FFF;
-        if next {
-            crc ^= 0x4599;
-        }
-    }
-    crc
+    protocol::wire::bit_time::frame_bit_counts(frame)
 }
 
 #[derive(Clone, Copy, Debug)]

@@ -96,17 +96,39 @@ fn stuff_count(bits: &[u8]) -> u32 {
     count
 }
 
+/// The bit counts of one frame on the wire.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameBits {
+    /// SOF through the CRC sequence, after bit stuffing (where an error flag starts when the
+    /// receivers find the CRC wrong).
+    pub stuffed_through_crc: u32,
+    /// Stuff bits inserted.
+    pub stuff_bits: u32,
+    /// Whole frame: `stuffed_through_crc` + CRC delimiter, ACK slot, ACK delimiter, EOF (7) and the
+    /// 3-bit intermission.
+    pub total: u32,
+}
+
+/// Exact bit counts of `frame` (ISO 11898-1 classic frame, data or remote; see the module doc).
+pub fn frame_bit_counts(frame: &CanFrame) -> FrameBits {
+    let b = stuffable(frame);
+    let stuff = stuff_count(&b.bits[..b.len]);
+    let through_crc = b.len as u32 + stuff;
+    FrameBits {
+        stuffed_through_crc: through_crc,
+        stuff_bits: stuff,
+        total: through_crc + TAIL_BITS,
+    }
+}
+
 /// Bits `frame` occupies on the bus (see the module doc), with its exact stuffing or the worst case.
 pub fn frame_bits(frame: &CanFrame, worst_case_stuffing: bool) -> u32 {
+    if !worst_case_stuffing {
+        return frame_bit_counts(frame).total;
+    }
     let data_bits = 8 * frame.data().len() as u32;
     let s = if frame.is_extended() { 54 } else { 34 } + data_bits;
-    let stuff = if worst_case_stuffing {
-        (s - 1) / 4
-    } else {
-        let b = stuffable(frame);
-        stuff_count(&b.bits[..b.len])
-    };
-    s + stuff + TAIL_BITS
+    s + (s - 1) / 4 + TAIL_BITS
 }
 
 /// Bus time of `frame` in nanoseconds at `bitrate` bit/s (1 Mbit/s → 1000 ns per bit).
@@ -149,6 +171,14 @@ mod tests {
         assert_eq!(stuff_count(&[0, 0, 0, 0, 0, 1, 1, 1, 1]), 2);
         assert_eq!(stuff_count(&[0, 1, 0, 1, 0, 1]), 0);
         assert_eq!(stuff_count(&[0; 10]), 2);
+    }
+
+    #[test]
+    fn exact_counts_known_values() {
+        // Counted by hand: id 0x000, DLC 0 → SOF + 11 id + RTR + IDE + r0 + DLC are 19 dominant
+        // bits (4 stuff bits), then the CRC-15 of all-zero input is 0 (2 more) = 34 + 6 stuffable.
+        let b = frame_bit_counts(&CanFrame::new_standard(0x000, &[]).unwrap());
+        assert_eq!((b.stuff_bits, b.stuffed_through_crc, b.total), (6, 40, 53));
     }
 
     #[test]

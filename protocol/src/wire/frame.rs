@@ -36,7 +36,8 @@ impl CanFrame {
         }
     }
 
-    /// Data bytes (`len` of them; empty for a remote frame).
+    /// The `len` bytes after the identifier: the data of a data frame; for a remote frame `len`
+    /// (its DLC) zero bytes — [`Frame::data`] is empty for a remote frame.
     pub fn payload(&self) -> &[u8] {
         &self.data[..usize::from(self.len)]
     }
