@@ -1,11 +1,16 @@
 //! Linker setup for the board binary. Acts only when building for a bare-metal target
-//! (`target_os = "none"`): host builds (tests, clippy, the simulator) are left untouched.
+//! (`target_os = "none"`) with feature `board`: host builds (tests, clippy, the simulator) are
+//! left untouched.
 use std::{env, fs, path::PathBuf};
 
 fn main() {
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-changed=build.rs");
-    if env::var("CARGO_CFG_TARGET_OS").as_deref() != Ok("none") {
+    // The board image only (feature `board`): a bare-metal user of the library alone (the
+    // target-test harness) brings its own memory.x, and this one must not shadow it.
+    if env::var("CARGO_CFG_TARGET_OS").as_deref() != Ok("none")
+        || env::var_os("CARGO_FEATURE_BOARD").is_none()
+    {
         return;
     }
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));

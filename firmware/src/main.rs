@@ -1,7 +1,7 @@
 //! modrob module firmware — board binary (placeholder while the board module is written).
 #![cfg_attr(target_os = "none", no_std, no_main)]
 
-#[cfg(target_os = "none")]
+#[cfg(all(target_os = "none", feature = "board"))]
 mod board;
 
 #[cfg(not(target_os = "none"))]
