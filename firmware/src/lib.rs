@@ -16,5 +16,6 @@ pub mod app;
 pub mod boot;
 pub mod drive;
 pub mod hal;
+pub mod layout;
 pub mod od;
 pub mod storage;

@@ -3,7 +3,8 @@
 //!
 //! Pins: FDCAN1 RX = PA11, TX = PA12 (classic CAN, 1 Mbit/s, to an external transceiver);
 //! chain enable input = PB0 (pull-down), chain enable output = PB1 (push-pull, starts low).
-//! Record region: the last 16 KiB of flash (see `memory.x`), two 8 KiB slots.
+//! Record region: the last 16 KiB of flash (`firmware::layout`, agreeing with `memory.x`), two
+//! 8 KiB slots.
 
 mod can;
 
@@ -13,7 +14,7 @@ use panic_probe as _;
 use embassy_stm32::flash::Flash;
 use embassy_stm32::gpio::{Input, Level, Output, Pull, Speed};
 use embassy_stm32::{bind_interrupts, can as fdcan, peripherals};
-use firmware::app::{FlashLayout, Module, ModuleConfig, NoJoint};
+use firmware::app::{Module, ModuleConfig, NoJoint};
 use protocol::record::Identity;
 use protocol::time::Instant;
 
@@ -21,10 +22,6 @@ bind_interrupts!(struct Irqs {
     FDCAN1_IT0 => fdcan::IT0InterruptHandler<peripherals::FDCAN1>;
     FDCAN1_IT1 => fdcan::IT1InterruptHandler<peripherals::FDCAN1>;
 });
-
-/// Record region, offset from the flash base (0x0807C000 − 0x08000000), and slot size, bytes.
-const RECORD_OFFSET: u32 = 0x7_C000;
-const RECORD_SLOT: u32 = 8 * 1024;
 
 /// Vendor-ID of the factory identity (modrob's, as in the characterization files).
 const FACTORY_VENDOR: u32 = 0xA1D;
@@ -64,12 +61,9 @@ fn main() -> ! {
         revision: 0,
         serial,
     };
-    let layout = FlashLayout {
-        record_base: RECORD_OFFSET,
-        record_slot: RECORD_SLOT,
-        // The 16 KiB region is all record slots: LSS "store configuration" is refused.
-        config: None,
-    };
+    // Record region: `firmware::layout` (the 16 KiB region is all record slots: LSS "store
+    // configuration" is refused).
+    let layout = firmware::layout::BOARD_LAYOUT;
     // Boot: the application loads, decodes and validates the stored record. A module without a
     // valid record still runs (answers SDO, reports the problem) but never enables torque. This
     // board has no power stage yet: it runs as a module without joint hardware.
