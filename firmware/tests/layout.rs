@@ -203,7 +203,8 @@ fn memory_x_record_region_is_the_layout_constant() {
         if name == "RECORD" {
             continue;
         }
-        let overlaps = r.origin < record.origin + record.length && record.origin < r.origin + r.length;
+        let overlaps =
+            r.origin < record.origin + record.length && record.origin < r.origin + r.length;
         assert!(
             !overlaps,
             "memory.x region {name} ({:#x}..{:#x}) overlaps RECORD ({:#x}..{:#x})",

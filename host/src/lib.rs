@@ -15,6 +15,7 @@ pub mod control;
 pub mod cyclic;
 pub mod eds;
 pub mod experiment;
+pub mod image;
 pub mod input;
 pub mod model;
 pub mod rt;

@@ -7,7 +7,8 @@
 //! * chain: line 0 is driven by the *chain start* (the host side or a jumper, [`SimAssembly::set_chain_start`],
 //!   high unless [`AssemblyOptions::chain_enabled`] is false), module k's output drives line k + 1
 //!   into module k + 1's input ([`crate::gpio::daisy_chain`]);
-//! * flash: a [`ModuleFlash`] per module with [`SIM_LAYOUT`]; the record region holds
+//! * flash: a [`ModuleFlash`] per module with [`SIM_LAYOUT`] (or the board's geometry and layout,
+//!   [`FlashGeometry::Board`]); the record region holds
 //!   `protocol::record::encode(record)` stored through the firmware's own `RecordStore` (what
 //!   `modrob record encode` + flashing leaves behind) unless overridden by [`FlashImage`]; with
 //!   [`NodeIds::Stored`] the config region holds node-ID k + 1 (as after LSS store);
@@ -24,7 +25,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 
 use firmware::app::{FlashLayout, ModuleConfig};
-use firmware::storage::{RecordStore, StorageError};
+use firmware::storage::{FlashOp, RecordStore, StorageError};
 use protocol::cob::NodeId;
 use protocol::record::{self, EncodeError, MAX_ENCODED_LEN, ModuleRecord};
 use protocol::time::{Duration, Instant};
@@ -70,6 +71,48 @@ pub enum FlashImage {
     Bytes(Vec<u8>),
     /// Erased: no record.
     Blank,
+    /// A region image as a flasher writes it (e.g. the `.bin` of `modrob record image`): these
+    /// bytes programmed from the start of the record region, after erasing the pages they cover
+    /// (the pages past them stay erased). Not through `RecordStore`: the firmware must accept or
+    /// refuse what is there at boot.
+    Region(Vec<u8>),
+}
+
+/// The flash geometry and layout of the simulated modules.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FlashGeometry {
+    /// [`SIM_LAYOUT`] on a [`SIM_FLASH_SECTORS`]-sector flash (with a node configuration region).
+    #[default]
+    Sim,
+    /// The STM32G474RE board: 512 KiB of 2 KiB pages, programmed in 8-byte words, with
+    /// [`firmware::layout::BOARD_LAYOUT`] (record region at 0x0807C000, i.e. offset 0x7C000; no
+    /// node configuration region, so [`NodeIds::Stored`] is refused).
+    Board,
+}
+
+impl FlashGeometry {
+    /// The firmware's flash layout for this geometry.
+    pub fn layout(self) -> FlashLayout {
+        match self {
+            FlashGeometry::Sim => SIM_LAYOUT,
+            FlashGeometry::Board => firmware::layout::BOARD_LAYOUT,
+        }
+    }
+
+    /// Sectors (erase units) of the flash.
+    pub fn sectors(self) -> usize {
+        match self {
+            FlashGeometry::Sim => SIM_FLASH_SECTORS,
+            FlashGeometry::Board => {
+                (firmware::layout::FLASH_SIZE / firmware::layout::FLASH_PAGE) as usize
+            }
+        }
+    }
+
+    /// Size of the record region (both slots), bytes.
+    pub fn record_region_len(self) -> u32 {
+        2 * self.layout().record_slot
+    }
 }
 
 /// Options of [`SimAssembly::new`].
@@ -89,6 +132,8 @@ pub struct AssemblyOptions {
     pub host_rx_fifo_depth: usize,
     /// Per-module flash image overrides (module index, image).
     pub images: Vec<(usize, FlashImage)>,
+    /// Flash geometry and layout of every module.
+    pub flash: FlashGeometry,
     /// Drive the chain start high at power-on.
     pub chain_enabled: bool,
     /// Torque command deadline of the firmware.
@@ -107,6 +152,7 @@ impl Default for AssemblyOptions {
             rx_fifo_depth: 16,
             host_rx_fifo_depth: 256,
             images: Vec::new(),
+            flash: FlashGeometry::Sim,
             chain_enabled: true,
             command_deadline: Duration::from_millis(10),
             counts_per_rev: DEFAULT_COUNTS_PER_REV,
@@ -142,6 +188,20 @@ pub enum AssemblyError {
         serial: u32,
         /// Cause.
         error: StorageError,
+    },
+    /// A region image larger than the record region.
+    #[error(
+        "module {index} (serial {serial}): region image of {len} bytes exceeds the {capacity}-byte record region"
+    )]
+    RegionTooLarge {
+        /// Chain index.
+        index: usize,
+        /// Serial.
+        serial: u32,
+        /// Image length.
+        len: usize,
+        /// Record region size.
+        capacity: usize,
     },
     /// An image override names a module that does not exist.
     #[error("flash image override for module {0}, but the assembly has {1} modules")]
@@ -405,7 +465,7 @@ impl SimAssembly {
                     cell,
                 )
             });
-            let mut cfg = ModuleConfig::new(SIM_LAYOUT, rec.identity);
+            let mut cfg = ModuleConfig::new(opts.flash.layout(), rec.identity);
             cfg.command_deadline = opts.command_deadline;
             let (dev, handle) = SimModule::new(port, pins.input, pins.output, flash, joint, cfg);
             devices.push(world.add_device(Box::new(dev), Some(node)));
@@ -574,6 +634,7 @@ fn flash_image(
     opts: &AssemblyOptions,
 ) -> Result<SharedFlash, AssemblyError> {
     let serial = rec.identity.serial;
+    let layout = opts.flash.layout();
     let image = opts
         .images
         .iter()
@@ -581,35 +642,89 @@ fn flash_image(
         .find(|(i, _)| *i == k)
         .map_or(&FlashImage::Record, |(_, im)| im);
     let mut buf = [0u8; MAX_ENCODED_LEN];
-    let bytes: &[u8] = match image {
+    let flash_err = |error| AssemblyError::Flash {
+        index: k,
+        serial,
+        error,
+    };
+    let mut flash = ModuleFlash::new(opts.flash.sectors());
+    let stored: Option<&[u8]> = match image {
         FlashImage::Record => {
             let n = record::encode(rec, &mut buf).map_err(|source| AssemblyError::Encode {
                 index: k,
                 serial,
                 source,
             })?;
-            &buf[..n]
+            Some(&buf[..n])
         }
-        FlashImage::Bytes(b) => b,
-        FlashImage::Blank => &[],
+        FlashImage::Bytes(b) => Some(b),
+        FlashImage::Blank => None,
+        FlashImage::Region(bytes) => {
+            let region_len = opts.flash.record_region_len();
+            program_region(&mut flash, layout.record_base, region_len, bytes).map_err(
+                |e| match e {
+                    RegionError::TooLarge => AssemblyError::RegionTooLarge {
+                        index: k,
+                        serial,
+                        len: bytes.len(),
+                        capacity: opts.flash.record_region_len() as usize,
+                    },
+                    RegionError::Flash(error) => flash_err(error),
+                },
+            )?;
+            None
+        }
     };
-    let flash_err = |error| AssemblyError::Flash {
-        index: k,
-        serial,
-        error,
-    };
-    let mut flash = ModuleFlash::new(SIM_FLASH_SECTORS);
-    if *image != FlashImage::Blank {
-        let mut store =
-            RecordStore::new(&mut flash, SIM_LAYOUT.record_base, SIM_LAYOUT.record_slot)
-                .map_err(flash_err)?;
+    if let Some(bytes) = stored {
+        let mut store = RecordStore::new(&mut flash, layout.record_base, layout.record_slot)
+            .map_err(flash_err)?;
         store.store(bytes).map_err(flash_err)?;
     }
     if opts.node_ids == NodeIds::Stored
         && let Some(node) = NodeId::new(k as u8 + 1)
-        && !firmware::app::write_stored_node_id(&mut flash, &SIM_LAYOUT, node)
+        && !firmware::app::write_stored_node_id(&mut flash, &layout, node)
     {
         return Err(flash_err(StorageError::Geometry("config region")));
     }
     Ok(SharedFlash::new(flash))
+}
+
+enum RegionError {
+    TooLarge,
+    Flash(StorageError),
+}
+
+/// Programs `bytes` at `base` (a region of `region_len` bytes) as a flasher does: erase the pages
+/// the bytes cover, then program them in words (the last one padded with 0xFF).
+fn program_region(
+    flash: &mut ModuleFlash,
+    base: u32,
+    region_len: u32,
+    bytes: &[u8],
+) -> Result<(), RegionError> {
+    use embedded_storage::nor_flash::{NorFlash, NorFlashError};
+    let err = |op, offset, e: crate::flash::SimFlashError| {
+        RegionError::Flash(StorageError::Flash {
+            op,
+            offset,
+            kind: e.kind(),
+        })
+    };
+    if bytes.len() > region_len as usize {
+        return Err(RegionError::TooLarge);
+    }
+    if bytes.is_empty() {
+        return Ok(());
+    }
+    let page = ModuleFlash::ERASE_SIZE;
+    let word = ModuleFlash::WRITE_SIZE;
+    let erase_end = base + bytes.len().div_ceil(page) as u32 * page as u32;
+    flash
+        .erase(base, erase_end)
+        .map_err(|e| err(FlashOp::Erase, base, e))?;
+    let mut padded = bytes.to_vec();
+    padded.resize(bytes.len().div_ceil(word) * word, 0xFF);
+    flash
+        .write(base, &padded)
+        .map_err(|e| err(FlashOp::Write, base, e))
 }

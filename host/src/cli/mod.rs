@@ -12,8 +12,10 @@ pub mod demo;
 pub mod dynamics;
 pub mod eds;
 pub mod experiment;
+pub mod firmware;
 pub mod model;
 pub mod record;
+pub mod record_image;
 pub mod sim;
 pub mod urdf;
 
@@ -53,6 +55,9 @@ pub enum Command {
     Experiment(experiment::ExperimentArgs),
     /// The README's main job: assembly I commissioned on the fly, PBAFC, table and plots.
     Demo(demo::DemoArgs),
+    /// The module firmware's program image for a flasher.
+    #[command(subcommand)]
+    Firmware(firmware::FirmwareCmd),
 }
 
 /// Writes one line to stdout; a closed stdout (broken pipe) or any other write error is ignored,
@@ -128,6 +133,7 @@ pub fn main() -> ExitCode {
         Command::Commission(a) => commission::run(a),
         Command::Experiment(a) => experiment::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Firmware(c) => firmware::run(c),
     };
     match result {
         Ok(code) => code,

@@ -1,4 +1,4 @@
-//! `modrob record check|encode|decode`: characterization files and encoded module records.
+//! `modrob record check|encode|decode|image`: characterization files and encoded module records.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -23,6 +23,8 @@ pub enum RecordCmd {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Write one module's record region image for a flasher (Intel HEX or raw binary).
+    Image(super::record_image::ImageArgs),
     /// Decode and print an encoded record.
     Decode {
         file: PathBuf,
@@ -41,6 +43,7 @@ pub fn run(cmd: RecordCmd) -> anyhow::Result<ExitCode> {
             output,
         } => encode(&file, &module, &output),
         RecordCmd::Decode { file, json } => decode(&file, json),
+        RecordCmd::Image(a) => super::record_image::run(a),
     }
 }
 
@@ -51,7 +54,7 @@ fn upload_micros(len: usize) -> (f64, f64) {
     (frames as f64 * 111.0, frames as f64 * 135.0)
 }
 
-fn load(file: &Path) -> Result<CharacterizationFile, ExitCode> {
+pub(crate) fn load(file: &Path) -> Result<CharacterizationFile, ExitCode> {
     match CharacterizationFile::load(file) {
         Ok(f) => Ok(f),
         Err(e) => {
@@ -72,7 +75,7 @@ fn report(file: &Path, e: &CharacterizationError) {
     }
 }
 
-fn encoded(rec: &ModuleRecord) -> anyhow::Result<Vec<u8>> {
+pub(crate) fn encoded(rec: &ModuleRecord) -> anyhow::Result<Vec<u8>> {
     let mut buf = [0u8; record::MAX_ENCODED_LEN];
     let n = record::encode(rec, &mut buf).with_context(|| {
         format!(
