@@ -99,6 +99,24 @@ fn the_board_geometry_puts_the_record_region_at_0x0807c000() {
         0x0807_C000 - 0x0800_0000
     );
     assert_eq!(FlashGeometry::Board.record_region_len(), 16 * 1024);
+    // A region image larger than the region is refused, naming the module.
+    let rec = module_record("L1");
+    let e = SimAssembly::new(
+        std::slice::from_ref(&rec),
+        AssemblyOptions {
+            flash: FlashGeometry::Board,
+            images: vec![(0, FlashImage::Region(vec![0xFF; 16 * 1024 + 1]))],
+            ..AssemblyOptions::default()
+        },
+    )
+    .err()
+    .map(|e| e.to_string());
+    assert_eq!(
+        e.as_deref(),
+        Some(
+            "module 0 (serial 1007): region image of 16385 bytes exceeds the 16384-byte record region"
+        )
+    );
 }
 
 /// Joint, link and end effector: image → flash → boot → SDO upload of 0x2000 byte-identical to
@@ -517,10 +535,11 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
     }
     let mine = std::fs::read(&bin).unwrap();
     assert!(mine.len() > 1024, "{} bytes", mine.len());
-    assert_eq!(
-        mine,
-        std::fs::read(&ref_bin).unwrap(),
-        ".bin ≠ llvm-objcopy -O binary"
+    let reference = std::fs::read(&ref_bin).unwrap();
+    assert!(
+        mine == reference,
+        ".bin ≠ llvm-objcopy -O binary: {}",
+        difference(&mine, &reference)
     );
     let (min, bytes, v) = intelhex_read(&hex, &dir);
     let (rmin, rbytes, rv) = intelhex_read(&ref_hex, &dir);
@@ -529,8 +548,37 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
     assert_eq!(v["start"], rv["start"], "entry point");
     assert!(
         bytes == rbytes,
-        "hex bytes differ from llvm-objcopy -O ihex"
+        "hex ≠ llvm-objcopy -O ihex: {}",
+        difference(&bytes, &rbytes)
     );
-    assert_eq!(bytes, mine, "hex ≠ bin");
+    assert!(bytes == mine, "hex ≠ bin: {}", difference(&bytes, &mine));
+
+    // The same ELF with its first loadable segment moved onto the record region: refused, and
+    // nothing written.
+    let mut moved = std::fs::read(&elf).unwrap();
+    let phoff = le(&moved, 0x1C) as usize;
+    assert_eq!(le(&moved, phoff), 1, "first program header is PT_LOAD");
+    moved[phoff + 12..phoff + 16].copy_from_slice(&0x0807_C000u32.to_le_bytes());
+    let moved_elf = dir.join("moved.elf");
+    std::fs::write(&moved_elf, &moved).unwrap();
+    let refused = dir.join("refused.bin");
+    for (input, want) in [
+        (
+            &moved_elf,
+            "overlaps the record region 0x0807c000..0x08080000",
+        ),
+        (&bin, "not a 32-bit ELF file"),
+    ] {
+        let o = modrob()
+            .args(["firmware", "image"])
+            .arg(input)
+            .args(["--format", "bin", "-o"])
+            .arg(&refused)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(want), "{err}");
+        assert!(!refused.exists(), "nothing may be written");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
