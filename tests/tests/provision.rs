@@ -536,13 +536,30 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
     let mine = std::fs::read(&bin).unwrap();
     assert!(mine.len() > 1024, "{} bytes", mine.len());
     let reference = std::fs::read(&ref_bin).unwrap();
-    assert!(
-        mine == reference,
-        ".bin ≠ llvm-objcopy -O binary: {}",
-        difference(&mine, &reference)
-    );
     let (min, bytes, v) = intelhex_read(&hex, &dir);
     let (rmin, rbytes, rv) = intelhex_read(&ref_hex, &dir);
+    // llvm-objcopy 14 fills gaps between segments with 0x00 (it has no --gap-fill), modrob with
+    // 0xFF (erased flash): compare inside the segments, and the gaps (none today) separately.
+    assert_eq!(
+        mine.len(),
+        reference.len(),
+        ".bin length ≠ llvm-objcopy -O binary"
+    );
+    let mut covered = vec![false; mine.len()];
+    for seg in rv["segments"].as_array().unwrap() {
+        let a = (seg[0].as_u64().unwrap() - rmin) as usize;
+        let b = (seg[1].as_u64().unwrap() - rmin) as usize;
+        assert!(
+            mine[a..b] == reference[a..b],
+            ".bin ≠ llvm-objcopy -O binary in segment {seg}: {}",
+            difference(&mine[a..b], &reference[a..b])
+        );
+        covered[a..b].fill(true);
+    }
+    assert!(
+        mine.iter().zip(&covered).all(|(&x, &c)| c || x == 0xFF),
+        "gaps must be erased flash (0xFF)"
+    );
     assert_eq!(min, 0x0800_0000);
     assert_eq!((min, &v["segments"]), (rmin, &rv["segments"]));
     assert_eq!(v["start"], rv["start"], "entry point");
