@@ -165,6 +165,56 @@ mod tests {
     }
 
     #[test]
+    fn crc15_of_zero_bits_is_zero_and_of_a_single_one_is_the_polynomial() {
+        assert_eq!(crc15(&[0; 40]), 0);
+        // One '1' bit shifted through an all-zero register leaves the polynomial.
+        assert_eq!(crc15(&[1]), 0x4599);
+    }
+
+    /// Oracle: the `crc` crate's CRC-15/CAN over bytes. Leading zero bits do not change a CRC
+    /// with initial value 0, so 5 zero bits before SOF make a standard frame's SOF..data
+    /// (19 + 8·len bits) byte-aligned.
+    #[test]
+    fn crc15_matches_crc_crate_on_byte_aligned_frames() {
+        let can = crc::Crc::<u16>::new(&crc::CRC_15_CAN);
+        let mut x: u64 = 5;
+        let mut next = |n: u64| {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 33) % n
+        };
+        for _ in 0..200 {
+            let id = next(0x800) as u32;
+            let len = next(9) as usize;
+            let data: [u8; 8] = core::array::from_fn(|_| next(256) as u8);
+            let mut b = Bits {
+                bits: [0; 160],
+                len: 0,
+            };
+            b.push(0, 5); // padding
+            b.push(0, 1); // SOF
+            b.push(id, 11);
+            b.push(0, 3); // RTR, IDE, r0
+            b.push(len as u32, 4);
+            for &d in &data[..len] {
+                b.push(u32::from(d), 8);
+            }
+            let mut bytes = [0u8; 20];
+            let n = b.len / 8;
+            for (i, c) in b.bits[..b.len].chunks(8).enumerate() {
+                bytes[i] = c.iter().fold(0u8, |a, &x| a << 1 | x);
+            }
+            assert_eq!(
+                crc15(&b.bits[5..b.len]),
+                can.checksum(&bytes[..n]),
+                "id {id:#x} data {:02x?}",
+                &data[..len]
+            );
+        }
+    }
+
+    #[test]
     fn stuffing_rule() {
         assert_eq!(stuff_count(&[0, 0, 0, 0, 0]), 1);
         // 00000 (stuff 1) 1111 → the stuff bit plus four 1s is a run of 5 → second stuff bit
