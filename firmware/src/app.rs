@@ -70,6 +70,7 @@ use crate::drive::{Drive, DriveFault, DriveState};
 use crate::hal::{Actuator, CanPort, Encoder, InputPin, NorFlash, OutputPin};
 use crate::od::{self, status};
 use crate::storage::RecordStore;
+use crate::update::{self, DfuWriter, DownloadError, ImageError, ImageHeader, Mark, UpdateLayout};
 
 /// EMCY error code "RPDO timeout" (CiA 301 table 21).
 pub const EMCY_RPDO_TIMEOUT: u16 = 0x8250;
@@ -87,6 +88,9 @@ pub struct FlashLayout {
     /// Node configuration region (two slots: base, slot size) for LSS "store configuration";
     /// `None`: LSS store is refused.
     pub config: Option<(u32, u32)>,
+    /// Firmware update slots (CiA 302-3 program download, [`crate::update`]); `None`: 0x1F50
+    /// downloads are refused.
+    pub update: Option<UpdateLayout>,
 }
 
 /// Settings fixed at build/assembly time.
@@ -100,6 +104,10 @@ pub struct ModuleConfig {
     pub command_deadline: Duration,
     /// SDO server transfer timeout.
     pub sdo_timeout: Duration,
+    /// Node-ID kept across a warm reset (a program start or reset by 0x1F51: the board keeps it
+    /// in RAM that survives the reset, the simulator in the module device); a power cycle loses
+    /// it. Takes precedence over a node-ID stored by LSS.
+    pub resume_node_id: Option<NodeId>,
 }
 
 impl ModuleConfig {
@@ -110,6 +118,7 @@ impl ModuleConfig {
             factory_identity,
             command_deadline: Duration::from_millis(10),
             sdo_timeout: Duration::from_millis(1000),
+            resume_node_id: None,
         }
     }
 }
@@ -162,6 +171,12 @@ const CH_CONSUMER: u8 = 1 << 1;
 const CH_CONTROLWORD: u8 = 1 << 2;
 const CH_TORQUE: u8 = 1 << 3;
 const CH_PDO: u8 = 1 << 4;
+const CH_RESET: u8 = 1 << 5;
+const CH_STOPPED: u8 = 1 << 6;
+
+/// Delay between the SDO answer to a program start/reset (0x1F51) and the reset itself, so the
+/// answer is on the wire first.
+pub const PROGRAM_RESET_DELAY: Duration = Duration::from_millis(5);
 
 /// Config blob version stored in the config region: `[CONFIG_VERSION, node_id]`.
 const CONFIG_VERSION: u8 = 1;
@@ -210,6 +225,19 @@ struct Dict<F: NorFlash> {
     /// The host heartbeat is lost: a fault reset cannot succeed until it is back.
     host_lost: bool,
     changes: u8,
+    /// Update slots ([`FlashLayout::update`]).
+    update: Option<UpdateLayout>,
+    /// 0x1F51: the application program runs (1) or is stopped for a download (0).
+    program_running: bool,
+    /// The 0x1F50 download in progress.
+    dfu: DfuWriter,
+    dfu_active: bool,
+    /// A downloaded and verified image waiting for "start".
+    dfu_ready: Option<ImageHeader>,
+    /// 0x1F56:1 — software identification of the running image (0: none known).
+    software_id: u32,
+    /// 0x1F57:1 — flash status ([`od::flash_status`]).
+    flash_status: u32,
 }
 
 fn le_value(b: &[u8]) -> u32 {
@@ -274,6 +302,13 @@ impl<F: NorFlash> Dict<F> {
                 }
             }
             (od::UNLOCK, 0) => u32::from(self.unlocked),
+            (od::PROGRAM_DATA, 0)
+            | (od::PROGRAM_CONTROL, 0)
+            | (od::PROGRAM_SOFTWARE_ID, 0)
+            | (od::FLASH_STATUS, 0) => 1,
+            (od::PROGRAM_CONTROL, 1) => u32::from(self.program_running),
+            (od::PROGRAM_SOFTWARE_ID, 1) => self.software_id,
+            (od::FLASH_STATUS, 1) => self.flash_status(),
             (od::STATUS, 0) => self.status,
             (od::RX_OVERRUNS, 0) => self.rx_overruns,
             (od::COUNTS_PER_REV, 0) => self.counts_per_rev,
@@ -443,7 +478,7 @@ impl<F: NorFlash> Dict<F> {
             (0x6040, 0) => {
                 let cw = v as u16;
                 let cmd = Command::decode(cw);
-                if !self.torque_allowed
+                if (!self.torque_allowed || !self.program_running)
                     && matches!(cmd, Command::SwitchOn | Command::EnableOperation)
                 {
                     return Err(AbortCode::CannotStoreDeviceState);
@@ -477,8 +512,133 @@ impl<F: NorFlash> Dict<F> {
                 self.max_torque = v as u16;
                 Ok(())
             }
+            (od::PROGRAM_CONTROL, 1) => self.program_control(v),
             _ => Err(AbortCode::ReadOnly),
         }
+    }
+
+    /// 0x1F57:1: the stored status plus the live bits.
+    fn flash_status(&self) -> u32 {
+        let mut v = self.flash_status;
+        if self.dfu_active {
+            v |= od::flash_status::IN_PROGRESS;
+        }
+        if self.dfu_ready.is_some() {
+            v |= od::flash_status::READY;
+        }
+        v
+    }
+
+    fn set_flash_error(&mut self, code: u32) {
+        self.flash_status = (self.flash_status & !od::flash_status::ERROR_MASK)
+            | ((code << 1) & od::flash_status::ERROR_MASK);
+    }
+
+    /// May the program be stopped, cleared or downloaded now? Pre-operational, drive disabled.
+    fn program_access(&self) -> Result<(), AbortCode> {
+        if self.update.is_none() || self.store.is_none() {
+            return Err(AbortCode::UnsupportedAccess);
+        }
+        if self.nmt != NmtState::PreOperational || self.cia.power_enabled() {
+            return Err(AbortCode::CannotStoreDeviceState);
+        }
+        Ok(())
+    }
+
+    /// A write to 0x1F51:1 (CiA 302-3 program control).
+    fn program_control(&mut self, v: u32) -> Result<(), AbortCode> {
+        self.program_access()?;
+        let (Some(l), Some(store)) = (self.update, self.store.as_mut()) else {
+            return Err(AbortCode::UnsupportedAccess);
+        };
+        match v {
+            od::PROGRAM_STOP => {
+                self.program_running = false;
+                self.changes |= CH_STOPPED;
+                info!("program stopped for download");
+                Ok(())
+            }
+            od::PROGRAM_START => {
+                let Some(expected) = self.dfu_ready else {
+                    // Nothing downloaded since the stop: the program resumes.
+                    self.program_running = true;
+                    return Ok(());
+                };
+                match update::request_install(store.flash_mut(), &l) {
+                    Ok(Ok(h)) if h == expected => {
+                        info!(
+                            "program start: image {:#x} installs at reset",
+                            h.software_id
+                        );
+                        self.changes |= CH_RESET;
+                        Ok(())
+                    }
+                    Ok(_) => {
+                        // The slot changed since it verified: refuse, keep the old program.
+                        self.dfu_ready = None;
+                        self.set_flash_error(od::flash_status::ERR_NO_PROGRAM);
+                        Err(AbortCode::CannotStore)
+                    }
+                    Err(_) => {
+                        self.set_flash_error(od::flash_status::ERR_WRITE);
+                        Err(AbortCode::HardwareError)
+                    }
+                }
+            }
+            od::PROGRAM_RESET => {
+                self.changes |= CH_RESET;
+                Ok(())
+            }
+            od::PROGRAM_CLEAR => {
+                if self.program_running {
+                    return Err(AbortCode::CannotStoreDeviceState);
+                }
+                match update::clear(store.flash_mut(), &l) {
+                    Ok(true) => {
+                        self.dfu_ready = None;
+                        self.flash_status = 0;
+                        Ok(())
+                    }
+                    Ok(false) => Err(AbortCode::CannotStoreDeviceState),
+                    Err(_) => {
+                        self.set_flash_error(od::flash_status::ERR_WRITE);
+                        Err(AbortCode::HardwareError)
+                    }
+                }
+            }
+            _ => Err(AbortCode::InvalidValue),
+        }
+    }
+
+    /// The SDO abort and the 0x1F57 error code of a refused download.
+    fn download_failed(&mut self, e: DownloadError) -> AbortCode {
+        use od::flash_status as fs;
+        self.dfu_active = false;
+        self.dfu_ready = None;
+        let (code, abort) = match e {
+            DownloadError::Header(ImageError::BadMagic { .. } | ImageError::Format { .. }) => {
+                (fs::ERR_FORMAT_UNKNOWN, AbortCode::InvalidValue)
+            }
+            DownloadError::Header(ImageError::TooLong { .. }) => {
+                (fs::ERR_ADDRESS, AbortCode::LengthTooHigh)
+            }
+            DownloadError::Header(_) | DownloadError::Verify(_) => {
+                (fs::ERR_FORMAT, AbortCode::CannotStore)
+            }
+            DownloadError::Size { expected, got } => (
+                fs::ERR_ADDRESS,
+                if got > expected {
+                    AbortCode::LengthTooHigh
+                } else {
+                    AbortCode::LengthTooLow
+                },
+            ),
+            DownloadError::Order { .. } => (fs::ERR_FORMAT, AbortCode::General),
+            DownloadError::Flash(_) => (fs::ERR_WRITE, AbortCode::HardwareError),
+        };
+        warn!("program download refused: 0x1F57 error {}", code);
+        self.set_flash_error(code);
+        abort
     }
 
     /// "save" on 0x1010:1: commit the staged record (nothing staged: nothing to do).
@@ -534,6 +694,22 @@ impl<F: NorFlash> ObjectDictionary for Dict<F> {
         if !info.access.writable() {
             return Err(AbortCode::ReadOnly);
         }
+        if index == od::PROGRAM_DATA {
+            self.program_access()?;
+            if self.program_running {
+                return Err(AbortCode::CannotStoreDeviceState);
+            }
+            let Some(l) = self.update else {
+                return Err(AbortCode::UnsupportedAccess);
+            };
+            self.dfu_ready = None;
+            if let Err(e) = self.dfu.begin(size, &l) {
+                return Err(self.download_failed(e));
+            }
+            self.dfu_active = true;
+            self.flash_status &= !od::flash_status::ERROR_MASK;
+            return Ok(());
+        }
         if index == od::RECORD {
             if !self.unlocked || self.nmt != NmtState::PreOperational {
                 return Err(AbortCode::CannotStoreDeviceState);
@@ -563,6 +739,26 @@ impl<F: NorFlash> ObjectDictionary for Dict<F> {
         data: &[u8],
         last: bool,
     ) -> Result<(), AbortCode> {
+        if index == od::PROGRAM_DATA {
+            if let Err(code) = self.program_access() {
+                self.dfu_active = false;
+                return Err(code);
+            }
+            let (Some(l), Some(store), true) = (self.update, self.store.as_mut(), self.dfu_active)
+            else {
+                return Err(AbortCode::General);
+            };
+            return match self.dfu.write(store.flash_mut(), &l, offset, data, last) {
+                Ok(Some(h)) => {
+                    info!("program downloaded and verified: {:#x}", h.software_id);
+                    self.dfu_active = false;
+                    self.dfu_ready = Some(h);
+                    Ok(())
+                }
+                Ok(None) => Ok(()),
+                Err(e) => Err(self.download_failed(e)),
+            };
+        }
         if index == od::RECORD {
             if !self.unlocked || self.nmt != NmtState::PreOperational {
                 return Err(AbortCode::CannotStoreDeviceState);
@@ -602,6 +798,10 @@ impl<F: NorFlash> ObjectDictionary for Dict<F> {
     }
 
     fn abort_write(&mut self, index: u16, _sub: u8) {
+        if index == od::PROGRAM_DATA {
+            self.dfu_active = false;
+            self.dfu_ready = None;
+        }
         if index == od::RECORD {
             self.staged_len = 0;
             self.staged_ok = false;
@@ -649,6 +849,11 @@ where
     txq: Deque<CanFrame, TXQ>,
     tx_dropped: u32,
     boot_emcy: Option<Emcy>,
+    /// The running image booted on trial and confirms at the first poll.
+    confirm_pending: bool,
+    /// A program start/reset (0x1F51) resets the module at this instant.
+    reset_at: Option<Instant>,
+    reset_requested: bool,
 }
 
 impl<C, I, O, F, A, E> Module<C, I, O, F, A, E>
@@ -685,6 +890,34 @@ where
             (Some(s), Some((base, slot))) => load_node_id(s.flash_mut(), base, slot),
             _ => None,
         };
+        let stored_node = cfg.resume_node_id.or(stored_node);
+        // The running image (0x1F56) and what the last update did (0x1F57).
+        let mut software_id = 0;
+        let mut flash_status = 0;
+        let mut confirm_pending = false;
+        if let (Some(s), Some(l)) = (&mut store, cfg.layout.update) {
+            match update::inspect(s.flash_mut(), &l) {
+                Ok(u) => {
+                    software_id = u.image.map_or(0, |h| h.software_id);
+                    if u.image.is_none() {
+                        flash_status |= od::flash_status::ERR_NO_PROGRAM << 1;
+                    }
+                    match u.last {
+                        Some(Mark::Trial) => {
+                            confirm_pending = true;
+                            flash_status |= od::flash_status::TRIAL;
+                        }
+                        Some(Mark::Reverted) => flash_status |= od::flash_status::ROLLED_BACK,
+                        Some(Mark::InstallFailed) => {
+                            flash_status |= od::flash_status::INSTALL_FAILED
+                        }
+                        Some(Mark::Confirmed) => flash_status |= od::flash_status::UPDATED,
+                        _ => {}
+                    }
+                }
+                Err(_) => flash_status |= od::flash_status::ERR_WRITE << 1,
+            }
+        }
         let code = record_status_code(&status);
         let rec: Option<&ModuleRecord> = status.record();
         let identity = rec.map_or(cfg.factory_identity, |r| r.identity);
@@ -785,6 +1018,13 @@ where
             rx_overruns: 0,
             host_lost: false,
             changes: 0,
+            update: cfg.layout.update,
+            program_running: true,
+            dfu: DfuWriter::default(),
+            dfu_active: false,
+            dfu_ready: None,
+            software_id,
+            flash_status,
         };
         let address = LssAddress {
             vendor: identity.vendor_id,
@@ -822,6 +1062,9 @@ where
             txq: Deque::new(),
             tx_dropped: 0,
             boot_emcy,
+            confirm_pending,
+            reset_at: None,
+            reset_requested: false,
         };
         info!(
             "module serial {} boots, record status {}",
@@ -845,6 +1088,27 @@ where
         } else {
             NmtState::Initialising
         }
+    }
+
+    /// A program start or reset (0x1F51) asks the board to reset the MCU now (its answer is on
+    /// the wire); keep the node-ID across the reset ([`ModuleConfig::resume_node_id`]).
+    pub fn reset_requested(&self) -> bool {
+        self.reset_requested
+    }
+
+    /// 0x1F56:1, the software identification of the running image (0 if unknown).
+    pub fn software_id(&self) -> u32 {
+        self.dict.software_id
+    }
+
+    /// 0x1F51:1: the application program runs (false: stopped for a download, torque refused).
+    pub fn program_running(&self) -> bool {
+        self.dict.program_running
+    }
+
+    /// 0x1F57:1, flash status.
+    pub fn flash_status(&self) -> u32 {
+        self.dict.flash_status()
     }
 
     /// The status bits of 0x2004.
@@ -970,6 +1234,22 @@ where
     /// Run the module at `now`: read the chain input, handle every received frame, run timers,
     /// send what is due. Returns when it next needs to run even if no frame arrives.
     pub fn poll(&mut self, now: Instant) -> Option<Instant> {
+        if self.confirm_pending {
+            // The image runs its main loop: it confirms itself (else the next boot rolls back).
+            self.confirm_pending = false;
+            if let (Some(s), Some(l)) = (self.dict.store.as_mut(), self.dict.update) {
+                match update::confirm(s.flash_mut(), &l) {
+                    Ok(()) => {
+                        self.dict.flash_status &= !od::flash_status::TRIAL;
+                        self.dict.flash_status |= od::flash_status::UPDATED;
+                    }
+                    Err(_) => {
+                        warn!("confirming the new image failed: the next boot rolls back");
+                        self.dict.set_flash_error(od::flash_status::ERR_WRITE);
+                    }
+                }
+            }
+        }
         let chain = self.chain_in.is_high().unwrap_or(false);
         self.chain_in_level = chain;
         self.lss.set_chain_input(chain);
@@ -992,6 +1272,12 @@ where
         self.timers(now);
         self.update_chain_output();
         self.flush();
+        if let Some(t) = self.reset_at
+            && now >= t
+            && self.txq.is_empty()
+        {
+            self.reset_requested = true;
+        }
         self.next_wakeup()
     }
 
@@ -1014,6 +1300,7 @@ where
                 t = Some(t.map_or(x, |t| t.min(x)));
             }
         };
+        take(self.reset_at);
         if self.node.is_some() {
             take(self.sdo.poll_timeout());
             take(self.hb.poll_timeout());
@@ -1253,6 +1540,12 @@ where
         if ch & CH_PDO != 0 {
             self.rebuild_pdos();
         }
+        if ch & CH_STOPPED != 0 {
+            self.stop_drive();
+        }
+        if ch & CH_RESET != 0 && self.reset_at.is_none() {
+            self.reset_at = Some(now + PROGRAM_RESET_DELAY);
+        }
         if ch & CH_CONTROLWORD != 0 {
             self.sync_drive(now);
         }
@@ -1343,7 +1636,7 @@ where
                 (0x6040, 0) => {
                     let cw = v as u16;
                     let cmd = Command::decode(cw);
-                    if self.dict.torque_allowed
+                    if (self.dict.torque_allowed && self.dict.program_running)
                         || !matches!(cmd, Command::SwitchOn | Command::EnableOperation)
                     {
                         self.dict.controlword = cw;

@@ -18,3 +18,4 @@ pub mod drive;
 pub mod hal;
 pub mod od;
 pub mod storage;
+pub mod update;

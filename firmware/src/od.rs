@@ -34,6 +34,10 @@
 //! | 0x607D | 1, 2 | Software position limit: min, max | I32 | ro | encoder counts: the record's `lower_limit`, `upper_limit` (enforced by the drive, `crate::drive`) |
 //! | 0x607F | 0 | Max profile velocity | U32 | ro | counts/s: the record's `velocity_limit` (joint side, the units of 0x606C; 0x6080 would be motor rpm) |
 //! | 0x2006 | 0 | Encoder counts per revolution | U32 | ro | joint side |
+//! | 0x1F50 | 1 | Program data | DOMAIN | wo | CiA 302-3: the update image (`modrob firmware pack`), streamed to the dfu slot; pre-operational, program stopped |
+//! | 0x1F51 | 1 | Program control | U8 | rw | write 0 stop, 1 start, 2 reset, 3 clear; reads 1 running / 0 stopped |
+//! | 0x1F56 | 1 | Program software identification | U32 | ro | of the running image (its header) |
+//! | 0x1F57 | 1 | Flash status identification | U32 | ro | see [`flash_status`] |
 
 use protocol::od::{Access, DataType, DefaultValue, ObjectInfo};
 
@@ -73,6 +77,52 @@ pub const STATUS: u16 = 0x2004;
 pub const RX_OVERRUNS: u16 = 0x2005;
 /// Encoder counts per joint revolution.
 pub const COUNTS_PER_REV: u16 = 0x2006;
+/// CiA 302-3 program data (DOMAIN, sub 1).
+pub const PROGRAM_DATA: u16 = 0x1F50;
+/// CiA 302-3 program control (U8, sub 1).
+pub const PROGRAM_CONTROL: u16 = 0x1F51;
+/// CiA 302-3 program software identification (U32, sub 1).
+pub const PROGRAM_SOFTWARE_ID: u16 = 0x1F56;
+/// CiA 302-3 flash status identification (U32, sub 1).
+pub const FLASH_STATUS: u16 = 0x1F57;
+/// 0x1F51 value: stop the program (required before a download; torque is refused while stopped).
+pub const PROGRAM_STOP: u32 = 0;
+/// 0x1F51 value: start the program — after a verified download: install it (reset, the boot
+/// decision copies it to the active slot, it boots on trial and confirms itself).
+pub const PROGRAM_START: u32 = 1;
+/// 0x1F51 value: reset the program (a warm reset, no install).
+pub const PROGRAM_RESET: u32 = 2;
+/// 0x1F51 value: clear the program slot (invalidates the dfu slot, starts a new update log).
+pub const PROGRAM_CLEAR: u32 = 3;
+
+/// Bits of the flash status object 0x1F57:1 (U32; bit 0 and bits 1..=7 as CiA 302-3, bits 16..
+/// manufacturer-specific).
+pub mod flash_status {
+    /// Bit 0: a download is in progress.
+    pub const IN_PROGRESS: u32 = 1 << 0;
+    /// Bits 1..=7: error code of the last program operation (the values below, shifted by 1).
+    pub const ERROR_MASK: u32 = 0xFE;
+    /// Error code: no valid program.
+    pub const ERR_NO_PROGRAM: u32 = 1;
+    /// Error code: data format unknown (magic or format version).
+    pub const ERR_FORMAT_UNKNOWN: u32 = 2;
+    /// Error code: data format error or data CRC error.
+    pub const ERR_FORMAT: u32 = 3;
+    /// Error code: flash write error.
+    pub const ERR_WRITE: u32 = 5;
+    /// Error code: general address error (image size does not fit or disagrees with its header).
+    pub const ERR_ADDRESS: u32 = 6;
+    /// Bit 16: a downloaded image verified (CRC read back from flash) and waits for "start".
+    pub const READY: u32 = 1 << 16;
+    /// Bit 17: the last update did not confirm and was rolled back to the previous image.
+    pub const ROLLED_BACK: u32 = 1 << 17;
+    /// Bit 18: the last install found no valid image in the dfu slot; nothing was installed.
+    pub const INSTALL_FAILED: u32 = 1 << 18;
+    /// Bit 19: the running image booted on trial and has not confirmed yet.
+    pub const TRIAL: u32 = 1 << 19;
+    /// Bit 20: the running image was installed by the last update and confirmed.
+    pub const UPDATED: u32 = 1 << 20;
+}
 
 /// Value of 0x1000: CiA 402 (0x192) servo drive (additional information 0x0002).
 pub const DEVICE_TYPE_VALUE: u32 = 0x0002_0192;
@@ -155,7 +205,7 @@ const fn mappable(
     }
 }
 
-use Access::{Const, Ro, Rw};
+use Access::{Const, Ro, Rw, Wo};
 use DataType::{Domain, I8, I16, I32, U8, U16, U32, VisibleString};
 use DefaultValue::{NodeIdPlus, None as NoDefault, Unsigned};
 
@@ -261,6 +311,42 @@ pub static OBJECTS: &[ObjectInfo] = &[
         Rw,
         Unsigned(0x606C_0020),
     ),
+    var(PROGRAM_DATA, 0, "Program data", U8, Const, Unsigned(1)),
+    var(PROGRAM_DATA, 1, "Program number 1", Domain, Wo, NoDefault),
+    var(
+        PROGRAM_CONTROL,
+        0,
+        "Program control",
+        U8,
+        Const,
+        Unsigned(1),
+    ),
+    var(PROGRAM_CONTROL, 1, "Program number 1", U8, Rw, NoDefault),
+    var(
+        PROGRAM_SOFTWARE_ID,
+        0,
+        "Program software identification",
+        U8,
+        Const,
+        Unsigned(1),
+    ),
+    var(
+        PROGRAM_SOFTWARE_ID,
+        1,
+        "Program number 1",
+        U32,
+        Ro,
+        NoDefault,
+    ),
+    var(
+        FLASH_STATUS,
+        0,
+        "Flash status identification",
+        U8,
+        Const,
+        Unsigned(1),
+    ),
+    var(FLASH_STATUS, 1, "Program number 1", U32, Ro, NoDefault),
     var(RECORD, 0, "Module record", Domain, Rw, NoDefault),
     var(RECORD_CRC, 0, "Module record CRC", U32, Ro, NoDefault),
     var(

@@ -19,3 +19,4 @@ pub mod input;
 pub mod model;
 pub mod rt;
 pub mod swarm;
+pub mod update;

@@ -25,6 +25,7 @@ use std::rc::Rc;
 
 use firmware::app::{FlashLayout, ModuleConfig};
 use firmware::storage::{RecordStore, StorageError};
+use firmware::update::{self, ImageHeader, Region, UpdateLayout};
 use protocol::cob::NodeId;
 use protocol::record::{self, EncodeError, MAX_ENCODED_LEN, ModuleRecord};
 use protocol::time::{Duration, Instant};
@@ -37,15 +38,50 @@ use crate::module::{ModuleFlash, ModuleHandle, SharedFlash, SimModule};
 use crate::plant::{DEFAULT_COUNTS_PER_REV, Plant, PlantConfig, PlantError};
 use crate::world::{Device, DeviceCtx, DeviceId, SimBusClient, World};
 
-/// Flash layout of a simulated module (16 KiB, 2 KiB sectors): record slots of 4 KiB at 0 and
-/// 4 KiB, node configuration slots of 2 KiB at 8 KiB and 10 KiB.
+/// Flash layout of a simulated module (2 KiB sectors): record slots of 4 KiB at 0 and 4 KiB,
+/// node configuration slots of 2 KiB at 8 KiB and 10 KiB, then the firmware update slots of
+/// [`SIM_UPDATE_LAYOUT`] (the board's sizes, `firmware/memory.x`).
 pub const SIM_LAYOUT: FlashLayout = FlashLayout {
     record_base: 0,
     record_slot: 4096,
     config: Some((8192, 2048)),
+    update: Some(SIM_UPDATE_LAYOUT),
+};
+/// Bytes of one firmware slot (active, dfu, backup): 152 KiB as on the board.
+pub const SIM_SLOT_LEN: u32 = 152 * 1024;
+/// The update slots of a simulated module: active at 16 KiB, dfu, backup, then two state sectors.
+pub const SIM_UPDATE_LAYOUT: UpdateLayout = UpdateLayout {
+    active: Region {
+        base: 16 * 1024,
+        len: SIM_SLOT_LEN,
+    },
+    dfu: Region {
+        base: 16 * 1024 + SIM_SLOT_LEN,
+        len: SIM_SLOT_LEN,
+    },
+    backup: Region {
+        base: 16 * 1024 + 2 * SIM_SLOT_LEN,
+        len: SIM_SLOT_LEN,
+    },
+    state: Region {
+        base: 16 * 1024 + 3 * SIM_SLOT_LEN,
+        len: 4096,
+    },
 };
 /// Sectors of a simulated module's flash.
-pub const SIM_FLASH_SECTORS: usize = 8;
+pub const SIM_FLASH_SECTORS: usize = (16 * 1024 + 3 * SIM_SLOT_LEN as usize + 4096) / 2048;
+/// Software identification of the image a simulated module leaves the factory with (1.0.0).
+pub const SIM_FACTORY_SOFTWARE_ID: u32 = 0x0100_0000;
+/// Program bytes of the factory image (the simulator runs the same firmware code whatever the
+/// bytes; they exist so the slot logic copies and checks a real image).
+pub const SIM_FACTORY_PROGRAM_LEN: usize = 2048;
+
+/// A deterministic stand-in program of `len` bytes for software id `software_id` (what the
+/// simulated slots hold; a test makes its "new firmware" with another id).
+pub fn sim_program(software_id: u32, len: usize) -> Vec<u8> {
+    let mut rng = crate::rng::SimRng::new(u64::from(software_id) ^ 0x5EED_F1A5);
+    (0..len).map(|_| rng.next_u64() as u8).collect()
+}
 /// The longest period of the plant device: it runs at the plant's integration step
 /// (`PlantConfig::step`) but at most this; torque is held over one period, the state written
 /// back at its start.
@@ -604,6 +640,17 @@ fn flash_image(
             RecordStore::new(&mut flash, SIM_LAYOUT.record_base, SIM_LAYOUT.record_slot)
                 .map_err(flash_err)?;
         store.store(bytes).map_err(flash_err)?;
+    }
+    // The factory image in the active slot (what the board's programmer flashes).
+    let program = sim_program(SIM_FACTORY_SOFTWARE_ID, SIM_FACTORY_PROGRAM_LEN);
+    let header = ImageHeader::for_program(
+        rec.identity.vendor_id,
+        rec.identity.product_code,
+        SIM_FACTORY_SOFTWARE_ID,
+        &program,
+    );
+    if update::write_image(&mut flash, SIM_UPDATE_LAYOUT.active, &header, &program).is_err() {
+        return Err(flash_err(StorageError::Geometry("update slots")));
     }
     if opts.node_ids == NodeIds::Stored
         && let Some(node) = NodeId::new(k as u8 + 1)

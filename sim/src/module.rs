@@ -16,9 +16,11 @@ use std::rc::Rc;
 use embedded_hal::digital::{ErrorType as PinErrorType, InputPin, OutputPin};
 use embedded_storage::nor_flash::{ErrorType, NorFlash, ReadNorFlash};
 use firmware::app::{Module, ModuleConfig, NoJoint};
+use firmware::update::BootOutcome;
 use protocol::cia402::DriveState;
+use protocol::cob::NodeId;
 use protocol::nmt::NmtState;
-use protocol::time::Instant;
+use protocol::time::{Duration, Instant};
 
 use crate::flash::{SimFlash, SimFlashError};
 use crate::gpio::{ChainInput, ChainOutput};
@@ -141,6 +143,19 @@ pub struct ModuleSnapshot {
     pub rx_overruns: u32,
     /// CiA 402 state.
     pub drive: DriveState,
+    /// Software identification (0x1F56) of the image the boot decision started (0: none).
+    pub software_id: u32,
+    /// What the last boot decision did (`None` before the first boot or without update slots).
+    pub boot: Option<BootOutcome>,
+    /// Powered, but the boot decision found no valid image: nothing runs (never seen in a
+    /// correct update; tests check it).
+    pub no_image: bool,
+    /// Times the boot decision ran into a flash error (power cut during the install).
+    pub boot_errors: u32,
+    /// Warm resets by a program start/reset (0x1F51).
+    pub warm_resets: u32,
+    /// Boots of an image that crashed before confirming ([`ModuleHandle::crash_on_boot`]).
+    pub crashed_boots: u32,
 }
 
 impl Default for ModuleSnapshot {
@@ -154,9 +169,18 @@ impl Default for ModuleSnapshot {
             error_register: 0,
             rx_overruns: 0,
             drive: DriveState::NotReadyToSwitchOn,
+            software_id: 0,
+            boot: None,
+            no_image: false,
+            boot_errors: 0,
+            warm_resets: 0,
+            crashed_boots: 0,
         }
     }
 }
+
+/// How long an image that crashes at boot runs before the watchdog resets the module.
+pub const CRASH_WATCHDOG: Duration = Duration::from_millis(50);
 
 /// Control and inspection of one simulated module, shared with its [`SimModule`] device.
 #[derive(Debug)]
@@ -170,6 +194,7 @@ pub struct ModuleHandle {
     power: Cell<bool>,
     stall_until: Cell<Option<Instant>>,
     snapshot: Cell<ModuleSnapshot>,
+    crash_ids: RefCell<Vec<u32>>,
 }
 
 impl ModuleHandle {
@@ -193,6 +218,13 @@ impl ModuleHandle {
     pub fn snapshot(&self) -> ModuleSnapshot {
         self.snapshot.get()
     }
+
+    /// Fault injection: an image with software identification `software_id` crashes at boot,
+    /// before it confirms itself — the module resets after [`CRASH_WATCHDOG`] (the simulator runs
+    /// the same firmware code whatever image bytes are booted; this models a bad image).
+    pub fn crash_on_boot(&self, software_id: u32) {
+        self.crash_ids.borrow_mut().push(software_id);
+    }
 }
 
 /// A simulated module as a world device.
@@ -204,6 +236,11 @@ pub struct SimModule {
     cfg: ModuleConfig,
     fw: Option<Firmware>,
     boots: u32,
+    /// The module is up but runs no firmware (no image, crashed image, boot error).
+    halted: bool,
+    /// A crashed image's watchdog reset is due then.
+    watchdog: Option<Instant>,
+    info: ModuleSnapshot,
 }
 
 impl SimModule {
@@ -224,6 +261,7 @@ impl SimModule {
             power: Cell::new(true),
             stall_until: Cell::new(None),
             snapshot: Cell::new(ModuleSnapshot::default()),
+            crash_ids: RefCell::new(Vec::new()),
         });
         let m = SimModule {
             handle: handle.clone(),
@@ -233,11 +271,14 @@ impl SimModule {
             cfg,
             fw: None,
             boots: 0,
+            halted: false,
+            watchdog: None,
+            info: ModuleSnapshot::default(),
         };
         (m, handle)
     }
 
-    fn boot(&mut self, now: Instant) {
+    fn boot(&mut self, now: Instant, resume: Option<NodeId>) {
         let h = &self.handle;
         // Controller reset: nothing queued survives, stale RX frames are dropped.
         h.port.abort_pending();
@@ -250,6 +291,46 @@ impl SimModule {
             }
         }
         h.flash.0.borrow_mut().power_on();
+        self.boots += 1;
+        self.halted = false;
+        self.watchdog = None;
+        let mut cfg = self.cfg;
+        cfg.resume_node_id = resume;
+        // The bootloader: the same boot decision as on the board (firmware::update::boot).
+        if let Some(l) = cfg.layout.update {
+            let r = firmware::update::boot(&mut *h.flash.0.borrow_mut(), &l);
+            match r {
+                Ok(Some(b)) => {
+                    self.info.software_id = b.image.software_id;
+                    self.info.boot = Some(b.outcome);
+                    self.info.no_image = false;
+                    if h.crash_ids.borrow().contains(&b.image.software_id) {
+                        log::warn!(
+                            "image {:#x} crashes at boot (injected)",
+                            b.image.software_id
+                        );
+                        self.info.crashed_boots += 1;
+                        self.halted = true;
+                        self.watchdog = Some(now + CRASH_WATCHDOG);
+                        return;
+                    }
+                }
+                Ok(None) => {
+                    self.info.software_id = 0;
+                    self.info.no_image = true;
+                    self.halted = true;
+                    return;
+                }
+                Err(e) => {
+                    // A flash failure (e.g. the supply failing mid-install): the MCU stops; the
+                    // next power-on runs the boot decision again.
+                    log::warn!("boot decision failed: {e}");
+                    self.info.boot_errors += 1;
+                    self.halted = true;
+                    return;
+                }
+            }
+        }
         let fw = match &self.joint {
             Some((a, e)) => Firmware::Joint(Box::new(Module::new(
                 h.port.clone(),
@@ -257,7 +338,7 @@ impl SimModule {
                 self.chain_out.clone(),
                 h.flash.clone(),
                 Some((a.clone(), e.clone())),
-                self.cfg,
+                cfg,
                 now,
             ))),
             None => Firmware::Link(Box::new(Module::new(
@@ -266,16 +347,17 @@ impl SimModule {
                 self.chain_out.clone(),
                 h.flash.clone(),
                 None,
-                self.cfg,
+                cfg,
                 now,
             ))),
         };
         self.fw = Some(fw);
-        self.boots += 1;
     }
 
     fn power_off(&mut self) {
         self.fw = None;
+        self.halted = false;
+        self.watchdog = None;
         let h = &self.handle;
         h.port.abort_pending();
         h.port
@@ -305,31 +387,65 @@ impl Device for SimModule {
             self.handle.stall_until.set(None);
         }
         let on = self.handle.power.get();
-        match (on, self.fw.is_some()) {
-            (true, false) => self.boot(now),
+        let up = self.fw.is_some() || self.halted;
+        match (on, up) {
+            (true, false) => self.boot(now, None),
             (false, true) => self.power_off(),
             _ => {}
         }
-        let (next, snap) = match &mut self.fw {
+        if let Some(t) = self.watchdog
+            && now >= t
+        {
+            // The crashed image's watchdog: a reset without retained state.
+            self.power_off();
+            self.boot(now, None);
+        }
+        let (mut next, snap, reset) = match &mut self.fw {
             None => (
-                None,
+                self.watchdog,
                 ModuleSnapshot {
-                    powered: false,
+                    powered: on && self.halted,
                     boots: self.boots,
-                    ..ModuleSnapshot::default()
+                    ..self.info_snapshot()
                 },
+                None,
             ),
             Some(Firmware::Joint(m)) => {
                 let next = m.poll(now);
-                (next, snapshot(m, self.boots))
+                let reset = m.reset_requested().then(|| m.node_id());
+                (next, snapshot(m, self.boots), reset)
             }
             Some(Firmware::Link(m)) => {
                 let next = m.poll(now);
-                (next, snapshot(m, self.boots))
+                let reset = m.reset_requested().then(|| m.node_id());
+                (next, snapshot(m, self.boots), reset)
             }
         };
+        let mut snap = ModuleSnapshot {
+            software_id: self.info.software_id,
+            boot: self.info.boot,
+            no_image: self.info.no_image,
+            boot_errors: self.info.boot_errors,
+            warm_resets: self.info.warm_resets,
+            crashed_boots: self.info.crashed_boots,
+            ..snap
+        };
+        if let Some(node) = reset {
+            // Program start/reset (0x1F51): a warm reset keeping the node-ID in retained RAM.
+            self.info.warm_resets += 1;
+            self.power_off();
+            self.boot(now, node);
+            snap.warm_resets = self.info.warm_resets;
+            next = Some(now);
+        }
         self.handle.snapshot.set(snap);
         next
+    }
+}
+
+impl SimModule {
+    fn info_snapshot(&self) -> ModuleSnapshot {
+        ModuleSnapshot { ..self.info }
     }
 }
 
@@ -346,5 +462,6 @@ fn snapshot<A: firmware::hal::Actuator, E: firmware::hal::Encoder>(
         error_register: m.error_register(),
         rx_overruns: m.rx_overruns(),
         drive: m.drive_state(),
+        ..ModuleSnapshot::default()
     }
 }

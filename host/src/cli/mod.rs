@@ -12,6 +12,7 @@ pub mod demo;
 pub mod dynamics;
 pub mod eds;
 pub mod experiment;
+pub mod firmware;
 pub mod model;
 pub mod record;
 pub mod sim;
@@ -53,6 +54,9 @@ pub enum Command {
     Experiment(experiment::ExperimentArgs),
     /// The README's main job: assembly I commissioned on the fly, PBAFC, table and plots.
     Demo(demo::DemoArgs),
+    /// Firmware images and their update over CAN (CiA 302-3 program download).
+    #[command(subcommand)]
+    Firmware(firmware::FirmwareCmd),
 }
 
 /// Writes one line to stdout; a closed stdout (broken pipe) or any other write error is ignored,
@@ -128,6 +132,7 @@ pub fn main() -> ExitCode {
         Command::Commission(a) => commission::run(a),
         Command::Experiment(a) => experiment::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Firmware(c) => firmware::run(c),
     };
     match result {
         Ok(code) => code,
