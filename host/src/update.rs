@@ -281,6 +281,10 @@ pub fn update<B: CanBus + ?Sized>(
     let mut link = Link::new(bus);
     let t0 = link.now();
     let n = node.get();
+    // Frames still queued from an earlier, failed attempt (e.g. the answers of a module that
+    // rebooted under a block download) must not be taken for answers to this one.
+    let settle = link.now() + Duration::from_millis(2);
+    link.drain_until(settle)?;
     let cfg = opts.sdo;
     let product =
         read_u32(&mut link, node, cfg, od::IDENTITY, 2).map_err(step(n, "reading 0x1018:2"))?;
