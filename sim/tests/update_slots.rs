@@ -192,3 +192,21 @@ fn a_power_cut_at_every_flash_operation_leaves_one_complete_image_and_a_retry_su
         "old {old_seen}, new {new_seen}"
     );
 }
+
+#[test]
+fn a_corrupted_active_slot_is_restored_from_the_backup_and_without_one_nothing_boots() {
+    let mut f = factory(3000);
+    let (_, file) = image(NEW, 5000);
+    run_update(&mut f, &file).unwrap();
+    // A bit of the running program lost (retention): its CRC fails, the backup (old) is restored.
+    let a = (L.active.base + IMAGE_OFFSET + 100) as usize;
+    f.bytes_mut()[a] ^= 0x04;
+    let b = update::boot(&mut f, &L).unwrap().unwrap();
+    assert_eq!((b.image.software_id, b.outcome), (OLD, BootOutcome::Restored));
+    assert!(active_is(&mut f, OLD));
+    // Both slots damaged: no image is started at all (so nothing can enable torque).
+    let k = (L.backup.base + IMAGE_OFFSET + 7) as usize;
+    f.bytes_mut()[a] ^= 0x04;
+    f.bytes_mut()[k] ^= 0x80;
+    assert_eq!(update::boot(&mut f, &L).unwrap(), None);
+}
