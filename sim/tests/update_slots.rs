@@ -202,7 +202,10 @@ fn a_corrupted_active_slot_is_restored_from_the_backup_and_without_one_nothing_b
     let a = (L.active.base + IMAGE_OFFSET + 100) as usize;
     f.bytes_mut()[a] ^= 0x04;
     let b = update::boot(&mut f, &L).unwrap().unwrap();
-    assert_eq!((b.image.software_id, b.outcome), (OLD, BootOutcome::Restored));
+    assert_eq!(
+        (b.image.software_id, b.outcome),
+        (OLD, BootOutcome::Restored)
+    );
     assert!(active_is(&mut f, OLD));
     // Both slots damaged: no image is started at all (so nothing can enable torque).
     let k = (L.backup.base + IMAGE_OFFSET + 7) as usize;

@@ -69,6 +69,9 @@ fn main() -> ! {
         record_slot: RECORD_SLOT,
         // The 16 KiB region is all record slots: LSS "store configuration" is refused.
         config: None,
+        // No bootloader on the board yet (the app is linked at 0x08000000, not behind an
+        // update header): program download (0x1F50) is refused with 0x0601_0000.
+        update: None,
     };
     // Boot: the application loads, decodes and validates the stored record. A module without a
     // valid record still runs (answers SDO, reports the problem) but never enables torque. This

@@ -9,6 +9,7 @@ pub mod dynamics;
 pub mod loop_;
 pub mod sim;
 pub mod swarm;
+pub mod update;
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCmd {
@@ -24,6 +25,8 @@ pub enum BenchCmd {
     Control(control::BenchControlArgs),
     /// The seeded swarm campaign (faults + hostile node + invariant checker): outcome table.
     Swarm(swarm::BenchSwarmArgs),
+    /// Bus time of a firmware update over CAN (block download to 0x1F50) vs its bound.
+    Update(update::BenchUpdateArgs),
 }
 
 pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
@@ -34,5 +37,6 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
         BenchCmd::Loop(a) => loop_::run(a),
         BenchCmd::Control(a) => control::run(a),
         BenchCmd::Swarm(a) => swarm::run(a),
+        BenchCmd::Update(a) => update::run(a),
     }
 }
