@@ -44,6 +44,15 @@
 //! the host can report exactly what is wrong (module serial, field); without stored bytes an
 //! upload aborts with 0x0800_0024 (no data).
 //!
+//! # Firmware update (CiA 302-3 program download)
+//! With update slots in the [`FlashLayout`] ([`crate::update`]): in pre-operational with the
+//! drive disabled, 0x1F51:1 ← 0 stops the program (torque refused from then on), ← 3 clears the
+//! download slot, an SDO download to 0x1F50:1 streams the image into it (64 bytes of RAM) and
+//! verifies its CRC-32 read back from flash, ← 1 writes the install mark and resets the module
+//! ([`Module::reset_requested`], node-ID kept) so the boot decision installs it. The running
+//! image's software id is 0x1F56:1; 0x1F57:1 reports progress, errors and rollbacks. A trial image
+//! confirms itself at its first poll.
+//!
 //! Nothing here allocates; every buffer is sized at compile time (two record buffers of
 //! [`protocol::record::MAX_ENCODED_LEN`] bytes, a 32-frame transmit queue).
 
