@@ -24,7 +24,7 @@ pub struct BenchUpdateArgs {
     #[arg(long, default_value = "data/modules/schunk-lwa4p.toml")]
     pub modules: std::path::PathBuf,
     /// Image bytes (header included), 513..=155648.
-    #[arg(long, default_value_t = 110_000, value_parser = clap::value_parser!(u32).range(513..=155_648))]
+    #[arg(long, default_value_t = 110_000, value_parser = crate::cli::args::int::<u32>(513, 155_648, "BYTES", "bytes"))]
     pub bytes: u32,
 }
 

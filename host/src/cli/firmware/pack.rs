@@ -27,12 +27,15 @@ pub struct PackArgs {
     pub out: PathBuf,
 }
 
-/// A u32 in decimal or `0x` hex.
+/// A u32 in decimal or `0x` hex (any value of the type).
 pub fn parse_u32(s: &str) -> Result<u32, String> {
-    match s.strip_prefix("0x") {
-        Some(h) => u32::from_str_radix(h, 16).map_err(|e| format!("'{s}': {e}")),
-        None => s.parse().map_err(|e| format!("'{s}': {e}")),
-    }
+    let r = match s.trim().strip_prefix("0x") {
+        Some(h) => u32::from_str_radix(h, 16).ok(),
+        None => s.trim().parse().ok(),
+    };
+    r.ok_or_else(|| {
+        format!("{s:?} is not a whole number in range 0 <= N <= 4294967295 (decimal or 0x hex)")
+    })
 }
 
 pub fn run(a: PackArgs) -> anyhow::Result<ExitCode> {

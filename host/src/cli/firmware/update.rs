@@ -21,7 +21,7 @@ pub struct UpdateArgs {
     #[arg(long)]
     pub bus: String,
     /// Node-ID of the module (1..=127).
-    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=127))]
+    #[arg(long, value_parser = crate::cli::args::int::<u8>(1, 127, "N", ""))]
     pub node: u8,
     /// The update image (`modrob firmware pack`).
     pub image: PathBuf,
