@@ -31,11 +31,15 @@ pub const RECORD_SLOT: u32 = RECORD_LEN / 2;
 pub const RECORD_OFFSET: u32 = RECORD_START - FLASH_BASE;
 
 /// The board's [`FlashLayout`] (offsets from [`FLASH_BASE`]). The 16 KiB region is all record
-/// slots: there is no node configuration region, so LSS "store configuration" is refused.
+/// slots: there is no node configuration region, so LSS "store configuration" is refused. No
+/// bootloader on the board yet (the program is linked at 0x0800_0000, not behind an update
+/// header), so there are no update slots: a program download (0x1F50) is refused with
+/// 0x0601_0000.
 pub const BOARD_LAYOUT: FlashLayout = FlashLayout {
     record_base: RECORD_OFFSET,
     record_slot: RECORD_SLOT,
     config: None,
+    update: None,
 };
 
 // The geometry the record store needs, checked when the firmware is compiled.

@@ -19,3 +19,4 @@ pub mod hal;
 pub mod layout;
 pub mod od;
 pub mod storage;
+pub mod update;

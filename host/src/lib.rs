@@ -20,3 +20,4 @@ pub mod input;
 pub mod model;
 pub mod rt;
 pub mod swarm;
+pub mod update;

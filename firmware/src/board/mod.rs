@@ -61,8 +61,8 @@ fn main() -> ! {
         revision: 0,
         serial,
     };
-    // Record region: `firmware::layout` (the 16 KiB region is all record slots: LSS "store
-    // configuration" is refused).
+    // Flash layout: `firmware::layout` (the 16 KiB record region is all record slots: LSS "store
+    // configuration" is refused; no update slots without a bootloader: 0x1F50 is refused).
     let layout = firmware::layout::BOARD_LAYOUT;
     // Boot: the application loads, decodes and validates the stored record. A module without a
     // valid record still runs (answers SDO, reports the problem) but never enables torque. This

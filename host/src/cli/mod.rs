@@ -55,7 +55,7 @@ pub enum Command {
     Experiment(experiment::ExperimentArgs),
     /// The README's main job: assembly I commissioned on the fly, PBAFC, table and plots.
     Demo(demo::DemoArgs),
-    /// The module firmware's program image for a flasher.
+    /// Firmware: program images for a flasher, update images and their update over CAN.
     #[command(subcommand)]
     Firmware(firmware::FirmwareCmd),
 }

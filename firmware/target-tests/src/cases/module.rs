@@ -40,11 +40,13 @@ pub type LinkModule<'a> = M<'a, NoJoint, NoJoint>;
 /// A joint module on these fakes.
 pub type JointModule<'a> = M<'a, FakeActuator<'a>, FakeEncoder<'a>>;
 
-/// The board's layout: the record region is two 8 KiB slots, no node-configuration region.
+/// The board's layout: the record region is two 8 KiB slots, no node-configuration region, no
+/// update slots (the board has no bootloader yet).
 const LAYOUT: FlashLayout = FlashLayout {
     record_base: 0,
     record_slot: SLOT,
     config: None,
+    update: None,
 };
 
 const FACTORY: Identity = Identity {
