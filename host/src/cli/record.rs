@@ -75,6 +75,32 @@ fn report(file: &Path, e: &CharacterizationError) {
     }
 }
 
+/// Module `module` of the characterization file `file`, validated again, and its encoded bytes:
+/// what `record encode` and `record image` write. `Ok(Err(code))`: the file was refused (its
+/// problems are printed).
+pub(crate) fn module_record(
+    file: &Path,
+    module: &str,
+) -> anyhow::Result<Result<(ModuleRecord, Vec<u8>), ExitCode>> {
+    let f = match load(file) {
+        Ok(f) => f,
+        Err(code) => return Ok(Err(code)),
+    };
+    let Some(rec) = f.module(module) else {
+        let names: Vec<&str> = f.modules().iter().map(|m| m.name.as_str()).collect();
+        anyhow::bail!(
+            "{}: no module named {module:?} (the file has: {})",
+            file.display(),
+            names.join(", ")
+        );
+    };
+    // `load` validated every record; validate again so no command ever writes an invalid one.
+    record::validate_within(rec, &f.plausibility())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    let bytes = encoded(rec)?;
+    Ok(Ok((rec.clone(), bytes)))
+}
+
 pub(crate) fn encoded(rec: &ModuleRecord) -> anyhow::Result<Vec<u8>> {
     let mut buf = [0u8; record::MAX_ENCODED_LEN];
     let n = record::encode(rec, &mut buf).with_context(|| {
@@ -131,22 +157,10 @@ fn check(file: &Path) -> anyhow::Result<ExitCode> {
 }
 
 fn encode(file: &Path, module: &str, output: &Path) -> anyhow::Result<ExitCode> {
-    let f = match load(file) {
-        Ok(f) => f,
+    let (rec, bytes) = match module_record(file, module)? {
+        Ok(r) => r,
         Err(code) => return Ok(code),
     };
-    let Some(rec) = f.module(module) else {
-        let names: Vec<&str> = f.modules().iter().map(|m| m.name.as_str()).collect();
-        anyhow::bail!(
-            "{}: no module named {module:?} (the file has: {})",
-            file.display(),
-            names.join(", ")
-        );
-    };
-    // `load` validated every record; validate again so this command never writes an invalid one.
-    record::validate_within(rec, &f.plausibility())
-        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
-    let bytes = encoded(rec)?;
     std::fs::write(output, &bytes).with_context(|| format!("writing {}", output.display()))?;
     println!(
         "{}: module {} (serial {}): {} bytes",

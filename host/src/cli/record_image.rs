@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use firmware::layout::{RECORD_LEN, RECORD_START};
-use protocol::record::{self, printable};
+use protocol::record::printable;
 
 use crate::image::{self, Format};
 
@@ -69,22 +69,10 @@ pub fn parse_spec<'a>(
 pub fn run(a: ImageArgs) -> anyhow::Result<ExitCode> {
     let (file, module) = parse_spec(&a.spec, a.module.as_deref())?;
     let path = Path::new(file);
-    let f = match super::record::load(path) {
-        Ok(f) => f,
+    let (rec, bytes) = match super::record::module_record(path, module)? {
+        Ok(r) => r,
         Err(code) => return Ok(code),
     };
-    let Some(rec) = f.module(module) else {
-        let names: Vec<&str> = f.modules().iter().map(|m| m.name.as_str()).collect();
-        anyhow::bail!(
-            "{}: no module named {module:?} (the file has: {})",
-            path.display(),
-            names.join(", ")
-        );
-    };
-    // `load` validated every record; validate again so this command never writes an invalid one.
-    record::validate_within(rec, &f.plausibility())
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let bytes = super::record::encoded(rec)?;
     let region = image::record_region_image(&bytes).map_err(|e| {
         anyhow::anyhow!(
             "module {} (serial {}): record store: {e}",
