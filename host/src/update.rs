@@ -20,7 +20,7 @@ use firmware::od::{self, flash_status as fs};
 use firmware::update::{HEADER_LEN, IMAGE_OFFSET, ImageHeader, crc32};
 use protocol::cob::{self, NodeId};
 use protocol::sdo::AbortCode;
-use protocol::sdo::client::{ClientConfig, ClientError, ClientEvent, Mode, SdoClient};
+use protocol::sdo::client::{ClientConfig, Mode};
 use protocol::time::Duration;
 
 use crate::bus::{BusError, CanBus};
@@ -407,7 +407,8 @@ fn wait_boot_up<B: CanBus + ?Sized>(
     }
 }
 
-/// SDO block download of `data` to 0x1F50:1 with progress (segments sent × 7, clamped).
+/// SDO block download of `data` to 0x1F50:1 with progress (segments sent × 7, clamped; shown
+/// every 5 %, from 0 again after a retry) — `commission::sdo::download_with` drives the client.
 fn block_download<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     node: NodeId,
@@ -415,63 +416,35 @@ fn block_download<B: CanBus + ?Sized>(
     data: &[u8],
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(), SdoFailure> {
-    let mut c = SdoClient::new(node, cfg);
-    if c.download(link.now(), od::PROGRAM_DATA, 1, data, Mode::Block)
-        .is_err()
-    {
-        return Err(SdoFailure::Local {
-            code: AbortCode::General,
-            attempts: 0,
-        });
-    }
     let total = data.len();
-    let mut frames = 0usize;
     let mut shown = 0usize;
-    let mut attempts = 1u8;
-    let mut rx = [0u8; 0];
-    loop {
-        while let Some(f) = c.poll_transmit(data) {
-            link.send(&f)?;
-            frames += 1;
+    let mut last_frames = 0usize;
+    let mut sent_frames = |frames: usize| {
+        if frames < last_frames {
+            shown = 0; // a retry started over
         }
+        last_frames = frames;
         let sent = (frames.saturating_sub(1) * 7).min(total);
         if sent >= shown + total / 20 || (sent == total && shown != total) {
             shown = sent;
             progress(sent, total);
         }
-        match c.poll_event() {
-            Some(ClientEvent::Downloaded { .. }) => {
-                if shown != total {
-                    progress(total, total);
-                }
-                return Ok(());
-            }
-            Some(ClientEvent::Failed { error, .. }) => {
-                return Err(match error {
-                    ClientError::ServerAbort(code) => SdoFailure::Server { code },
-                    ClientError::LocalAbort(code) => SdoFailure::Local { code, attempts },
-                });
-            }
-            Some(ClientEvent::Retrying { attempt, .. }) => {
-                attempts = attempt + 1;
-                frames = 0;
-                shown = 0;
-            }
-            _ => {}
-        }
-        if !c.is_busy() {
-            return Ok(());
-        }
-        let Some(deadline) = c.poll_timeout() else {
-            continue;
-        };
-        match link.recv(deadline)? {
-            Some(f) => {
-                let now = link.now();
-                c.handle_frame(now, &f, &mut rx);
-                link.take_unsolicited();
-            }
-            None => c.handle_timeout(link.now()),
-        }
+    };
+    let r = sdo::download_with(
+        link,
+        node,
+        cfg,
+        od::PROGRAM_DATA,
+        1,
+        data,
+        Mode::Block,
+        &mut sent_frames,
+    );
+    // Boot-ups and EMCYs seen during the download are not this command's business.
+    link.take_unsolicited();
+    r?;
+    if shown != total {
+        progress(total, total);
     }
+    Ok(())
 }

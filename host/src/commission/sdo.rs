@@ -44,17 +44,23 @@ pub struct TransferNotes {
     pub fell_back: bool,
 }
 
+/// Drives `c` to its end. `sent(frames)` is told after every burst how many frames this attempt
+/// has sent so far (a retry starts again at 0).
 fn pump<B: CanBus + ?Sized>(
     link: &mut Link<'_, B>,
     c: &mut SdoClient,
     tx: &[u8],
     rx: &mut [u8],
+    sent: &mut dyn FnMut(usize),
 ) -> Result<(TransferNotes, Option<usize>), SdoFailure> {
     let mut notes = TransferNotes::default();
+    let mut frames = 0usize;
     loop {
         while let Some(f) = c.poll_transmit(tx) {
             link.send(&f)?;
+            frames += 1;
         }
+        sent(frames);
         match c.poll_event() {
             Some(ClientEvent::Uploaded { len, .. }) => return Ok((notes, Some(len))),
             Some(ClientEvent::Downloaded { .. }) => return Ok((notes, None)),
@@ -67,7 +73,10 @@ fn pump<B: CanBus + ?Sized>(
                     },
                 });
             }
-            Some(ClientEvent::Retrying { attempt, .. }) => notes.retries = attempt,
+            Some(ClientEvent::Retrying { attempt, .. }) => {
+                notes.retries = attempt;
+                frames = 0;
+            }
             Some(ClientEvent::FellBackToSegmented { .. }) => notes.fell_back = true,
             None => {}
         }
@@ -106,7 +115,7 @@ pub fn upload<B: CanBus + ?Sized>(
             attempts: 0,
         });
     }
-    let (notes, len) = pump(link, &mut c, &[], buf)?;
+    let (notes, len) = pump(link, &mut c, &[], buf, &mut |_| {})?;
     Ok((len.unwrap_or(0), notes))
 }
 
@@ -119,15 +128,38 @@ pub fn download<B: CanBus + ?Sized>(
     sub: u8,
     data: &[u8],
 ) -> Result<TransferNotes, SdoFailure> {
+    download_with(
+        link,
+        node,
+        cfg,
+        index,
+        sub,
+        data,
+        Mode::Segmented,
+        &mut |_| {},
+    )
+}
+
+/// [`download`] in `mode`; `sent(frames)` is told after every burst how many frames the
+/// current attempt has sent (a retry starts again at 0) — for progress reports.
+#[allow(clippy::too_many_arguments)]
+pub fn download_with<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    node: NodeId,
+    cfg: ClientConfig,
+    index: u16,
+    sub: u8,
+    data: &[u8],
+    mode: Mode,
+    sent: &mut dyn FnMut(usize),
+) -> Result<TransferNotes, SdoFailure> {
     let mut c = SdoClient::new(node, cfg);
-    if c.download(link.now(), index, sub, data, Mode::Segmented)
-        .is_err()
-    {
+    if c.download(link.now(), index, sub, data, mode).is_err() {
         return Err(SdoFailure::Local {
             code: AbortCode::General,
             attempts: 0,
         });
     }
     let mut rx = [0u8; 0];
-    Ok(pump(link, &mut c, data, &mut rx)?.0)
+    Ok(pump(link, &mut c, data, &mut rx, sent)?.0)
 }
