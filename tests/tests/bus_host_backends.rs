@@ -1,5 +1,5 @@
 //! The host's `CanBus` trait over two backends with the same generic code: the in-process
-//! simulated bus (virtual time, `sim::world::SimBusClient` through `host::bus::sim`) and the
+//! simulated bus (virtual time, `sim::world::SimBusClient` through `modrob_lab::sim_bus`) and the
 //! socketcand TCP client talking to `sim::socketcand` (real time).
 
 #[path = "../../sim/tests/support/echo_node.rs"]
@@ -9,16 +9,20 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 
-use host::bus::CanBus;
-use host::bus::socketcand::SocketcandBus;
+use modrob_canopen::bus::CanBus;
+use modrob_canopen::bus::socketcand::SocketcandBus;
+use modrob_lab::sim_bus::SimBus;
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use sim::bus::NodeConfig;
 use sim::socketcand::{RealtimeOptions, SocketcandServer, serve_realtime};
 use sim::world::SimBusClient;
 
-fn node5_client(seed: u64) -> SimBusClient {
-    SimBusClient::attach(echo_node::world_with_node5(seed), NodeConfig::named("host"))
+fn node5_client(seed: u64) -> SimBus<SimBusClient> {
+    SimBus(SimBusClient::attach(
+        echo_node::world_with_node5(seed),
+        NodeConfig::named("host"),
+    ))
 }
 
 /// Generic master-side code: request, wait for the answer (skipping heartbeats), return the
@@ -47,7 +51,7 @@ fn request_response<B: CanBus>(bus: &mut B) -> Duration {
 
 #[test]
 fn simulated_backend_in_virtual_time() {
-    let mut bus = node5_client(1); // `host::bus::sim` implements `CanBus` for it
+    let mut bus = node5_client(1); // `modrob_lab::sim_bus::SimBus` makes it a `CanBus`
     bus.advance_until(Instant::from_millis(10));
     let rt = request_response(&mut bus);
     // Two 8-byte frames at 1 Mbit/s: well under 300 µs of bus time.
@@ -133,20 +137,20 @@ mod socketcand_text {
     }
 
     proptest! {
-        /// What the server (`sim::socketcand`) writes, the client (`host::bus::socketcand`)
+        /// What the server (`sim::socketcand`) writes, the client (`modrob_canopen::bus::socketcand`)
         /// reads back to the same frame: id width, id, length and bytes.
         #[test]
         fn server_lines_parse_back_to_the_frame(f in frame(), us in any::<u32>()) {
             let line = sim::socketcand::format_frame(&f, std::time::Duration::from_micros(u64::from(us)));
-            let back = host::bus::socketcand::parse_frame_msg(line.trim()).unwrap();
+            let back = modrob_canopen::bus::socketcand::parse_frame_msg(line.trim()).unwrap();
             prop_assert_eq!(back, f);
         }
 
         /// Arbitrary text never panics the parser (it returns a frame or nothing).
         #[test]
         fn arbitrary_text_never_panics(s in "\\PC{0,64}") {
-            let _ = host::bus::socketcand::parse_frame_msg(&s);
-            let _ = host::bus::socketcand::parse_frame_msg(&format!("< frame {s} >"));
+            let _ = modrob_canopen::bus::socketcand::parse_frame_msg(&s);
+            let _ = modrob_canopen::bus::socketcand::parse_frame_msg(&format!("< frame {s} >"));
         }
     }
 }

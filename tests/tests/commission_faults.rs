@@ -19,9 +19,10 @@
 mod sim_common;
 
 use embedded_can::nb::Can as _;
-use host::bus::{BusError, CanBus};
-use host::commission::addressing::AddressingError;
-use host::commission::{CommissionError, CommissionOptions, Phase, commission};
+use modrob_canopen::bus::{BusError, CanBus};
+use modrob_canopen::commission::addressing::AddressingError;
+use modrob_canopen::commission::{CommissionError, CommissionOptions, Phase, commission};
+use modrob_lab::sim_bus::SimBus;
 use protocol::cob::{self, NodeId};
 use protocol::record::{DecodeError, ModuleBody};
 use protocol::time::{Duration, Instant};
@@ -34,13 +35,13 @@ use sim::world::{Device, DeviceCtx};
 use sim_common::{encoded, lwa4p};
 
 /// The assembly with a hook run on every frame the host sends, plus timed actions.
-struct Hooked<F: FnMut(&mut SimAssembly, &CanFrame) -> Vec<(Instant, usize, bool)>> {
-    asm: SimAssembly,
+struct Hooked<F: FnMut(&mut SimBus<SimAssembly>, &CanFrame) -> Vec<(Instant, usize, bool)>> {
+    asm: SimBus<SimAssembly>,
     hook: F,
     timed: Vec<(Instant, usize, bool)>,
 }
 
-impl<F: FnMut(&mut SimAssembly, &CanFrame) -> Vec<(Instant, usize, bool)>> Hooked<F> {
+impl<F: FnMut(&mut SimBus<SimAssembly>, &CanFrame) -> Vec<(Instant, usize, bool)>> Hooked<F> {
     fn due(&mut self) {
         let now = self.asm.now();
         let (due, rest): (Vec<_>, Vec<_>) = self.timed.drain(..).partition(|(t, _, _)| *t <= now);
@@ -51,7 +52,9 @@ impl<F: FnMut(&mut SimAssembly, &CanFrame) -> Vec<(Instant, usize, bool)>> Hooke
     }
 }
 
-impl<F: FnMut(&mut SimAssembly, &CanFrame) -> Vec<(Instant, usize, bool)>> CanBus for Hooked<F> {
+impl<F: FnMut(&mut SimBus<SimAssembly>, &CanFrame) -> Vec<(Instant, usize, bool)>> CanBus
+    for Hooked<F>
+{
     fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
         let more = (self.hook)(&mut self.asm, f);
         self.timed.extend(more);
@@ -87,8 +90,8 @@ fn opts() -> CommissionOptions {
     CommissionOptions::virtual_time()
 }
 
-fn asm_with(o: AssemblyOptions) -> SimAssembly {
-    SimAssembly::new(&lwa4p("I"), o).unwrap()
+fn asm_with(o: AssemblyOptions) -> SimBus<SimAssembly> {
+    SimBus(SimAssembly::new(&lwa4p("I"), o).unwrap())
 }
 
 #[test]
@@ -123,7 +126,7 @@ fn short_stall_mid_transfer_is_retried() {
     let mut stalled = false;
     let mut bus = Hooked {
         asm: asm_with(AssemblyOptions::default()),
-        hook: |asm: &mut SimAssembly, f: &CanFrame| {
+        hook: |asm: &mut SimBus<SimAssembly>, f: &CanFrame| {
             if !stalled && is_record_request(f, 2) {
                 stalled = true;
                 // Longer than one SDO timeout (5 ms), shorter than the three attempts.
@@ -150,7 +153,7 @@ fn short_stall_mid_transfer_is_retried() {
 fn module_that_stops_answering_mid_transfer_is_named() {
     let mut bus = Hooked {
         asm: asm_with(AssemblyOptions::default()),
-        hook: |asm: &mut SimAssembly, f: &CanFrame| {
+        hook: |asm: &mut SimBus<SimAssembly>, f: &CanFrame| {
             // Stall module 2 once its block upload has started (the host's "start" request).
             let n = NodeId::new(2).unwrap();
             if f.cob_id() == Some(cob::sdo_rx(n)) && f.payload()[0] == 0xA3 {
@@ -188,14 +191,16 @@ fn record_crc_error_is_refused_naming_node_and_serial() {
     let recs = lwa4p("I");
     let mut bytes = encoded(&recs[2]);
     bytes[10] ^= 0x40;
-    let mut asm = SimAssembly::new(
-        &recs,
-        AssemblyOptions {
-            images: vec![(2, FlashImage::Bytes(bytes))],
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &recs,
+            AssemblyOptions {
+                images: vec![(2, FlashImage::Bytes(bytes))],
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let e = commission(&mut asm, &opts()).unwrap_err();
     let msg = e.to_string();
     assert!(
@@ -220,14 +225,16 @@ fn invalid_record_is_refused_naming_the_field() {
         ModuleBody::Link(l) => l.mass.mass = -2.0,
         _ => panic!("module 6 of assembly I is a link"),
     }
-    let mut asm = SimAssembly::new(
-        &recs,
-        AssemblyOptions {
-            images: vec![(5, FlashImage::Bytes(encoded(&bad)))],
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &recs,
+            AssemblyOptions {
+                images: vec![(5, FlashImage::Bytes(encoded(&bad)))],
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let e = commission(&mut asm, &opts()).unwrap_err();
     let msg = e.to_string();
     match &e {
@@ -248,7 +255,7 @@ fn invalid_record_is_refused_naming_the_field() {
 fn duplicate_serial_is_refused() {
     let mut recs = lwa4p("I");
     recs[4].identity.serial = recs[3].identity.serial;
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     let e = commission(&mut asm, &opts()).unwrap_err();
     assert!(
         matches!(
@@ -332,7 +339,7 @@ fn node_reset_during_upload_restarts_and_succeeds() {
     let mut done = false;
     let mut bus = Hooked {
         asm: asm_with(AssemblyOptions::default()),
-        hook: |asm: &mut SimAssembly, f: &CanFrame| {
+        hook: |asm: &mut SimBus<SimAssembly>, f: &CanFrame| {
             if !done && is_record_request(f, 3) {
                 done = true;
                 asm.set_power(2, false);
@@ -365,7 +372,7 @@ fn node_reset_during_upload_restarts_and_succeeds() {
 fn host_bus_off_is_reported_with_the_phase() {
     let mut bus = Hooked {
         asm: asm_with(AssemblyOptions::default()),
-        hook: |asm: &mut SimAssembly, f: &CanFrame| {
+        hook: |asm: &mut SimBus<SimAssembly>, f: &CanFrame| {
             if is_record_request(f, 1) {
                 let node = asm.client().node();
                 asm.client().world().bus().borrow_mut().force_bus_off(node);

@@ -17,14 +17,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration as WallDuration, Instant as WallInstant};
 
-use host::commission::{CommissionOptions, StopFlag, commission};
+use modrob_canopen::commission::{CommissionOptions, StopFlag, commission};
+use modrob_lab::sim_bus::SimBus;
 use protocol::time::Duration;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim::hostile::{Flooder, SdoJammer};
 use sim_common::lwa4p;
 
-fn asm() -> SimAssembly {
-    SimAssembly::new(&lwa4p("I"), AssemblyOptions::default()).unwrap()
+fn asm() -> SimBus<SimAssembly> {
+    SimBus(SimAssembly::new(&lwa4p("I"), AssemblyOptions::default()).unwrap())
 }
 
 /// Commissions the assembly `setup` builds with `opts` on a thread; the error's `Debug` and
@@ -32,7 +33,7 @@ fn asm() -> SimAssembly {
 fn guarded(
     guard: WallDuration,
     opts: CommissionOptions,
-    setup: fn() -> SimAssembly,
+    setup: fn() -> SimBus<SimAssembly>,
 ) -> Result<usize, (String, String)> {
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
@@ -46,7 +47,7 @@ fn guarded(
         .unwrap_or_else(|_| panic!("commissioning did not end within {guard:?} of wall time"))
 }
 
-fn jammed() -> SimAssembly {
+fn jammed() -> SimBus<SimAssembly> {
     let mut a = asm();
     SdoJammer::attach(&mut a, 1, Duration::from_millis(1)).unwrap();
     a
@@ -91,7 +92,7 @@ fn a_stop_request_ends_a_stuck_upload_at_once() {
     // Without the stop, this would run for hours of virtual time.
     o.sdo.retries = 255;
     o.sdo.timeout = Duration::from_secs(1);
-    o.timeouts = host::commission::PhaseTimeouts::all(Duration::from_secs(3600));
+    o.timeouts = modrob_canopen::commission::PhaseTimeouts::all(Duration::from_secs(3600));
     o.stop = Some(StopFlag(&STOP));
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
@@ -120,20 +121,20 @@ fn a_stop_request_ends_a_stuck_upload_at_once() {
     assert!(took < WallDuration::from_secs(1), "took {took:?}");
 }
 
-fn unpowered(a: &mut SimAssembly) {
+fn unpowered(a: &mut SimBus<SimAssembly>) {
     for k in 0..a.len() {
         a.set_power(k, false);
     }
 }
 
-fn flooded() -> SimAssembly {
+fn flooded() -> SimBus<SimAssembly> {
     let mut a = asm();
     unpowered(&mut a);
     Flooder::attach(&mut a, 0x123, Duration::from_micros(150)).unwrap();
     a
 }
 
-fn silent() -> SimAssembly {
+fn silent() -> SimBus<SimAssembly> {
     let mut a = asm();
     unpowered(&mut a);
     a

@@ -6,7 +6,8 @@
 
 mod sim_common;
 
-use host::commission::{CommissionError, CommissionOptions, commission};
+use modrob_canopen::commission::{CommissionError, CommissionOptions, commission};
+use modrob_lab::sim_bus::SimBus;
 use protocol::record::{ModuleBody, ModuleName, ModuleRecord, Reason};
 use sim::assembly::{AssemblyOptions, FlashImage, SimAssembly};
 use sim_common::{encoded, lwa4p};
@@ -14,14 +15,16 @@ use sim_common::{encoded, lwa4p};
 /// Assembly I with module `k` serving `bad` (raw bytes in its flash, as a hostile module would).
 fn refused(k: usize, bad: &ModuleRecord) -> (u8, u32, &'static str, Reason, String) {
     let recs = lwa4p("I");
-    let mut asm = SimAssembly::new(
-        &recs,
-        AssemblyOptions {
-            images: vec![(k, FlashImage::Bytes(encoded(bad)))],
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &recs,
+            AssemblyOptions {
+                images: vec![(k, FlashImage::Bytes(encoded(bad)))],
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let e = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap_err();
     let msg = e.to_string();
     match e {

@@ -2,8 +2,9 @@
 
 mod sim_common;
 
-use host::commission::{CommissionOptions, commission};
-use host::model::{Model, SynthesisOptions};
+use modrob_canopen::commission::{CommissionOptions, commission};
+use modrob_lab::sim_bus::SimBus;
+use modrob_model::{Model, SynthesisOptions};
 use protocol::wire::lss::LssAddress;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim_common::lwa4p;
@@ -11,9 +12,9 @@ use sim_common::lwa4p;
 #[test]
 fn assembly_i_is_commissioned_in_chain_order_with_the_files_model() {
     let recs = lwa4p("I");
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
-    eprintln!("{}", host::commission::report::text(&c));
+    eprintln!("{}", modrob_canopen::commission::report::text(&c));
     let serials: Vec<u32> = c.modules.iter().map(|m| m.serial).collect();
     let expected: Vec<u32> = recs.iter().map(|r| r.identity.serial).collect();
     assert_eq!(serials, expected);
@@ -23,8 +24,8 @@ fn assembly_i_is_commissioned_in_chain_order_with_the_files_model() {
     // The model from the bus equals the model synthesized from the characterization file.
     let direct = Model::from_records(&recs, &SynthesisOptions::default()).unwrap();
     assert_eq!(
-        serde_json::to_value(host::model::json::ModelJson::new("I", &c.model)).unwrap(),
-        serde_json::to_value(host::model::json::ModelJson::new("I", &direct)).unwrap()
+        serde_json::to_value(modrob_model::json::ModelJson::new("I", &c.model)).unwrap(),
+        serde_json::to_value(modrob_model::json::ModelJson::new("I", &direct)).unwrap()
     );
     // Every module got its node-ID (as its firmware sees it).
     for k in 0..recs.len() {
@@ -35,14 +36,14 @@ fn assembly_i_is_commissioned_in_chain_order_with_the_files_model() {
 #[test]
 fn fastscan_without_chain_lines_uses_the_given_order() {
     let recs = lwa4p("I");
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     // No chain lines: every enable input reads active.
     for l in asm.chain_lines() {
         l.set_stuck(Some(sim::gpio::Stuck::High));
     }
     let order: Vec<u32> = recs.iter().map(|r| r.identity.serial).collect();
     let opts = CommissionOptions {
-        addressing: host::commission::Addressing::Ordered(order.clone()),
+        addressing: modrob_canopen::commission::Addressing::Ordered(order.clone()),
         ..CommissionOptions::virtual_time()
     };
     let c = commission(&mut asm, &opts).unwrap();
@@ -54,12 +55,12 @@ fn fastscan_without_chain_lines_uses_the_given_order() {
         assert_eq!(asm.module(k).snapshot().node_id, Some(k as u8 + 1));
     }
     // A serial missing from the order is refused, naming it.
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     for l in asm.chain_lines() {
         l.set_stuck(Some(sim::gpio::Stuck::High));
     }
     let opts = CommissionOptions {
-        addressing: host::commission::Addressing::Ordered(order[..8].to_vec()),
+        addressing: modrob_canopen::commission::Addressing::Ordered(order[..8].to_vec()),
         ..CommissionOptions::virtual_time()
     };
     let e = commission(&mut asm, &opts).unwrap_err();
@@ -69,14 +70,16 @@ fn fastscan_without_chain_lines_uses_the_given_order() {
 #[test]
 fn stored_node_ids_and_a_second_run_are_relearned_in_chain_order() {
     let recs = lwa4p("II");
-    let mut asm = SimAssembly::new(
-        &recs,
-        AssemblyOptions {
-            node_ids: sim::assembly::NodeIds::Stored,
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &recs,
+            AssemblyOptions {
+                node_ids: sim::assembly::NodeIds::Stored,
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let opts = CommissionOptions::virtual_time();
     let a = commission(&mut asm, &opts).unwrap();
     let b = commission(&mut asm, &opts).unwrap();
@@ -96,15 +99,17 @@ fn stored_node_ids_and_a_second_run_are_relearned_in_chain_order() {
 fn every_assembly_of_the_file_commissions_with_its_own_model() {
     for name in ["I", "II", "III"] {
         let recs = lwa4p(name);
-        let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+        let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
         let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
         assert_eq!(c.records, recs, "assembly {name}");
         assert_eq!(
             c.model.dof(),
             recs.iter().filter(|r| r.joint().is_some()).count()
         );
-        let j =
-            serde_json::to_value(host::commission::report::CommissionJson::new(name, &c)).unwrap();
+        let j = serde_json::to_value(modrob_canopen::commission::report::CommissionJson::new(
+            name, &c,
+        ))
+        .unwrap();
         let keys: Vec<&str> = j.as_object().unwrap().keys().map(String::as_str).collect();
         assert_eq!(keys.len(), 3);
         for k in ["node_id", "serial", "name", "kind", "record_version"] {
@@ -121,8 +126,8 @@ fn lss_frame(r: protocol::wire::lss::LssRequest) -> protocol::wire::CanFrame {
     protocol::wire::CanFrame::new_standard(protocol::cob::LSS_MASTER_TO_SLAVE, &b).unwrap()
 }
 
-fn run_for(asm: &mut SimAssembly, d: protocol::time::Duration) {
-    use host::bus::CanBus;
+fn run_for(asm: &mut SimBus<SimAssembly>, d: protocol::time::Duration) {
+    use modrob_canopen::bus::CanBus;
     let until = asm.now() + d;
     while CanBus::recv(asm, until).unwrap().is_some() {}
 }
@@ -132,10 +137,10 @@ fn global_unconfigure_reaches_every_module_although_the_chain_drops() {
     // Firmware (issue 6): a module in LSS configuration state stays reachable for LSS until it
     // leaves that state, so the switch to waiting of a global un-configure reaches module k+1
     // even though module k dropped its enable output in the same instant on the same frame.
-    use host::bus::CanBus;
+    use modrob_canopen::bus::CanBus;
     use protocol::wire::lss::LssRequest;
     let recs = lwa4p("I");
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
     for r in [
         LssRequest::SwitchGlobal {
@@ -165,10 +170,10 @@ fn global_unconfigure_reaches_every_module_although_the_chain_drops() {
 fn nmt_reset_communication_applies_the_pending_node_id() {
     // CiA 305: a node-ID configured while a node already has one is pending; NMT reset
     // communication makes it active (the node boots up with it).
-    use host::bus::CanBus;
+    use modrob_canopen::bus::CanBus;
     use protocol::wire::lss::LssRequest;
     let recs = lwa4p("I");
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
     let m = &c.modules[2];
     let parts = [m.vendor_id, m.product_code, m.revision, m.serial];
@@ -228,11 +233,11 @@ fn known_modules_and_intended_order_never_change_what_is_found() {
         for spec in &specs {
             let mut o = CommissionOptions::virtual_time();
             let known = match spec {
-                Some(s) => host::cli::commission::load_known(s).unwrap(),
-                None => host::cli::commission::Known::default(),
+                Some(s) => modrob::cli::commission::load_known(s).unwrap(),
+                None => modrob::cli::commission::Known::default(),
             };
             known.apply(&mut o);
-            let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+            let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
             let c = commission(&mut asm, &o).unwrap();
             assert_eq!(c.records, recs, "arm {actual}, --known {spec:?}");
             let diff = known.differences(&c);
@@ -271,10 +276,10 @@ fn modules_outside_the_catalogue_are_found() {
     recs[0].identity.serial = 4242; // the base: not in the file
     recs[4].identity.serial = 77; // a joint further out: not in the file
     let mut o = CommissionOptions::virtual_time();
-    host::cli::commission::load_known(&tests::lwa4p_path().display().to_string())
+    modrob::cli::commission::load_known(&tests::lwa4p_path().display().to_string())
         .unwrap()
         .apply(&mut o);
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     let c = commission(&mut asm, &o).unwrap();
     assert_eq!(c.records, recs);
 
@@ -285,7 +290,7 @@ fn modules_outside_the_catalogue_are_found() {
         LssAddress::from_parts([base.vendor_id, base.product_code + 7, 1, base.serial]),
         LssAddress::from_parts([base.vendor_id, base.product_code, 1, base.serial]),
     ];
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     let c = commission(&mut asm, &o).unwrap();
     assert_eq!(c.records, recs);
     // A wrong unique entry: the selective switch is not answered, Fastscan takes over.
@@ -295,7 +300,7 @@ fn modules_outside_the_catalogue_are_found() {
         base.revision + 1,
         base.serial,
     ])];
-    let mut asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&recs, AssemblyOptions::default()).unwrap());
     let c = commission(&mut asm, &o).unwrap();
     assert_eq!(c.records, recs);
 }
@@ -309,7 +314,7 @@ fn random_arms_are_found_the_same_whatever_the_host_knows() {
     let base = sim_common::seed(0xC0DE_0006);
     let all = lwa4p("I");
     let catalogue =
-        host::cli::commission::load_known(&tests::lwa4p_path().display().to_string()).unwrap();
+        modrob::cli::commission::load_known(&tests::lwa4p_path().display().to_string()).unwrap();
     let address = |r: &protocol::record::ModuleRecord| LssAddress::from(r.identity);
     for run in 0..24u64 {
         let seed = base.wrapping_add(run);
@@ -361,14 +366,16 @@ fn random_arms_are_found_the_same_whatever_the_host_knows() {
             let mut o = CommissionOptions::virtual_time();
             o.lss.known = known;
             o.lss.expected = expected;
-            let mut asm = SimAssembly::new(
-                &recs,
-                AssemblyOptions {
-                    seed,
-                    ..AssemblyOptions::default()
-                },
-            )
-            .unwrap();
+            let mut asm = SimBus(
+                SimAssembly::new(
+                    &recs,
+                    AssemblyOptions {
+                        seed,
+                        ..AssemblyOptions::default()
+                    },
+                )
+                .unwrap(),
+            );
             let outcome = commission(&mut asm, &o)
                 .map(|c| c.records)
                 .map_err(|e| e.to_string());

@@ -10,10 +10,13 @@
 
 mod sim_common;
 
-use host::bus::{BusError, CanBus};
-use host::commission::script::{Action, ScriptedAssembly, Step};
-use host::commission::watch::WatchEvent;
-use host::commission::{Change, CommissionOptions, Commissioned, WatchOptions, commission, watch};
+use modrob_canopen::bus::{BusError, CanBus};
+use modrob_canopen::commission::watch::WatchEvent;
+use modrob_canopen::commission::{
+    Change, CommissionOptions, Commissioned, WatchOptions, commission, watch,
+};
+use modrob_lab::script::{Action, ScriptedAssembly, Step};
+use modrob_lab::sim_bus::SimBus;
 use protocol::nmt::NmtState;
 use protocol::record::ModuleRecord;
 use protocol::time::{Duration, Instant};
@@ -133,7 +136,7 @@ impl CanBus for Swapping {
     }
 }
 
-fn total_mass(m: &host::model::Model) -> f64 {
+fn total_mass(m: &modrob_model::Model) -> f64 {
     m.base_body().mass + m.bodies().iter().map(|b| b.mass).sum::<f64>()
 }
 
@@ -143,7 +146,7 @@ fn swap_and_watch(k: usize, new: ModuleRecord) -> (Commissioned, WatchEvent, Vec
     let recs = lwa4p("I");
     let mut after = recs.clone();
     after[k] = new;
-    let donor = SimAssembly::new(&after, AssemblyOptions::default()).unwrap();
+    let donor = SimBus(SimAssembly::new(&after, AssemblyOptions::default()).unwrap());
     let image = donor.module(k).flash.0.borrow().clone();
     let asm = SimAssembly::new(&recs, AssemblyOptions::default()).unwrap();
     let at = |ms| Instant::ZERO + Duration::from_millis(ms);

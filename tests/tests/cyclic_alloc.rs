@@ -9,9 +9,10 @@ mod sim_common;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use host::bus::{BusError, CanBus};
-use host::commission::{CommissionOptions, commission};
-use host::cyclic::{CyclicOptions, configure};
+use modrob_canopen::bus::{BusError, CanBus};
+use modrob_canopen::commission::{CommissionOptions, commission};
+use modrob_canopen::cyclic::{CyclicOptions, configure};
+use modrob_lab::sim_bus::SimBus;
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use sim::assembly::{AssemblyOptions, SimAssembly};
@@ -90,7 +91,7 @@ impl CanBus for Scripted {
 #[test]
 fn a_control_period_allocates_nothing() {
     let records = lwa4p("I");
-    let mut asm = SimAssembly::new(&records, AssemblyOptions::default()).unwrap();
+    let mut asm = SimBus(SimAssembly::new(&records, AssemblyOptions::default()).unwrap());
     let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
     let mut m = configure(&mut asm, &c, &CyclicOptions::virtual_time(500.0)).unwrap();
     let mut nodes = [0u8; 8];

@@ -1,4 +1,4 @@
-//! The cyclic CANopen torque master (`host::cyclic`) over the simulated bus with the firmware of
+//! The cyclic CANopen torque master (`modrob_canopen::cyclic`) over the simulated bus with the firmware of
 //! every module and the physics plant in the loop, in virtual time: tracking of the paper's
 //! trajectory, torques reaching the plant, the position convention, the modules' reaction to a
 //! stopped cycle, refusal of a module with a corrupt record, and the bus budget per cycle.
@@ -7,11 +7,12 @@
 
 mod sim_common;
 
-use host::commission::{CommissionOptions, Commissioned, commission};
-use host::cyclic::tracking::run_tracking;
-use host::cyclic::{CyclicError, CyclicOptions, TpdoLayout, configure, cycle_budget};
-use host::experiment::{ControllerChoice, ExperimentSpec};
-use host::model::{Workspace, tool_pose};
+use modrob_canopen::commission::{CommissionOptions, Commissioned, commission};
+use modrob_canopen::cyclic::{CyclicError, CyclicOptions, TpdoLayout, configure, cycle_budget};
+use modrob_lab::experiment::tracking::run_tracking;
+use modrob_lab::experiment::{ControllerChoice, ExperimentSpec};
+use modrob_lab::sim_bus::SimBus;
+use modrob_model::{Workspace, tool_pose};
 use protocol::emcy::Emcy;
 use protocol::record::ModuleBody;
 use protocol::time::{Duration, Instant};
@@ -26,19 +27,21 @@ fn spec(assembly: &str, controller: ControllerChoice, duration_s: f64) -> Experi
     s
 }
 
-/// The simulated assembly with the same true plant as `host::experiment::run(spec)` (friction
+/// The simulated assembly with the same true plant as `modrob_lab::experiment::run(spec)` (friction
 /// factors from `spec.friction_seed()`, no encoder noise).
-fn assembly(spec: &ExperimentSpec) -> SimAssembly {
+fn assembly(spec: &ExperimentSpec) -> SimBus<SimAssembly> {
     let plant = PlantConfig::assembly_dependent(&spec.records, spec.friction_seed());
-    SimAssembly::new(
-        &spec.records,
-        AssemblyOptions {
-            seed: spec.seed,
-            plant: Some(plant),
-            ..AssemblyOptions::default()
-        },
+    SimBus(
+        SimAssembly::new(
+            &spec.records,
+            AssemblyOptions {
+                seed: spec.seed,
+                plant: Some(plant),
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
     )
-    .unwrap()
 }
 
 fn max(v: &[f64]) -> f64 {
@@ -48,7 +51,12 @@ fn max(v: &[f64]) -> f64 {
 #[test]
 fn id_controller_tracks_the_paper_trajectory_over_sync_pdo_on_assembly_iii() {
     let spec = spec("III", ControllerChoice::Id, 3.0);
-    let r = run_tracking(assembly(&spec), &spec, &CyclicOptions::virtual_time(500.0)).unwrap();
+    let r = run_tracking(
+        assembly(&spec).0,
+        &spec,
+        &CyclicOptions::virtual_time(500.0),
+    )
+    .unwrap();
     eprintln!("full stack: {r:#?}");
     assert!(r.stable, "{:?}", r.stop_reason);
     assert_eq!(r.cycles, 1500);
@@ -76,10 +84,10 @@ fn id_controller_tracks_the_paper_trajectory_over_sync_pdo_on_assembly_iii() {
 
     // The same law on the plant directly (same true friction, encoder, gains), with the ideal
     // zero-order hold and with one period of actuation delay.
-    let direct0 = host::experiment::run(&spec).unwrap();
+    let direct0 = modrob_lab::experiment::run(&spec).unwrap();
     let mut s1 = spec.clone();
     s1.actuation_delay_cycles = 1;
-    let direct1 = host::experiment::run(&s1).unwrap();
+    let direct1 = modrob_lab::experiment::run(&s1).unwrap();
     eprintln!(
         "max error per joint, rad:\n  full stack {:?}\n  direct     {:?}\n  direct d=1 {:?}",
         r.max_error, direct0.max_error, direct1.max_error
@@ -93,7 +101,7 @@ fn id_controller_tracks_the_paper_trajectory_over_sync_pdo_on_assembly_iii() {
     // the assembly-dependent plant, 2^19-count encoder, Kalman velocity) plus what the stack
     // adds: the ‰ quantization (½ ‰ = 0.024 N·m, ≲ 1e-5 rad at ω_n² ≈ 2500 /s²) and the
     // simulated plant device's 1 ms look-ahead of the reported state (module docs of
-    // `host::cyclic::tracking`: the arm lags the reference by ≈ 1 ms, ≈ |q̇_d| · 1 ms ≤ 1.5 mrad
+    // `modrob_lab::experiment::tracking`: the arm lags the reference by ≈ 1 ms, ≈ |q̇_d| · 1 ms ≤ 1.5 mrad
     // on this trajectory). Measured: within 2× the delayed direct run per joint, below 5 mrad.
     for j in 0..4 {
         assert!(
@@ -107,7 +115,10 @@ fn id_controller_tracks_the_paper_trajectory_over_sync_pdo_on_assembly_iii() {
 }
 
 /// Commissions `asm` and configures the cyclic master.
-fn commissioned(asm: &mut SimAssembly, rate: f64) -> (Commissioned, host::cyclic::CyclicMaster) {
+fn commissioned(
+    asm: &mut SimBus<SimAssembly>,
+    rate: f64,
+) -> (Commissioned, modrob_canopen::cyclic::CyclicMaster) {
     let c = commission(asm, &CommissionOptions::virtual_time()).unwrap();
     let m = configure(asm, &c, &CyclicOptions::virtual_time(rate)).unwrap();
     (c, m)
@@ -123,14 +134,16 @@ fn sampled_q_is_the_raw_joint_coordinate_at_a_non_zero_pose_with_joint_offsets()
             j.joint.delta = 0.1 * (k as f32 + 1.0);
         }
     }
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            plant: Some(PlantConfig::nominal(&records)),
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &records,
+            AssemblyOptions {
+                plant: Some(PlantConfig::nominal(&records)),
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let q0 = [0.4, -0.7, 1.1, -0.3];
     asm.plant()
         .unwrap()
@@ -142,7 +155,7 @@ fn sampled_q_is_the_raw_joint_coordinate_at_a_non_zero_pose_with_joint_offsets()
     // Hold against gravity with the model's g(q0) so the arm stays near q0.
     let mut ws = Workspace::new(&c.model);
     let mut g = vec![0.0; 4];
-    host::model::gravity(&c.model, &mut ws, &q0, &mut g);
+    modrob_model::gravity(&c.model, &mut ws, &q0, &mut g);
     for _ in 0..5 {
         m.cycle(&mut asm, &g, &mut s).unwrap();
     }
@@ -184,7 +197,7 @@ fn modules_fault_within_their_deadline_when_the_cycle_stops() {
     let mut g = vec![0.0; 4];
     for _ in 0..20 {
         m.cycle(&mut asm, &g, &mut s).unwrap();
-        host::model::gravity(&c.model, &mut ws, &s.q, &mut g);
+        modrob_model::gravity(&c.model, &mut ws, &s.q, &mut g);
     }
     // Bad input is refused before anything is sent.
     let sent = m.stats().frames_sent;
@@ -251,22 +264,24 @@ fn modules_fault_within_their_deadline_when_the_cycle_stops() {
 #[test]
 fn configure_refuses_a_module_with_a_corrupt_record_and_enables_nothing() {
     let records = lwa4p("III");
-    let mut good = SimAssembly::new(&records, AssemblyOptions::default()).unwrap();
+    let mut good = SimBus(SimAssembly::new(&records, AssemblyOptions::default()).unwrap());
     let c = commission(&mut good, &CommissionOptions::virtual_time()).unwrap();
     // The same modules after a power cycle, node-IDs stored, but joint 2's flash record is
     // corrupt (one flipped bit: CRC error).
     let mut bytes = encoded(&records[1]);
     bytes[12] ^= 0x08;
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            node_ids: NodeIds::Stored,
-            plant: Some(PlantConfig::nominal(&records)),
-            images: vec![(1, FlashImage::Bytes(bytes))],
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &records,
+            AssemblyOptions {
+                node_ids: NodeIds::Stored,
+                plant: Some(PlantConfig::nominal(&records)),
+                images: vec![(1, FlashImage::Bytes(bytes))],
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let mut seen = Seen::default();
     run_for(&mut asm, Duration::from_millis(5), &mut seen);
     let e = configure(&mut asm, &c, &CyclicOptions::virtual_time(500.0)).unwrap_err();
@@ -298,7 +313,7 @@ fn bus_budget_per_cycle_on_assembly_i_at_500_hz_and_1_khz() {
     ] {
         let mut spec = spec("I", ControllerChoice::Id, cycles as f64 / rate);
         spec.seed = 3;
-        let r = run_tracking(assembly(&spec), &spec, &CyclicOptions::virtual_time(rate)).unwrap();
+        let r = run_tracking(assembly(&spec).0, &spec, &CyclicOptions::virtual_time(rate)).unwrap();
         assert!(r.stable, "{rate} Hz: {:?}", r.stop_reason);
         assert_eq!(r.layout, layout, "{rate} Hz");
         assert_eq!(r.stats.missed_tpdos, 0, "{rate} Hz");
@@ -342,7 +357,7 @@ fn a_joint_that_stops_answering_is_marked_stale_then_named() {
     let mut g = vec![0.0; 4];
     for _ in 0..10 {
         m.cycle(&mut asm, &g, &mut s).unwrap();
-        host::model::gravity(&c.model, &mut ws, &s.q, &mut g);
+        modrob_model::gravity(&c.model, &mut ws, &s.q, &mut g);
     }
     // Joint 3 (node 4, module index 3) loses power.
     asm.set_power(3, false);
@@ -371,7 +386,7 @@ fn stop_disables_every_drive_and_silences_the_heartbeat_consumer() {
     let mut g = vec![0.0; 4];
     for _ in 0..10 {
         m.cycle(&mut asm, &g, &mut s).unwrap();
-        host::model::gravity(&c.model, &mut ws, &s.q, &mut g);
+        modrob_model::gravity(&c.model, &mut ws, &s.q, &mut g);
     }
     m.stop(&mut asm).unwrap();
     // No host heartbeat from now on: 200 ms (4× the consumer time) without any EMCY.

@@ -1,4 +1,4 @@
-//! `host::cyclic::rt_arm::CanopenArm` — the cyclic CANopen master as the real-time loop's arm
+//! `modrob_rt::canopen_arm::CanopenArm` — the cyclic CANopen master as the real-time loop's arm
 //! side — on the simulated assembly III: torque, brake (CiA 402 quick stop, sampling goes on),
 //! and re-enable on the next `Apply`.
 
@@ -6,14 +6,15 @@
 
 mod sim_common;
 
-use host::commission::{CommissionOptions, Commissioned, commission};
-use host::cyclic::rt_arm::{CanopenArm, MasterPacing};
-use host::cyclic::{CyclicMaster, CyclicOptions, configure};
-use host::model::Workspace;
-use host::rt::JointState;
-use host::rt::arm::ArmSide;
-use host::rt::gate::Actuation;
-use host::rt::payload::{JOINT_BRAKED, JOINT_FAULT};
+use modrob_canopen::commission::{CommissionOptions, Commissioned, commission};
+use modrob_canopen::cyclic::{CyclicMaster, CyclicOptions, configure};
+use modrob_lab::sim_bus::SimBus;
+use modrob_model::Workspace;
+use modrob_rt::JointState;
+use modrob_rt::arm::ArmSide;
+use modrob_rt::canopen_arm::{CanopenArm, MasterPacing};
+use modrob_rt::gate::Actuation;
+use modrob_rt::payload::{JOINT_BRAKED, JOINT_FAULT};
 use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim::plant::PlantConfig;
 use sim_common::*;
@@ -35,16 +36,18 @@ fn state() -> JointState {
 
 /// Assembly `name` with the nominal plant, commissioned and configured for the cyclic exchange
 /// at `rate_hz` (virtual time).
-fn configured(name: &str, rate_hz: f64) -> (SimAssembly, Commissioned, CyclicMaster) {
+fn configured(name: &str, rate_hz: f64) -> (SimBus<SimAssembly>, Commissioned, CyclicMaster) {
     let records = lwa4p(name);
-    let mut asm = SimAssembly::new(
-        &records,
-        AssemblyOptions {
-            plant: Some(PlantConfig::nominal(&records)),
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &records,
+            AssemblyOptions {
+                plant: Some(PlantConfig::nominal(&records)),
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
     let m = configure(&mut asm, &c, &CyclicOptions::virtual_time(rate_hz)).unwrap();
     (asm, c, m)
@@ -61,7 +64,7 @@ fn canopen_arm_applies_brakes_and_re_enables() {
     let joints = [0usize, 1, 3, 4];
     for _ in 0..50 {
         arm.exchange(Actuation::Apply, &g, &mut out).unwrap();
-        host::model::gravity(&c.model, &mut ws, &out.q[..4], &mut g);
+        modrob_model::gravity(&c.model, &mut ws, &out.q[..4], &mut g);
     }
     assert_eq!(out.n, 4);
     for j in 0..4 {
@@ -97,7 +100,7 @@ fn canopen_arm_applies_brakes_and_re_enables() {
     }
     assert_eq!(&out.q[..4], &held[..], "brakes hold the arm");
     // Apply again: re-enabled.
-    host::model::gravity(&c.model, &mut ws, &out.q[..4], &mut g);
+    modrob_model::gravity(&c.model, &mut ws, &out.q[..4], &mut g);
     for _ in 0..5 {
         arm.exchange(Actuation::Apply, &g, &mut out).unwrap();
     }
@@ -118,7 +121,7 @@ fn canopen_arm_applies_brakes_and_re_enables() {
 /// a gravity hold over these exchanges behaves like the one on the master's own grid.
 #[test]
 fn caller_paced_exchanges_sync_on_the_callers_grid() {
-    use host::bus::CanBus;
+    use modrob_canopen::bus::CanBus;
     use protocol::time::{Duration, Instant};
     let (asm, c, m) = configured("III", 1000.0);
     let period = Duration::from_millis(1);
@@ -150,7 +153,7 @@ fn caller_paced_exchanges_sync_on_the_callers_grid() {
         let start = t0 + period * k as u32;
         while arm.bus_mut().recv(start).unwrap().is_some() {}
         arm.exchange(Actuation::Apply, &g, &mut out).unwrap();
-        host::model::gravity(&c.model, &mut ws, &out.q[..4], &mut g);
+        modrob_model::gravity(&c.model, &mut ws, &out.q[..4], &mut g);
         for j in 0..4 {
             assert_eq!(
                 out.status[j] & JOINT_FAULT,
@@ -230,8 +233,8 @@ fn caller_paced_exchanges_sync_on_the_callers_grid() {
 /// module's node and serial instead of running on with an arm that changed.
 #[test]
 fn heartbeat_watch_names_a_module_that_vanishes_or_resets() {
-    use host::bus::CanBus;
-    use host::cyclic::CyclicError;
+    use modrob_canopen::bus::CanBus;
+    use modrob_canopen::cyclic::CyclicError;
     use protocol::time::Duration;
     // (module index, what happens to it)
     for (k, what) in [(2usize, "link off"), (3, "joint off"), (4, "joint reset")] {

@@ -5,8 +5,9 @@
 
 mod sim_common;
 
-use host::commission::{CommissionOptions, commission};
-use host::cyclic::{CyclicOptions, STOP_BOUND, configure};
+use modrob_canopen::commission::{CommissionOptions, commission};
+use modrob_canopen::cyclic::{CyclicOptions, STOP_BOUND, configure};
+use modrob_lab::sim_bus::SimBus;
 use protocol::time::Duration;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim::plant::PlantConfig;
@@ -15,14 +16,16 @@ use sim_common::lwa4p;
 #[test]
 fn stop_with_every_module_gone_ends_within_its_bound() {
     let recs = lwa4p("III");
-    let mut asm = SimAssembly::new(
-        &recs,
-        AssemblyOptions {
-            plant: Some(PlantConfig::nominal(&recs)),
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &recs,
+            AssemblyOptions {
+                plant: Some(PlantConfig::nominal(&recs)),
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
     // Real-bus SDO timeouts (100 ms) on the simulated bus.
     let mut m = configure(&mut asm, &c, &CyclicOptions::real_bus(500.0)).unwrap();
@@ -61,16 +64,19 @@ fn stop_with_every_module_gone_ends_within_its_bound() {
 
 /// Assembly III configured with real-bus SDO timeouts (100 ms), then every module unpowered:
 /// only a node that acknowledges frames is left on the bus.
-fn configured_arm_with_every_module_gone() -> (SimAssembly, host::cyclic::CyclicMaster) {
+fn configured_arm_with_every_module_gone()
+-> (SimBus<SimAssembly>, modrob_canopen::cyclic::CyclicMaster) {
     let recs = lwa4p("III");
-    let mut asm = SimAssembly::new(
-        &recs,
-        AssemblyOptions {
-            plant: Some(PlantConfig::nominal(&recs)),
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+    let mut asm = SimBus(
+        SimAssembly::new(
+            &recs,
+            AssemblyOptions {
+                plant: Some(PlantConfig::nominal(&recs)),
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
     let m = configure(&mut asm, &c, &CyclicOptions::real_bus(500.0)).unwrap();
     for k in 0..asm.len() {

@@ -1,5 +1,5 @@
-//! Full stack (commissioning + SYNC/PDO with the firmware in the loop, `host::cyclic`) against
-//! the same law on the plant directly (`host::experiment::run`), one full period of the paper's
+//! Full stack (commissioning + SYNC/PDO with the firmware in the loop, `modrob_canopen::cyclic`) against
+//! the same law on the plant directly (`modrob_lab::experiment::run`), one full period of the paper's
 //! trajectory (20 s) at 500 Hz: ID on assembly III, PBAFC on assembly I. Prints the table of the
 //! README's "full stack vs direct" comparison and asserts that the full stack is the direct mode
 //! with one period of actuation delay.
@@ -8,10 +8,10 @@
 
 mod sim_common;
 
-use host::commission::CommissionOptions;
-use host::cyclic::CyclicOptions;
-use host::cyclic::tracking::run_tracking_with;
-use host::experiment::{ControllerChoice, ExperimentSpec};
+use modrob_canopen::commission::CommissionOptions;
+use modrob_canopen::cyclic::CyclicOptions;
+use modrob_lab::experiment::tracking::run_tracking_with;
+use modrob_lab::experiment::{ControllerChoice, ExperimentSpec};
 use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim::plant::PlantConfig;
 use sim_common::*;
@@ -39,10 +39,10 @@ fn compare(assembly: &str, controller: ControllerChoice, heartbeats: bool, tol: 
         ..CommissionOptions::virtual_time()
     };
     let full = run_tracking_with(asm, &spec, &copts, &CyclicOptions::virtual_time(500.0)).unwrap();
-    let direct = host::experiment::run(&spec).unwrap();
+    let direct = modrob_lab::experiment::run(&spec).unwrap();
     let mut s1 = spec.clone();
     s1.actuation_delay_cycles = 1;
-    let direct1 = host::experiment::run(&s1).unwrap();
+    let direct1 = modrob_lab::experiment::run(&s1).unwrap();
     let row = |name: &str, rms: &[f64], fin: &[f64], max: &[f64]| {
         let f = |v: &[f64]| {
             v.iter()
@@ -134,7 +134,7 @@ fn pbafc_on_assembly_i_full_stack_with_module_heartbeats_vs_direct() {
 /// period of delay).
 #[test]
 fn fig6_model_vs_applied_torque_full_stack_vs_direct() {
-    use host::experiment::figures::{FigureOptions, fig6};
+    use modrob_lab::experiment::figures::{FigureOptions, fig6};
     let path = tests::lwa4p_path();
     let opts = |full_stack: bool, actuation_delay_cycles: u32| FigureOptions {
         full_stack,
@@ -204,7 +204,7 @@ fn fig6_model_vs_applied_torque_full_stack_vs_direct() {
 fn pbafc_k50_wrist_saturation_in_the_full_stack_is_the_latency_effect() {
     let mut spec = ExperimentSpec::new(lwa4p("I"), "I", ControllerChoice::Pbafc);
     spec.duration_s = 3.0;
-    spec.gains = host::experiment::Gains::fig8();
+    spec.gains = modrob_lab::experiment::Gains::fig8();
     spec.record_trace = true;
     let limit = spec
         .records
@@ -213,10 +213,10 @@ fn pbafc_k50_wrist_saturation_in_the_full_stack_is_the_latency_effect() {
         .map(|j| f64::from(j.joint.torque_limit))
         .nth(5)
         .unwrap();
-    let full = host::experiment::full::run_full(&spec).unwrap();
-    let direct = host::experiment::run(&spec).unwrap();
+    let full = modrob_lab::experiment::full::run_full(&spec).unwrap();
+    let direct = modrob_lab::experiment::run(&spec).unwrap();
     spec.actuation_delay_cycles = 1;
-    let direct1 = host::experiment::run(&spec).unwrap();
+    let direct1 = modrob_lab::experiment::run(&spec).unwrap();
     eprintln!(
         "joint 6 saturated: full {:.3} s, direct d=1 {:.3} s, direct {:.3} s (of 3 s)",
         full.saturation_s[5], direct1.saturation_s[5], direct.saturation_s[5]
@@ -230,7 +230,7 @@ fn pbafc_k50_wrist_saturation_in_the_full_stack_is_the_latency_effect() {
     // the rated torque, here 20 mN·m) and never exceeds it.
     let tr = full.trace.as_ref().unwrap();
     let peak = (0..tr.len())
-        .map(|k| tr.value(k, host::experiment::Column::Torque, 5).abs())
+        .map(|k| tr.value(k, modrob_lab::experiment::Column::Torque, 5).abs())
         .fold(0.0, f64::max);
     assert!(
         peak <= limit + 1e-4 && peak >= limit - 0.02,

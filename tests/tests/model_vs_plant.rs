@@ -5,7 +5,7 @@
 #[path = "../../sim/tests/plant_support/mod.rs"]
 mod plant_support;
 
-use host::model::{self, Model, SynthesisOptions, Workspace};
+use modrob_model::{self as model, Model, SynthesisOptions, Workspace};
 use nalgebra::{DMatrix, DVector};
 use protocol::record::ModuleRecord;
 use sim::plant::Chain;

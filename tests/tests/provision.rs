@@ -67,7 +67,8 @@ fn record_encode(file: &Path, module: &str, out: &Path) -> Vec<u8> {
 }
 
 fn module_record(name: &str) -> ModuleRecord {
-    let f = host::characterization::CharacterizationFile::load(&tests::lwa4p_path()).unwrap();
+    let f =
+        modrob_records::characterization::CharacterizationFile::load(&tests::lwa4p_path()).unwrap();
     f.module(name).unwrap().clone()
 }
 

@@ -1,13 +1,13 @@
-//! The seeded swarm campaign (`host::swarm`) as a standing test: a fixed set of seeds, each
+//! The seeded swarm campaign (`modrob_lab::swarm`) as a standing test: a fixed set of seeds, each
 //! drawing its own assembly and fault mix (loss, corruption, duplicates, a module reboot, a
 //! stuck chain line, a bad record, a record write with a flash power cut, a hostile node, host
 //! stalls), commissioning and holding the arm under cyclic control; the checker outside the
-//! code under test asserts the invariants of `host::swarm` after every run.
+//! code under test asserts the invariants of `modrob_lab::swarm` after every run.
 //!
 //! `MODROB_SEED=N cargo test -p tests --test swarm` replays just seed N (and prints its run).
 
-use host::characterization::CharacterizationFile;
-use host::swarm::{Outcome, run_seed, run_seeds, table};
+use modrob_lab::swarm::{Outcome, run_seed, run_seeds, table};
+use modrob_records::characterization::CharacterizationFile;
 
 /// Seeds run by `cargo test` (CI).
 const CI_SEEDS: u64 = 200;
@@ -82,7 +82,7 @@ fn a_seed_replays_exactly() {
 /// bug): the same seed passes without the bug and violates invariant 1 with it.
 #[test]
 fn checker_catches_torque_from_a_stale_model() {
-    use host::swarm::{Sabotage, run_seed_with};
+    use modrob_lab::swarm::{Sabotage, run_seed_with};
     let file = file();
     let seed = (0..400)
         .find(|&s| {

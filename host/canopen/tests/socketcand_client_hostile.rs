@@ -1,12 +1,12 @@
-//! The socketcand client backend (`host::bus::socketcand`) against a hostile server: garbage
+//! The socketcand client backend (`modrob_canopen::bus::socketcand`) against a hostile server: garbage
 //! outside `< … >` and over-long elements cost O(n) once and no memory (issue 13, item 6).
 
 use std::io::{Read, Write};
 use std::net::TcpListener;
 use std::time::Duration as StdDuration;
 
-use host::bus::CanBus;
-use host::bus::socketcand::SocketcandBus;
+use modrob_canopen::bus::CanBus;
+use modrob_canopen::bus::socketcand::SocketcandBus;
 use protocol::time::Duration;
 
 /// Resident memory of this process, bytes.

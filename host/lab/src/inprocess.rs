@@ -10,10 +10,12 @@ use core::time::Duration;
 use protocol::record::ModuleRecord;
 use sim::plant::PlantConfig;
 
-use super::arm::{ArmSide, SimPlantArm};
-use super::control_loop::{ControlCycle, ControllerKind, TrackingSummary};
-use super::gate::Actuation;
-use super::payload::{ArmState, JointState, TorqueCommand};
+use modrob_rt::arm::ArmSide;
+use modrob_rt::control_loop::{ControlCycle, ControllerKind, TrackingSummary};
+use modrob_rt::gate::Actuation;
+use modrob_rt::payload::{ArmState, JointState, TorqueCommand};
+
+use crate::plant_arm::SimPlantArm;
 
 /// Runs `kind` on the plant of `records` for `duration_s` of arm time at `rate_hz`.
 pub fn track(

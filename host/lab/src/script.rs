@@ -3,11 +3,12 @@
 //! exercise re-commissioning. Script syntax (`--script`): comma-separated `SECONDS:off:K` /
 //! `SECONDS:on:K`, K = chain index from 0 (base), e.g. `0.5:off:8,1.0:on:8`.
 
+use crate::sim_bus::SimBus;
 use protocol::time::Instant;
 use protocol::wire::CanFrame;
 use sim::assembly::SimAssembly;
 
-use crate::bus::{BusError, CanBus};
+use modrob_canopen::bus::{BusError, CanBus};
 
 /// A scripted physical change.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -47,10 +48,12 @@ pub fn parse(s: &str, modules: usize) -> Result<Vec<Step>, String> {
             return Err(bad("three fields separated by ':'"));
         };
         let t: f64 = t.parse().map_err(|_| bad("SECONDS is not a number"))?;
-        let Ok(at) = crate::input::duration_from_secs(t, crate::input::MAX_DURATION_S) else {
+        let Ok(at) =
+            modrob_records::input::duration_from_secs(t, modrob_records::input::MAX_DURATION_S)
+        else {
             return Err(bad(&format!(
                 "SECONDS must be in [0, {}]",
-                crate::input::MAX_DURATION_S
+                modrob_records::input::MAX_DURATION_S
             )));
         };
         let k: usize = k.parse().map_err(|_| bad("K is not a module index"))?;
@@ -109,7 +112,7 @@ impl ScriptedAssembly {
 impl CanBus for ScriptedAssembly {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         self.apply_due();
-        CanBus::send(&mut self.asm, frame)
+        CanBus::send(&mut SimBus(&mut self.asm), frame)
     }
 
     fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
@@ -118,11 +121,11 @@ impl CanBus for ScriptedAssembly {
             let step = self.steps.get(self.next).map(|s| s.at);
             match step {
                 Some(at) if at < deadline => {
-                    if let Some(f) = CanBus::recv(&mut self.asm, at)? {
+                    if let Some(f) = CanBus::recv(&mut SimBus(&mut self.asm), at)? {
                         return Ok(Some(f));
                     }
                 }
-                _ => return CanBus::recv(&mut self.asm, deadline),
+                _ => return CanBus::recv(&mut SimBus(&mut self.asm), deadline),
             }
         }
     }

@@ -5,10 +5,11 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use host::experiment::{self, ControlStep, ControllerChoice, ExperimentSpec};
-use host::model::{Model, SynthesisOptions};
+use modrob_lab::experiment::{self, ControlStep, ControllerChoice, ExperimentSpec};
+use modrob_model::{Model, SynthesisOptions};
 
-#[path = "support/counting_alloc.rs"]
+// One copy of the counting allocator for every host crate's tests: `modrob-model` owns it.
+#[path = "../../model/tests/support/counting_alloc.rs"]
 mod counting_alloc;
 use counting_alloc::Counter;
 
@@ -16,7 +17,7 @@ use counting_alloc::Counter;
 fn the_host_cycle_and_the_plant_step_do_not_allocate() {
     let path = std::path::PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../data/modules/schunk-lwa4p.toml"
+        "/../../data/modules/schunk-lwa4p.toml"
     ));
     for c in [
         ControllerChoice::Id,

@@ -1,18 +1,18 @@
-//! The direct plant mode of `host::experiment` (issue 7, "Proof"): with an exact model ID's
+//! The direct plant mode of `modrob_lab::experiment` (issue 7, "Proof"): with an exact model ID's
 //! error follows the designed linear error dynamics and converges to ~0; PBAFC beats PB with
 //! zero initial friction and its β̂ moves towards the plant's true friction; runs are
 //! deterministic for a seed; instability stops a run early; bad specs are refused.
 
-use host::control::{FrictionInit, FrictionVelocity};
-use host::experiment::{
+use modrob_lab::experiment::{
     self, Column, ControllerChoice, ExperimentError, ExperimentSpec, PlantFriction, Sensing,
     VelocitySource,
 };
+use modrob_model::control::{FrictionInit, FrictionVelocity};
 
 fn lwa4p() -> std::path::PathBuf {
     std::path::PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../data/modules/schunk-lwa4p.toml"
+        "/../../data/modules/schunk-lwa4p.toml"
     ))
 }
 
@@ -288,7 +288,7 @@ fn pbafc_k50_wrist_limit_cycle_needs_one_period_of_latency() {
     // with the true velocity instead of the Kalman estimate, or with K = 40, does not.
     let run = |delay: u32, rate: f64, velocity: VelocitySource, k: f64| {
         let mut s = spec("I", ControllerChoice::Pbafc, 3.0);
-        s.gains = host::experiment::Gains::fig8();
+        s.gains = modrob_lab::experiment::Gains::fig8();
         s.gains.pb_k = k;
         s.gains.pb_kv = k;
         s.actuation_delay_cycles = delay;

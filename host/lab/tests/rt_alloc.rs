@@ -4,18 +4,20 @@
 
 use std::time::Duration;
 
-use host::rt::arm::{ArmSide, SimPlantArm};
-use host::rt::control_loop::{ControlCycle, ControllerKind};
-use host::rt::gate::{Actuation, CommandGate};
-use host::rt::payload::{ArmState, JointState, MAX_JOINTS, TorqueCommand};
+use modrob_lab::plant_arm::SimPlantArm;
+use modrob_rt::arm::ArmSide;
+use modrob_rt::control_loop::{ControlCycle, ControllerKind};
+use modrob_rt::gate::{Actuation, CommandGate};
+use modrob_rt::payload::{ArmState, JointState, MAX_JOINTS, TorqueCommand};
 
-#[path = "support/counting_alloc.rs"]
+// One copy of the counting allocator for every host crate's tests: `modrob-model` owns it.
+#[path = "../../model/tests/support/counting_alloc.rs"]
 mod counting_alloc;
 use counting_alloc::{Counter, count};
 
 fn records() -> Vec<protocol::record::ModuleRecord> {
-    let path = host::cli::model::default_modules();
-    host::characterization::load_assembly(&path, "II").unwrap()
+    let path = modrob_records::default_modules();
+    modrob_records::characterization::load_assembly(&path, "II").unwrap()
 }
 
 fn counted(f: impl FnOnce()) -> usize {
@@ -74,7 +76,7 @@ fn gate_and_sim_arm_allocate_nothing() {
     let mut st = JointState::ZERO;
     let mut tau = [0.0f64; MAX_JOINTS];
     let mut c = TorqueCommand::ZERO;
-    c.mode = host::rt::payload::MODE_TORQUE;
+    c.mode = modrob_rt::payload::MODE_TORQUE;
     // Not a closure: rustc 1.95 ICEs on a closure capturing these payloads (broken MIR).
     let counter = Counter::start();
     for k in 0..200u64 {
@@ -95,7 +97,7 @@ fn gate_and_sim_arm_allocate_nothing() {
 
 #[test]
 fn ownership_decisions_allocate_nothing() {
-    use host::rt::owner::{Claim, Claimant, MAX_FOREIGN_SOURCES, Ownership, Source};
+    use modrob_rt::owner::{Claim, Claimant, MAX_FOREIGN_SOURCES, Ownership, Source};
     let owner = Claimant {
         node: 1,
         pid: 100,

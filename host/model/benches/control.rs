@@ -1,10 +1,10 @@
 //! ns per control cycle of every controller (and the Kalman update), generic over the model.
 //!
 //! Two models: the hand-written planar 2-link arm from the tests, and the synthesized
-//! [`host::model::ModelDynamics`] of LWA-4P assembly I (6 joints, built through the record path).
+//! [`modrob_model::ModelDynamics`] of LWA-4P assembly I (6 joints, built through the record path).
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use host::control::*;
+use modrob_model::control::*;
 use std::hint::black_box;
 
 #[path = "../tests/control_common/mod.rs"]
@@ -81,14 +81,14 @@ fn two_link(c: &mut Criterion) {
 }
 
 fn lwa4p_assembly_i(c: &mut Criterion) {
-    let path =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/modules/schunk-lwa4p.toml");
-    let records = host::characterization::load_assembly(&path, "I").unwrap();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/modules/schunk-lwa4p.toml");
+    let records = modrob_records::characterization::load_assembly(&path, "I").unwrap();
     let model =
-        host::model::Model::from_records(&records, &host::model::SynthesisOptions::default())
+        modrob_model::Model::from_records(&records, &modrob_model::SynthesisOptions::default())
             .unwrap();
     let params = model.joint_params();
-    let mut dynamics = host::model::ModelDynamics::new(std::sync::Arc::new(model));
+    let mut dynamics = modrob_model::ModelDynamics::new(std::sync::Arc::new(model));
     bench_model(c, "lwa4p_I", &mut dynamics, &params);
 }
 

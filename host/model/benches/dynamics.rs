@@ -5,12 +5,12 @@ use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use host::model::{self, Model, SynthesisOptions, Workspace};
+use modrob_model::{self as model, Model, SynthesisOptions, Workspace};
 use nalgebra::DMatrix;
 
 fn bench(c: &mut Criterion) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/modules/schunk-lwa4p.toml");
-    let records = host::characterization::load_assembly(&path, "I").unwrap();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/modules/schunk-lwa4p.toml");
+    let records = modrob_records::characterization::load_assembly(&path, "I").unwrap();
     let m = Model::from_records(&records, &SynthesisOptions::default()).unwrap();
     let n = m.dof();
     let mut ws = Workspace::new(&m);

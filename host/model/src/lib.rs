@@ -1,4 +1,7 @@
-//! The on-the-fly model: synthesis from module records, `Model` + `Workspace`, algorithms, URDF.
+//! # modrob-model — the on-the-fly model and the controllers (nalgebra only, no I/O)
+//!
+//! The on-the-fly model: synthesis from module records, `Model` + `Workspace`, algorithms, URDF;
+//! and [`control`], the tracking controllers and the Kalman filter over `control::ArmDynamics`.
 //!
 //! * [`synthesis`] — records in chain order → [`Model`] (`synthesis.md` §3 kinematics, §4 dynamics,
 //!   FK consistency check).
@@ -16,6 +19,7 @@
 //! `Workspace::new` of the same model.
 
 pub mod arm;
+pub mod control;
 pub mod crba;
 pub mod dynamics;
 pub mod json;

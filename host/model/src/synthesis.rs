@@ -773,12 +773,12 @@ fn consistency(model: &Model, leading: &[&LinkModule], joints: &[JointEntry]) ->
 #[cfg(test)]
 mod plausibility_tests {
     use super::*;
-    use crate::model::arm::Body;
+    use crate::arm::Body;
 
     fn lwa4p_i() -> Vec<ModuleRecord> {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../data/modules/schunk-lwa4p.toml");
-        crate::characterization::load_assembly(&path, "I").unwrap()
+            .join("../../data/modules/schunk-lwa4p.toml");
+        modrob_records::characterization::load_assembly(&path, "I").unwrap()
     }
 
     fn set_l1_a(recs: &mut [ModuleRecord], a: f32) {

@@ -3,7 +3,7 @@
 
 mod control_common;
 use control_common::*;
-use host::control::*;
+use modrob_model::control::*;
 
 #[path = "support/counting_alloc.rs"]
 mod counting_alloc;

@@ -2,7 +2,7 @@
 
 mod control_common;
 use control_common::*;
-use host::control::{
+use modrob_model::control::{
     ControlError, Controller, FrictionConfig, GravityHold, IdGains, InverseDynamics, JointState,
     PassivityBased, PbGains, Reference,
 };

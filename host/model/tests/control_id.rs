@@ -3,7 +3,9 @@
 
 mod control_common;
 use control_common::*;
-use host::control::{FrictionConfig, FrictionInit, FrictionVelocity, IdGains, InverseDynamics};
+use modrob_model::control::{
+    FrictionConfig, FrictionInit, FrictionVelocity, IdGains, InverseDynamics,
+};
 
 const BETA: [[f64; 2]; 2] = [[2.0, 1.0], [1.5, 0.8]];
 const EPS: f64 = 1e-2;

@@ -1,6 +1,6 @@
 //! Kinematic Kalman filter on a quantized sinusoid: its velocity beats finite differences.
 
-use host::control::{KalmanTuning, KinematicKalmanFilter};
+use modrob_model::control::{KalmanTuning, KinematicKalmanFilter};
 
 fn quantize(x: f64, step: f64) -> f64 {
     (x / step).floor() * step

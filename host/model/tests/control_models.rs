@@ -3,7 +3,7 @@
 
 mod control_common;
 use control_common::*;
-use host::control::ArmDynamics;
+use modrob_model::control::ArmDynamics;
 
 #[test]
 fn two_link_mdot_minus_2c_is_skew() {

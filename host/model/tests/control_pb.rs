@@ -2,7 +2,7 @@
 
 mod control_common;
 use control_common::*;
-use host::control::{
+use modrob_model::control::{
     AdaptationGains, Controller, FrictionConfig, FrictionInit, FrictionVelocity, PassivityBased,
     PbGains,
 };
@@ -262,11 +262,11 @@ fn pbafc_reset_restores_initial_estimate() {
     assert_eq!(ctrl.name(), "pbafc");
     let mut model = arm;
     let mut tau = [0.0; 2];
-    let state = host::control::JointState {
+    let state = modrob_model::control::JointState {
         q: &[0.0, 0.0],
         dq: &[0.0, 0.0],
     };
-    let r = host::control::Reference {
+    let r = modrob_model::control::Reference {
         q: &[0.1, 0.1],
         dq: &[1.0, 1.0],
         ddq: &[0.0, 0.0],

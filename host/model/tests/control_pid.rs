@@ -3,7 +3,7 @@
 
 mod control_common;
 use control_common::*;
-use host::control::{
+use modrob_model::control::{
     Controller, DecentralizedPid, FrictionConfig, FrictionInit, JointState, PidAxisGains,
     PidTuning, Reference,
 };

@@ -1,6 +1,6 @@
 //! The paper's test trajectory: values, amplitudes and analytic derivatives.
 
-use host::control::PaperTrajectory;
+use modrob_model::control::PaperTrajectory;
 use std::f64::consts::PI;
 
 fn sample(t: &PaperTrajectory, time: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {

@@ -6,9 +6,9 @@ mod model_common;
 
 use std::sync::Arc;
 
-use host::control::ArmDynamics;
-use host::model::{self, Model, ModelDynamics, SynthesisOptions, Workspace};
 use model_common::*;
+use modrob_model::control::ArmDynamics;
+use modrob_model::{self as model, Model, ModelDynamics, SynthesisOptions, Workspace};
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 

@@ -22,7 +22,7 @@
 
 mod model_common;
 
-use host::model::{Model, SynthesisOptions};
+use modrob_model::{Model, SynthesisOptions};
 use protocol::record::JointType;
 use std::f64::consts::{FRAC_PI_2, PI};
 

@@ -6,8 +6,8 @@ mod model_common;
 
 use std::sync::Arc;
 
-use host::control::ArmDynamics;
-use host::model::{self, Model, ModelDynamics, SynthesisOptions, Workspace};
+use modrob_model::control::ArmDynamics;
+use modrob_model::{self as model, Model, ModelDynamics, SynthesisOptions, Workspace};
 use nalgebra::DMatrix;
 
 #[path = "support/counting_alloc.rs"]

@@ -5,8 +5,8 @@
 
 mod model_common;
 
-use host::model::{self, Model, SynthesisOptions, Workspace};
 use model_common::*;
+use modrob_model::{self as model, Model, SynthesisOptions, Workspace};
 use nalgebra::{DMatrix, DVector, Matrix4};
 use proptest::prelude::*;
 

@@ -1,23 +1,11 @@
-//! # host — the central control unit of a modular arm
+//! # modrob — the command line on top of the host crates
 //!
-//! Reads characterization files, collects module records, synthesizes the centralized model
-//! (extended D-H kinematics and link dynamics, paper §III), evaluates it (Newton-Euler and friends),
-//! and hosts the command-line tool `modrob`.
-//!
-//! Layout: [`characterization`] (TOML files → records), [`model`] (synthesis, `Model` + `Workspace`,
-//! algorithms, URDF), [`cli`] (one file per subcommand).
+//! One file per subcommand in [`cli`]. The logic lives in the layers below: `modrob-records`
+//! (characterization files → records), `modrob-model` (synthesis, dynamics, controllers),
+//! `modrob-canopen` (CANopen master, bus backends), `modrob-update` (firmware update over CAN),
+//! `modrob-rt` (the iceoryx2 real-time loop) and `modrob-lab` (experiments, the simulated bus and
+//! plant, the swarm campaign) — README "Crates".
 
-pub mod bus;
-pub mod characterization;
 pub mod cli;
-pub mod commission;
-pub mod control;
-pub mod cyclic;
-pub mod eds;
-pub mod experiment;
-pub mod image;
-pub mod input;
-pub mod model;
-pub mod rt;
-pub mod swarm;
-pub mod update;
+
+pub use modrob_rt::{errln, outln};

@@ -1,5 +1,6 @@
-//! `modrob` — the command-line entry point. All logic lives in the `host` library.
+//! `modrob` — the command-line entry point. All logic lives in the `modrob` library's `cli`
+//! and in the host crates below it.
 
 fn main() -> std::process::ExitCode {
-    host::cli::main()
+    modrob::cli::main()
 }

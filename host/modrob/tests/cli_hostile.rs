@@ -9,10 +9,10 @@ use std::time::{Duration, Instant};
 
 use clap::CommandFactory;
 use clap::error::ErrorKind;
-use host::cli::Cli;
+use modrob::cli::Cli;
 
 fn data_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/modules/schunk-lwa4p.toml")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/modules/schunk-lwa4p.toml")
 }
 
 fn lwa4p() -> String {
@@ -371,8 +371,8 @@ fn record_files_are_read_up_to_the_maximum_record_size() {
 
 #[test]
 fn endless_files_are_refused_at_once() {
-    let cm = host::input::MAX_CHARACTERIZATION_BYTES;
-    let js = host::input::MAX_JSON_BYTES;
+    let cm = modrob_records::input::MAX_CHARACTERIZATION_BYTES;
+    let js = modrob_records::input::MAX_JSON_BYTES;
     let rec = protocol::record::MAX_ENCODED_LEN;
     for (args, limit) in [
         (vec!["record", "check", "/dev/zero"], cm as usize),
@@ -405,7 +405,7 @@ fn endless_files_are_refused_at_once() {
 
 #[test]
 fn a_characterization_file_one_byte_over_the_limit_is_refused() {
-    let limit = host::input::MAX_CHARACTERIZATION_BYTES as usize;
+    let limit = modrob_records::input::MAX_CHARACTERIZATION_BYTES as usize;
     let mut text = lwa4p();
     text.push('#');
     while text.len() < limit + 1 {
@@ -562,7 +562,7 @@ fn names_with_escape_or_newline_are_refused_with_the_byte_offset() {
 
 #[test]
 fn a_record_with_a_hostile_name_is_printed_escaped_by_decode() {
-    let recs = host::characterization::load_assembly(&data_path(), "I").unwrap();
+    let recs = modrob_records::characterization::load_assembly(&data_path(), "I").unwrap();
     let mut rec = recs[2].clone();
     rec.name = protocol::record::ModuleName::try_from("L\u{1b}]0;x\u{7}1").unwrap();
     let mut buf = [0u8; protocol::record::MAX_ENCODED_LEN];

@@ -19,8 +19,8 @@ use std::sync::mpsc::{Receiver, channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use host::bus::CanBus;
-use host::bus::socketcand::SocketcandBus;
+use modrob_canopen::bus::CanBus;
+use modrob_canopen::bus::socketcand::SocketcandBus;
 
 #[path = "support/procs.rs"]
 mod procs;

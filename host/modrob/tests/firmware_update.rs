@@ -14,10 +14,11 @@ use std::cell::Cell;
 use std::rc::Rc;
 
 use firmware::od;
-use host::bus::CanBus;
-use host::commission::link::Link;
-use host::commission::sdo::{self, SdoFailure};
-use host::update::{SoftwareId, UpdateError, UpdateOptions, check_image, pack, update};
+use modrob_canopen::bus::CanBus;
+use modrob_canopen::commission::link::Link;
+use modrob_canopen::commission::sdo::{self, SdoFailure};
+use modrob_lab::sim_bus::SimBus;
+use modrob_update::{SoftwareId, UpdateError, UpdateOptions, check_image, pack, update};
 use protocol::cob::NodeId;
 use protocol::record::ModuleRecord;
 use protocol::sdo::AbortCode;
@@ -37,18 +38,21 @@ const NEW: SoftwareId = SoftwareId(0x0101_0000);
 const OLD: u32 = SIM_FACTORY_SOFTWARE_ID;
 
 fn records() -> Vec<ModuleRecord> {
-    host::characterization::load_assembly(&host::cli::model::default_modules(), "I").unwrap()
+    modrob_records::characterization::load_assembly(&modrob_records::default_modules(), "I")
+        .unwrap()
 }
 
-fn assembly(recs: &[ModuleRecord]) -> SimAssembly {
-    let mut asm = SimAssembly::new(
-        recs,
-        AssemblyOptions {
-            node_ids: NodeIds::Stored,
-            ..AssemblyOptions::default()
-        },
-    )
-    .unwrap();
+fn assembly(recs: &[ModuleRecord]) -> SimBus<SimAssembly> {
+    let mut asm = SimBus(
+        SimAssembly::new(
+            recs,
+            AssemblyOptions {
+                node_ids: NodeIds::Stored,
+                ..AssemblyOptions::default()
+            },
+        )
+        .unwrap(),
+    );
     let t = asm.now() + Duration::from_millis(20);
     asm.client().advance_until(t);
     asm
@@ -94,7 +98,7 @@ impl Device for TorqueWatch {
     }
 }
 
-fn watch_torque(asm: &mut SimAssembly, k: usize) -> Rc<Cell<bool>> {
+fn watch_torque(asm: &mut SimBus<SimAssembly>, k: usize) -> Rc<Cell<bool>> {
     let seen = Rc::new(Cell::new(false));
     let cell = asm.module(k).joint.clone().expect("a joint module");
     asm.client().world_mut().add_device(
@@ -107,7 +111,7 @@ fn watch_torque(asm: &mut SimAssembly, k: usize) -> Rc<Cell<bool>> {
     seen
 }
 
-fn read_u32(asm: &mut SimAssembly, n: u8, index: u16, sub: u8) -> Result<u32, SdoFailure> {
+fn read_u32(asm: &mut SimBus<SimAssembly>, n: u8, index: u16, sub: u8) -> Result<u32, SdoFailure> {
     let mut link = Link::new(asm);
     let settle = link.now() + Duration::from_millis(2);
     link.drain_until(settle)?;
@@ -117,7 +121,13 @@ fn read_u32(asm: &mut SimAssembly, n: u8, index: u16, sub: u8) -> Result<u32, Sd
     Ok(u32::from_le_bytes(b))
 }
 
-fn write(asm: &mut SimAssembly, n: u8, index: u16, sub: u8, data: &[u8]) -> Result<(), SdoFailure> {
+fn write(
+    asm: &mut SimBus<SimAssembly>,
+    n: u8,
+    index: u16,
+    sub: u8,
+    data: &[u8],
+) -> Result<(), SdoFailure> {
     let mut link = Link::new(asm);
     sdo::download(&mut link, node(n), opts().sdo, index, sub, data).map(|_| ())
 }
@@ -435,7 +445,8 @@ fn update_over_socketcand_between_processes() {
         "{stderr}"
     );
     // A second client reads the software identification of node 4 and node 5.
-    let mut b = host::bus::socketcand::SocketcandBus::connect("127.0.0.1", port, "can0").unwrap();
+    let mut b =
+        modrob_canopen::bus::socketcand::SocketcandBus::connect("127.0.0.1", port, "can0").unwrap();
     let mut link = Link::new(&mut b);
     let cfg = ClientConfig::default();
     for (n, want) in [(4u8, NEW.0), (5, OLD)] {

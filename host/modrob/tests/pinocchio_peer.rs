@@ -27,7 +27,7 @@ fn pinocchio_agrees_with_modrob() {
             return;
         }
     }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let out = Command::new("python3")
         .arg(root.join("tests/py/pinocchio_peer.py"))
         .args(["--modrob", env!("CARGO_BIN_EXE_modrob")])

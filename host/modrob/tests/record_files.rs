@@ -4,10 +4,10 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use host::characterization::CharacterizationFile;
+use modrob_records::characterization::CharacterizationFile;
 
 fn data_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/modules/schunk-lwa4p.toml")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/modules/schunk-lwa4p.toml")
 }
 
 fn lwa4p() -> String {

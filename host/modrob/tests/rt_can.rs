@@ -17,8 +17,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use host::bus::CanBus;
-use host::bus::socketcand::SocketcandBus;
+use modrob_canopen::bus::CanBus;
+use modrob_canopen::bus::socketcand::SocketcandBus;
 use protocol::record::ModuleKind;
 use protocol::wire::CanFrame;
 
@@ -43,7 +43,7 @@ const TOLERANT: [&str; 6] = [
 /// Node-IDs of the joints of assembly `a` (chain addressing numbers the modules 1, 2, … base
 /// first).
 fn joint_nodes(a: &str) -> Vec<u8> {
-    host::characterization::load_assembly(&host::cli::model::default_modules(), a)
+    modrob_records::characterization::load_assembly(&modrob_records::default_modules(), a)
         .unwrap()
         .iter()
         .enumerate()

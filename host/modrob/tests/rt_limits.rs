@@ -97,7 +97,7 @@ fn check_limit_event(ev: &Value, overshoot_pos: f64, overshoot_vel: f64) -> (u64
 /// After the stop: the published state is safe stop, every joint braked, |q| within the limit
 /// plus `overshoot`.
 fn check_stopped_within(arm: &str, overshoot: f64) {
-    use host::rt::payload::{ArmState, JOINT_BRAKED};
+    use modrob_rt::payload::{ArmState, JOINT_BRAKED};
     std::thread::sleep(Duration::from_millis(200));
     let s = observe_state(arm, Duration::from_secs(5));
     assert_eq!(s.state(), ArmState::SafeStop);

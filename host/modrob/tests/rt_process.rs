@@ -7,7 +7,7 @@
 
 use std::time::{Duration, Instant};
 
-use host::rt::control_loop::ControllerKind;
+use modrob_rt::control_loop::ControllerKind;
 
 const RATE: u32 = 250;
 
@@ -60,8 +60,9 @@ fn two_processes_track_like_the_in_process_run() {
     let misses = summary["summary"]["deadline_misses"].as_u64().unwrap();
 
     let recs =
-        host::characterization::load_assembly(&host::cli::model::default_modules(), "II").unwrap();
-    let reference = host::rt::inprocess::track(
+        modrob_records::characterization::load_assembly(&modrob_records::default_modules(), "II")
+            .unwrap();
+    let reference = modrob_lab::inprocess::track(
         &recs,
         "II",
         ControllerKind::Id,
@@ -116,7 +117,7 @@ fn two_processes_track_like_the_in_process_run() {
 #[test]
 fn killed_controller_safe_stops_within_max_missed_and_resumes_only_after_enable() {
     let _serial = serial();
-    use host::rt::payload::{ArmState, JOINT_BRAKED};
+    use modrob_rt::payload::{ArmState, JOINT_BRAKED};
     let arm = arm("kill-ctl");
     // Slow dead-node watch: this test checks the missed-command path (25 cycles = 100 ms, so
     // a loaded machine does not stop the arm before the kill).
@@ -446,8 +447,8 @@ fn killed_owner_passes_ownership_after_dead_node_detection() {
 
 #[test]
 fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
-    use host::rt::payload::{MODE_TORQUE, TorqueCommand};
     use iceoryx2::prelude::*;
+    use modrob_rt::payload::{MODE_TORQUE, TorqueCommand};
     let _serial = serial();
     let arm = arm("foreign");
     let mut bus = Proc::bus(&arm, &["--max-missed", "100000", "--duration", "40"]);
@@ -456,10 +457,10 @@ fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
 
     // A hostile local process (this test): opens the command service with iceoryx2 directly
     // and answers every state with 40 N·m on every joint, on time.
-    host::rt::services::quiet_iceoryx_log();
+    modrob_rt::services::quiet_iceoryx_log();
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
     let open = |leaf: &str| -> ServiceName {
-        host::rt::services::service_name(&arm, leaf)
+        modrob_rt::services::service_name(&arm, leaf)
             .as_str()
             .try_into()
             .unwrap()
@@ -476,7 +477,7 @@ fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
     let publisher = cmd_svc.publisher_builder().create().unwrap();
     let state_svc = node
         .service_builder(&open("state"))
-        .publish_subscribe::<host::rt::payload::JointState>()
+        .publish_subscribe::<modrob_rt::payload::JointState>()
         .subscriber_max_buffer_size(1)
         .enable_safe_overflow(true)
         .history_size(0)
@@ -497,7 +498,7 @@ fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
                 seq: sent + 1,
                 answers_seq: st.seq,
                 deadline_mono_ns: st.reply_by_mono_ns,
-                sent_mono_ns: host::rt::clock::now_ns(),
+                sent_mono_ns: modrob_rt::clock::now_ns(),
                 mode: MODE_TORQUE,
                 n: st.n,
                 ..TorqueCommand::ZERO
@@ -516,7 +517,7 @@ fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
     assert!(status.foreign_commands > 0, "{status:?}");
     assert_eq!(status.owner_pid, a.id(), "{status:?}");
     assert_eq!(
-        host::rt::payload::controller_name(status.owner_controller),
+        modrob_rt::payload::controller_name(status.owner_controller),
         "id"
     );
 
@@ -554,11 +555,11 @@ fn foreign_command_publisher_is_ignored_counted_and_reported_once() {
 }
 
 /// Waits until the bus of `arm` publishes its status (the services exist).
-fn wait_for_status(arm: &str, timeout: Duration) -> host::rt::payload::ArmStatus {
+fn wait_for_status(arm: &str, timeout: Duration) -> modrob_rt::payload::ArmStatus {
     use iceoryx2::prelude::*;
-    host::rt::services::quiet_iceoryx_log();
+    modrob_rt::services::quiet_iceoryx_log();
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-    let name: ServiceName = host::rt::services::service_name(arm, "status")
+    let name: ServiceName = modrob_rt::services::service_name(arm, "status")
         .as_str()
         .try_into()
         .unwrap();
@@ -570,7 +571,7 @@ fn wait_for_status(arm: &str, timeout: Duration) -> host::rt::payload::ArmStatus
         );
         let svc = node
             .service_builder(&name)
-            .publish_subscribe::<host::rt::payload::ArmStatus>()
+            .publish_subscribe::<modrob_rt::payload::ArmStatus>()
             .subscriber_max_buffer_size(1)
             .enable_safe_overflow(true)
             .history_size(1)
@@ -596,8 +597,8 @@ fn wait_for_status(arm: &str, timeout: Duration) -> host::rt::payload::ArmStatus
 
 #[test]
 fn enable_requests_from_a_process_that_does_not_own_the_arm_are_refused() {
-    use host::rt::payload::{ArmState, OwnerRequest, REQUEST_ENABLE, split_id};
     use iceoryx2::prelude::*;
+    use modrob_rt::payload::{ArmState, OwnerRequest, REQUEST_ENABLE, split_id};
     let _serial = serial();
     let arm = arm("foreign-enable");
     let mut bus = Proc::bus(&arm, &["--duration", "30"]);
@@ -610,10 +611,10 @@ fn enable_requests_from_a_process_that_does_not_own_the_arm_are_refused() {
 
     // A local process that never claimed the arm asks to enable it, every way a controller
     // could: the enable event and an enable request on the owner service.
-    host::rt::services::quiet_iceoryx_log();
+    modrob_rt::services::quiet_iceoryx_log();
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
     let name = |leaf: &str| -> ServiceName {
-        host::rt::services::service_name(&arm, leaf)
+        modrob_rt::services::service_name(&arm, leaf)
             .as_str()
             .try_into()
             .unwrap()

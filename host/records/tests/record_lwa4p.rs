@@ -3,11 +3,11 @@
 
 use std::path::PathBuf;
 
-use host::characterization::{CharacterizationFile, DEFAULT_VELOCITY_LIMIT, round_trip};
+use modrob_records::characterization::{CharacterizationFile, DEFAULT_VELOCITY_LIMIT, round_trip};
 use protocol::record::{self, JointType, MAX_ENCODED_LEN, ModuleBody, ModuleRecord, Part};
 
 fn data_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/modules/schunk-lwa4p.toml")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/modules/schunk-lwa4p.toml")
 }
 
 fn generic() -> toml::Table {
@@ -169,7 +169,7 @@ fn assemblies_are_the_toml_lists_in_order() {
             assert_eq!(record::validate(r), Ok(()));
         }
     }
-    let recs = host::characterization::load_assembly(&data_path(), "III").unwrap();
+    let recs = modrob_records::characterization::load_assembly(&data_path(), "III").unwrap();
     assert_eq!(recs.len(), 5);
     let err = file.assembly("IV").unwrap_err().to_string();
     assert!(

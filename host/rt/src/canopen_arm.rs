@@ -1,5 +1,5 @@
 //! [`CanopenArm`]: the cyclic CANopen master as the arm side ([`ArmSide`]) of the real-time
-//! bus-cycle process (`host::rt`): one [`ArmSide::exchange`] = one [`CyclicMaster::cycle`].
+//! bus-cycle process (`crate`): one [`ArmSide::exchange`] = one [`CyclicMaster::cycle`].
 //!
 //! * `Apply`: the torque goes out in this cycle's RPDOs (applied by the modules at the next
 //!   SYNC, see [`super`]); drives that are quick-stopped (as they are from
@@ -22,12 +22,12 @@
 
 use anyhow::Context;
 
-use super::{CyclicMaster, JointSample};
-use crate::bus::CanBus;
-use crate::control::{KalmanTuning, KinematicKalmanFilter};
-use crate::rt::arm::ArmSide;
-use crate::rt::gate::Actuation;
-use crate::rt::payload::{JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED, JointState, MAX_JOINTS};
+use crate::arm::ArmSide;
+use crate::gate::Actuation;
+use crate::payload::{JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED, JointState, MAX_JOINTS};
+use modrob_canopen::bus::CanBus;
+use modrob_canopen::cyclic::{CyclicMaster, JointSample};
+use modrob_model::control::{KalmanTuning, KinematicKalmanFilter};
 
 /// Who sets the SYNC pace of a [`CanopenArm`] (module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,7 +55,7 @@ pub struct CanopenArm<B: CanBus> {
 }
 
 impl<B: CanBus> CanopenArm<B> {
-    /// Wraps a master from [`super::configure`] on `bus` and quick-stops the drives at once
+    /// Wraps a master from [`modrob_canopen::cyclic::configure`] on `bus` and quick-stops the drives at once
     /// ([`CyclicMaster::quick_stop`]: disabled, braked): the arm starts braked, as the bus-cycle
     /// process's *ready* state says, and no enabled drive waits for torque while the caller
     /// sets up (an enabled drive without commands faults on its command deadline). The first
@@ -83,7 +83,7 @@ impl<B: CanBus> CanopenArm<B> {
                 .map(|j| {
                     KalmanTuning::new(
                         master.resolution(j),
-                        crate::experiment::spec::DEFAULT_JERK_PSD,
+                        modrob_model::control::kalman::DEFAULT_JERK_PSD,
                     )
                 })
                 .collect();

@@ -13,11 +13,11 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use protocol::record::ModuleRecord;
 use serde::Serialize;
 
-use crate::control::{
+use modrob_model::control::{
     AdaptationGains, ControlError, Controller, DecentralizedPid, FrictionConfig, IdGains,
     InverseDynamics, PaperTrajectory, PassivityBased, PbGains, PidTuning, Reference,
 };
-use crate::model::{Model, ModelDynamics, SynthesisOptions};
+use modrob_model::{Model, ModelDynamics, SynthesisOptions};
 
 use super::clock::{self, Pacing};
 use super::payload::{
@@ -56,7 +56,7 @@ impl ControllerKind {
 /// Builds the control law for joints `joints` with the paper's gains.
 pub fn build_controller(
     kind: ControllerKind,
-    joints: &[crate::control::JointParams],
+    joints: &[modrob_model::control::JointParams],
 ) -> Result<Box<dyn Controller>, ControlError> {
     let n = joints.len();
     let f = FrictionConfig::default();
@@ -235,7 +235,7 @@ impl ControlCycle {
         if restart {
             self.controller.reset();
         }
-        let js = crate::control::JointState {
+        let js = modrob_model::control::JointState {
             q: &state.q[..n],
             dq: &state.dq[..n],
         };
@@ -278,7 +278,7 @@ impl ControlCycle {
     pub fn summary(&self) -> TrackingSummary {
         let n = self.n;
         let c = self.cycles.max(1) as f64;
-        let rms = crate::experiment::rms(&self.sum_sq[..n], c);
+        let rms: Vec<f64> = self.sum_sq[..n].iter().map(|s| (s / c).sqrt()).collect();
         let all = (self.sum_sq[..n].iter().sum::<f64>() / (c * n as f64)).sqrt();
         TrackingSummary {
             controller: self.kind,

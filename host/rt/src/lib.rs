@@ -3,8 +3,8 @@
 //! Two processes share joint state and torque commands through iceoryx2 shared memory:
 //!
 //! * the **bus-cycle process** (`modrob bus`, [`bus_cycle`]) owns the arm side ([`arm::ArmSide`]:
-//!   the CANopen arm over SYNC/PDO, `crate::cyclic::rt_arm::CanopenArm`, on SocketCAN,
-//!   socketcand or the in-process simulated bus; or the simulated plant alone). Paced against
+//!   the CANopen arm over SYNC/PDO, [`canopen_arm::CanopenArm`], on SocketCAN,
+//!   socketcand or the in-process simulated bus; or the simulated plant alone, `modrob_lab::plant_arm::SimPlantArm`). Paced against
 //!   absolute deadlines, each cycle it applies the command answering the previous state (or
 //!   holds, or brakes), advances the arm one period, publishes the new [`JointState`] and
 //!   wakes the controller; it publishes the records of the active model on the model service
@@ -24,16 +24,18 @@
 //! detects a dead peer (iceoryx2 dead-node detection) and removes its stale resources.
 //!
 //! Payloads: [`payload`]; service names and ports: [`services`]; pacing: [`clock`];
-//! `--rt` settings: [`realtime`]; the in-process reference run: [`inprocess`].
+//! `--rt` settings: [`realtime`]; log lines that survive a closed stdout/stderr: [`output`]. The
+//! in-process reference run is `modrob_lab::inprocess` (it needs the simulated plant).
 
 pub mod arm;
 pub mod bus_cycle;
+pub mod canopen_arm;
 pub mod clock;
 pub mod control_loop;
 pub mod gate;
 pub mod histogram;
-pub mod inprocess;
 pub mod limits;
+pub mod output;
 pub mod owner;
 pub mod payload;
 pub mod realtime;

@@ -305,9 +305,11 @@ mod tests {
 
     #[test]
     fn links_are_skipped_and_joints_numbered_from_the_base() {
-        let recs =
-            crate::characterization::load_assembly(&crate::cli::model::default_modules(), "I")
-                .unwrap();
+        let recs = modrob_records::characterization::load_assembly(
+            &modrob_records::default_modules(),
+            "I",
+        )
+        .unwrap();
         let m = LimitMonitor::from_records(&recs).unwrap();
         assert_eq!(m.dof(), 6);
         let l = m.limits(0).unwrap();

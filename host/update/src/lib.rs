@@ -23,9 +23,9 @@ use protocol::sdo::AbortCode;
 use protocol::sdo::client::{ClientConfig, Mode};
 use protocol::time::Duration;
 
-use crate::bus::{BusError, CanBus};
-use crate::commission::link::Link;
-use crate::commission::sdo::{self, SdoFailure};
+use modrob_canopen::bus::{BusError, CanBus};
+use modrob_canopen::commission::link::Link;
+use modrob_canopen::commission::sdo::{self, SdoFailure};
 
 /// Largest update image the host reads, bytes (a slot of the board is 152 KiB).
 pub const MAX_IMAGE_LEN: usize = 1024 * 1024;

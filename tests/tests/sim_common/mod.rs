@@ -14,7 +14,7 @@ use sim::assembly::{AssemblyOptions, SimAssembly};
 
 /// Records of an assembly of the bundled LWA-4P file, chain order.
 pub fn lwa4p(assembly: &str) -> Vec<ModuleRecord> {
-    host::characterization::load_assembly(&tests::lwa4p_path(), assembly).unwrap()
+    modrob_records::characterization::load_assembly(&tests::lwa4p_path(), assembly).unwrap()
 }
 
 /// `protocol::record::encode` of `rec`.

@@ -5,11 +5,11 @@
 //!   (µs since the backend was opened) otherwise.
 //! * Backends: [`socketcand::SocketcandBus`] (TCP, talks to `modrob sim --socketcand` or a real
 //!   socketcand daemon), [`socketcan::SocketCanBus`] (Linux kernel CAN, `can0`/`vcan0`), and the
-//!   simulated bus (`sim::world::SimBusClient`, adapted where `host` meets `sim`).
+//!   simulated bus (`sim::world::SimBusClient`, adapted in `modrob_lab::sim_bus`: this crate
+//!   never depends on `sim`).
 //! * [`addr::BusAddr`]: parsing of `--bus` addresses.
 
 pub mod addr;
-pub mod sim;
 pub mod socketcan;
 pub mod socketcand;
 

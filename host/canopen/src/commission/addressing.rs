@@ -50,7 +50,7 @@ use protocol::record::ModuleKind;
 
 use super::link::Link;
 use crate::bus::{BusError, CanBus};
-use crate::characterization;
+use modrob_records::characterization;
 
 /// Timing of the LSS exchanges.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -473,7 +473,7 @@ fn guesses(found: &[Assigned], known: &[LssAddress]) -> Guesses {
 }
 
 /// (vendor, product, revision) of the joint, link and end-effector modules of a characterization
-/// file that gives no identity (`crate::characterization` defaults).
+/// file that gives no identity (`modrob_records::characterization` defaults).
 pub fn default_types() -> [[u32; 3]; 3] {
     [ModuleKind::Joint, ModuleKind::Link, ModuleKind::EndEffector].map(|k| {
         [

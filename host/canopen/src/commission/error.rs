@@ -8,7 +8,7 @@ use protocol::sdo::AbortCode;
 use super::addressing::{AddressingError, Assigned};
 use super::sdo::SdoFailure;
 use crate::bus::BusError;
-use crate::model::SynthesisError;
+use modrob_model::SynthesisError;
 
 /// Phases of the sequence.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -51,7 +51,6 @@ pub mod bound;
 mod error;
 pub mod link;
 pub mod report;
-pub mod script;
 pub mod sdo;
 pub mod watch;
 
@@ -68,7 +67,7 @@ pub use link::{Link, StopFlag};
 pub use watch::{Change, WatchOptions, WatchOutcome, watch};
 
 use crate::bus::CanBus;
-use crate::model::{Model, SynthesisOptions};
+use modrob_model::{Model, SynthesisOptions};
 
 /// Object indices the master uses.
 pub mod objects {

@@ -11,7 +11,7 @@ use serde::Serialize;
 use serde::ser::SerializeMap;
 
 use super::{Commissioned, Timing};
-use crate::model::json::ModelJson;
+use modrob_model::json::ModelJson;
 
 /// The characterization-file name of a module kind.
 pub fn kind_name(k: ModuleKind) -> &'static str {

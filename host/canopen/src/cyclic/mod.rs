@@ -3,10 +3,10 @@
 //! [`configure`] turns a [`Commissioned`] assembly into a running cyclic synchronous torque
 //! (CST) loop; [`CyclicMaster::cycle`] runs one control period; [`CyclicMaster::quick_stop`] /
 //! [`CyclicMaster::enable`] switch the drives off and on without leaving the cycle;
-//! [`CyclicMaster::stop`] brings the arm to rest. [`tracking::run_tracking`] closes the loop
-//! over the simulated bus with a controller of [`crate::control`] in virtual time;
-//! [`rt_arm::CanopenArm`] is the master as the arm side of the iceoryx2 bus-cycle process
-//! (`crate::rt::arm::ArmSide`). Modules: [`budget`] (frames and bits per cycle), `error`.
+//! [`CyclicMaster::stop`] brings the arm to rest. `modrob_lab::experiment::tracking` closes the
+//! loop over the simulated bus with a controller of [`modrob_model::control`] in virtual time;
+//! `modrob_rt::canopen_arm::CanopenArm` is the master as the arm side of the iceoryx2 bus-cycle
+//! process (`modrob_rt::arm::ArmSide`). Modules: [`budget`] (frames and bits per cycle), `error`.
 //!
 //! ## Configuration (per joint node, pre-operational, SDO)
 //! 1. **refusal check first** — 0x2004 module status: a module whose record is missing,
@@ -82,9 +82,7 @@ pub mod budget;
 mod configure;
 mod error;
 mod master;
-pub mod rt_arm;
 mod sdo;
-pub mod tracking;
 
 use protocol::cob::NodeId;
 use protocol::record::JointType;

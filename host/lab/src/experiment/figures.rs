@@ -22,7 +22,7 @@ use std::path::Path;
 
 use super::spec::{ControllerChoice, ExperimentSpec, Gains};
 use super::{ExperimentResult, run};
-use crate::control::FrictionInit;
+use modrob_model::control::FrictionInit;
 
 /// What the figure runs share.
 #[derive(Clone, Copy, Debug, PartialEq)]

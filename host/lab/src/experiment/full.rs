@@ -1,12 +1,12 @@
 //! The full-stack mode of an experiment: the spec's plant behind a [`sim::assembly::SimAssembly`]
 //! (every module's firmware on the simulated CAN bus), commissioned on the fly
-//! ([`crate::commission`]), then controlled over SYNC/PDO at `spec.rate_hz` by
-//! [`crate::cyclic::tracking::run_tracking`] with the same [`super::ControlStep`] as the direct
+//! ([`modrob_canopen::commission`]), then controlled over SYNC/PDO at `spec.rate_hz` by
+//! [`crate::experiment::tracking::run_tracking`] with the same [`super::ControlStep`] as the direct
 //! mode ([`super::run`]). The result has the same fields as the direct mode's, Fig. 6's
 //! `model_torque_rms_diff` / `torque_rms` and the eight error windows included; there the
 //! applied torque is the plant's, i.e. what the firmware's drives applied after the ‰
 //! quantization, paired with the model's torque at the time it acts (cycles 1.., see
-//! [`crate::cyclic::tracking::TrackingResult::model_torque_rms_diff`]).
+//! [`crate::experiment::tracking::TrackingResult::model_torque_rms_diff`]).
 //!
 //! Measured difference to the direct mode: the full stack behaves as the direct mode with one
 //! period of actuation delay (`tests/tests/cyclic_vs_direct.rs`: error RMS within 0.4 %, Fig. 6's
@@ -16,9 +16,9 @@
 
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
+use super::tracking::run_tracking;
 use super::{CommissionSummary, ExperimentError, ExperimentResult, ExperimentSpec, build_plant};
-use crate::cyclic::CyclicOptions;
-use crate::cyclic::tracking::run_tracking;
+use modrob_canopen::cyclic::CyclicOptions;
 
 /// Runs `spec` through the full stack (module doc). The plant is configured exactly as in the
 /// direct mode ([`build_plant`]: friction, integration step, encoder noise); `spec.initial_q`

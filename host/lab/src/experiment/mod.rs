@@ -8,7 +8,7 @@
 //! kinematic Kalman filter (or the true velocity, a switch), friction feed-forward from the
 //! desired velocity (paper §V), and true friction that differs from the records' nominal values
 //! (assembly-dependent, seeded). The tracked reference is the paper's test trajectory
-//! ([`crate::control::PaperTrajectory`]).
+//! ([`modrob_model::control::PaperTrajectory`]).
 //!
 //! Timing of cycle k (t_k = k·T): read the encoders at t_k → [`ControlStep::step`] → torque held
 //! by the plant over [t_k, t_k + T). The tracking error in every figure is the *true* error
@@ -22,7 +22,7 @@
 //! Model source: the records through encode → decode (default), or — with
 //! [`ExperimentSpec::commission_over_sim_bus`] — commissioning over the simulated CAN bus
 //! ([`commission_model`]: the firmware of every module in `sim::assembly::SimAssembly`, the
-//! master `host::commission`), the uploaded records checked equal to the served ones.
+//! master `modrob_canopen::commission`), the uploaded records checked equal to the served ones.
 //!
 //! Full stack ([`full::run_full`]): commissioning over the simulated bus, then control over
 //! SYNC/PDO with the firmware in the loop, calling the same [`ControlStep::step`] once per SYNC
@@ -39,16 +39,18 @@ pub mod plot;
 pub mod spec;
 pub mod step;
 pub mod trace;
+pub mod tracking;
 
 use std::sync::Arc;
 use std::time::Duration;
 
+use crate::sim_bus::SimBus;
 use protocol::record::ModuleRecord;
 use serde::Serialize;
 use sim::plant::{Plant, PlantConfig, PlantError};
 
-use crate::control::ControlError;
-use crate::model::{Model, SynthesisError, SynthesisOptions};
+use modrob_model::control::ControlError;
+use modrob_model::{Model, SynthesisError, SynthesisOptions};
 
 pub use spec::{
     ControllerChoice, ExperimentSpec, Gains, PlantFriction, Sensing, StabilityLimits,
@@ -238,24 +240,26 @@ pub fn served_records(records: &[ModuleRecord]) -> Result<Vec<ModuleRecord>, Exp
     records
         .iter()
         .map(|r| {
-            crate::characterization::round_trip(r).map_err(|reason| ExperimentError::Record {
-                name: r.name.to_string(),
-                serial: r.identity.serial,
-                reason,
+            modrob_records::characterization::round_trip(r).map_err(|reason| {
+                ExperimentError::Record {
+                    name: r.name.to_string(),
+                    serial: r.identity.serial,
+                    reason,
+                }
             })
         })
         .collect()
 }
 
 /// Commissions the simulated modules of `records` over the simulated CAN bus (firmware in
-/// `sim::assembly::SimAssembly`, master `host::commission` with virtual-time options) and
+/// `sim::assembly::SimAssembly`, master `modrob_canopen::commission` with virtual-time options) and
 /// returns the model synthesized from the uploaded records. The uploaded records must equal the
 /// served ones (encode → decode of `records`), otherwise this is an error naming the module.
 pub fn commission_model(
     records: &[ModuleRecord],
     seed: u64,
 ) -> Result<(Model, CommissionSummary), ExperimentError> {
-    use crate::commission::{CommissionOptions, commission};
+    use modrob_canopen::commission::{CommissionOptions, commission};
     use sim::assembly::{AssemblyOptions, SimAssembly};
     let mut asm = SimAssembly::new(
         records,
@@ -265,7 +269,7 @@ pub fn commission_model(
         },
     )
     .map_err(|e| ExperimentError::Commission(e.to_string()))?;
-    let c = commission(&mut asm, &CommissionOptions::virtual_time())
+    let c = commission(&mut SimBus(&mut asm), &CommissionOptions::virtual_time())
         .map_err(|e| ExperimentError::Commission(e.to_string()))?;
     let served = served_records(records)?;
     if c.records.len() != served.len() {

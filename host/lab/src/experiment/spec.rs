@@ -6,7 +6,9 @@ use std::path::Path;
 use protocol::record::ModuleRecord;
 use serde::Serialize;
 
-use crate::control::{FrictionInit, FrictionVelocity, PAPER_OMEGA_N, PAPER_PB_GAIN, PAPER_ZETA};
+use modrob_model::control::{
+    FrictionInit, FrictionVelocity, PAPER_OMEGA_N, PAPER_PB_GAIN, PAPER_ZETA,
+};
 
 /// The control law of a run (`--controller`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -169,7 +171,7 @@ pub struct ExperimentSpec {
     pub gains: Gains,
     /// Where the controller's model comes from: `false` = the records through encode → decode
     /// (as a module serves them); `true` = commissioning over the simulated CAN bus
-    /// (`sim::assembly::SimAssembly` running the firmware, `host::commission`: LSS addressing,
+    /// (`sim::assembly::SimAssembly` running the firmware, `modrob_canopen::commission`: LSS addressing,
     /// SDO block upload of every record, synthesis).
     pub commission_over_sim_bus: bool,
     /// Extra actuation delay in whole control periods: the torque computed at t_k is applied
@@ -189,9 +191,9 @@ pub struct ExperimentSpec {
 pub const DEFAULT_RATE_HZ: f64 = 500.0;
 /// Default duration, s (one period of the paper's trajectory).
 pub const DEFAULT_DURATION_S: f64 = 20.0;
-/// Default Kalman jerk PSD S_j, rad²/s⁵: with the default 2¹⁹-count encoder
-/// (R = Δ²/12 ≈ 1.2e-11 rad²) the velocity bandwidth `(S_j/R)^(1/6)` is ≈ 210 rad/s.
-pub const DEFAULT_JERK_PSD: f64 = 1.0e3;
+/// Default Kalman jerk PSD S_j, rad²/s⁵ (defined with the filter, in
+/// `modrob_model::control::kalman`).
+pub use modrob_model::control::kalman::DEFAULT_JERK_PSD;
 
 impl ExperimentSpec {
     /// A run of `controller` on the assembly `records` with the paper's defaults: 500 Hz, 20 s,
@@ -232,7 +234,7 @@ impl ExperimentSpec {
         assembly: &str,
         controller: ControllerChoice,
     ) -> anyhow::Result<ExperimentSpec> {
-        let records = crate::characterization::load_assembly(path, assembly)?;
+        let records = modrob_records::characterization::load_assembly(path, assembly)?;
         Ok(Self::new(records, assembly, controller))
     }
 

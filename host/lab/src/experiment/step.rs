@@ -12,13 +12,13 @@ use std::sync::Arc;
 
 use super::ExperimentError;
 use super::spec::{ControllerChoice, ExperimentSpec, VelocitySource};
-use crate::control::{
+use modrob_model::control::{
     AdaptationGains, ArmDynamics, ControlError, Controller, DecentralizedPid, FrictionConfig,
     FrictionInit, FrictionVelocity, IdGains, InverseDynamics, JointParams, JointState,
     KalmanTuning, KinematicKalmanFilter, PaperTrajectory, PassivityBased, PbGains, PidTuning,
     Reference,
 };
-use crate::model::{Model, ModelDynamics};
+use modrob_model::{Model, ModelDynamics};
 
 /// The host side of one control cycle.
 pub struct ControlStep {

@@ -1,5 +1,6 @@
-//! The closed loop over the simulated bus in virtual time: commission → [`super::configure`]
-//! → per period [`super::CyclicMaster::cycle`] → [`ControlStep::step`] (the same control step
+//! The closed loop over the simulated bus in virtual time: commission →
+//! [`modrob_canopen::cyclic::configure`] → per period
+//! [`modrob_canopen::cyclic::CyclicMaster::cycle`] → [`ControlStep::step`] (the same control step
 //! as the direct plant mode of [`crate::experiment`]) → next cycle, on a
 //! [`sim::assembly::SimAssembly`] with its physics plant (firmware of every module in the loop).
 //!
@@ -22,9 +23,12 @@ use std::time::Instant as WallInstant;
 use protocol::time::Instant;
 use sim::assembly::SimAssembly;
 
-use super::{CycleBudget, CycleStats, CyclicError, CyclicOptions, TpdoLayout, configure};
-use crate::commission::{CommissionError, CommissionOptions, commission};
 use crate::experiment::{ControlStep, ExperimentError, ExperimentSpec, VelocitySource, rms};
+use crate::sim_bus::SimBus;
+use modrob_canopen::commission::{CommissionError, CommissionOptions, commission};
+use modrob_canopen::cyclic::{
+    CycleBudget, CycleStats, CyclicError, CyclicOptions, TpdoLayout, configure,
+};
 
 /// Windows of [`TrackingResult::windows`] (as the direct mode's).
 const WINDOWS: usize = 8;
@@ -135,8 +139,8 @@ pub fn run_tracking_with(
     opts: &CyclicOptions,
 ) -> Result<TrackingResult, TrackingError> {
     let plant = asm.plant().cloned().ok_or(TrackingError::NoPlant)?;
-    let c = commission(&mut asm, commission_opts)?;
-    let mut master = configure(&mut asm, &c, opts)?;
+    let c = commission(&mut SimBus(&mut asm), commission_opts)?;
+    let mut master = configure(&mut SimBus(&mut asm), &c, opts)?;
     let n = master.dof();
     let mut spec = spec.clone();
     spec.rate_hz = opts.rate_hz;
@@ -149,7 +153,7 @@ pub fn run_tracking_with(
     let mut tau = vec![0.0; n];
     let mut sent = vec![0.0; n];
     let (mut qd, mut dqd, mut ddqd) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    let traj = crate::control::PaperTrajectory::new(n);
+    let traj = modrob_model::control::PaperTrajectory::new(n);
     let cycles = (spec.duration_s * opts.rate_hz).round() as u64;
     let final_from = cycles - cycles / 4;
     let mut sum = vec![0.0; n];
@@ -178,7 +182,7 @@ pub fn run_tracking_with(
     while k < cycles {
         // `sent` is what the firmware gets this cycle; the plant picks it up after SYNC.
         sent.copy_from_slice(&tau);
-        if let Err(e) = master.cycle(&mut asm, &sent, &mut sample) {
+        if let Err(e) = master.cycle(&mut SimBus(&mut asm), &sent, &mut sample) {
             stop_reason = Some(e.to_string());
             break;
         }
@@ -278,7 +282,7 @@ pub fn run_tracking_with(
     }
     let wall_s = wall.elapsed().as_secs_f64();
     let applied_cycles = k.saturating_sub(1).max(1) as f64;
-    let _ = master.stop(&mut asm);
+    let _ = master.stop(&mut SimBus(&mut asm));
     let kf = (k.saturating_sub(final_from)).max(1) as f64;
     let dt = 1.0 / opts.rate_hz;
     let friction_true = crate::experiment::plant_friction(plant.borrow().config());

@@ -248,12 +248,13 @@ mod tests {
 
     #[test]
     fn plausibility_refuses_absurd_lengths_and_masses() {
-        let file =
-            crate::characterization::CharacterizationFile::load(std::path::Path::new(concat!(
+        let file = modrob_records::characterization::CharacterizationFile::load(
+            std::path::Path::new(concat!(
                 env!("CARGO_MANIFEST_DIR"),
-                "/../data/modules/schunk-lwa4p.toml"
-            )))
-            .unwrap();
+                "/../../data/modules/schunk-lwa4p.toml"
+            )),
+        )
+        .unwrap();
         for m in file.modules() {
             assert_eq!(plausible(&m.record), Ok(()), "{}", m.name);
             let mut r = m.record.clone();

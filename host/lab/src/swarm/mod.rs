@@ -40,6 +40,7 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::rc::Rc;
 
+use crate::sim_bus::SimBus;
 use protocol::cob::NodeId;
 use protocol::record::{self, MAX_ENCODED_LEN, ModuleBody, ModuleKind, ModuleRecord};
 use protocol::time::{Duration, Instant};
@@ -53,11 +54,13 @@ use sim::hostile_node::{HostileConfig, HostileCounts, HostileNode};
 use sim::plant::PlantConfig;
 use sim::rng::SimRng;
 
-use crate::bus::{BusError, CanBus};
-use crate::characterization::CharacterizationFile;
-use crate::commission::{CommissionError, CommissionOptions, Commissioned, Link, commission};
-use crate::cyclic::{CyclicError, CyclicOptions, configure};
 use checker::{DriveObserver, Observations};
+use modrob_canopen::bus::{BusError, CanBus};
+use modrob_canopen::commission::{
+    CommissionError, CommissionOptions, Commissioned, Link, commission,
+};
+use modrob_canopen::cyclic::{CyclicError, CyclicOptions, configure};
+use modrob_records::characterization::CharacterizationFile;
 
 /// Simulated time of the cyclic phase, s.
 pub const CYCLIC_S: f64 = 0.25;
@@ -464,14 +467,14 @@ impl CanBus for SwarmBus {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         self.stall();
         self.check()?;
-        CanBus::send(&mut self.asm, frame)
+        CanBus::send(&mut SimBus(&mut self.asm), frame)
     }
     fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
         self.stall();
         self.check()?;
         let d = deadline.min(self.watchdog);
         // Stalls due before the deadline happen in the middle of the wait.
-        let r = CanBus::recv(&mut self.asm, d);
+        let r = CanBus::recv(&mut SimBus(&mut self.asm), d);
         self.stall();
         r
     }
@@ -555,7 +558,7 @@ fn commission_label(e: &CommissionError) -> Outcome {
         CommissionError::Sdo {
             phase,
             index: 0x2000,
-            failure: crate::commission::sdo::SdoFailure::Server { .. },
+            failure: modrob_canopen::commission::sdo::SdoFailure::Server { .. },
             ..
         } => {
             return Outcome::RefusedRecord(format!(
@@ -708,7 +711,7 @@ impl Run {
         let t0 = self.bus.asm.now();
         let mut link = Link::new(&mut self.bus);
         let step = |link: &mut Link<'_, SwarmBus>, index: u16, sub: u8, data: &[u8]| {
-            crate::commission::sdo::download(link, node, sdo, index, sub, data).map(|_| ())
+            modrob_canopen::commission::sdo::download(link, node, sdo, index, sub, data).map(|_| ())
         };
         let staged = step(
             &mut link,
@@ -716,7 +719,14 @@ impl Run {
             0,
             &firmware::od::UNLOCK_KEY.to_le_bytes(),
         )
-        .and_then(|_| step(&mut link, crate::commission::objects::RECORD, 0, &new));
+        .and_then(|_| {
+            step(
+                &mut link,
+                modrob_canopen::commission::objects::RECORD,
+                0,
+                &new,
+            )
+        });
         drop(link);
         let saved = match staged {
             Ok(()) => {
@@ -808,7 +818,7 @@ impl Run {
         let now = self.bus.asm.now();
         master.watch_heartbeats(&modules, Duration::from_millis(350), now);
         let n = master.dof();
-        let mut ws = crate::model::Workspace::new(&c.model);
+        let mut ws = modrob_model::Workspace::new(&c.model);
         let mut sample = master.sample_buffer();
         let mut g = vec![0.0; n];
         let mut tau = vec![0.0; n];
@@ -829,7 +839,7 @@ impl Run {
                 break;
             }
             // Gravity compensation plus a PD hold at the start position.
-            crate::model::gravity(&c.model, &mut ws, &sample.q, &mut g);
+            modrob_model::gravity(&c.model, &mut ws, &sample.q, &mut g);
             for j in 0..n {
                 let dq = if sample.has_velocity {
                     sample.dq[j]

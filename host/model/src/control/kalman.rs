@@ -21,6 +21,11 @@ use super::error::{ControlError, check_finite};
 
 type M3 = [[f64; 3]; 3];
 
+/// Default jerk PSD S_j, rad²/s⁵: with the default 2¹⁹-count encoder (R = Δ²/12 ≈ 1.2e-11 rad²)
+/// the velocity bandwidth `(S_j/R)^(1/6)` is ≈ 210 rad/s. The experiments' default and the
+/// real-time CANopen arm's (position-only TPDOs) filter tuning.
+pub const DEFAULT_JERK_PSD: f64 = 1.0e3;
+
 /// Noise model of one joint.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct KalmanTuning {

@@ -2,7 +2,7 @@
 //! RK4 plant. Shared by `host/tests/control_*.rs` and `host/benches/control.rs`.
 #![allow(dead_code)]
 
-use host::control::{ArmDynamics, JointParams};
+use modrob_model::control::{ArmDynamics, JointParams};
 use nalgebra::{DMatrix, DVector};
 
 /// Standard gravity, m/s².
@@ -253,7 +253,8 @@ impl<M: ClosedForm> Plant<M> {
 }
 
 /// Called once per control cycle with `(t, plant, controller, tau)`.
-pub type Observer<'a, M> = dyn FnMut(f64, &Plant<M>, &dyn host::control::Controller, &[f64]) + 'a;
+pub type Observer<'a, M> =
+    dyn FnMut(f64, &Plant<M>, &dyn modrob_model::control::Controller, &[f64]) + 'a;
 
 /// A reference sample `(q_d, q̇_d, q̈_d)`.
 pub type Sample = (Vec<f64>, Vec<f64>, Vec<f64>);
@@ -264,7 +265,7 @@ pub type Sample = (Vec<f64>, Vec<f64>, Vec<f64>);
 #[allow(clippy::too_many_arguments)]
 pub fn run<M: ClosedForm>(
     plant: &mut Plant<M>,
-    controller: &mut dyn host::control::Controller,
+    controller: &mut dyn modrob_model::control::Controller,
     dynamics: &mut dyn ArmDynamics,
     reference: &dyn Fn(f64) -> Sample,
     dt: f64,
@@ -278,11 +279,11 @@ pub fn run<M: ClosedForm>(
     for k in 0..steps {
         let t = k as f64 * dt;
         let (q, dq, ddq) = reference(t);
-        let state = host::control::JointState {
+        let state = modrob_model::control::JointState {
             q: &plant.q.clone(),
             dq: &plant.dq.clone(),
         };
-        let r = host::control::Reference {
+        let r = modrob_model::control::Reference {
             q: &q,
             dq: &dq,
             ddq: &ddq,
@@ -299,7 +300,7 @@ pub fn run<M: ClosedForm>(
 
 /// The paper trajectory as a reference closure.
 pub fn paper(dof: usize) -> impl Fn(f64) -> Sample {
-    let traj = host::control::PaperTrajectory::new(dof);
+    let traj = modrob_model::control::PaperTrajectory::new(dof);
     move |t| {
         let (mut q, mut dq, mut ddq) = (vec![0.0; dof], vec![0.0; dof], vec![0.0; dof]);
         traj.sample(t, &mut q, &mut dq, &mut ddq);

@@ -60,7 +60,7 @@ fn link(v: &toml::Value) -> LinkModule {
 }
 
 pub fn lwa4p_path() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/modules/schunk-lwa4p.toml")
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/modules/schunk-lwa4p.toml")
 }
 
 /// The records of one LWA-4P assembly ("I", "II", "III"), read with the generic TOML value.
@@ -528,8 +528,8 @@ pub fn near_degenerate(records: &[ModuleRecord]) -> bool {
 pub fn synthesize_or_discard(
     records: &[ModuleRecord],
     seed: u64,
-) -> Result<host::model::Model, proptest::test_runner::TestCaseError> {
-    use host::model::{Model, SynthesisError, SynthesisOptions};
+) -> Result<modrob_model::Model, proptest::test_runner::TestCaseError> {
+    use modrob_model::{Model, SynthesisError, SynthesisOptions};
     match Model::from_records(records, &SynthesisOptions::default()) {
         Ok(m) => Ok(m),
         Err(SynthesisError::Inconsistent(msg)) if near_degenerate(records) => {

@@ -6,7 +6,7 @@
 //! Seeds (`--seed`, `--plant-seed`) and module serials (`--order`) take any value of their integer
 //! type: their range is the whole type.
 
-use crate::input::MAX_DURATION_S;
+use modrob_records::input::MAX_DURATION_S;
 
 /// A finite real `v` with `lo < v ≤ hi` (`lo_open`) or `lo ≤ v ≤ hi`; `sym` names the value in
 /// the message (`S`, `HZ`, …) and `unit` its unit.

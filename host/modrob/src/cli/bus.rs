@@ -1,4 +1,4 @@
-//! `modrob bus`: the bus-cycle process of one arm (see [`crate::rt::bus_cycle`]).
+//! `modrob bus`: the bus-cycle process of one arm (see [`modrob_rt::bus_cycle`]).
 //!
 //! Prints one JSON line per event (`commissioned` on a CAN bus, `owner`, `enabled`,
 //! `safe-stop`, `controller-dead`, `owner-released`, `request-refused`, `foreign-command`,
@@ -7,7 +7,7 @@
 //! on a CAN bus); diagnostics on stderr.
 //!
 //! On a CAN bus (`sim:`, `socketcan:`, `socketcand:`) the process first commissions the arm
-//! (`crate::commission`), configures the cyclic exchange (`crate::cyclic::configure`: PDO
+//! (`modrob_canopen::commission`), configures the cyclic exchange (`modrob_canopen::cyclic::configure`: PDO
 //! mappings, CST mode, host heartbeat, drives enabled) and publishes the uploaded records on
 //! the model service; at the end it brings the arm to rest (`CyclicMaster::stop`).
 
@@ -21,15 +21,16 @@ use sim::plant::PlantConfig;
 use protocol::record::ModuleRecord;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
-use crate::bus::{BusAddr, CanBus};
 use crate::cli::commission::{BoundArgs, Known, load_known};
-use crate::commission::{CommissionOptions, commission};
-use crate::cyclic::rt_arm::{CanopenArm, MasterPacing};
-use crate::cyclic::{CyclicOptions, configure};
-use crate::rt::arm::{BusSpec, SimPlantArm};
-use crate::rt::bus_cycle::{self, BusOptions};
-use crate::rt::clock::Pacing;
-use crate::rt::realtime::{self, RtSettings};
+use modrob_canopen::bus::{BusAddr, CanBus};
+use modrob_canopen::commission::{CommissionOptions, commission};
+use modrob_canopen::cyclic::{CyclicOptions, configure};
+use modrob_lab::plant_arm::SimPlantArm;
+use modrob_rt::arm::BusSpec;
+use modrob_rt::bus_cycle::{self, BusOptions};
+use modrob_rt::canopen_arm::{CanopenArm, MasterPacing};
+use modrob_rt::clock::Pacing;
+use modrob_rt::realtime::{self, RtSettings};
 
 /// Optional real-time settings, shared by `bus`, `control` and `bench loop`.
 #[derive(Debug, Clone, clap::Args)]
@@ -164,7 +165,7 @@ pub struct CanArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// When the arm changes while running (a module reset, gone, added — the watch of
-    /// `crate::cyclic` stops the arm naming it), bring it to rest and commission it again
+    /// `modrob_canopen::cyclic` stops the arm naming it), bring it to rest and commission it again
     /// instead of exiting: the new model is published on the model service, a running
     /// controller stops (`model-changed` / `bus-shutdown`), a new one takes the new model and
     /// must enable the arm again.
@@ -186,7 +187,7 @@ pub fn sim_arm(
 ) -> anyhow::Result<(String, Vec<protocol::record::ModuleRecord>, SimPlantArm)> {
     match spec {
         BusSpec::SimPlant { file, assembly } => {
-            let records = crate::characterization::load_assembly(file, assembly)
+            let records = modrob_records::characterization::load_assembly(file, assembly)
                 .with_context(|| format!("loading assembly {assembly} from {}", file.display()))?;
             if rate == 0 {
                 bail!("--rate must be > 0 Hz");
@@ -226,7 +227,7 @@ fn bus_options(
 }
 
 /// A commissioned, configured CANopen arm on `bus`, ready for [`bus_cycle::run_bus`]
-/// (module docs of [`crate::cyclic::rt_arm`]), with the uploaded records and the
+/// (module docs of [`modrob_rt::canopen_arm`]), with the uploaded records and the
 /// `commissioned` event line (JSON) to print.
 pub fn canopen_arm<B: CanBus>(
     mut bus: B,
@@ -253,7 +254,7 @@ fn prepare<B: CanBus>(
     known: &Known,
 ) -> anyhow::Result<(
     Vec<ModuleRecord>,
-    crate::cyclic::CyclicMaster,
+    modrob_canopen::cyclic::CyclicMaster,
     MasterPacing,
     serde_json::Value,
 )> {
@@ -363,8 +364,10 @@ fn run_can<B: CanBus>(
         let report = bus_cycle::run_service(&service, &opts, &mut arm, &stop);
         let stats = arm.master().stats();
         let changed = report.as_ref().err().is_some_and(|e| {
-            e.chain()
-                .any(|c| c.downcast_ref::<crate::cyclic::CyclicError>().is_some())
+            e.chain().any(|c| {
+                c.downcast_ref::<modrob_canopen::cyclic::CyclicError>()
+                    .is_some()
+            })
         });
         if a.can.recommission && changed && recommissions < MAX_RECOMMISSIONS {
             let e = report.err().map(|e| format!("{e:#}")).unwrap_or_default();
@@ -414,8 +417,10 @@ fn recommission<B: CanBus>(
         // Let the arm settle: frames of the old configuration drain, new modules boot (at most
         // 4096 frames: a flood does not hold it; a signal ends it within one slice).
         let until = bus.now() + protocol::time::Duration::from_millis(500);
-        let mut link = crate::commission::Link::new(&mut bus);
-        link.set_stop(Some(crate::commission::StopFlag(&bus_cycle::SIGNALLED)));
+        let mut link = modrob_canopen::commission::Link::new(&mut bus);
+        link.set_stop(Some(modrob_canopen::commission::StopFlag(
+            &bus_cycle::SIGNALLED,
+        )));
         for _ in 0..4096 {
             match link.recv(until) {
                 Ok(Some(_)) => {}
@@ -457,7 +462,7 @@ pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
             if a.can.command_deadline_ms == 0 {
                 bail!("--command-deadline-ms must be > 0");
             }
-            let records = crate::characterization::load_assembly(file, assembly)
+            let records = modrob_records::characterization::load_assembly(file, assembly)
                 .with_context(|| format!("loading assembly {assembly} from {}", file.display()))?;
             let asm = SimAssembly::new(
                 &records,
@@ -472,15 +477,15 @@ pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
             )
             .with_context(|| format!("building simulated assembly {assembly}"))?;
             let steps = match &a.can.script {
-                Some(s) => crate::commission::script::parse(s, records.len())
+                Some(s) => modrob_lab::script::parse(s, records.len())
                     .map_err(|e| anyhow::anyhow!("--script: {e}"))?,
                 None => Vec::new(),
             };
-            let bus = crate::commission::script::ScriptedAssembly::new(asm, steps);
+            let bus = modrob_lab::script::ScriptedAssembly::new(asm, steps);
             return run_can(&a, bus, assembly, true);
         }
         BusSpec::Can(BusAddr::SocketCan { iface }) => {
-            let bus = crate::bus::socketcan::SocketCanBus::open(iface)?;
+            let bus = modrob_canopen::bus::socketcan::SocketCanBus::open(iface)?;
             return run_can(&a, bus, "commissioned", false);
         }
         BusSpec::Can(BusAddr::Socketcand {
@@ -488,7 +493,8 @@ pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
             port,
             channel,
         }) => {
-            let bus = crate::bus::socketcand::SocketcandBus::connect(host, *port, channel)?;
+            let bus =
+                modrob_canopen::bus::socketcand::SocketcandBus::connect(host, *port, channel)?;
             return run_can(&a, bus, "commissioned", false);
         }
     }

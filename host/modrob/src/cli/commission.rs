@@ -1,5 +1,5 @@
 //! `modrob commission --bus ADDR [--json] [--trace FILE] [--seed N] [--watch]`: find the modules,
-//! upload their records, synthesize the model (see `host::commission`).
+//! upload their records, synthesize the model (see `modrob_canopen::commission`).
 
 use std::fs::File;
 use std::io::{BufWriter, Write as _};
@@ -11,15 +11,15 @@ use protocol::time::Duration;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim::trace::CandumpWriter;
 
-use crate::bus::socketcand::SocketcandBus;
-use crate::bus::{BusAddr, CanBus};
-use crate::characterization::CharacterizationFile;
-use crate::commission::report::{CommissionJson, text};
-use crate::commission::script::{self, ScriptedAssembly};
-use crate::commission::{
+use modrob_canopen::bus::socketcand::SocketcandBus;
+use modrob_canopen::bus::{BusAddr, CanBus};
+use modrob_canopen::commission::report::{CommissionJson, text};
+use modrob_canopen::commission::{
     Addressing, CommissionOptions, Commissioned, PhaseTimeouts, StopFlag, WatchOptions, commission,
     watch,
 };
+use modrob_lab::script::{self, ScriptedAssembly};
+use modrob_records::characterization::CharacterizationFile;
 use protocol::record::ModuleRecord;
 use protocol::wire::lss::LssAddress;
 
@@ -70,7 +70,7 @@ pub struct BoundArgs {
     /// Total time bound of every commissioning phase, ms (bus clock): reset, addressing (plus as
     /// much again per module addressed), each module's record upload, each module's
     /// configuration, and (`modrob bus`) the drive configuration per joint. Default: see
-    /// `host::commission::PhaseTimeouts` (real bus: 2 s per phase and per module).
+    /// `modrob_canopen::commission::PhaseTimeouts` (real bus: 2 s per phase and per module).
     #[arg(long, value_parser = crate::cli::args::ms(1, 3_600_000))]
     pub phase_timeout_ms: Option<u64>,
     /// Longest wait of the SDO client for the module's next frame, ms (default: 100 on a real
@@ -88,7 +88,7 @@ impl BoundArgs {
         if let Some(ms) = self.sdo_timeout_ms {
             o.sdo.timeout = Duration::from_millis(ms);
         }
-        o.stop = Some(StopFlag(&crate::rt::bus_cycle::SIGNALLED));
+        o.stop = Some(StopFlag(&modrob_rt::bus_cycle::SIGNALLED));
     }
 }
 
@@ -264,8 +264,11 @@ fn run_on<B: CanBus + ?Sized>(
             until: match args.watch_for {
                 Some(s) => Some(
                     bus.now()
-                        + crate::input::duration_from_secs(s, crate::input::MAX_DURATION_S)
-                            .map_err(|e| anyhow::anyhow!("--watch-for: {e}"))?,
+                        + modrob_records::input::duration_from_secs(
+                            s,
+                            modrob_records::input::MAX_DURATION_S,
+                        )
+                        .map_err(|e| anyhow::anyhow!("--watch-for: {e}"))?,
                 ),
                 None => None,
             },
@@ -287,7 +290,10 @@ fn run_on<B: CanBus + ?Sized>(
             }
         });
         match out.bus_error {
-            Some(e @ (crate::bus::BusError::Interrupted | crate::bus::BusError::Bound { .. })) => {
+            Some(
+                e @ (modrob_canopen::bus::BusError::Interrupted
+                | modrob_canopen::bus::BusError::Bound { .. }),
+            ) => {
                 anyhow::bail!("watch: {e}")
             }
             Some(e) => anyhow::bail!("watch: bus failure: {e}"),
@@ -300,7 +306,7 @@ fn run_on<B: CanBus + ?Sized>(
 pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
     // SIGINT/SIGTERM end every wait within `commission::link::STOP_SLICE` (commissioning and
     // the watch), with an error naming the phase.
-    crate::rt::bus_cycle::install_signal_handlers();
+    modrob_rt::bus_cycle::install_signal_handlers();
     let addr: BusAddr = args
         .bus
         .parse()
@@ -311,7 +317,7 @@ pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
     match &addr {
         BusAddr::Sim { file, assembly } => {
             let opts = options(&args, true)?;
-            let records = crate::characterization::load_assembly(file, assembly)?;
+            let records = modrob_records::characterization::load_assembly(file, assembly)?;
             let asm = SimAssembly::new(
                 &records,
                 AssemblyOptions {
@@ -346,7 +352,7 @@ pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
         }
         BusAddr::SocketCan { iface } => {
             let opts = options(&args, false)?;
-            let mut bus = crate::bus::socketcan::SocketCanBus::open(iface)?;
+            let mut bus = modrob_canopen::bus::socketcan::SocketCanBus::open(iface)?;
             run_on(&mut bus, &args, &opts, iface)
         }
         BusAddr::Socketcand {

@@ -1,4 +1,4 @@
-//! `modrob control`: the controller process of one arm (see [`crate::rt::control_loop`]).
+//! `modrob control`: the controller process of one arm (see [`modrob_rt::control_loop`]).
 //!
 //! Prints a JSON report on stdout at the end (`exit`, `detail`, `commands`, `tracking`,
 //! `control_ns`). Exit status 0 when the run ended by duration, bus shutdown or signal; 2 when
@@ -14,8 +14,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use crate::cli::bus::{PlantArgs, RtArgs};
-use crate::rt::bus_cycle;
-use crate::rt::control_loop::{self, ControlExit, ControlOptions, ControllerKind, ModelSource};
+use modrob_rt::bus_cycle;
+use modrob_rt::control_loop::{self, ControlExit, ControlOptions, ControllerKind, ModelSource};
 
 #[derive(Debug, clap::Args)]
 pub struct ControlArgs {
@@ -69,7 +69,7 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(crate::cli::model::default_modules);
     let records = match &a.assembly {
         Some(asm) => Some(
-            crate::characterization::load_assembly(&path, asm)
+            modrob_records::characterization::load_assembly(&path, asm)
                 .with_context(|| format!("loading assembly {asm} from {}", path.display()))?,
         ),
         None => None,
@@ -79,7 +79,7 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
             anyhow::bail!("--in-process needs --assembly");
         };
         let duration = a.duration.unwrap_or(20.0);
-        let summary = crate::rt::inprocess::track(
+        let summary = modrob_lab::inprocess::track(
             records,
             assembly,
             a.controller,

@@ -1,16 +1,16 @@
 //! `modrob demo`: the README's main job. Simulated assembly I of the bundled LWA-4P modules is
 //! commissioned on the fly over the simulated CAN bus (the firmware in `sim::assembly`, the
-//! master `host::commission`: chain-order LSS addressing, SDO upload of every record,
+//! master `modrob_canopen::commission`: chain-order LSS addressing, SDO upload of every record,
 //! synthesis), then tracks the paper's 20 s test trajectory with PBAFC at 500 Hz over SYNC/PDO
-//! with every module's firmware in the loop ([`crate::experiment::full::run_full`]; `--stack
-//! direct`: the controller on the plant directly, [`crate::experiment::run`]); prints the result
+//! with every module's firmware in the loop ([`modrob_lab::experiment::full::run_full`]; `--stack
+//! direct`: the controller on the plant directly, [`modrob_lab::experiment::run`]); prints the result
 //! table and writes the SVG plots and `run.csv`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use crate::cli::experiment::StackArg;
-use crate::experiment::{self, ControllerChoice, ExperimentSpec};
+use modrob_lab::experiment::{self, ControllerChoice, ExperimentSpec};
 
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {

@@ -11,8 +11,8 @@ use anyhow::{Context, bail};
 use nalgebra::DMatrix;
 
 use super::model::AssemblyArgs;
-use crate::model::json::{DynamicsJson, StateJson, rows, rows4};
-use crate::model::{self as m, Workspace};
+use modrob_model::json::{DynamicsJson, StateJson, rows, rows4};
+use modrob_model::{self as m, Workspace};
 
 #[derive(Debug, clap::Args)]
 pub struct DynamicsArgs {
@@ -25,9 +25,9 @@ pub struct DynamicsArgs {
 
 pub fn run(args: DynamicsArgs) -> anyhow::Result<ExitCode> {
     let (_, model) = args.asm.load()?;
-    let text = crate::input::read_text_limited(
+    let text = modrob_records::input::read_text_limited(
         &args.states,
-        crate::input::MAX_JSON_BYTES,
+        modrob_records::input::MAX_JSON_BYTES,
         "JSON state files",
     )?;
     let states: Vec<StateJson> = serde_json::from_str(&text)

@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use protocol::record::{ModuleKind, ModuleRecord};
 
-use crate::characterization::CharacterizationFile;
-use crate::eds::{EdsDeviceInfo, write_eds};
+use modrob_canopen::eds::{EdsDeviceInfo, write_eds};
+use modrob_records::characterization::CharacterizationFile;
 
 #[derive(Debug, clap::Args)]
 pub struct EdsArgs {

@@ -1,6 +1,6 @@
 //! `modrob experiment`: the paper's test trajectory on the simulated arm — in the direct plant
-//! mode ([`crate::experiment::run`], default) or over the full stack (`--stack full`:
-//! [`crate::experiment::full::run_full`], commissioning + SYNC/PDO with the firmware in the
+//! mode ([`modrob_lab::experiment::run`], default) or over the full stack (`--stack full`:
+//! [`modrob_lab::experiment::full::run_full`], commissioning + SYNC/PDO with the firmware in the
 //! loop) — or one of the paper's figures (`--figure 6|7|8`, each in either stack).
 //!
 //! `--json` prints `{"assembly", "controller", "rate_hz", "duration_s", "stable", "rms_error",
@@ -14,11 +14,11 @@ use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 
-use crate::control::{FrictionInit, FrictionVelocity};
-use crate::experiment::{
+use modrob_lab::experiment::{
     self, ControllerChoice, ExperimentResult, ExperimentSpec, PlantFriction, Sensing,
     VelocitySource, figures, plot,
 };
+use modrob_model::control::{FrictionInit, FrictionVelocity};
 
 /// `--friction-init`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

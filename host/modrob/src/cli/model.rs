@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use protocol::record::{JointType, ModuleRecord};
 
-use crate::model::json::ModelJson;
-use crate::model::{Model, SynthesisOptions};
+use modrob_model::json::ModelJson;
+use modrob_model::{Model, SynthesisOptions};
 
 /// Which assembly of which characterization file.
 #[derive(Debug, Clone, clap::Args)]
@@ -34,7 +34,7 @@ impl AssemblyArgs {
     /// Records through encode → decode (as on the real arm), and the synthesized model.
     pub fn load(&self) -> anyhow::Result<(Vec<ModuleRecord>, Model)> {
         let path = self.modules_path();
-        let file = crate::characterization::CharacterizationFile::load(&path)
+        let file = modrob_records::characterization::CharacterizationFile::load(&path)
             .with_context(|| format!("loading {}", path.display()))?;
         let records = file.assembly(&self.assembly).with_context(|| {
             format!("loading assembly {} from {}", self.assembly, path.display())
@@ -54,10 +54,7 @@ impl AssemblyArgs {
 
 /// The bundled LWA-4P characterization file.
 pub fn default_modules() -> PathBuf {
-    PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../data/modules/schunk-lwa4p.toml"
-    ))
+    modrob_records::default_modules()
 }
 
 #[derive(Debug, clap::Args)]

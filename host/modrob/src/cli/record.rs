@@ -7,7 +7,9 @@ use anyhow::Context;
 use clap::Subcommand;
 use protocol::record::{self, ModuleBody, ModuleRecord, Part, printable};
 
-use crate::characterization::{CharacterizationError, CharacterizationFile, record_to_toml_json};
+use modrob_records::characterization::{
+    CharacterizationError, CharacterizationFile, record_to_toml_json,
+};
 
 #[derive(Debug, Subcommand)]
 pub enum RecordCmd {
@@ -175,9 +177,9 @@ fn encode(file: &Path, module: &str, output: &Path) -> anyhow::Result<ExitCode> 
 fn decode(file: &Path, json: bool) -> anyhow::Result<ExitCode> {
     // At most the record's maximum size (+1 to tell a longer file): `/dev/zero` or a 2 GB file are
     // refused after reading MAX_ENCODED_LEN + 1 bytes.
-    let bytes = crate::input::read_limited(
+    let bytes = modrob_records::input::read_limited(
         file,
-        crate::input::MAX_RECORD_FILE_BYTES,
+        modrob_records::input::MAX_RECORD_FILE_BYTES,
         "an encoded module record (its maximum encoded size)",
     )?;
     let rec = record::decode(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;

@@ -1,5 +1,5 @@
 //! `modrob record image FILE.toml#MODULE --format hex|bin -o OUT`: a module's record region image
-//! for a flasher (see [`crate::image::record_region_image`]).
+//! for a flasher (see [`modrob_lab::image::record_region_image`]).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -9,7 +9,7 @@ use clap::Args;
 use firmware::layout::{RECORD_LEN, RECORD_START};
 use protocol::record::printable;
 
-use crate::image::{self, Format};
+use modrob_lab::image::{self, Format};
 
 /// The chip name probe-rs knows the board's MCU by.
 pub const PROBE_RS_CHIP: &str = "STM32G474RETx";

@@ -21,7 +21,7 @@ use sim::plant::PlantConfig;
 use sim::socketcand::{RealtimeOptions, SocketcandServer, serve_realtime};
 use sim::trace::CandumpWriter;
 
-use crate::characterization::load_assembly;
+use modrob_records::characterization::load_assembly;
 
 /// Node-IDs at power-on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -77,9 +77,11 @@ pub struct SimArgs {
 fn duration_arg(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
     match s {
         None => Ok(None),
-        Some(v) if v > 0.0 => crate::input::duration_from_secs(v, crate::input::MAX_DURATION_S)
-            .map(Some)
-            .map_err(|e| anyhow::anyhow!("--duration: {e}")),
+        Some(v) if v > 0.0 => {
+            modrob_records::input::duration_from_secs(v, modrob_records::input::MAX_DURATION_S)
+                .map(Some)
+                .map_err(|e| anyhow::anyhow!("--duration: {e}"))
+        }
         Some(v) => anyhow::bail!("--duration {v}: must be a positive number of seconds"),
     }
 }

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::model::AssemblyArgs;
-use crate::model::urdf::to_urdf;
+use modrob_model::urdf::to_urdf;
 
 #[derive(Debug, clap::Args)]
 pub struct UrdfArgs {

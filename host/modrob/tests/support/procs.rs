@@ -23,7 +23,7 @@ pub fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 /// The bundled characterization file.
 pub fn modules() -> String {
-    host::cli::model::default_modules().display().to_string()
+    modrob_records::default_modules().display().to_string()
 }
 
 /// An arm name unique to this test process: services of parallel test binaries never meet.
@@ -144,17 +144,17 @@ impl Drop for Proc {
 
 /// Reads the arm's published state directly over iceoryx2 (an observer independent of the
 /// bus's own event lines).
-pub fn observe_state(arm: &str, timeout: Duration) -> host::rt::payload::JointState {
+pub fn observe_state(arm: &str, timeout: Duration) -> modrob_rt::payload::JointState {
     use iceoryx2::prelude::*;
-    host::rt::services::quiet_iceoryx_log();
+    modrob_rt::services::quiet_iceoryx_log();
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-    let name: ServiceName = host::rt::services::service_name(arm, "state")
+    let name: ServiceName = modrob_rt::services::service_name(arm, "state")
         .as_str()
         .try_into()
         .unwrap();
     let svc = node
         .service_builder(&name)
-        .publish_subscribe::<host::rt::payload::JointState>()
+        .publish_subscribe::<modrob_rt::payload::JointState>()
         .subscriber_max_buffer_size(1)
         .enable_safe_overflow(true)
         .history_size(0)

@@ -1,7 +1,7 @@
 //! `modrob bench commission [--json]`: commissioning an assembly (default LWA-4P assembly I,
 //! 9 modules) on the simulated 1 Mbit/s bus — bus time against the lower bound of
-//! `host::commission::bound`, frames, host CPU time (synthesis included, the simulated modules
-//! excluded: see `host::commission::link`). Each configuration is run `--runs` times on fresh
+//! `modrob_canopen::commission::bound`, frames, host CPU time (synthesis included, the simulated modules
+//! excluded: see `modrob_canopen::commission::link`). Each configuration is run `--runs` times on fresh
 //! assemblies; bus time and frames are deterministic, CPU time is reported as median and max.
 //! Build with `--release`.
 
@@ -13,10 +13,11 @@ use protocol::wire::lss::LssAddress;
 use serde::Serialize;
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
-use crate::characterization::load_assembly;
 use crate::cli::commission::load_known;
-use crate::commission::bound::lower_bound;
-use crate::commission::{CommissionOptions, commission};
+use modrob_canopen::commission::bound::lower_bound;
+use modrob_canopen::commission::{CommissionOptions, commission};
+use modrob_lab::sim_bus::SimBus;
+use modrob_records::characterization::load_assembly;
 
 #[derive(Debug, clap::Args)]
 pub struct BenchCommissionArgs {
@@ -87,7 +88,7 @@ pub fn run(a: BenchCommissionArgs) -> anyhow::Result<ExitCode> {
                     ..AssemblyOptions::default()
                 },
             )?;
-            let c = commission(&mut asm, &opts)?;
+            let c = commission(&mut SimBus(&mut asm), &opts)?;
             cpu.push(c.timing.cpu_ms);
             wall.push(c.timing.wall_ms);
             last = Some(c);

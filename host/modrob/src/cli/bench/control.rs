@@ -1,6 +1,6 @@
 //! `modrob bench control`: ns per control cycle of each law on the 6-DoF LWA-4P (assembly I,
 //! model built through the record path), and simulated seconds per wall second of the direct
-//! plant mode ([`crate::experiment::run`]).
+//! plant mode ([`modrob_lab::experiment::run`]).
 //!
 //! Method: 256 states along the paper's trajectory with small deterministic offsets (position
 //! ±10 mrad, velocity ±0.1 rad/s) are generated up front; each law is warmed up, then timed in
@@ -18,9 +18,9 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::control::{JointState, PaperTrajectory, Reference};
-use crate::experiment::{self, ControlStep, ControllerChoice, ExperimentSpec, step};
-use crate::model::{Model, ModelDynamics, SynthesisOptions};
+use modrob_lab::experiment::{self, ControlStep, ControllerChoice, ExperimentSpec, step};
+use modrob_model::control::{JointState, PaperTrajectory, Reference};
+use modrob_model::{Model, ModelDynamics, SynthesisOptions};
 
 #[derive(Debug, clap::Args)]
 pub struct BenchControlArgs {
@@ -143,11 +143,11 @@ pub fn run(a: BenchControlArgs) -> anyhow::Result<ExitCode> {
     }
     let plant = experiment::build_plant(&spec)?;
     let resolution: Vec<f64> = (0..n).map(|j| plant.encoder_resolution(j)).collect();
-    let mut kalman = crate::control::KinematicKalmanFilter::new(
+    let mut kalman = modrob_model::control::KinematicKalmanFilter::new(
         0.002,
         &resolution
             .iter()
-            .map(|&r| crate::control::KalmanTuning::new(r, spec.kalman_jerk_psd))
+            .map(|&r| modrob_model::control::KalmanTuning::new(r, spec.kalman_jerk_psd))
             .collect::<Vec<_>>(),
     )?;
     figures.push(time(|i| {

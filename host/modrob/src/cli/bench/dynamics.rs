@@ -15,7 +15,7 @@ use protocol::record::JointType;
 use serde::Serialize;
 
 use crate::cli::model::AssemblyArgs;
-use crate::model::{self as m, Model, SynthesisOptions, Workspace, crba, kinematics, rnea};
+use modrob_model::{self as m, Model, SynthesisOptions, Workspace, crba, kinematics, rnea};
 
 #[derive(Debug, clap::Args)]
 pub struct BenchDynamicsArgs {

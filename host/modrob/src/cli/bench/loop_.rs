@@ -19,10 +19,11 @@ use sim::assembly::{AssemblyOptions, SimAssembly};
 
 use crate::cli::bus::{CanArgs, PlantArgs, RtArgs, canopen_arm, sim_arm};
 use crate::cli::commission::Known;
-use crate::rt::arm::{ArmSide, BusSpec};
-use crate::rt::bus_cycle::{self, BusOptions};
-use crate::rt::clock::{self, Pacing};
-use crate::rt::control_loop::ControllerKind;
+use modrob_lab::sim_bus::SimBus;
+use modrob_rt::arm::{ArmSide, BusSpec};
+use modrob_rt::bus_cycle::{self, BusOptions};
+use modrob_rt::clock::{self, Pacing};
+use modrob_rt::control_loop::ControllerKind;
 
 #[derive(Debug, clap::Args)]
 pub struct BenchLoopArgs {
@@ -85,7 +86,7 @@ struct Baseline {
 fn baseline(rate: u32, duration: f64, pacing: Pacing) -> Baseline {
     let period = 1_000_000_000 / u64::from(rate.max(1));
     let n = (duration * f64::from(rate)).round() as u64;
-    let mut h = crate::rt::histogram::Histogram::new(100, 1_000_000);
+    let mut h = modrob_rt::histogram::Histogram::new(100, 1_000_000);
     let mut late = 0;
     let t0 = clock::now_ns() + period;
     for k in 0..n {
@@ -188,7 +189,7 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
             (asm, rec, Box::new(arm))
         }
         ArmSideArg::Can => {
-            let records = crate::characterization::load_assembly(&modules, &a.assembly)?;
+            let records = modrob_records::characterization::load_assembly(&modules, &a.assembly)?;
             let asm = SimAssembly::new(
                 &records,
                 AssemblyOptions {
@@ -211,8 +212,14 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
                 seed: 1,
                 bounds: crate::cli::commission::BoundArgs::default(),
             };
-            let (rec, arm, event) =
-                canopen_arm(asm, &arm_name, &can, a.rate, true, &Known::default())?;
+            let (rec, arm, event) = canopen_arm(
+                SimBus(asm),
+                &arm_name,
+                &can,
+                a.rate,
+                true,
+                &Known::default(),
+            )?;
             crate::errln!("{event}");
             (a.assembly.clone(), rec, Box::new(arm))
         }
@@ -236,7 +243,10 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
     ])
     .args([
         "--duration",
-        &format!("{}", (a.duration + 10.0).min(crate::input::MAX_DURATION_S)),
+        &format!(
+            "{}",
+            (a.duration + 10.0).min(modrob_records::input::MAX_DURATION_S)
+        ),
     ])
     // A measuring run rides out stalls of the machine instead of stopping at 100 ms.
     .args(["--stall-timeout-ms", "5000"])

@@ -21,8 +21,9 @@ use protocol::wire::CanFrame;
 use sim::assembly::{AssemblyOptions, NodeIds, SimAssembly};
 use sim::plant::PlantConfig;
 
-use crate::bus::CanBus;
-use crate::characterization::load_assembly;
+use modrob_canopen::bus::CanBus;
+use modrob_lab::sim_bus::SimBus;
+use modrob_records::characterization::load_assembly;
 
 #[derive(Debug, clap::Args)]
 pub struct BenchSimArgs {
@@ -87,7 +88,7 @@ pub fn run(args: BenchSimArgs) -> anyhow::Result<ExitCode> {
     }
     let records = load_assembly(&args.modules, &args.assembly)?;
     let plant = (!args.no_plant).then(|| PlantConfig::nominal(&records));
-    let mut asm = SimAssembly::new(
+    let mut asm = SimBus(SimAssembly::new(
         &records,
         AssemblyOptions {
             seed: args.seed,
@@ -95,7 +96,7 @@ pub fn run(args: BenchSimArgs) -> anyhow::Result<ExitCode> {
             plant,
             ..AssemblyOptions::default()
         },
-    )?;
+    )?);
     let joints: Vec<u8> = records
         .iter()
         .enumerate()

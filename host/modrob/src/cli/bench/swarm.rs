@@ -1,5 +1,5 @@
 //! `modrob bench swarm [--seeds N] [--first S] [--jobs J]`: the seeded swarm campaign of
-//! `host::swarm` over many seeds — the outcome table (count per outcome), the record-write
+//! `modrob_lab::swarm` over many seeds — the outcome table (count per outcome), the record-write
 //! results, and every violating seed with its fault mix and replay command. Exit status 1 if
 //! any seed violated an invariant. Build with `--release` for large N.
 
@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant as WallInstant;
 
-use crate::characterization::CharacterizationFile;
-use crate::swarm::{run_seeds, table};
+use modrob_lab::swarm::{run_seeds, table};
+use modrob_records::characterization::CharacterizationFile;
 
 #[derive(Debug, clap::Args)]
 pub struct BenchSwarmArgs {

@@ -2,7 +2,7 @@
 //! block download to 0x1F50:1) on the simulated 1 Mbit/s bus (exact bit timing, stuff bits
 //! included), against the bound of its bytes at 7 per block segment.
 //!
-//! Method: assembly I boots with stored node-IDs (no plant); `host::update::update` updates node 1
+//! Method: assembly I boots with stored node-IDs (no plant); `modrob_update::update` updates node 1
 //! (a joint) with an image of `--bytes` bytes (512 header bytes + program); the bus times are
 //! those of the simulated bus's clock. The bound: ⌈bytes / 7⌉ segments, each a frame with 8 data
 //! bytes at its unstuffed length (47 + 64 = 111 bits), plus one block acknowledgement (111 bits)
@@ -15,8 +15,9 @@ use protocol::cob::NodeId;
 use protocol::time::Duration;
 use sim::assembly::{AssemblyOptions, NodeIds, SimAssembly, sim_program};
 
-use crate::characterization::load_assembly;
-use crate::update::{SoftwareId, UpdateOptions, pack, update};
+use modrob_lab::sim_bus::SimBus;
+use modrob_records::characterization::load_assembly;
+use modrob_update::{SoftwareId, UpdateOptions, pack, update};
 
 #[derive(Debug, clap::Args)]
 pub struct BenchUpdateArgs {
@@ -55,7 +56,7 @@ pub fn run(a: BenchUpdateArgs) -> anyhow::Result<ExitCode> {
         ..UpdateOptions::real_bus()
     };
     let wall = std::time::Instant::now();
-    let r = update(&mut asm, node, &image, &opts, &mut |_, _| {})?;
+    let r = update(&mut SimBus(&mut asm), node, &image, &opts, &mut |_, _| {})?;
     let wall = wall.elapsed();
     let bytes = image.len() as u64;
     let segments = bytes.div_ceil(7);

@@ -11,7 +11,7 @@ use anyhow::Context;
 use clap::Args;
 
 use crate::cli::record_image::probe_rs_command;
-use crate::image::{self, Format};
+use modrob_lab::image::{self, Format};
 
 /// Largest ELF read, bytes (the board's whole flash is 512 KiB; a debug-info ELF is larger).
 const MAX_ELF_BYTES: u64 = 256 * 1024 * 1024;
@@ -38,7 +38,7 @@ pub struct ImageArgs {
 }
 
 pub fn run(a: ImageArgs) -> anyhow::Result<ExitCode> {
-    let elf = crate::input::read_limited(&a.elf, MAX_ELF_BYTES, "firmware ELF files")?;
+    let elf = modrob_records::input::read_limited(&a.elf, MAX_ELF_BYTES, "firmware ELF files")?;
     let chunks =
         image::elf_flash_chunks(&elf).map_err(|e| anyhow::anyhow!("{}: {e}", a.elf.display()))?;
     let (base, bin) = image::to_bin(&chunks);

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
-use crate::update::{MAX_IMAGE_LEN, SoftwareId, check_image, pack};
+use modrob_update::{MAX_IMAGE_LEN, SoftwareId, check_image, pack};
 
 #[derive(Debug, clap::Args)]
 pub struct PackArgs {
@@ -20,7 +20,7 @@ pub struct PackArgs {
     #[arg(long)]
     pub version: SoftwareId,
     /// Vendor-ID (0x1018:1; decimal or 0x hex).
-    #[arg(long, value_parser = parse_u32, default_value_t = crate::characterization::DEFAULT_VENDOR_ID)]
+    #[arg(long, value_parser = parse_u32, default_value_t = modrob_records::characterization::DEFAULT_VENDOR_ID)]
     pub vendor_id: u32,
     /// Output file.
     #[arg(short = 'o', long)]
@@ -39,8 +39,9 @@ pub fn parse_u32(s: &str) -> Result<u32, String> {
 }
 
 pub fn run(a: PackArgs) -> anyhow::Result<ExitCode> {
-    let program = crate::input::read_limited(&a.program, MAX_IMAGE_LEN as u64, "firmware programs")
-        .with_context(|| format!("reading the program {}", a.program.display()))?;
+    let program =
+        modrob_records::input::read_limited(&a.program, MAX_IMAGE_LEN as u64, "firmware programs")
+            .with_context(|| format!("reading the program {}", a.program.display()))?;
     let capacity = firmware::update::UpdateLayout::capacity(&sim::assembly::SIM_UPDATE_LAYOUT);
     if program.len() as u64 > u64::from(capacity) {
         anyhow::bail!(

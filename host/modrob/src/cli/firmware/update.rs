@@ -10,9 +10,10 @@ use protocol::cob::NodeId;
 use protocol::time::Duration;
 use sim::assembly::{AssemblyOptions, NodeIds, SimAssembly};
 
-use crate::bus::socketcand::SocketcandBus;
-use crate::bus::{BusAddr, CanBus};
-use crate::update::{MAX_IMAGE_LEN, SoftwareId, UpdateOptions, UpdateReport, check_image, update};
+use modrob_canopen::bus::socketcand::SocketcandBus;
+use modrob_canopen::bus::{BusAddr, CanBus};
+use modrob_lab::sim_bus::SimBus;
+use modrob_update::{MAX_IMAGE_LEN, SoftwareId, UpdateOptions, UpdateReport, check_image, update};
 
 #[derive(Debug, clap::Args)]
 pub struct UpdateArgs {
@@ -88,10 +89,11 @@ fn run_on<B: CanBus + ?Sized>(
 }
 
 pub fn run(a: UpdateArgs) -> anyhow::Result<ExitCode> {
-    crate::rt::bus_cycle::install_signal_handlers();
+    modrob_rt::bus_cycle::install_signal_handlers();
     let addr: BusAddr = a.bus.parse().with_context(|| format!("--bus {}", a.bus))?;
     let node = NodeId::new(a.node).context("--node")?;
-    let image = crate::input::read_limited(&a.image, MAX_IMAGE_LEN as u64, "update images")?;
+    let image =
+        modrob_records::input::read_limited(&a.image, MAX_IMAGE_LEN as u64, "update images")?;
     let hdr = check_image(&image).with_context(|| format!("{}", a.image.display()))?;
     crate::errln!(
         "image {}: version {}, product code {}, program {} bytes",
@@ -109,7 +111,7 @@ pub fn run(a: UpdateArgs) -> anyhow::Result<ExitCode> {
     }
     match &addr {
         BusAddr::Sim { file, assembly } => {
-            let records = crate::characterization::load_assembly(file, assembly)?;
+            let records = modrob_records::characterization::load_assembly(file, assembly)?;
             let mut asm = SimAssembly::new(
                 &records,
                 AssemblyOptions {
@@ -133,10 +135,10 @@ pub fn run(a: UpdateArgs) -> anyhow::Result<ExitCode> {
             // Let the modules boot.
             let t = asm.now() + Duration::from_millis(20);
             asm.client().advance_until(t);
-            run_on(&mut asm, node, &image, &opts)
+            run_on(&mut SimBus(&mut asm), node, &image, &opts)
         }
         BusAddr::SocketCan { iface } => {
-            let mut bus = crate::bus::socketcan::SocketCanBus::open(iface)?;
+            let mut bus = modrob_canopen::bus::socketcan::SocketCanBus::open(iface)?;
             run_on(&mut bus, node, &image, &opts)
         }
         BusAddr::Socketcand {
