@@ -32,7 +32,7 @@
 //! Every record limit is enforced: the record has no "unlimited" value (validation requires finite
 //! limits, `lower_limit < upper_limit`, `velocity_limit > 0`); a continuous joint is described by
 //! a wide range (the LWA-4P file gives ±π and, without a data-sheet value, the conservative default
-//! velocity limit of `host::characterization`).
+//! velocity limit of `modrob_records::characterization`).
 
 use core::f32::consts::TAU;
 use core::time::Duration;

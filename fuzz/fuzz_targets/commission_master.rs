@@ -1,4 +1,4 @@
-//! The host's commissioning master (`host::commission::commission`) over a scripted bus whose
+//! The host's commissioning master (`modrob_canopen::commission::commission`) over a scripted bus whose
 //! received frames come from the fuzzer; virtual time advances per frame.
 //!
 //! Input: `[cfg, ops…]`. `cfg` bit 0: ordered (Fastscan with serials 1001..=1003) instead of chain
@@ -21,8 +21,8 @@
 //! module, node-IDs 1, 2, … in order and a model with as many joints as joint modules.
 #![no_main]
 
-use host::bus::{BusError, CanBus};
-use host::commission::{Addressing, CommissionOptions, commission};
+use modrob_canopen::bus::{BusError, CanBus};
+use modrob_canopen::commission::{Addressing, CommissionOptions, commission};
 use libfuzzer_sys::fuzz_target;
 use protocol::record::ModuleKind;
 use protocol::time::{Duration, Instant};

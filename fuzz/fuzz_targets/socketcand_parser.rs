@@ -1,6 +1,6 @@
 //! socketcand text parsing, both ends: the bounded element scanner (`protocol::socketcand`), the
 //! server's `send` parser (`sim::socketcand::parse_send`) and the client's frame parser
-//! (`host::bus::socketcand::parse_frame_msg`), over arbitrary bytes.
+//! (`modrob_canopen::bus::socketcand::parse_frame_msg`), over arbitrary bytes.
 //!
 //! Input: `[stride, f0, f1, …, rest…]`: the first 16 bytes also describe one frame for the round
 //! trips; the whole input is the byte stream.
@@ -12,7 +12,7 @@
 #![no_main]
 
 use embedded_can::{ExtendedId, Frame, Id, StandardId};
-use host::bus::socketcand::{format_send, parse_frame_msg};
+use modrob_canopen::bus::socketcand::{format_send, parse_frame_msg};
 use libfuzzer_sys::fuzz_target;
 use protocol::socketcand::{MAX_ELEMENT, Piece, Scanner};
 use protocol::wire::CanFrame;

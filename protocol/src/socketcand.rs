@@ -1,6 +1,6 @@
 //! socketcand's text framing: the `< … >` elements both ends of a socketcand TCP connection
 //! exchange (the simulator's server `sim::socketcand`, the host's client
-//! `host::bus::socketcand`).
+//! `modrob_canopen::bus::socketcand`).
 //!
 //! [`Scanner`] cuts a byte stream into elements with a fixed buffer: no allocation, O(n) in the
 //! input, memory bounded by [`MAX_ELEMENT`] whatever arrives.

@@ -368,7 +368,7 @@ impl Device for ClientDevice {
 /// The host's endpoint on a simulated bus, in virtual time. Owns the [`World`]; every wait of the
 /// host advances the simulation, so host code written against a real bus drives the simulation.
 ///
-/// Its methods mirror `host::bus::CanBus` (`send`, `recv(deadline)`, `now`).
+/// Its methods mirror `modrob_canopen::bus::CanBus` (`send`, `recv(deadline)`, `now`).
 pub struct SimBusClient {
     world: World,
     q: Rc<RefCell<ClientQueues>>,
