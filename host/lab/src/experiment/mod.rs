@@ -31,7 +31,8 @@
 //! loop's one-period latency in the direct mode (measured: the two agree within 0.4 % RMS).
 //!
 //! Modules: [`spec`] (what runs), [`step`] (the reusable control cycle), [`trace`] (per-cycle
-//! record, CSV), [`plot`] (SVG figures), [`figures`] (Fig. 6–8 as functions).
+//! record, CSV), [`plot`] (SVG figures), [`figures`] (Fig. 6–8 as functions), [`tracking`] (the
+//! full stack's closed loop over the simulated bus), [`full`] (the full-stack mode of a spec).
 
 pub mod figures;
 pub mod full;
