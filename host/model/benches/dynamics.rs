@@ -1,5 +1,5 @@
 //! Criterion benchmarks of the model algorithms on LWA-4P assembly I (built through the record
-//! path with `characterization::load_assembly`). `cargo bench -p host --bench dynamics`.
+//! path with `characterization::load_assembly`). `cargo bench -p modrob-model --bench dynamics`.
 
 use std::hint::black_box;
 use std::path::Path;
