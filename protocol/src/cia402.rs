@@ -35,6 +35,10 @@ pub mod obj {
     pub const MOTOR_RATED_TORQUE: u16 = 0x6076;
     /// Torque actual value, I16 ro (‰ of 0x6076).
     pub const TORQUE_ACTUAL: u16 = 0x6077;
+    /// Software position limit, RECORD: sub 1 min, sub 2 max position, I32 (increments).
+    pub const SOFTWARE_POSITION_LIMIT: u16 = 0x607D;
+    /// Max profile velocity, U32 (increments/s).
+    pub const MAX_PROFILE_VELOCITY: u16 = 0x607F;
     /// Supported drive modes, U32 ro (bit 9 = CST).
     pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
 }

@@ -28,6 +28,8 @@ pub mod code {
     pub const DATA_SET: u16 = 0x6300;
     /// Sensor (encoder).
     pub const SENSOR: u16 = 0x7300;
+    /// Communication, generic (modrob: left operational while the drive was enabled).
+    pub const COMMUNICATION: u16 = 0x8100;
     /// CAN overrun (objects lost).
     pub const CAN_OVERRUN: u16 = 0x8110;
     /// CAN in error passive mode.
@@ -38,6 +40,8 @@ pub mod code {
     pub const BUS_OFF_RECOVERED: u16 = 0x8140;
     /// PDO not processed due to length error.
     pub const PDO_LENGTH: u16 = 0x8210;
+    /// RPDO timeout (CiA 301 0x8250; modrob: no torque command within the command deadline).
+    pub const RPDO_TIMEOUT: u16 = 0x8250;
     /// Following error (CiA 402 position/velocity deviation).
     pub const FOLLOWING_ERROR: u16 = 0x8611;
     /// Reference limit (CiA 402 positioning controller): a joint beyond its record's position

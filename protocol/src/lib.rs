@@ -20,6 +20,7 @@ pub mod lss;
 pub mod nmt;
 pub mod od;
 pub mod pdo;
+pub mod profile;
 pub mod record;
 pub mod sdo;
 pub mod socketcand;
