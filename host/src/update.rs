@@ -16,9 +16,9 @@
 
 use std::fmt;
 
-use firmware::od::{self, flash_status as fs};
 use firmware::update::{HEADER_LEN, IMAGE_OFFSET, ImageHeader, crc32};
 use protocol::cob::{self, NodeId};
+use protocol::profile::{self as od, flash_status as fs};
 use protocol::sdo::AbortCode;
 use protocol::sdo::client::{ClientConfig, Mode};
 use protocol::time::Duration;

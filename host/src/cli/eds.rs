@@ -1,6 +1,6 @@
 //! `modrob eds --modules FILE.toml --module NAME`: the module's EDS (CiA 306), generated from the
-//! firmware's object dictionary table [`firmware::od::OBJECTS`] — the same table its SDO server
-//! checks every access against — and the module's identity from the characterization file.
+//! device profile's object table [`protocol::profile::OBJECTS`] — the table the firmware's SDO
+//! server checks every access against — and the module's identity from the characterization file.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -64,7 +64,7 @@ pub fn eds_text(file: &Path, module: &str) -> anyhow::Result<String> {
             names.join(", ")
         );
     };
-    Ok(write_eds(&device_info(rec), firmware::od::OBJECTS))
+    Ok(write_eds(&device_info(rec), protocol::profile::OBJECTS))
 }
 
 pub fn run(args: EdsArgs) -> anyhow::Result<ExitCode> {

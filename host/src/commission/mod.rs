@@ -58,6 +58,7 @@ pub mod watch;
 use std::time::Instant as WallInstant;
 
 use protocol::cob::NodeId;
+use protocol::profile;
 use protocol::record::{self, MAX_ENCODED_LEN, ModuleKind, ModuleRecord};
 use protocol::sdo::client::{ClientConfig, Mode};
 use protocol::time::Duration;
@@ -69,16 +70,6 @@ pub use watch::{Change, WatchOptions, WatchOutcome, watch};
 
 use crate::bus::CanBus;
 use crate::model::{Model, SynthesisOptions};
-
-/// Object indices the master uses.
-pub mod objects {
-    /// Consumer heartbeat time (sub 1: `node << 16 | ms`).
-    pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
-    /// Producer heartbeat time, ms (U16).
-    pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
-    /// The module record (DOMAIN).
-    pub const RECORD: u16 = 0x2000;
-}
 
 /// How node-IDs are assigned.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -521,12 +512,12 @@ fn attempt_once<B: CanBus + ?Sized>(
                 &mut link,
                 a.node,
                 opts.sdo,
-                objects::PRODUCER_HEARTBEAT,
+                profile::PRODUCER_HEARTBEAT,
                 0,
                 &v.to_le_bytes(),
             )
             .map_err(|e| {
-                CommissionError::sdo(Phase::Configure, a, objects::PRODUCER_HEARTBEAT, 0, e)
+                CommissionError::sdo(Phase::Configure, a, profile::PRODUCER_HEARTBEAT, 0, e)
             })?;
         }
         if let Some((host, t)) = opts.host_heartbeat {
@@ -536,12 +527,12 @@ fn attempt_once<B: CanBus + ?Sized>(
                 &mut link,
                 a.node,
                 opts.sdo,
-                objects::CONSUMER_HEARTBEAT,
+                profile::CONSUMER_HEARTBEAT,
                 1,
                 &v.to_le_bytes(),
             )
             .map_err(|e| {
-                CommissionError::sdo(Phase::Configure, a, objects::CONSUMER_HEARTBEAT, 1, e)
+                CommissionError::sdo(Phase::Configure, a, profile::CONSUMER_HEARTBEAT, 1, e)
             })?;
         }
     }
@@ -624,7 +615,7 @@ fn read_identity<B: CanBus + ?Sized>(
             link,
             node,
             cfg,
-            0x1018,
+            profile::IDENTITY,
             i as u8 + 1,
             Mode::Segmented,
             &mut b,
@@ -804,7 +795,7 @@ impl<'o> Uploader<'o> {
             link,
             a.node,
             self.opts.sdo,
-            objects::RECORD,
+            profile::RECORD,
             0,
             Mode::Block,
             &mut self.buf,
@@ -812,7 +803,7 @@ impl<'o> Uploader<'o> {
         let pause = link.now() - t0;
         link.restore_bound(outer, pause);
         let (len, n) =
-            r.map_err(|e| CommissionError::sdo(Phase::Upload, a, objects::RECORD, 0, e))?;
+            r.map_err(|e| CommissionError::sdo(Phase::Upload, a, profile::RECORD, 0, e))?;
         if n.retries > 0 {
             self.notes.push(format!(
                 "node {} (serial {serial}): record upload retried {} time(s)",

@@ -4,13 +4,14 @@
 use protocol::cia402::DriveState;
 use protocol::cob::NodeId;
 use protocol::pdo::{TorqueGroup, torque_rpdo_mapping};
+use protocol::profile::{self, status};
 use protocol::time::Instant;
 use protocol::wire::CanFrame;
 
 use super::sdo::{Sdo, zero_feed};
 use super::{
     CycleStats, CyclicError, CyclicMaster, CyclicOptions, Group, Joint, TpdoLayout, choose_layout,
-    cycle_budget, objects, status,
+    cycle_budget,
 };
 use crate::bus::CanBus;
 use crate::commission::Commissioned;
@@ -30,11 +31,13 @@ fn joint_list(c: &Commissioned) -> Vec<(NodeId, u32, protocol::record::JointData
 
 fn refusal_reason(status: u32) -> Option<&'static str> {
     match status & status::RECORD_MASK {
-        0 => {}
-        1 => return Some("no record stored"),
-        2 => return Some("record storage unreadable"),
-        3 => return Some("stored record does not decode (version, CRC, layout)"),
-        4 => return Some("record fails validation"),
+        status::RECORD_VALID => {}
+        status::RECORD_MISSING => return Some("no record stored"),
+        status::RECORD_UNREADABLE => return Some("record storage unreadable"),
+        status::RECORD_UNDECODABLE => {
+            return Some("stored record does not decode (version, CRC, layout)");
+        }
+        status::RECORD_INVALID => return Some("record fails validation"),
         _ => return Some("unknown record status"),
     }
     (status & status::TORQUE_REFUSED != 0).then_some("module refuses torque")
@@ -82,12 +85,7 @@ pub fn configure<B: CanBus + ?Sized>(
     let mut node_joint = [0u8; 128];
     for (j, (node, serial, data)) in list.iter().enumerate() {
         let rated = f64::from(data.rated_torque);
-        let limit = f64::from(data.torque_limit);
-        let max_permille = if rated > 0.0 {
-            (1000.0 * limit / rated).floor().clamp(0.0, 32767.0) as i16
-        } else {
-            0
-        };
+        let max_permille = profile::max_command_permille(f64::from(data.torque_limit), rated);
         node_joint[usize::from(node.get())] = (j + 1) as u8;
         joints.push(Joint {
             node: *node,
@@ -137,7 +135,7 @@ pub fn configure<B: CanBus + ?Sized>(
     );
     // 1. Refusals first: nothing is written to any module before every joint passed.
     for jt in &joints {
-        let st = s.read_u32(jt.node, jt.serial, objects::MODULE_STATUS, 0, 4)?;
+        let st = s.read_u32(jt.node, jt.serial, profile::STATUS, 0, 4)?;
         if let Some(reason) = refusal_reason(st) {
             return Err(CyclicError::RecordRefused {
                 node: jt.node.get(),
@@ -146,7 +144,7 @@ pub fn configure<B: CanBus + ?Sized>(
                 reason,
             });
         }
-        let serial = s.read_u32(jt.node, jt.serial, objects::IDENTITY, 4, 4)?;
+        let serial = s.read_u32(jt.node, jt.serial, profile::IDENTITY, 4, 4)?;
         if serial != jt.serial {
             return Err(CyclicError::SerialMismatch {
                 node: jt.node.get(),
@@ -161,54 +159,54 @@ pub fn configure<B: CanBus + ?Sized>(
     }
     for (j, jt) in joints.iter_mut().enumerate() {
         let (n, sn) = (jt.node, jt.serial);
-        let cpr = s.read_u32(n, sn, objects::COUNTS_PER_REV, 0, 4)?;
+        let cpr = s.read_u32(n, sn, profile::COUNTS_PER_REV, 0, 4)?;
         jt.counts_per_rev = cpr.max(1);
         let g = &groups[j / TorqueGroup::JOINTS_PER_FRAME];
         let slot = (j - g.first) as u8;
         s.write(
             n,
             sn,
-            objects::RPDO1_COMM,
+            profile::RPDO1_COMM,
             1,
             &u32::from(g.cob_id).to_le_bytes(),
         )?;
-        s.write(n, sn, objects::RPDO1_COMM, 2, &[1])?;
-        s.write(n, sn, objects::RPDO1_MAP, 0, &[0])?;
+        s.write(n, sn, profile::RPDO1_COMM, 2, &[1])?;
+        s.write(n, sn, profile::RPDO1_MAP, 0, &[0])?;
         let map = torque_rpdo_mapping(slot);
         for (k, e) in map.entries().iter().enumerate() {
             s.write(
                 n,
                 sn,
-                objects::RPDO1_MAP,
+                profile::RPDO1_MAP,
                 k as u8 + 1,
                 &e.to_u32().to_le_bytes(),
             )?;
         }
-        s.write(n, sn, objects::RPDO1_MAP, 0, &[map.entries().len() as u8])?;
-        s.write(n, sn, objects::TPDO1_COMM, 2, &[1])?;
-        s.write(n, sn, objects::TPDO1_MAP, 0, &[0])?;
+        s.write(n, sn, profile::RPDO1_MAP, 0, &[map.entries().len() as u8])?;
+        s.write(n, sn, profile::TPDO1_COMM, 2, &[1])?;
+        s.write(n, sn, profile::TPDO1_MAP, 0, &[0])?;
         s.write(
             n,
             sn,
-            objects::TPDO1_MAP,
+            profile::TPDO1_MAP,
             1,
-            &objects::MAP_POSITION.to_le_bytes(),
+            &profile::MAP_POSITION.to_le_bytes(),
         )?;
         let count = match layout {
             TpdoLayout::PositionVelocity => {
                 s.write(
                     n,
                     sn,
-                    objects::TPDO1_MAP,
+                    profile::TPDO1_MAP,
                     2,
-                    &objects::MAP_VELOCITY.to_le_bytes(),
+                    &profile::MAP_VELOCITY.to_le_bytes(),
                 )?;
                 2u8
             }
             TpdoLayout::PositionOnly => 1u8,
         };
-        s.write(n, sn, objects::TPDO1_MAP, 0, &[count])?;
-        s.write(n, sn, objects::MODES_OF_OPERATION, 0, &[10])?;
+        s.write(n, sn, profile::TPDO1_MAP, 0, &[count])?;
+        s.write(n, sn, profile::MODES_OF_OPERATION, 0, &[10])?;
     }
     // 3. Host heartbeat consumer, heartbeat on, NMT start.
     let consumer =
@@ -217,7 +215,7 @@ pub fn configure<B: CanBus + ?Sized>(
         s.write(
             jt.node,
             jt.serial,
-            objects::CONSUMER_HEARTBEAT,
+            profile::CONSUMER_HEARTBEAT,
             1,
             &consumer.to_le_bytes(),
         )?;
@@ -238,7 +236,7 @@ pub fn configure<B: CanBus + ?Sized>(
             let _ = s.write(
                 jt.node,
                 jt.serial,
-                objects::CONTROLWORD,
+                profile::CONTROLWORD,
                 0,
                 &0u16.to_le_bytes(),
             );
@@ -281,12 +279,12 @@ pub(super) fn enable_all<B: CanBus + ?Sized>(
             s.write(
                 jt.node,
                 jt.serial,
-                objects::CONTROLWORD,
+                profile::CONTROLWORD,
                 0,
                 &cw.to_le_bytes(),
             )?;
         }
-        let sw = s.read_u32(jt.node, jt.serial, objects::STATUSWORD, 0, 2)? as u16;
+        let sw = s.read_u32(jt.node, jt.serial, profile::STATUSWORD, 0, 2)? as u16;
         if DriveState::from_statusword(sw) != Some(DriveState::OperationEnabled) {
             return Err(CyclicError::NotEnabled {
                 node: jt.node.get(),

@@ -3,6 +3,7 @@
 
 use protocol::emcy::Emcy;
 use protocol::pdo::TorqueGroup;
+use protocol::profile;
 use protocol::record::JointType;
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
@@ -10,9 +11,7 @@ use protocol::wire::bit_time::frame_bits;
 
 use super::configure::enable_all;
 use super::sdo::{Sdo, zero_feed};
-use super::{
-    CycleBudget, CycleStats, CyclicError, CyclicMaster, Group, JointSample, TpdoLayout, objects,
-};
+use super::{CycleBudget, CycleStats, CyclicError, CyclicMaster, Group, JointSample, TpdoLayout};
 use crate::bus::CanBus;
 
 /// Total time bound of [`CyclicMaster::stop`], bus clock: well inside the 1 s in which a
@@ -81,11 +80,7 @@ impl CyclicMaster {
     /// The ‰ value sent for `tau` N·m on joint `j` (module docs: rounding and clamping).
     pub fn permille(&self, j: usize, tau: f64) -> i16 {
         let jt = &self.joints[j];
-        if jt.rated_nm <= 0.0 {
-            return 0;
-        }
-        let m = f64::from(jt.max_permille);
-        (1000.0 * tau / jt.rated_nm).round().clamp(-m, m) as i16
+        profile::permille_from_nm(tau, jt.rated_nm).clamp(-jt.max_permille, jt.max_permille)
     }
 
     /// The largest ‰ command of joint `j` (the record's torque limit in ‰ of rated torque).
@@ -417,7 +412,7 @@ impl CyclicMaster {
                 if let Err(e) = s.write(
                     jt.node,
                     jt.serial,
-                    objects::CONTROLWORD,
+                    profile::CONTROLWORD,
                     0,
                     &cw.to_le_bytes(),
                 ) && first.is_none()
@@ -448,14 +443,14 @@ impl CyclicMaster {
                 s.write(
                     jt.node,
                     jt.serial,
-                    objects::CONTROLWORD,
+                    profile::CONTROLWORD,
                     0,
                     &0x00u16.to_le_bytes(),
                 )?;
                 s.write(
                     jt.node,
                     jt.serial,
-                    objects::CONTROLWORD,
+                    profile::CONTROLWORD,
                     0,
                     &0x80u16.to_le_bytes(),
                 )?;
@@ -468,7 +463,7 @@ impl CyclicMaster {
                 let _ = s.write(
                     jt.node,
                     jt.serial,
-                    objects::CONTROLWORD,
+                    profile::CONTROLWORD,
                     0,
                     &0u16.to_le_bytes(),
                 );
@@ -509,21 +504,21 @@ impl CyclicMaster {
                 s.write(
                     jt.node,
                     jt.serial,
-                    objects::CONTROLWORD,
+                    profile::CONTROLWORD,
                     0,
                     &0x02u16.to_le_bytes(),
                 )?;
                 s.write(
                     jt.node,
                     jt.serial,
-                    objects::CONTROLWORD,
+                    profile::CONTROLWORD,
                     0,
                     &0x00u16.to_le_bytes(),
                 )?;
                 s.write(
                     jt.node,
                     jt.serial,
-                    objects::CONSUMER_HEARTBEAT,
+                    profile::CONSUMER_HEARTBEAT,
                     1,
                     &0u32.to_le_bytes(),
                 )

@@ -39,7 +39,8 @@
 //!
 //! Torque conversion (N·m → ‰ of the record's rated torque, the unit of 0x6071):
 //! `p = round(1000 τ / τ_rated)` (half away from zero), clamped to
-//! `±min(32767, ⌊1000 τ_limit / τ_rated⌋)` so the firmware never sees more than the record's
+//! `±min(32767, ⌊1000 τ_limit / τ_rated⌋)` ([`protocol::profile::permille_from_nm`],
+//! [`protocol::profile::max_command_permille`]) so the firmware never sees more than the record's
 //! torque limit. Quantization: ≤ ½ ‰ of τ_rated, i.e. `τ_rated / 2000` N·m.
 //!
 //! ## TPDO: position + velocity, or position only
@@ -99,42 +100,6 @@ pub use master::STOP_BOUND;
 
 #[cfg(doc)]
 use crate::commission::Commissioned;
-
-/// Object indices the master writes or reads.
-pub mod objects {
-    /// Consumer heartbeat time, sub 1.
-    pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
-    /// Identity, sub 4 = serial.
-    pub const IDENTITY: u16 = 0x1018;
-    /// RPDO1 communication (sub 1 COB-ID, sub 2 transmission type).
-    pub const RPDO1_COMM: u16 = 0x1400;
-    /// RPDO1 mapping.
-    pub const RPDO1_MAP: u16 = 0x1600;
-    /// TPDO1 communication.
-    pub const TPDO1_COMM: u16 = 0x1800;
-    /// TPDO1 mapping.
-    pub const TPDO1_MAP: u16 = 0x1A00;
-    /// Module status (modrob firmware).
-    pub const MODULE_STATUS: u16 = 0x2004;
-    /// Encoder counts per revolution, joint side.
-    pub const COUNTS_PER_REV: u16 = 0x2006;
-    /// Controlword.
-    pub const CONTROLWORD: u16 = 0x6040;
-    /// Statusword.
-    pub const STATUSWORD: u16 = 0x6041;
-    /// Modes of operation.
-    pub const MODES_OF_OPERATION: u16 = 0x6060;
-    /// Position actual value mapping entry (i32).
-    pub const MAP_POSITION: u32 = 0x6064_0020;
-    /// Velocity actual value mapping entry (i32).
-    pub const MAP_VELOCITY: u32 = 0x606C_0020;
-}
-
-/// Bits of 0x2004 the master checks (mirrors `firmware::od::status`).
-mod status {
-    pub const RECORD_MASK: u32 = 0xF;
-    pub const TORQUE_REFUSED: u32 = 1 << 4;
-}
 
 /// Options of [`configure`].
 #[derive(Clone, Debug, PartialEq)]

@@ -158,7 +158,9 @@ pub fn run_tracking_with(
     let mut max_torque = vec![0.0f64; n];
     let mut max_applied = vec![0.0f64; n];
     let mut max_quant = vec![0.0f64; n];
-    let permille_nm: Vec<f64> = (0..n).map(|j| master.rated_torque(j) / 1000.0).collect();
+    let permille_nm: Vec<f64> = (0..n)
+        .map(|j| protocol::profile::nm_from_permille(1, master.rated_torque(j)))
+        .collect();
     let mut sat_cycles = vec![0u64; n];
     let mut law_sat_prev = vec![0u64; n];
     let mut tau_model = vec![0.0; n];

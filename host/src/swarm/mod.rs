@@ -554,7 +554,7 @@ fn commission_label(e: &CommissionError) -> Outcome {
         CommissionError::Synthesis(_) => return Outcome::RefusedRecord("synthesis refused".into()),
         CommissionError::Sdo {
             phase,
-            index: 0x2000,
+            index: protocol::profile::RECORD,
             failure: crate::commission::sdo::SdoFailure::Server { .. },
             ..
         } => {
@@ -712,11 +712,11 @@ impl Run {
         };
         let staged = step(
             &mut link,
-            firmware::od::UNLOCK,
+            protocol::profile::UNLOCK,
             0,
-            &firmware::od::UNLOCK_KEY.to_le_bytes(),
+            &protocol::profile::UNLOCK_KEY.to_le_bytes(),
         )
-        .and_then(|_| step(&mut link, crate::commission::objects::RECORD, 0, &new));
+        .and_then(|_| step(&mut link, protocol::profile::RECORD, 0, &new));
         drop(link);
         let saved = match staged {
             Ok(()) => {
@@ -741,9 +741,9 @@ impl Run {
                 let mut link = Link::new(&mut self.bus);
                 step(
                     &mut link,
-                    firmware::od::STORE,
+                    protocol::profile::STORE,
                     1,
-                    &firmware::od::SAVE_SIGNATURE.to_le_bytes(),
+                    &protocol::profile::SAVE_SIGNATURE.to_le_bytes(),
                 )
                 .is_ok()
             }

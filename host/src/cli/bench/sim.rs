@@ -15,6 +15,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use protocol::cob::NodeId;
 use protocol::pdo::TorqueGroup;
+use protocol::profile;
 use protocol::sdo::client::{ClientConfig, ClientEvent, Mode, SdoClient};
 use protocol::time::Duration;
 use protocol::wire::CanFrame;
@@ -112,9 +113,9 @@ pub fn run(args: BenchSimArgs) -> anyhow::Result<ExitCode> {
             sdo_write(&mut asm, n, 0x1A00, 1, &0x6064_0020u32.to_le_bytes())?;
             sdo_write(&mut asm, n, 0x1A00, 0, &[1])?;
         }
-        sdo_write(&mut asm, n, 0x6060, 0, &[10])?;
-        sdo_write(&mut asm, n, 0x6040, 0, &6u16.to_le_bytes())?;
-        sdo_write(&mut asm, n, 0x6040, 0, &0xFu16.to_le_bytes())?;
+        sdo_write(&mut asm, n, profile::MODES_OF_OPERATION, 0, &[10])?;
+        sdo_write(&mut asm, n, profile::CONTROLWORD, 0, &6u16.to_le_bytes())?;
+        sdo_write(&mut asm, n, profile::CONTROLWORD, 0, &0xFu16.to_le_bytes())?;
     }
     // Torque group frames covering the joints (zero torque).
     let mut groups: Vec<(u16, usize)> = Vec::new();
