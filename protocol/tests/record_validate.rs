@@ -577,3 +577,54 @@ fn printable_escapes_control_characters() {
     assert_eq!(printable("x\ny").to_string(), "x\\u{a}y");
     assert_eq!(printable("a\\b").to_string(), "a\\\\b");
 }
+
+#[test]
+fn a_validated_record_is_built_only_from_a_valid_one() {
+    use protocol::record::{Plausibility, ValidatedRecord};
+    let v = ValidatedRecord::new(joint_record()).unwrap();
+    assert_eq!(v.record(), &joint_record());
+    assert_eq!(v.identity.serial, 1001);
+    assert_eq!(v.bounds(), Plausibility::HARD);
+
+    let mut bad = joint_record();
+    joint_mut(&mut bad).joint.gear_ratio = f32::NAN;
+    let e = ValidatedRecord::new(bad).unwrap_err();
+    assert_eq!((e.serial, e.field), (1001, "joint.gear_ratio"));
+
+    // PB1.1's distal part is 3.9 kg: fine within the hard 1000 kg, refused within 3 kg.
+    let light = Plausibility {
+        max_length_m: 10.0,
+        max_mass_kg: 3.0,
+    };
+    let e = ValidatedRecord::within(joint_record(), &light).unwrap_err();
+    assert_eq!((e.serial, e.field), (1001, "distal.mass"));
+}
+
+#[test]
+fn a_validated_record_is_checked_again_only_against_tighter_bounds() {
+    use protocol::record::{Plausibility, ValidatedRecord};
+    let light = Plausibility {
+        max_length_m: 10.0,
+        max_mass_kg: 3.0,
+    };
+    let heavy = Plausibility {
+        max_length_m: 10.0,
+        max_mass_kg: 5.0,
+    };
+    // Validated within the hard bounds: a 3 kg bound is tighter, the 3.9 kg part fails it.
+    let v = ValidatedRecord::new(joint_record()).unwrap();
+    let e = v.check_within(&light).unwrap_err();
+    assert_eq!((e.serial, e.field), (1001, "distal.mass"));
+    assert!(v.check_within(&heavy).is_ok());
+    // Validated within 5 kg: the hard bounds (wider) need no new check.
+    let v = ValidatedRecord::within(joint_record(), &heavy).unwrap();
+    assert_eq!(v.bounds(), heavy);
+    assert!(v.check_within(&Plausibility::HARD).is_ok());
+    // A bound wider than the hard one is the hard one.
+    let wide = Plausibility {
+        max_length_m: 1e9,
+        max_mass_kg: 1e9,
+    };
+    assert!(Plausibility::HARD.implies(&wide) && wide.implies(&Plausibility::HARD));
+    assert!(light.implies(&heavy) && !heavy.implies(&light));
+}

@@ -26,7 +26,7 @@
 //!    during the scan, right after its module booted, while the stuck-high probe of that
 //!    position is outstanding — the probe's window would otherwise be idle bus time (the
 //!    `Timing` phases report that time as upload time);
-//! 5. **synthesis** — [`Model::from_records`] (paper §III);
+//! 5. **synthesis** — [`Model::from_validated`] (paper §III);
 //! 6. **configure** — heartbeat producer time (0x1017) and, if asked, the consumer time of the
 //!    host's heartbeat (0x1016:1) on every module. The PDO mappings are left at the firmware
 //!    defaults, which already are the mapping the real-time loop uses (RPDO1 = the torque group
@@ -59,7 +59,7 @@ use std::time::Instant as WallInstant;
 
 use protocol::cob::NodeId;
 use protocol::profile;
-use protocol::record::{self, MAX_ENCODED_LEN, ModuleKind, ModuleRecord};
+use protocol::record::{self, MAX_ENCODED_LEN, ModuleKind, ModuleRecord, ValidatedRecord};
 use protocol::sdo::client::{ClientConfig, Mode};
 use protocol::time::Duration;
 
@@ -482,7 +482,7 @@ fn attempt_once<B: CanBus + ?Sized>(
     up.catch_up(&mut link, &assigned)?;
     up.absorb_boot_ups(&mut link, &assigned, Phase::Upload)?;
     notes.append(&mut up.notes);
-    let (modules, records): (Vec<ModuleInfo>, Vec<ModuleRecord>) = up.done.drain(..).unzip();
+    let (modules, records): (Vec<ModuleInfo>, Vec<ValidatedRecord>) = up.done.drain(..).unzip();
     phase_done("upload", &link, &mut phases, -interleaved);
 
     if opts.addressing == Addressing::Chain
@@ -497,7 +497,11 @@ fn attempt_once<B: CanBus + ?Sized>(
     }
 
     // 5. synthesis
-    let model = Model::from_records(&records, &opts.synthesis)?;
+    let model = Model::from_validated(&records, &opts.synthesis)?;
+    let records: Vec<ModuleRecord> = records
+        .into_iter()
+        .map(ValidatedRecord::into_record)
+        .collect();
     phase_done("synthesis", &link, &mut phases, 0.0);
 
     // 6. configuration
@@ -732,7 +736,7 @@ struct Uploader<'o> {
     opts: &'o CommissionOptions,
     buf: Vec<u8>,
     /// Modules done, chain order.
-    done: Vec<(ModuleInfo, ModuleRecord)>,
+    done: Vec<(ModuleInfo, ValidatedRecord)>,
     /// Addressed nodes whose boot-up was seen.
     booted: Vec<NodeId>,
     /// Retries and fallbacks.
@@ -783,7 +787,7 @@ impl<'o> Uploader<'o> {
         &mut self,
         link: &mut Link<'_, B>,
         a: &Assigned,
-    ) -> Result<(ModuleInfo, ModuleRecord), CommissionError> {
+    ) -> Result<(ModuleInfo, ValidatedRecord), CommissionError> {
         let serial = a.address.serial;
         // Its own bound; time spent here does not count against the addressing bound.
         let t0 = link.now();
@@ -824,7 +828,7 @@ impl<'o> Uploader<'o> {
             len,
             reason,
         })?;
-        record::validate(&rec).map_err(|error| CommissionError::Invalid {
+        let rec = ValidatedRecord::new(rec).map_err(|error| CommissionError::Invalid {
             node: a.node.get(),
             serial,
             error,

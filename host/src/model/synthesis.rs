@@ -5,7 +5,7 @@
 use nalgebra::{Matrix3, Matrix4, Vector3};
 use protocol::record::{
     self as record, INERTIA_REL_TOL, JointModule, JointType, LinkModule, ModuleBody, ModuleRecord,
-    Plausibility, ValidationError, printable,
+    Plausibility, ValidatedRecord, ValidationError, printable,
 };
 
 use super::arm::{Body, DhRow, JointInfo, Link, Model};
@@ -16,7 +16,7 @@ pub const EPS: f64 = 1e-3;
 /// Relative bound of the FK consistency check (§4), times L.
 pub const CONSISTENCY_REL: f64 = 1e-6;
 
-/// Options of [`Model::from_records`].
+/// Options of [`Model::from_validated`] and [`Model::from_records`].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SynthesisOptions {
     /// Warn (log + [`Model::warnings`]) instead of refusing the assembly when the D-H table
@@ -52,23 +52,10 @@ pub enum SynthesisError {
         serial: u32,
         position: usize,
     },
-    #[error("module {name} (serial {serial}): field `{field}` is not a finite number ({value})")]
-    NotFinite {
-        name: String,
-        serial: u32,
-        field: &'static str,
-        value: f32,
-    },
-    #[error("module {name} (serial {serial}): field `{field}` must not be negative ({value})")]
-    Negative {
-        name: String,
-        serial: u32,
-        field: &'static str,
-        value: f32,
-    },
     #[error("kinematic consistency check failed: {0}")]
     Inconsistent(String),
-    /// A record breaks a validation rule or its plausible range (see [`record::validate_within`]).
+    /// A record breaks a validation rule or its plausible range ([`record::validate_within`], the
+    /// one record validation; message: module name, serial, field).
     #[error("{0}")]
     Record(ValidationError),
     /// A synthesized body is not physical or not plausible; torque must not be enabled from it.
@@ -90,140 +77,6 @@ struct JointEntry<'a> {
     rec: &'a ModuleRecord,
     jm: &'a JointModule,
     after: Vec<&'a LinkModule>,
-}
-
-fn check_finite(rec: &ModuleRecord, field: &'static str, v: f32) -> Result<(), SynthesisError> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(SynthesisError::NotFinite {
-            name: rec.name.to_string(),
-            serial: rec.identity.serial,
-            field,
-            value: v,
-        })
-    }
-}
-
-fn check_nonneg(rec: &ModuleRecord, field: &'static str, v: f32) -> Result<(), SynthesisError> {
-    check_finite(rec, field, v)?;
-    if v < 0.0 {
-        return Err(SynthesisError::Negative {
-            name: rec.name.to_string(),
-            serial: rec.identity.serial,
-            field,
-            value: v,
-        });
-    }
-    Ok(())
-}
-
-fn check_mass(
-    rec: &ModuleRecord,
-    prefix: &'static [&'static str; 9],
-    mp: &protocol::record::MassProperties,
-) -> Result<(), SynthesisError> {
-    check_nonneg(rec, prefix[0], mp.mass)?;
-    for (k, v) in mp.com.iter().enumerate() {
-        check_finite(rec, prefix[1 + k], *v)?;
-    }
-    let i = &mp.inertia;
-    for (k, v) in [i.xx, i.yy, i.zz, i.xy, i.xz, i.yz].iter().enumerate() {
-        check_finite(rec, prefix[4 + k.min(4)], *v)?;
-    }
-    Ok(())
-}
-
-const PROX_MASS: [&str; 9] = [
-    "proximal.mass",
-    "proximal.com[0]",
-    "proximal.com[1]",
-    "proximal.com[2]",
-    "proximal.inertia",
-    "",
-    "",
-    "",
-    "",
-];
-const DIST_MASS: [&str; 9] = [
-    "distal.mass",
-    "distal.com[0]",
-    "distal.com[1]",
-    "distal.com[2]",
-    "distal.inertia",
-    "",
-    "",
-    "",
-    "",
-];
-const LINK_MASS: [&str; 9] = [
-    "link.mass",
-    "link.com[0]",
-    "link.com[1]",
-    "link.com[2]",
-    "link.inertia",
-    "",
-    "",
-    "",
-    "",
-];
-
-fn validate(rec: &ModuleRecord) -> Result<(), SynthesisError> {
-    match &rec.body {
-        ModuleBody::Joint(j) => {
-            for (pre, part, mass_names) in [
-                ("proximal", &j.proximal, &PROX_MASS),
-                ("distal", &j.distal, &DIST_MASS),
-            ] {
-                let k = &part.kinematics;
-                let names: [&'static str; 5] = if pre == "proximal" {
-                    [
-                        "proximal.a",
-                        "proximal.alpha",
-                        "proximal.p",
-                        "proximal.n",
-                        "proximal.delta",
-                    ]
-                } else {
-                    [
-                        "distal.a",
-                        "distal.alpha",
-                        "distal.p",
-                        "distal.n",
-                        "distal.delta",
-                    ]
-                };
-                for (name, v) in names.iter().zip([k.a, k.alpha, k.p, k.n, k.delta]) {
-                    check_finite(rec, name, v)?;
-                }
-                check_mass(rec, mass_names, &part.mass)?;
-            }
-            let d = &j.joint;
-            check_finite(rec, "joint.delta", d.delta)?;
-            check_finite(rec, "joint.lower_limit", d.lower_limit)?;
-            check_finite(rec, "joint.upper_limit", d.upper_limit)?;
-            check_nonneg(rec, "joint.velocity_limit", d.velocity_limit)?;
-            check_nonneg(rec, "joint.torque_limit", d.torque_limit)?;
-            check_nonneg(rec, "joint.rotor_inertia", d.rotor_inertia)?;
-            check_nonneg(rec, "joint.gear_ratio", d.gear_ratio)?;
-            check_nonneg(rec, "joint.viscous_friction", d.viscous_friction)?;
-            check_nonneg(rec, "joint.coulomb_friction", d.coulomb_friction)?;
-        }
-        ModuleBody::Link(l) | ModuleBody::EndEffector(l) => {
-            for (name, v) in [
-                ("link.a", l.a),
-                ("link.alpha", l.alpha),
-                ("link.p", l.p),
-                ("link.n", l.n),
-                ("link.delta_in", l.delta_in),
-                ("link.delta_out", l.delta_out),
-            ] {
-                check_finite(rec, name, v)?;
-            }
-            check_mass(rec, &LINK_MASS, &l.mass)?;
-        }
-    }
-    Ok(())
 }
 
 /// The rotation φ that turns the x axis of `f` (= F'_i) onto the D-H common normal (§3 cases).
@@ -288,10 +141,32 @@ fn joint_motion(jm: &JointModule, q: f64) -> Matrix4<f64> {
 }
 
 impl Model {
-    /// Synthesize the model of the assembly whose module records are `records`, base first.
+    /// Synthesize the model of the assembly whose validated module records are `records`, base
+    /// first. A record validated within wider plausible ranges than
+    /// [`SynthesisOptions::plausibility`] is checked against those too
+    /// ([`ValidatedRecord::check_within`]); synthesis itself only checks the *assembly* (an
+    /// end-effector last, at least one joint, physical bodies, the FK consistency).
     ///
     /// Errors name the offending module (name, serial, field) or, for the FK consistency check,
     /// the two joints of the first deviating D-H row. Nothing is half-built: on error no model.
+    pub fn from_validated(
+        records: &[ValidatedRecord],
+        opts: &SynthesisOptions,
+    ) -> Result<Model, SynthesisError> {
+        if records.is_empty() {
+            return Err(SynthesisError::Empty);
+        }
+        for r in records {
+            r.check_within(&opts.plausibility)
+                .map_err(SynthesisError::Record)?;
+        }
+        let refs: Vec<&ModuleRecord> = records.iter().map(ValidatedRecord::record).collect();
+        Self::synthesize(&refs, opts)
+    }
+
+    /// [`Model::from_validated`] of records not validated yet: each is validated first
+    /// ([`record::validate_within`] with [`SynthesisOptions::plausibility`]), the first invalid
+    /// one refuses the assembly with [`SynthesisError::Record`].
     pub fn from_records(
         records: &[ModuleRecord],
         opts: &SynthesisOptions,
@@ -300,21 +175,21 @@ impl Model {
             return Err(SynthesisError::Empty);
         }
         for r in records {
-            validate(r)?;
             record::validate_within(r, &opts.plausibility).map_err(SynthesisError::Record)?;
         }
-        Self::synthesize(records, opts)
+        let refs: Vec<&ModuleRecord> = records.iter().collect();
+        Self::synthesize(&refs, opts)
     }
 
-    /// Synthesis proper, after the per-record checks; ends with the whole-model check.
+    /// Synthesis proper, after the per-record validation; ends with the whole-model check.
     fn synthesize(
-        records: &[ModuleRecord],
+        records: &[&ModuleRecord],
         opts: &SynthesisOptions,
     ) -> Result<Model, SynthesisError> {
         // Split the chain: leading links, then joints each with the links that follow them.
         let mut leading: Vec<&LinkModule> = Vec::new();
         let mut joints: Vec<JointEntry> = Vec::new();
-        for (pos, rec) in records.iter().enumerate() {
+        for (pos, &rec) in records.iter().enumerate() {
             match &rec.body {
                 ModuleBody::Joint(jm) => joints.push(JointEntry {
                     rec,
@@ -806,7 +681,8 @@ mod plausibility_tests {
         // issue's record gives body 2 a CoM ~1e38 m away and a negative inertia about it.
         let mut recs = lwa4p_i();
         set_l1_a(&mut recs, 3e38);
-        match Model::synthesize(&recs, &SynthesisOptions::default()) {
+        let refs: Vec<&ModuleRecord> = recs.iter().collect();
+        match Model::synthesize(&refs, &SynthesisOptions::default()) {
             Err(e @ SynthesisError::ImplausibleBody { .. }) => {
                 let msg = e.to_string();
                 let SynthesisError::ImplausibleBody { body, modules, .. } = &e else {
@@ -822,7 +698,9 @@ mod plausibility_tests {
             other => panic!("{other:?}"),
         }
         // The unmodified assembly passes the same check.
-        assert!(Model::synthesize(&lwa4p_i(), &SynthesisOptions::default()).is_ok());
+        let recs = lwa4p_i();
+        let refs: Vec<&ModuleRecord> = recs.iter().collect();
+        assert!(Model::synthesize(&refs, &SynthesisOptions::default()).is_ok());
     }
 
     #[test]
@@ -842,6 +720,33 @@ mod plausibility_tests {
             }
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn validated_records_are_checked_against_tighter_synthesis_bounds() {
+        // Validated within the hard bounds; the options' 3 kg bound refuses PB1.1's 3.9 kg
+        // distal part as `from_records` does. The same records synthesize with the defaults.
+        let validated: Vec<ValidatedRecord> = lwa4p_i()
+            .into_iter()
+            .map(|r| ValidatedRecord::new(r).unwrap())
+            .collect();
+        let opts = SynthesisOptions {
+            plausibility: Plausibility {
+                max_length_m: 10.0,
+                max_mass_kg: 3.0,
+            },
+            ..SynthesisOptions::default()
+        };
+        match Model::from_validated(&validated, &opts) {
+            Err(SynthesisError::Record(e)) => {
+                assert_eq!((e.serial, e.field), (1001, "distal.mass"), "{e}")
+            }
+            other => panic!("{other:?}"),
+        }
+        let direct = Model::from_records(&lwa4p_i(), &SynthesisOptions::default()).unwrap();
+        let model = Model::from_validated(&validated, &SynthesisOptions::default()).unwrap();
+        assert_eq!(model.dof(), direct.dof());
+        assert!(Model::from_validated(&[], &SynthesisOptions::default()).is_err());
     }
 
     fn body(mass: f64, com: [f64; 3], ic: [f64; 3]) -> Body {

@@ -44,8 +44,8 @@ pub use encode::{
 pub use validate::{
     INERTIA_REL_TOL, MAX_ANGLE_RAD, MAX_CURRENT_A, MAX_GEAR_RATIO, MAX_REVOLUTE_TRAVEL_RAD,
     MAX_ROTOR_INERTIA_KG_M2, MAX_TORQUE_CONSTANT, MAX_TORQUE_NM, MAX_VELOCITY_RAD_S,
-    MAX_VISCOUS_FRICTION, Plausibility, Printable, Reason, ValidationError, is_printable_char,
-    printable, validate, validate_each, validate_each_within, validate_within,
+    MAX_VISCOUS_FRICTION, Plausibility, Printable, Reason, ValidatedRecord, ValidationError,
+    is_printable_char, printable, validate, validate_each, validate_each_within, validate_within,
 };
 
 /// Format version written as the first byte of every encoded record.

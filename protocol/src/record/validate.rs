@@ -63,6 +63,24 @@ impl Plausibility {
     }
 }
 
+impl Plausibility {
+    /// The bounds [`validate_within`] applies for `self`: each clamped to [`Plausibility::HARD`]
+    /// (a bound that is not positive, or wider than the hard one, is the hard one).
+    pub fn effective(&self) -> Plausibility {
+        Plausibility {
+            max_length_m: clamp_bound(self.max_length_m, Plausibility::HARD.max_length_m),
+            max_mass_kg: clamp_bound(self.max_mass_kg, Plausibility::HARD.max_mass_kg),
+        }
+    }
+
+    /// Does a record within `self` lie within `other` as well (every effective bound of `self`
+    /// at most that of `other`)?
+    pub fn implies(&self, other: &Plausibility) -> bool {
+        let (a, b) = (self.effective(), other.effective());
+        a.max_length_m <= b.max_length_m && a.max_mass_kg <= b.max_mass_kg
+    }
+}
+
 impl Default for Plausibility {
     fn default() -> Self {
         Plausibility::HARD
@@ -219,6 +237,74 @@ impl fmt::Display for ValidationError {
 
 impl core::error::Error for ValidationError {}
 
+/// A module record that passed [`validate_within`]: the only way to build one is
+/// [`ValidatedRecord::new`] or [`ValidatedRecord::within`], so a function taking a
+/// `ValidatedRecord` (the host's model synthesis) needs no checks of its own. Derefs to the
+/// [`ModuleRecord`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct ValidatedRecord {
+    record: ModuleRecord,
+    bounds: Plausibility,
+}
+
+impl ValidatedRecord {
+    /// Validate `record` against the rules and [`Plausibility::HARD`].
+    pub fn new(record: ModuleRecord) -> Result<ValidatedRecord, ValidationError> {
+        ValidatedRecord::within(record, &Plausibility::HARD)
+    }
+
+    /// Validate `record` against the rules and the plausible ranges `bounds` (clamped to
+    /// [`Plausibility::HARD`], [`validate_within`]).
+    pub fn within(
+        record: ModuleRecord,
+        bounds: &Plausibility,
+    ) -> Result<ValidatedRecord, ValidationError> {
+        validate_within(&record, bounds)?;
+        Ok(ValidatedRecord {
+            record,
+            bounds: bounds.effective(),
+        })
+    }
+
+    /// The record.
+    pub fn record(&self) -> &ModuleRecord {
+        &self.record
+    }
+
+    /// The record, giving up the proof of validity.
+    pub fn into_record(self) -> ModuleRecord {
+        self.record
+    }
+
+    /// The (effective) plausible ranges the record was validated within.
+    pub fn bounds(&self) -> Plausibility {
+        self.bounds
+    }
+
+    /// Check the record against `bounds` too: nothing to do when it was validated within bounds
+    /// at least as tight, else [`validate_within`] (the same rules, the tighter ranges).
+    pub fn check_within(&self, bounds: &Plausibility) -> Result<(), ValidationError> {
+        if self.bounds.implies(bounds) {
+            Ok(())
+        } else {
+            validate_within(&self.record, bounds)
+        }
+    }
+}
+
+impl core::ops::Deref for ValidatedRecord {
+    type Target = ModuleRecord;
+    fn deref(&self) -> &ModuleRecord {
+        &self.record
+    }
+}
+
+impl AsRef<ModuleRecord> for ValidatedRecord {
+    fn as_ref(&self) -> &ModuleRecord {
+        &self.record
+    }
+}
+
 /// Check `rec` against the rules and [`Plausibility::HARD`]; the first problem found is returned.
 pub fn validate(rec: &ModuleRecord) -> Result<(), ValidationError> {
     validate_within(rec, &Plausibility::HARD)
@@ -251,10 +337,7 @@ pub fn validate_each_within(
     bounds: &Plausibility,
     mut f: impl FnMut(ValidationError),
 ) {
-    let b = Plausibility {
-        max_length_m: clamp_bound(bounds.max_length_m, Plausibility::HARD.max_length_m),
-        max_mass_kg: clamp_bound(bounds.max_mass_kg, Plausibility::HARD.max_mass_kg),
-    };
+    let b = bounds.effective();
     let mut report = |field: &'static str, reason: Reason| {
         f(ValidationError {
             serial: rec.identity.serial,
