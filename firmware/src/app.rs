@@ -56,35 +56,48 @@
 //! Nothing here allocates; every buffer is sized at compile time (two record buffers of
 //! [`protocol::record::MAX_ENCODED_LEN`] bytes, a 32-frame transmit queue).
 
+//!
+//! # Where what is
+//! * this module: [`Module`] — construction (power-on), the poll loop, frame dispatch, the
+//!   transmit queue, and acting on what a dictionary write changed ([`crate::od::Dict`]'s data,
+//!   reported as a typed change);
+//! * [`node`]: the CANopen node — NMT, LSS chain addressing (and its stored node-ID), heartbeat
+//!   producer and the host's heartbeat as consumer;
+//! * [`pdo`]: the PDO exchange — RPDO1 (torque, controlword) in, TPDO1 (position, velocity) out
+//!   on SYNC, the encoder sample;
+//! * [`safety`]: the safety reactions — fault, safe stop, EMCY, the power stage following the CiA
+//!   402 state ([`crate::drive::Cia402`]), the torque command path.
+
 use embedded_can::Error as _;
 use heapless::Deque;
-use protocol::cia402::{self, Command, ModeOfOperation};
+use protocol::cia402;
 use protocol::cob::{self, NodeId};
 use protocol::emcy::{self, Emcy};
 use protocol::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
-use protocol::lss::{LssEvent, LssMode, LssSlave};
-use protocol::nmt::{NmtEvent, NmtSlave, NmtState};
-use protocol::od::{self as pod, AbortCode, ObjectDictionary};
-use protocol::pdo::{
-    self, MappingEntry, PdoMapping, RpdoLatch, TorqueGroup, TpdoTrigger, TransmissionType,
-};
-use protocol::record::{self, Identity, MAX_ENCODED_LEN, ModuleName, ModuleRecord};
+use protocol::lss::{LssMode, LssSlave};
+use protocol::nmt::{NmtSlave, NmtState};
+use protocol::pdo::{PdoMapping, RpdoLatch, TpdoTrigger};
+use protocol::record::{self, Identity, MAX_ENCODED_LEN, ModuleRecord};
 use protocol::sdo::server::{SdoServer, ServerConfig};
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use protocol::wire::lss::LssAddress;
 
 use crate::boot::{RecordStatus, load_record};
-use crate::drive::{Drive, DriveFault, DriveState};
+use crate::drive::{Cia402, Drive, DriveState};
 use crate::hal::{Actuator, CanPort, Encoder, InputPin, NorFlash, OutputPin};
-use crate::od::{self, status};
+use crate::od::{self, Change, Dict, status};
 use crate::storage::RecordStore;
-use crate::update::{self, DfuWriter, DownloadError, ImageError, ImageHeader, Mark, UpdateLayout};
+use crate::update::{self, DfuWriter, Mark, UpdateLayout};
 
-/// EMCY error code "RPDO timeout" (CiA 301 table 21).
-pub const EMCY_RPDO_TIMEOUT: u16 = 0x8250;
-/// EMCY error code "device state" used when leaving operational with the drive enabled.
-pub const EMCY_STATE: u16 = 0x8100;
+mod node;
+mod pdo;
+mod safety;
+
+pub use node::write_stored_node_id;
+use node::{PLACEHOLDER_NODE, load_node_id};
+use pdo::round_i32;
+pub use safety::{EMCY_RPDO_TIMEOUT, EMCY_STATE};
 
 /// Where the record and the node configuration live in the module's flash (offsets in bytes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -174,651 +187,9 @@ pub fn record_status_code(s: &RecordStatus) -> u32 {
     }
 }
 
-// Change flags raised by dictionary writes, consumed by the module after each SDO frame.
-const CH_PRODUCER: u8 = 1 << 0;
-const CH_CONSUMER: u8 = 1 << 1;
-const CH_CONTROLWORD: u8 = 1 << 2;
-const CH_TORQUE: u8 = 1 << 3;
-const CH_PDO: u8 = 1 << 4;
-const CH_RESET: u8 = 1 << 5;
-const CH_STOPPED: u8 = 1 << 6;
-
 /// Delay between the SDO answer to a program start/reset (0x1F51) and the reset itself, so the
 /// answer is on the wire first.
 pub const PROGRAM_RESET_DELAY: Duration = Duration::from_millis(5);
-
-/// Config blob version stored in the config region: `[CONFIG_VERSION, node_id]`.
-const CONFIG_VERSION: u8 = 1;
-
-/// The object dictionary's data (see [`crate::od`] for the table and meaning).
-struct Dict<F: NorFlash> {
-    store: Option<RecordStore<F>>,
-    record: [u8; MAX_ENCODED_LEN],
-    record_len: usize,
-    staged: [u8; MAX_ENCODED_LEN],
-    staged_len: usize,
-    staged_ok: bool,
-    small: [u8; 8],
-    small_len: usize,
-    identity: Identity,
-    name: ModuleName,
-    status: u32,
-    error_register: u8,
-    producer_ms: u16,
-    consumer: u32,
-    rpdo_cob: u32,
-    rpdo_type: u8,
-    rpdo_map: [u32; 4],
-    rpdo_count: u8,
-    tpdo_cob: u32,
-    tpdo_type: u8,
-    tpdo_map: [u32; 4],
-    tpdo_count: u8,
-    unlocked: bool,
-    nmt: NmtState,
-    cia: cia402::Drive,
-    torque_allowed: bool,
-    target_torque: i16,
-    max_torque: u16,
-    rated_mnm: u32,
-    torque_actual: i16,
-    controlword: u16,
-    position: i32,
-    velocity: i32,
-    counts_per_rev: u32,
-    /// 0x607D:1, :2 — the record's position limits in encoder counts.
-    position_limits: [i32; 2],
-    /// 0x607F — the record's velocity limit in counts/s.
-    max_velocity: u32,
-    rx_overruns: u32,
-    /// The host heartbeat is lost: a fault reset cannot succeed until it is back.
-    host_lost: bool,
-    changes: u8,
-    /// Update slots ([`FlashLayout::update`]).
-    update: Option<UpdateLayout>,
-    /// 0x1F51: the application program runs (1) or is stopped for a download (0).
-    program_running: bool,
-    /// The 0x1F50 download in progress.
-    dfu: DfuWriter,
-    dfu_active: bool,
-    /// A downloaded and verified image waiting for "start".
-    dfu_ready: Option<ImageHeader>,
-    /// 0x1F56:1 — software identification of the running image (0: none known).
-    software_id: u32,
-    /// 0x1F57:1 — flash status ([`od::flash_status`]).
-    flash_status: u32,
-}
-
-fn le_value(b: &[u8]) -> u32 {
-    let mut w = [0u8; 4];
-    let n = b.len().min(4);
-    w[..n].copy_from_slice(&b[..n]);
-    u32::from_le_bytes(w)
-}
-
-impl<F: NorFlash> Dict<F> {
-    /// Bytes of a readable value; `scratch` holds scalars.
-    fn bytes<'a>(
-        &'a self,
-        index: u16,
-        sub: u8,
-        scratch: &'a mut [u8; 4],
-    ) -> Result<&'a [u8], AbortCode> {
-        let info = pod::find(od::OBJECTS, index, sub)?;
-        if !info.access.readable() {
-            return Err(AbortCode::WriteOnly);
-        }
-        let v: u32 = match (index, sub) {
-            (od::DEVICE_NAME, 0) => return Ok(self.name.as_bytes()),
-            (od::RECORD, 0) => {
-                if self.record_len == 0 {
-                    return Err(AbortCode::NoData);
-                }
-                return Ok(&self.record[..self.record_len]);
-            }
-            (od::DEVICE_TYPE, 0) => od::DEVICE_TYPE_VALUE,
-            (od::ERROR_REGISTER, 0) => u32::from(self.error_register),
-            (od::STORE, 0) | (od::CONSUMER_HEARTBEAT, 0) => 1,
-            (od::STORE, 1) => 1, // saves on command
-            (od::CONSUMER_HEARTBEAT, 1) => self.consumer,
-            (od::PRODUCER_HEARTBEAT, 0) => u32::from(self.producer_ms),
-            (od::IDENTITY, 0) => 4,
-            (od::IDENTITY, 1) => self.identity.vendor_id,
-            (od::IDENTITY, 2) => self.identity.product_code,
-            (od::IDENTITY, 3) => self.identity.revision,
-            (od::IDENTITY, 4) => self.identity.serial,
-            (od::RPDO1_COMM, 0) | (od::TPDO1_COMM, 0) => 2,
-            (od::RPDO1_COMM, 1) => self.rpdo_cob,
-            (od::RPDO1_COMM, 2) => u32::from(self.rpdo_type),
-            (od::RPDO1_MAP, 0) => u32::from(self.rpdo_count),
-            (od::RPDO1_MAP, s @ 1..=4) => self.rpdo_map[usize::from(s - 1)],
-            (od::TPDO1_COMM, 1) => self.tpdo_cob,
-            (od::TPDO1_COMM, 2) => u32::from(self.tpdo_type),
-            (od::TPDO1_MAP, 0) => u32::from(self.tpdo_count),
-            (od::TPDO1_MAP, s @ 1..=4) => self.tpdo_map[usize::from(s - 1)],
-            (od::RECORD_CRC, 0) => {
-                if self.record_len >= record::CRC_LEN {
-                    le_value(&self.record[self.record_len - record::CRC_LEN..self.record_len])
-                } else {
-                    0
-                }
-            }
-            (od::RECORD_VERSION, 0) => {
-                if self.record_len > 0 {
-                    u32::from(self.record[0])
-                } else {
-                    0
-                }
-            }
-            (od::UNLOCK, 0) => u32::from(self.unlocked),
-            (od::PROGRAM_DATA, 0)
-            | (od::PROGRAM_CONTROL, 0)
-            | (od::PROGRAM_SOFTWARE_ID, 0)
-            | (od::FLASH_STATUS, 0) => 1,
-            (od::PROGRAM_CONTROL, 1) => u32::from(self.program_running),
-            (od::PROGRAM_SOFTWARE_ID, 1) => self.software_id,
-            (od::FLASH_STATUS, 1) => self.flash_status(),
-            (od::STATUS, 0) => self.status,
-            (od::RX_OVERRUNS, 0) => self.rx_overruns,
-            (od::COUNTS_PER_REV, 0) => self.counts_per_rev,
-            (0x6040, 0) => u32::from(self.controlword),
-            (0x6041, 0) => u32::from(self.statusword()),
-            (0x6060, 0) | (0x6061, 0) => self.cia.mode().to_i8() as u8 as u32,
-            (0x6064, 0) => self.position as u32,
-            (0x606C, 0) => self.velocity as u32,
-            (0x6071, 0) => self.target_torque as u16 as u32,
-            (0x6072, 0) => u32::from(self.max_torque),
-            (0x6076, 0) => self.rated_mnm,
-            (0x6077, 0) => self.torque_actual as u16 as u32,
-            (0x607D, 0) => 2,
-            (0x607D, 1) => self.position_limits[0] as u32,
-            (0x607D, 2) => self.position_limits[1] as u32,
-            (0x607F, 0) => self.max_velocity,
-            _ => return Err(AbortCode::NoObject),
-        };
-        let n = info.data_type.size().unwrap_or(4).min(4);
-        *scratch = v.to_le_bytes();
-        Ok(&scratch[..n])
-    }
-
-    fn statusword(&self) -> u16 {
-        let warning = self.status & (status::HEARTBEAT_LOST | status::COMMAND_TIMEOUT) != 0;
-        self.cia.statusword(self.cia.power_enabled(), warning)
-    }
-
-    /// Value of a mapped object as a PDO value (low bits).
-    fn pdo_value(&self, e: MappingEntry) -> u64 {
-        let mut s = [0u8; 4];
-        match self.bytes(e.index, e.sub, &mut s) {
-            Ok(b) => u64::from(le_value(b)),
-            Err(_) => 0,
-        }
-    }
-
-    fn mapping(map: &[u32; 4], count: u8) -> Result<PdoMapping, AbortCode> {
-        let n = usize::from(count);
-        if n > 4 {
-            return Err(AbortCode::ValueTooHigh);
-        }
-        let mut e = [MappingEntry::from_u32(0); 4];
-        for (d, s) in e.iter_mut().zip(map.iter()) {
-            *d = MappingEntry::from_u32(*s);
-        }
-        PdoMapping::new(&e[..n]).map_err(|err| err.abort_code())
-    }
-
-    /// Check that `m` maps only PDO-mappable objects with matching lengths (`rx`: also writable).
-    fn check_mapping(m: &PdoMapping, rx: bool) -> Result<(), AbortCode> {
-        for e in m.entries() {
-            if e.is_dummy() {
-                if !rx {
-                    return Err(AbortCode::NotMappable);
-                }
-                continue;
-            }
-            let info = pod::find(od::OBJECTS, e.index, e.sub)?;
-            let ok_access = if rx {
-                info.access.writable()
-            } else {
-                info.access.readable()
-            };
-            let bits = info.data_type.size().map(|s| s * 8);
-            if !info.pdo_mappable || !ok_access || bits != Some(usize::from(e.bits)) {
-                return Err(AbortCode::NotMappable);
-            }
-        }
-        Ok(())
-    }
-
-    /// Commit a finished scalar download.
-    fn write_scalar(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), AbortCode> {
-        let info = pod::find(od::OBJECTS, index, sub)?;
-        let size = info.data_type.size().unwrap_or(0);
-        if data.len() > size {
-            return Err(AbortCode::LengthTooHigh);
-        }
-        if data.len() < size {
-            return Err(AbortCode::LengthTooLow);
-        }
-        let v = le_value(data);
-        match (index, sub) {
-            (od::STORE, 1) => {
-                if v != od::SAVE_SIGNATURE {
-                    return Err(AbortCode::CannotStore);
-                }
-                self.save()
-            }
-            (od::CONSUMER_HEARTBEAT, 1) => {
-                let node = (v >> 16) as u8;
-                if v & 0xFF00_0000 != 0 || (v & 0xFFFF != 0 && NodeId::new(node).is_none()) {
-                    return Err(AbortCode::InvalidValue);
-                }
-                self.consumer = v;
-                self.changes |= CH_CONSUMER;
-                Ok(())
-            }
-            (od::PRODUCER_HEARTBEAT, 0) => {
-                self.producer_ms = v as u16;
-                self.changes |= CH_PRODUCER;
-                Ok(())
-            }
-            (od::RPDO1_COMM, 1) => {
-                self.rpdo_cob = v;
-                self.changes |= CH_PDO;
-                Ok(())
-            }
-            (od::RPDO1_COMM, 2) => {
-                self.rpdo_type = v as u8;
-                self.changes |= CH_PDO;
-                Ok(())
-            }
-            (od::TPDO1_COMM, 1) => {
-                self.tpdo_cob = v;
-                self.changes |= CH_PDO;
-                Ok(())
-            }
-            (od::TPDO1_COMM, 2) => {
-                self.tpdo_type = v as u8;
-                self.changes |= CH_PDO;
-                Ok(())
-            }
-            (od::RPDO1_MAP, 0) => {
-                let m = Self::mapping(&self.rpdo_map, v as u8)?;
-                Self::check_mapping(&m, true)?;
-                self.rpdo_count = v as u8;
-                self.changes |= CH_PDO;
-                Ok(())
-            }
-            (od::TPDO1_MAP, 0) => {
-                let m = Self::mapping(&self.tpdo_map, v as u8)?;
-                Self::check_mapping(&m, false)?;
-                self.tpdo_count = v as u8;
-                self.changes |= CH_PDO;
-                Ok(())
-            }
-            (od::RPDO1_MAP, s @ 1..=4) | (od::TPDO1_MAP, s @ 1..=4) => {
-                let count = if index == od::RPDO1_MAP {
-                    self.rpdo_count
-                } else {
-                    self.tpdo_count
-                };
-                if count != 0 {
-                    // CiA 301: entries change only while sub 0 is 0.
-                    return Err(AbortCode::UnsupportedAccess);
-                }
-                let map = if index == od::RPDO1_MAP {
-                    &mut self.rpdo_map
-                } else {
-                    &mut self.tpdo_map
-                };
-                map[usize::from(s - 1)] = v;
-                Ok(())
-            }
-            (od::UNLOCK, 0) => {
-                if self.nmt != NmtState::PreOperational {
-                    return Err(AbortCode::CannotStoreDeviceState);
-                }
-                self.unlocked = v == od::UNLOCK_KEY;
-                if !self.unlocked {
-                    self.staged_ok = false;
-                }
-                Ok(())
-            }
-            (0x6040, 0) => {
-                let cw = v as u16;
-                let cmd = Command::decode(cw);
-                if (!self.torque_allowed || !self.program_running)
-                    && matches!(cmd, Command::SwitchOn | Command::EnableOperation)
-                {
-                    return Err(AbortCode::CannotStoreDeviceState);
-                }
-                self.controlword = cw;
-                if !self.host_lost {
-                    // Heartbeat back (or never lost); a command timeout is gone once noticed.
-                    self.cia.clear_fault_condition();
-                }
-                self.cia.handle_controlword(cw);
-                self.changes |= CH_CONTROLWORD;
-                Ok(())
-            }
-            (0x6060, 0) => {
-                let mode = ModeOfOperation::from_i8(v as u8 as i8);
-                if !matches!(
-                    mode,
-                    ModeOfOperation::CyclicSyncTorque | ModeOfOperation::None
-                ) {
-                    return Err(AbortCode::InvalidValue);
-                }
-                self.cia.set_mode(mode);
-                Ok(())
-            }
-            (0x6071, 0) => {
-                self.target_torque = v as u16 as i16;
-                self.changes |= CH_TORQUE;
-                Ok(())
-            }
-            (0x6072, 0) => {
-                self.max_torque = v as u16;
-                Ok(())
-            }
-            (od::PROGRAM_CONTROL, 1) => self.program_control(v),
-            _ => Err(AbortCode::ReadOnly),
-        }
-    }
-
-    /// 0x1F57:1: the stored status plus the live bits.
-    fn flash_status(&self) -> u32 {
-        let mut v = self.flash_status;
-        if self.dfu_active {
-            v |= od::flash_status::IN_PROGRESS;
-        }
-        if self.dfu_ready.is_some() {
-            v |= od::flash_status::READY;
-        }
-        v
-    }
-
-    fn set_flash_error(&mut self, code: u32) {
-        self.flash_status = (self.flash_status & !od::flash_status::ERROR_MASK)
-            | ((code << 1) & od::flash_status::ERROR_MASK);
-    }
-
-    /// May the program be stopped, cleared or downloaded now? Pre-operational, drive disabled.
-    fn program_access(&self) -> Result<(), AbortCode> {
-        if self.update.is_none() || self.store.is_none() {
-            return Err(AbortCode::UnsupportedAccess);
-        }
-        if self.nmt != NmtState::PreOperational || self.cia.power_enabled() {
-            return Err(AbortCode::CannotStoreDeviceState);
-        }
-        Ok(())
-    }
-
-    /// A write to 0x1F51:1 (CiA 302-3 program control).
-    fn program_control(&mut self, v: u32) -> Result<(), AbortCode> {
-        self.program_access()?;
-        let (Some(l), Some(store)) = (self.update, self.store.as_mut()) else {
-            return Err(AbortCode::UnsupportedAccess);
-        };
-        match v {
-            od::PROGRAM_STOP => {
-                self.program_running = false;
-                self.changes |= CH_STOPPED;
-                info!("program stopped for download");
-                Ok(())
-            }
-            od::PROGRAM_START => {
-                let Some(expected) = self.dfu_ready else {
-                    // Nothing downloaded since the stop: the program resumes.
-                    self.program_running = true;
-                    return Ok(());
-                };
-                match update::request_install(store.flash_mut(), &l) {
-                    Ok(Ok(h)) if h == expected => {
-                        info!(
-                            "program start: image {:#x} installs at reset",
-                            h.software_id
-                        );
-                        self.changes |= CH_RESET;
-                        Ok(())
-                    }
-                    Ok(_) => {
-                        // The slot changed since it verified: refuse, keep the old program.
-                        self.dfu_ready = None;
-                        self.set_flash_error(od::flash_status::ERR_NO_PROGRAM);
-                        Err(AbortCode::CannotStore)
-                    }
-                    Err(_) => {
-                        self.set_flash_error(od::flash_status::ERR_WRITE);
-                        Err(AbortCode::HardwareError)
-                    }
-                }
-            }
-            od::PROGRAM_RESET => {
-                self.changes |= CH_RESET;
-                Ok(())
-            }
-            od::PROGRAM_CLEAR => {
-                if self.program_running {
-                    return Err(AbortCode::CannotStoreDeviceState);
-                }
-                match update::clear(store.flash_mut(), &l) {
-                    Ok(true) => {
-                        self.dfu_ready = None;
-                        self.flash_status = 0;
-                        Ok(())
-                    }
-                    Ok(false) => Err(AbortCode::CannotStoreDeviceState),
-                    Err(_) => {
-                        self.set_flash_error(od::flash_status::ERR_WRITE);
-                        Err(AbortCode::HardwareError)
-                    }
-                }
-            }
-            _ => Err(AbortCode::InvalidValue),
-        }
-    }
-
-    /// The SDO abort and the 0x1F57 error code of a refused download.
-    fn download_failed(&mut self, e: DownloadError) -> AbortCode {
-        use od::flash_status as fs;
-        self.dfu_active = false;
-        self.dfu_ready = None;
-        let (code, abort) = match e {
-            DownloadError::Header(ImageError::BadMagic { .. } | ImageError::Format { .. }) => {
-                (fs::ERR_FORMAT_UNKNOWN, AbortCode::InvalidValue)
-            }
-            DownloadError::Header(ImageError::TooLong { .. }) => {
-                (fs::ERR_ADDRESS, AbortCode::LengthTooHigh)
-            }
-            DownloadError::Header(_) | DownloadError::Verify(_) => {
-                (fs::ERR_FORMAT, AbortCode::CannotStore)
-            }
-            DownloadError::Size { expected, got } => (
-                fs::ERR_ADDRESS,
-                if got > expected {
-                    AbortCode::LengthTooHigh
-                } else {
-                    AbortCode::LengthTooLow
-                },
-            ),
-            DownloadError::Order { .. } => (fs::ERR_FORMAT, AbortCode::General),
-            DownloadError::Flash(_) => (fs::ERR_WRITE, AbortCode::HardwareError),
-        };
-        warn!("program download refused: 0x1F57 error {}", code);
-        self.set_flash_error(code);
-        abort
-    }
-
-    /// "save" on 0x1010:1: commit the staged record (nothing staged: nothing to do).
-    fn save(&mut self) -> Result<(), AbortCode> {
-        if !self.staged_ok {
-            return Ok(());
-        }
-        let Some(store) = self.store.as_mut() else {
-            return Err(AbortCode::HardwareError);
-        };
-        match crate::boot::commit_record(store, &self.staged[..self.staged_len]) {
-            Ok(_) => {
-                self.record[..self.staged_len].copy_from_slice(&self.staged[..self.staged_len]);
-                self.record_len = self.staged_len;
-                self.staged_ok = false;
-                self.status &= !(status::STAGED | status::STORE_FAILED);
-                self.status |= status::COMMITTED;
-                Ok(())
-            }
-            Err(crate::boot::CommitError::Storage(_)) => {
-                warn!("record commit failed in flash; previous record kept");
-                self.status |= status::STORE_FAILED;
-                Err(AbortCode::HardwareError)
-            }
-            Err(_) => Err(AbortCode::InvalidValue),
-        }
-    }
-}
-
-impl<F: NorFlash> ObjectDictionary for Dict<F> {
-    fn size(&self, index: u16, sub: u8) -> Result<usize, AbortCode> {
-        let mut s = [0u8; 4];
-        self.bytes(index, sub, &mut s).map(<[u8]>::len)
-    }
-
-    fn read(
-        &mut self,
-        index: u16,
-        sub: u8,
-        offset: usize,
-        buf: &mut [u8],
-    ) -> Result<usize, AbortCode> {
-        let mut s = [0u8; 4];
-        let b = self.bytes(index, sub, &mut s)?;
-        let rest = b.get(offset..).unwrap_or(&[]);
-        let n = rest.len().min(buf.len());
-        buf[..n].copy_from_slice(&rest[..n]);
-        Ok(n)
-    }
-
-    fn begin_write(&mut self, index: u16, sub: u8, size: Option<usize>) -> Result<(), AbortCode> {
-        let info = pod::find(od::OBJECTS, index, sub)?;
-        if !info.access.writable() {
-            return Err(AbortCode::ReadOnly);
-        }
-        if index == od::PROGRAM_DATA {
-            self.program_access()?;
-            if self.program_running {
-                return Err(AbortCode::CannotStoreDeviceState);
-            }
-            let Some(l) = self.update else {
-                return Err(AbortCode::UnsupportedAccess);
-            };
-            self.dfu_ready = None;
-            if let Err(e) = self.dfu.begin(size, &l) {
-                return Err(self.download_failed(e));
-            }
-            self.dfu_active = true;
-            self.flash_status &= !od::flash_status::ERROR_MASK;
-            return Ok(());
-        }
-        if index == od::RECORD {
-            if !self.unlocked || self.nmt != NmtState::PreOperational {
-                return Err(AbortCode::CannotStoreDeviceState);
-            }
-            if size.is_some_and(|s| s > MAX_ENCODED_LEN) {
-                return Err(AbortCode::LengthTooHigh);
-            }
-            self.staged_len = 0;
-            self.staged_ok = false;
-            self.status &= !status::STAGED;
-        } else {
-            match (info.data_type.size(), size) {
-                (Some(t), Some(s)) if s > t => return Err(AbortCode::LengthTooHigh),
-                (Some(t), Some(s)) if s < t => return Err(AbortCode::LengthTooLow),
-                _ => {}
-            }
-            self.small_len = 0;
-        }
-        Ok(())
-    }
-
-    fn write(
-        &mut self,
-        index: u16,
-        sub: u8,
-        offset: usize,
-        data: &[u8],
-        last: bool,
-    ) -> Result<(), AbortCode> {
-        if index == od::PROGRAM_DATA {
-            if let Err(code) = self.program_access() {
-                self.dfu_active = false;
-                return Err(code);
-            }
-            let (Some(l), Some(store), true) = (self.update, self.store.as_mut(), self.dfu_active)
-            else {
-                return Err(AbortCode::General);
-            };
-            return match self.dfu.write(store.flash_mut(), &l, offset, data, last) {
-                Ok(Some(h)) => {
-                    info!("program downloaded and verified: {:#x}", h.software_id);
-                    self.dfu_active = false;
-                    self.dfu_ready = Some(h);
-                    Ok(())
-                }
-                Ok(None) => Ok(()),
-                Err(e) => Err(self.download_failed(e)),
-            };
-        }
-        if index == od::RECORD {
-            if !self.unlocked || self.nmt != NmtState::PreOperational {
-                return Err(AbortCode::CannotStoreDeviceState);
-            }
-            let end = offset + data.len();
-            if offset != self.staged_len || end > MAX_ENCODED_LEN {
-                self.staged_len = 0;
-                return Err(AbortCode::LengthTooHigh);
-            }
-            self.staged[offset..end].copy_from_slice(data);
-            self.staged_len = end;
-            if last {
-                let bytes = &self.staged[..self.staged_len];
-                let ok = record::decode(bytes)
-                    .ok()
-                    .is_some_and(|r| record::validate(&r).is_ok());
-                if !ok {
-                    self.staged_len = 0;
-                    return Err(AbortCode::InvalidValue);
-                }
-                self.staged_ok = true;
-                self.status |= status::STAGED;
-            }
-            return Ok(());
-        }
-        let end = offset + data.len();
-        if end > self.small.len() || offset != self.small_len {
-            return Err(AbortCode::LengthTooHigh);
-        }
-        self.small[offset..end].copy_from_slice(data);
-        self.small_len = end;
-        if last {
-            let buf = self.small;
-            return self.write_scalar(index, sub, &buf[..self.small_len]);
-        }
-        Ok(())
-    }
-
-    fn abort_write(&mut self, index: u16, _sub: u8) {
-        if index == od::PROGRAM_DATA {
-            self.dfu_active = false;
-            self.dfu_ready = None;
-        }
-        if index == od::RECORD {
-            self.staged_len = 0;
-            self.staged_ok = false;
-            self.status &= !status::STAGED;
-        }
-        self.small_len = 0;
-    }
-}
 
 /// Transmit queue depth (frames besides the SDO server's streamed segments).
 const TXQ: usize = 32;
@@ -980,13 +351,7 @@ where
         } else {
             None
         };
-        let max_torque = if rated_torque > 0.0 {
-            (torque_limit / rated_torque * 1000.0).clamp(0.0, f32::from(u16::MAX)) as u16
-        } else {
-            0
-        };
-        let mut cia = cia402::Drive::new();
-        cia.power_up_done();
+        let max_torque = od::limit_permille(f64::from(torque_limit), f64::from(rated_torque));
         let dict = Dict {
             store,
             record: record_buf,
@@ -1002,23 +367,22 @@ where
             error_register,
             producer_ms: 0,
             consumer: 0,
-            rpdo_cob: 0x8000_0000,
+            rpdo_cob: od::PDO_DISABLED,
             rpdo_type: 1,
             rpdo_map: [0; 4],
             rpdo_count: 0,
-            tpdo_cob: 0x8000_0000,
+            tpdo_cob: od::PDO_DISABLED,
             tpdo_type: 1,
             tpdo_map: [0; 4],
             tpdo_count: 0,
             unlocked: false,
             nmt: NmtState::Initialising,
-            cia,
+            cia: Cia402::new(),
             torque_allowed,
             target_torque: 0,
             max_torque,
             rated_mnm: (rated_torque * 1000.0).clamp(0.0, u32::MAX as f32) as u32,
             torque_actual: 0,
-            controlword: 0,
             position: 0,
             velocity: 0,
             counts_per_rev,
@@ -1026,7 +390,7 @@ where
             max_velocity,
             rx_overruns: 0,
             host_lost: false,
-            changes: 0,
+            change: None,
             update: cfg.layout.update,
             program_running: true,
             dfu: DfuWriter::default(),
@@ -1181,65 +545,6 @@ where
         }
     }
 
-    /// Reset communication with node-ID `n`: PDO defaults, heartbeat off, SDO idle, boot-up.
-    fn start_node(&mut self, n: NodeId, now: Instant) {
-        self.node = Some(n);
-        self.sdo.set_node(n, &mut self.dict);
-        self.dict.producer_ms = 0;
-        self.dict.consumer = 0;
-        self.host_hb = HeartbeatConsumer::new();
-        self.host_node = None;
-        self.dict.host_lost = false;
-        self.hb.configure(n, None, now);
-        let joint = self.drive.is_some();
-        let g = TorqueGroup::of(n);
-        let rmap = pdo::torque_rpdo_mapping(g.slot);
-        self.dict.rpdo_map = [0; 4];
-        for (d, e) in self.dict.rpdo_map.iter_mut().zip(rmap.entries()) {
-            *d = e.to_u32();
-        }
-        self.dict.rpdo_count = rmap.entries().len() as u8;
-        self.dict.rpdo_type = 1;
-        self.dict.tpdo_map = [0x6064_0020, 0x606C_0020, 0, 0];
-        self.dict.tpdo_count = 2;
-        self.dict.tpdo_type = 1;
-        let disabled = if joint { 0 } else { 0x8000_0000 };
-        self.dict.rpdo_cob = u32::from(g.cob_id) | disabled;
-        self.dict.tpdo_cob = u32::from(cob::tpdo(1, n).unwrap_or(0x180)) | disabled;
-        self.rebuild_pdos();
-        self.dict.unlocked = false;
-        self.dict.staged_ok = false;
-        self.dict.status &= !(status::UNLOCKED | status::STAGED);
-        self.nmt.boot(n);
-        let f = self.nmt.poll_transmit();
-        self.queue(f);
-        let _ = self.nmt.poll_event();
-        self.dict.nmt = self.nmt.state();
-        if let Some(e) = self.boot_emcy.take() {
-            let f = e.to_frame(n);
-            self.queue(f);
-        }
-        info!("node {} boot-up", n.get());
-    }
-
-    fn rebuild_pdos(&mut self) {
-        let d = &self.dict;
-        self.rpdo = (d.rpdo_cob & 0x8000_0000 == 0)
-            .then(|| Dict::<F>::mapping(&d.rpdo_map, d.rpdo_count).ok())
-            .flatten()
-            .map(|m| {
-                let t = TransmissionType::from_u8(d.rpdo_type);
-                ((d.rpdo_cob & 0x7FF) as u16, m, RpdoLatch::new(t))
-            });
-        self.tpdo = (d.tpdo_cob & 0x8000_0000 == 0)
-            .then(|| Dict::<F>::mapping(&d.tpdo_map, d.tpdo_count).ok())
-            .flatten()
-            .map(|m| {
-                let t = TransmissionType::from_u8(d.tpdo_type);
-                ((d.tpdo_cob & 0x7FF) as u16, m, TpdoTrigger::new(t))
-            });
-    }
-
     /// Run the module at `now`: read the chain input, handle every received frame, run timers,
     /// send what is due. Returns when it next needs to run even if no frame arrives.
     pub fn poll(&mut self, now: Instant) -> Option<Instant> {
@@ -1288,18 +593,6 @@ where
             self.reset_requested = true;
         }
         self.next_wakeup()
-    }
-
-    fn update_chain_output(&mut self) {
-        let want = self.lss.chain_output();
-        if self.chain_out_level != Some(want) {
-            let r = if want {
-                self.chain_out.set_high()
-            } else {
-                self.chain_out.set_low()
-            };
-            self.chain_out_level = r.ok().map(|_| want);
-        }
     }
 
     fn next_wakeup(&self) -> Option<Instant> {
@@ -1363,7 +656,9 @@ where
         if id == cob::sdo_rx(node) {
             if state.sdo_allowed() {
                 self.sdo.handle_frame(now, f, &mut self.dict);
-                self.apply_changes(now);
+                if let Some(change) = self.dict.change.take() {
+                    self.apply(change, now);
+                }
             }
             return;
         }
@@ -1385,335 +680,22 @@ where
         }
     }
 
-    fn lss_event(&mut self, ev: LssEvent, now: Instant) {
-        match ev {
-            LssEvent::NodeIdActivated(n) => self.start_node(n, now),
-            LssEvent::Unconfigured => {
-                self.stop_drive();
-                self.node = None;
-                self.dict.nmt = NmtState::Initialising;
-            }
-            LssEvent::Store { node_id } => {
-                let ok = match (self.dict.store.as_mut(), self.cfg.layout.config) {
-                    (Some(s), Some((base, slot))) => {
-                        store_node_id(s.flash_mut(), base, slot, node_id)
-                    }
-                    _ => false,
-                };
-                if !ok {
-                    warn!("LSS store of node-ID {} failed", node_id);
-                }
-            }
-            LssEvent::BitTimingConfigured(_) | LssEvent::ActivateBitTiming(_) => {
-                // The bit rate is fixed at 1 Mbit/s on this hardware.
-            }
-        }
-    }
-
-    fn nmt_event(&mut self, ev: NmtEvent, now: Instant) {
-        match ev {
-            NmtEvent::StateChanged { from, to } => {
-                self.dict.nmt = to;
-                if to != NmtState::PreOperational {
-                    self.dict.unlocked = false;
-                    self.dict.staged_ok = false;
-                    self.dict.status &= !(status::UNLOCKED | status::STAGED);
-                }
-                if from == NmtState::Operational && self.drive_enabled() {
-                    self.fault(
-                        DriveFault::External,
-                        EMCY_STATE,
-                        emcy::register::COMMUNICATION,
-                    );
-                }
-                if to == NmtState::Operational && self.drive.is_some() {
-                    self.sample();
-                }
-            }
-            NmtEvent::ResetNode | NmtEvent::ResetCommunication => {
-                self.stop_drive();
-                if ev == NmtEvent::ResetNode {
-                    self.dict.cia = cia402::Drive::new();
-                    self.dict.cia.power_up_done();
-                    self.dict.controlword = 0;
-                    self.dict.target_torque = 0;
-                    self.dict.status &= !(status::HEARTBEAT_LOST | status::COMMAND_TIMEOUT);
-                    self.dict.error_register &=
-                        emcy::register::MANUFACTURER | emcy::register::GENERIC;
-                    if self.dict.error_register == emcy::register::GENERIC {
-                        self.dict.error_register = 0;
-                    }
-                }
-                self.sdo.reset(&mut self.dict);
-                // CiA 305: reset communication (part of reset node too) makes the pending
-                // LSS node-ID the active one; pending 0xFF un-configures the node (silent, enable
-                // output low). Reset node does *not* reload a stored node-ID (CiA 305 would):
-                // a module addressed by its chain position keeps that node-ID, boots up with it,
-                // and the host, seeing the boot-up, re-commissions.
-                if let Some(ev @ LssEvent::Unconfigured) = self.lss.apply_pending() {
-                    self.lss_event(ev, now);
-                }
-                if let Some(n) = self.lss.node_id() {
-                    self.start_node(n, now);
-                }
-                self.update_chain_output();
-            }
-        }
-    }
-
-    fn drive_enabled(&self) -> bool {
-        self.drive
-            .as_ref()
-            .is_some_and(|d| d.state() == DriveState::Enabled)
-    }
-
-    fn stop_drive(&mut self) {
-        if let Some(d) = self.drive.as_mut() {
-            let _ = d.stop();
-        }
-        self.last_command = None;
-        self.dict.torque_actual = 0;
-    }
-
-    /// Safe stop with a CiA 402 fault and an EMCY.
-    fn fault(&mut self, f: DriveFault, code: u16, reg: u8) {
-        self.fault_vendor(f, code, reg, [0; 5]);
-    }
-
-    /// [`Self::fault`] with the EMCY's manufacturer bytes.
-    fn fault_vendor(&mut self, f: DriveFault, code: u16, reg: u8, vendor: [u8; 5]) {
-        if let Some(d) = self.drive.as_mut() {
-            d.trip(f);
-        }
-        self.last_command = None;
-        self.dict.torque_actual = 0;
-        self.dict.cia.fault();
-        self.dict.cia.fault_reaction_done();
-        self.dict.error_register |= reg | emcy::register::PROFILE | emcy::register::GENERIC;
-        if let Some(n) = self.node {
-            let e = Emcy {
-                error_code: code,
-                error_register: self.dict.error_register,
-                vendor,
-            };
-            let fr = e.to_frame(n);
-            self.queue(fr);
-        }
-    }
-
-    /// The CiA 402 fault and EMCY of a fault the drive latched by itself (limits, encoder).
-    fn drive_fault(&mut self, f: DriveFault) {
-        match f {
-            DriveFault::Limit(l, v) => {
-                warn!("joint limit exceeded: CiA 402 fault");
-                self.dict.status |= status::JOINT_LIMIT;
-                self.fault_vendor(f, l.emcy_code(), 0, l.to_vendor(v));
-            }
-            DriveFault::Encoder => {
-                self.dict.status |= status::HARDWARE;
-                self.fault(f, emcy::code::SENSOR, 0);
-            }
-            DriveFault::CommandTimeout => {
-                self.dict.status |= status::COMMAND_TIMEOUT;
-                self.fault(f, EMCY_RPDO_TIMEOUT, emcy::register::COMMUNICATION);
-            }
-            DriveFault::Actuator | DriveFault::External => {
-                self.dict.status |= status::HARDWARE;
-                self.fault(f, emcy::code::CURRENT_OUTPUT, emcy::register::CURRENT);
-            }
-        }
-    }
-
-    /// Effects of dictionary writes.
-    fn apply_changes(&mut self, now: Instant) {
-        let ch = core::mem::take(&mut self.dict.changes);
-        if ch == 0 {
-            return;
-        }
+    /// Act on what a committed write changed ([`Change`]).
+    fn apply(&mut self, change: Change, now: Instant) {
         let Some(node) = self.node else { return };
-        if ch & CH_PRODUCER != 0 {
-            let p = self.dict.producer_ms;
-            let period = (p != 0).then(|| Duration::from_millis(u64::from(p)));
-            self.hb.configure(node, period, now);
-        }
-        if ch & CH_CONSUMER != 0 {
-            self.host_hb = HeartbeatConsumer::new();
-            let v = self.dict.consumer;
-            let ms = v & 0xFFFF;
-            self.host_node = NodeId::new((v >> 16) as u8).filter(|_| ms != 0);
-            self.dict.host_lost = false;
-            if let Some(h) = self.host_node {
-                let _ = self.host_hb.watch(h, Duration::from_millis(u64::from(ms)));
-            }
-        }
-        if ch & CH_PDO != 0 {
-            self.rebuild_pdos();
-        }
-        if ch & CH_STOPPED != 0 {
-            self.stop_drive();
-        }
-        if ch & CH_RESET != 0 && self.reset_at.is_none() {
-            self.reset_at = Some(now + PROGRAM_RESET_DELAY);
-        }
-        if ch & CH_CONTROLWORD != 0 {
-            self.sync_drive(now);
-        }
-        if ch & CH_TORQUE != 0 {
-            self.command(now);
-        }
-        if self.dict.unlocked {
-            self.dict.status |= status::UNLOCKED;
-        } else {
-            self.dict.status &= !status::UNLOCKED;
-        }
-    }
-
-    /// Follow the CiA 402 state with the power stage.
-    fn sync_drive(&mut self, now: Instant) {
-        let want = self.dict.cia.power_enabled();
-        if self.dict.cia.state() == cia402::DriveState::SwitchOnDisabled {
-            // A fault reset went through (transition 15) or the drive was disabled.
-            if let Some(d) = self.drive.as_mut() {
-                d.clear_fault();
-            }
-            self.dict.status &=
-                !(status::COMMAND_TIMEOUT | status::HEARTBEAT_LOST | status::JOINT_LIMIT);
-            if !self.dict.host_lost {
-                self.dict.error_register &=
-                    !(emcy::register::PROFILE | emcy::register::COMMUNICATION);
-            }
-        }
-        if want && !self.drive_enabled() {
-            let r = match self.drive.as_mut() {
-                Some(d) => d.enable(now).is_ok(),
-                None => false,
-            };
-            if r {
-                self.last_command = Some(now);
-            } else {
-                self.fault(DriveFault::Actuator, emcy::code::HARDWARE, 0);
-                self.dict.status |= status::HARDWARE;
-            }
-        } else if !want && self.drive_enabled() {
-            self.stop_drive();
-        }
-    }
-
-    /// Apply 0x6071 to the drive.
-    fn command(&mut self, now: Instant) {
-        if !self.dict.cia.follows_setpoint() || !self.drive_enabled() {
-            return;
-        }
-        let rated = self.rated_torque;
-        let max = f32::from(self.dict.max_torque) / 1000.0 * rated;
-        let tau = (f32::from(self.dict.target_torque) / 1000.0 * rated).clamp(-max, max);
-        let Some(d) = self.drive.as_mut() else { return };
-        match d.command_torque(tau, now) {
-            Ok(a) => {
-                self.last_command = Some(now);
-                self.dict.torque_actual = if rated > 0.0 {
-                    (a.torque / rated * 1000.0).clamp(-32768.0, 32767.0) as i16
-                } else {
-                    0
-                };
-            }
-            Err(_) => {
-                let f = d.fault().unwrap_or(DriveFault::Actuator);
-                self.drive_fault(f);
-            }
-        }
-    }
-
-    fn apply_rpdo(&mut self, now: Instant, data: &[u8]) {
-        let Some((_, m, _)) = self.rpdo.as_ref() else {
-            return;
-        };
-        let mut values = [0u64; 8];
-        let n = m.entries().len();
-        if m.unpack(data, &mut values[..n]).is_err() {
-            self.emcy(emcy::code::PDO_LENGTH, emcy::register::COMMUNICATION, 0);
-            return;
-        }
-        let mut entries = [MappingEntry::from_u32(0); 8];
-        entries[..n].copy_from_slice(m.entries());
-        for (e, v) in entries[..n].iter().zip(values) {
-            match (e.index, e.sub) {
-                (0x6071, 0) => {
-                    self.dict.target_torque = v as u16 as i16;
-                    self.dict.changes |= CH_TORQUE;
-                }
-                (0x6040, 0) => {
-                    let cw = v as u16;
-                    let cmd = Command::decode(cw);
-                    if (self.dict.torque_allowed && self.dict.program_running)
-                        || !matches!(cmd, Command::SwitchOn | Command::EnableOperation)
-                    {
-                        self.dict.controlword = cw;
-                        if !self.dict.host_lost {
-                            self.dict.cia.clear_fault_condition();
-                        }
-                        self.dict.cia.handle_controlword(cw);
-                        self.dict.changes |= CH_CONTROLWORD;
-                    }
-                }
-                _ => {}
-            }
-        }
-        self.apply_changes(now);
-    }
-
-    /// Encoder → 0x6064 / 0x606C.
-    fn sample(&mut self) {
-        let Some(d) = self.drive.as_mut() else { return };
-        // 0x6064 is in encoder increments (0x2006 per revolution): back from the drive's q.
-        let q = match d.position() {
-            Ok(q) => q,
-            Err(_) => {
-                self.dict.status |= status::HARDWARE;
-                return;
-            }
-        };
-        let cpr = d.encoder().counts_per_rev();
-        let counts = match d.limits().map(|l| l.joint_type) {
-            Some(record::JointType::Prismatic) => f64::from(q) * f64::from(cpr),
-            _ => f64::from(q) / core::f64::consts::TAU * f64::from(cpr),
-        };
-        self.dict.position = round_i32(counts);
-        let v = d.velocity().ok().flatten().unwrap_or(0.0);
-        let vc = match d.limits().map(|l| l.joint_type) {
-            Some(record::JointType::Prismatic) => f64::from(v) * f64::from(cpr),
-            _ => f64::from(v) / core::f64::consts::TAU * f64::from(cpr),
-        };
-        self.dict.velocity = round_i32(vc);
-    }
-
-    fn on_sync(&mut self, now: Instant) {
-        self.sample();
-        if let Some((_, _, latch)) = self.rpdo.as_mut()
-            && let Some((data, len)) = latch.on_sync()
-        {
-            self.apply_rpdo(now, &data[..usize::from(len)]);
-        }
-        let due = self
-            .tpdo
-            .as_mut()
-            .is_some_and(|(_, _, trig)| trig.on_sync());
-        let frame = match self.tpdo.as_ref() {
-            Some((cob_id, m, _)) if due => {
-                let mut values = [0u64; 8];
-                let n = m.entries().len();
-                for (v, e) in values.iter_mut().zip(m.entries()) {
-                    *v = self.dict.pdo_value(*e);
-                }
-                let mut out = [0u8; 8];
-                match m.pack(&values[..n], &mut out) {
-                    Ok(len) => CanFrame::new_standard(*cob_id, &out[..len]),
-                    Err(_) => None,
+        match change {
+            Change::ProducerHeartbeat => self.configure_producer(node, now),
+            Change::ConsumerHeartbeat => self.configure_consumer(),
+            Change::Pdo => self.rebuild_pdos(),
+            Change::ProgramStopped => self.stop_drive(),
+            Change::Reset => {
+                if self.reset_at.is_none() {
+                    self.reset_at = Some(now + PROGRAM_RESET_DELAY);
                 }
             }
-            _ => None,
-        };
-        self.queue(frame);
+            Change::Controlword => self.sync_drive(now),
+            Change::TargetTorque => self.command(now),
+        }
     }
 
     fn timers(&mut self, now: Instant) {
@@ -1727,18 +709,7 @@ where
         self.host_hb.handle_timeout(now);
         while let Some(ev) = self.host_hb.poll_event() {
             if let HeartbeatEvent::Timeout(h) = ev {
-                warn!("host heartbeat (node {}) lost", h.get());
-                self.dict.host_lost = true;
-                self.dict.status |= status::HEARTBEAT_LOST;
-                if self.drive_enabled() || self.dict.cia.power_enabled() {
-                    self.fault(
-                        DriveFault::External,
-                        emcy::code::HEARTBEAT,
-                        emcy::register::COMMUNICATION,
-                    );
-                } else {
-                    self.emcy(emcy::code::HEARTBEAT, emcy::register::COMMUNICATION, 0);
-                }
+                self.host_lost(h);
             }
         }
         if let Some(d) = self.drive.as_mut()
@@ -1777,48 +748,5 @@ where
                 }
             }
         }
-    }
-}
-
-/// Node-ID used by the protocol objects before LSS assigns one (never on the wire: nothing is
-/// sent or served without an active node-ID).
-const PLACEHOLDER_NODE: NodeId = match NodeId::new(1) {
-    Some(n) => n,
-    None => panic!("1 is a valid node-ID"),
-};
-
-fn round_i32(x: f64) -> i32 {
-    let r = if x >= 0.0 { x + 0.5 } else { x - 0.5 };
-    r.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
-}
-
-/// Node-ID stored by LSS in the config region, if any and valid.
-fn load_node_id<F: NorFlash>(flash: &mut F, base: u32, slot: u32) -> Option<NodeId> {
-    let mut s = RecordStore::new(flash, base, slot).ok()?;
-    let mut b = [0u8; 2];
-    let n = s.load(&mut b).ok()?;
-    (n == 2 && b[0] == CONFIG_VERSION)
-        .then(|| NodeId::new(b[1]))
-        .flatten()
-}
-
-/// Store the node-ID (0xFF = unconfigured) in the config region.
-fn store_node_id<F: NorFlash>(flash: &mut F, base: u32, slot: u32, node_id: u8) -> bool {
-    match RecordStore::new(flash, base, slot) {
-        Ok(mut s) => s.store(&[CONFIG_VERSION, node_id]).is_ok(),
-        Err(_) => false,
-    }
-}
-
-/// Write the LSS node configuration into a flash image (what an earlier LSS "store
-/// configuration" leaves behind), e.g. for a simulated assembly booting with stored node-IDs.
-pub fn write_stored_node_id<F: NorFlash>(
-    flash: &mut F,
-    layout: &FlashLayout,
-    node_id: NodeId,
-) -> bool {
-    match layout.config {
-        Some((base, slot)) => store_node_id(flash, base, slot, node_id.get()),
-        None => false,
     }
 }

@@ -1,5 +1,6 @@
-//! Joint drive logic, independent of CANopen: torque command → limited motor current, safe stop,
-//! encoder counts → joint position, and the command-deadline watchdog.
+//! Joint drive logic: torque command → limited motor current, safe stop, encoder counts → joint
+//! position, and the command-deadline watchdog ([`Drive`], independent of CANopen); and the CiA 402
+//! state of the module's drive ([`Cia402`]: state machine, controlword, the switch-on gate).
 //!
 //! Actuator map (paper Eq. 2 and `docs/synthesis.md`): joint torque `τ = k_τ k_r i`, with the motor
 //! torque constant `k_τ` (N·m/A, motor side) and the gear ratio `k_r` from the module record. A
@@ -37,6 +38,7 @@
 use core::f32::consts::TAU;
 use core::time::Duration;
 
+use protocol::cia402::{self, Command, ModeOfOperation};
 use protocol::emcy::JointLimit;
 use protocol::record::{JointData, JointType};
 use protocol::time::Instant;
@@ -202,6 +204,118 @@ pub enum DriveError<A, E> {
     /// The joint is beyond a limit plus its margin: the drive is now in `Fault`
     /// ([`DriveFault::Limit`]); nothing was applied.
     Limit(JointLimit, f32),
+}
+
+/// The CiA 402 side of a module's drive: the power drive state machine ([`cia402::Drive`]) and the
+/// controlword 0x6040 last accepted, with the rule that gates it. Every module has one (a link
+/// module's stays switch-on disabled: it refuses to switch on); the object dictionary serves its
+/// controlword, statusword 0x6041 and mode 0x6060/0x6061, the application follows its state with
+/// the power stage ([`Drive`]).
+#[derive(Clone, Debug)]
+pub struct Cia402 {
+    machine: cia402::Drive,
+    controlword: u16,
+}
+
+/// A controlword that would switch the drive on while torque is refused
+/// ([`Cia402::handle_controlword`]); nothing changed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct SwitchOnRefused;
+
+impl Default for Cia402 {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Cia402 {
+    /// After power-up (and after NMT reset node): self-test done (transition 1), switch on
+    /// disabled, controlword 0, no mode.
+    pub fn new() -> Self {
+        let mut machine = cia402::Drive::new();
+        machine.power_up_done();
+        Cia402 {
+            machine,
+            controlword: 0,
+        }
+    }
+
+    /// CiA 402 state.
+    pub fn state(&self) -> cia402::DriveState {
+        self.machine.state()
+    }
+
+    /// The power stage should be on (operation enabled, quick stop or fault reaction active).
+    pub fn power_enabled(&self) -> bool {
+        self.machine.power_enabled()
+    }
+
+    /// Torque set-points are followed (operation enabled).
+    pub fn follows_setpoint(&self) -> bool {
+        self.machine.follows_setpoint()
+    }
+
+    /// 0x6040: the controlword last accepted.
+    pub fn controlword(&self) -> u16 {
+        self.controlword
+    }
+
+    /// 0x6041: the statusword; bit 7 (warning) is `warning`, bit 4 (voltage enabled) follows the
+    /// power stage.
+    pub fn statusword(&self, warning: bool) -> u16 {
+        self.machine
+            .statusword(self.machine.power_enabled(), warning)
+    }
+
+    /// 0x6061 (and 0x6060 read back): the mode of operation.
+    pub fn mode(&self) -> ModeOfOperation {
+        self.machine.mode()
+    }
+
+    /// 0x6060: only cyclic synchronous torque (10) or no mode (0); anything else is refused,
+    /// unchanged.
+    pub fn set_mode(&mut self, mode: ModeOfOperation) -> Result<(), ModeOfOperation> {
+        if !matches!(
+            mode,
+            ModeOfOperation::CyclicSyncTorque | ModeOfOperation::None
+        ) {
+            return Err(mode);
+        }
+        self.machine.set_mode(mode);
+        Ok(())
+    }
+
+    /// A controlword from an SDO write or an RPDO. "Switch on" and "enable operation" are
+    /// refused unless `torque_allowed` (a valid joint record, a drive, the program running).
+    /// Accepted, it is kept as 0x6040; unless `host_lost` (the host heartbeat is missing) the
+    /// fault condition is gone, so a fault reset (rising edge of bit 7) succeeds; then the
+    /// transition it commands is applied.
+    pub fn handle_controlword(
+        &mut self,
+        cw: u16,
+        torque_allowed: bool,
+        host_lost: bool,
+    ) -> Result<(), SwitchOnRefused> {
+        let cmd = Command::decode(cw);
+        if !torque_allowed && matches!(cmd, Command::SwitchOn | Command::EnableOperation) {
+            return Err(SwitchOnRefused);
+        }
+        self.controlword = cw;
+        if !host_lost {
+            // Heartbeat back (or never lost); a command timeout is gone once noticed.
+            self.machine.clear_fault_condition();
+        }
+        self.machine.handle_controlword(cw);
+        Ok(())
+    }
+
+    /// A fault (transition 13) whose reaction — zero current, brake — is complete at once
+    /// (transition 14): the state is Fault.
+    pub fn fault(&mut self) {
+        self.machine.fault();
+        self.machine.fault_reaction_done();
+    }
 }
 
 /// The joint drive of one joint module.
