@@ -484,3 +484,32 @@ fn flash_write_interrupted_by_power_loss_keeps_the_old_record() {
         }
     }
 }
+
+/// The characterization state shows in the module status 0x2004 (bit 5) as soon as 0x2003 is
+/// written: set by the key, cleared by any other value (which locks again).
+#[test]
+fn unlocking_shows_in_the_module_status_at_once() {
+    let seed = seed(0x0C4A);
+    let _g = SeedGuard(seed, "unlocking_shows_in_the_module_status");
+    let records = lwa4p("III");
+    let mut asm = stored(&records[..1], seed);
+    let mut seen = Seen::default();
+    run_for(&mut asm, Duration::from_millis(5), &mut seen);
+    let st = read_u32(&mut asm, 1, fod::STATUS, 0, &mut seen).unwrap();
+    assert_eq!(st & status::UNLOCKED, 0, "locked after boot: {st:#x}");
+    unlock(&mut asm, 1, &mut seen);
+    let st = read_u32(&mut asm, 1, fod::STATUS, 0, &mut seen).unwrap();
+    assert_ne!(st & status::UNLOCKED, 0, "unlocked: {st:#x}");
+    download(
+        &mut asm,
+        1,
+        fod::UNLOCK,
+        0,
+        &0u32.to_le_bytes(),
+        Mode::Segmented,
+        &mut seen,
+    )
+    .unwrap();
+    let st = read_u32(&mut asm, 1, fod::STATUS, 0, &mut seen).unwrap();
+    assert_eq!(st & status::UNLOCKED, 0, "locked again: {st:#x}");
+}

@@ -66,6 +66,7 @@ where
         info!("node {} boot-up", n.get());
     }
 
+    /// Drive the daisy-chain output as LSS wants it (asserted once this module has a node-ID).
     pub(super) fn update_chain_output(&mut self) {
         let want = self.lss.chain_output();
         if self.chain_out_level != Some(want) {
@@ -78,6 +79,7 @@ where
         }
     }
 
+    /// An LSS event: a node-ID activated, the node un-configured, a store request.
     pub(super) fn lss_event(&mut self, ev: LssEvent, now: Instant) {
         match ev {
             LssEvent::NodeIdActivated(n) => self.start_node(n, now),
@@ -103,6 +105,8 @@ where
         }
     }
 
+    /// An NMT event: a state change (leaving operational while enabled faults the drive), or a
+    /// reset of the node or of communication.
     pub(super) fn nmt_event(&mut self, ev: NmtEvent, now: Instant) {
         match ev {
             NmtEvent::StateChanged { from, to } => {

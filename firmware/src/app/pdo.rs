@@ -21,6 +21,8 @@ where
     A: Actuator,
     E: Encoder,
 {
+    /// The RPDO1 / TPDO1 objects from the dictionary's communication and mapping parameters
+    /// (disabled: none).
     pub(super) fn rebuild_pdos(&mut self) {
         let d = &self.dict;
         self.rpdo = (d.rpdo_cob & od::PDO_DISABLED == 0)
@@ -39,6 +41,8 @@ where
             });
     }
 
+    /// A received (latched) RPDO1: its target torque and controlword go to the drive; a frame
+    /// of the wrong length raises EMCY 0x8210.
     pub(super) fn apply_rpdo(&mut self, now: Instant, data: &[u8]) {
         let Some((_, m, _)) = self.rpdo.as_ref() else {
             return;
@@ -72,6 +76,7 @@ where
         }
     }
 
+    /// SYNC in operational: sample the encoder, apply the latched RPDO, send TPDO1 if due.
     pub(super) fn on_sync(&mut self, now: Instant) {
         self.sample();
         if let Some((_, _, latch)) = self.rpdo.as_mut()

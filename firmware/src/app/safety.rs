@@ -27,12 +27,14 @@ where
     A: Actuator,
     E: Encoder,
 {
+    /// The power stage is on (the joint drive follows torque commands).
     pub(super) fn drive_enabled(&self) -> bool {
         self.drive
             .as_ref()
             .is_some_and(|d| d.state() == DriveState::Enabled)
     }
 
+    /// Safe stop without a fault: zero current, brake, stage off; 0x6077 reads 0.
     pub(super) fn stop_drive(&mut self) {
         if let Some(d) = self.drive.as_mut() {
             let _ = d.stop();
