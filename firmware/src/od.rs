@@ -1,417 +1,542 @@
-//! The module's object dictionary: the static description [`OBJECTS`] (the one table the SDO server
-//! checks every access against and from which `modrob eds` writes the EDS), the index constants, and
-//! the manufacturer-specific objects' meaning.
-//!
-//! | index | sub | name | type | access | notes |
-//! |------:|----:|------|------|--------|-------|
-//! | 0x1000 | 0 | Device type | U32 | ro | 0x0002_0192: CiA 402 servo drive |
-//! | 0x1001 | 0 | Error register | U8 | ro | bit 0 generic, 4 communication, 5 profile, 7 manufacturer (record) |
-//! | 0x1008 | 0 | Manufacturer device name | VISIBLE_STRING | ro | the record's module name |
-//! | 0x1010 | 1 | Save all parameters | U32 | rw | write "save" (0x6576_6173) to commit a staged record |
-//! | 0x1016 | 1 | Consumer heartbeat time | U32 | rw | `node << 16 \| ms`; the host's heartbeat |
-//! | 0x1017 | 0 | Producer heartbeat time | U16 | rw | ms, 0 = off |
-//! | 0x1018 | 1..4 | Identity | U32 | ro | vendor, product, revision, serial — from the record |
-//! | 0x1400 | 1, 2 | RPDO1 communication | U32, U8 | rw | COB-ID (default: torque group, see `protocol::pdo`), type 1 (sync) |
-//! | 0x1600 | 0..4 | RPDO1 mapping | U8, U32 | rw | default: slot dummies + 0x6071 |
-//! | 0x1800 | 1, 2 | TPDO1 communication | U32, U8 | rw | COB-ID 0x180 + node, type 1 (every SYNC) |
-//! | 0x1A00 | 0..2 | TPDO1 mapping | U8, U32 | rw | default: 0x6064 (32 bit), 0x606C (32 bit) |
-//! | 0x2000 | 0 | Module record | DOMAIN | rw | `protocol::record::encode` bytes; writable only when unlocked |
-//! | 0x2001 | 0 | Record CRC | U32 | ro | CRC-32 trailer of the served record (0 if none) |
-//! | 0x2002 | 0 | Record version | U8 | ro | version byte of the served record (0 if none) |
-//! | 0x2003 | 0 | Characterization unlock | U32 | rw | write [`UNLOCK_KEY`] in pre-operational to allow 0x2000 writes |
-//! | 0x2004 | 0 | Module status | U32 | ro | see [`status`] |
-//! | 0x2005 | 0 | CAN RX overruns | U32 | ro | times the RX FIFO overflowed |
-//! | 0x6040 | 0 | Controlword | U16 | rw | CiA 402 |
-//! | 0x6041 | 0 | Statusword | U16 | ro | CiA 402 |
-//! | 0x6060 | 0 | Modes of operation | I8 | rw | only 10 (cyclic synchronous torque) accepted |
-//! | 0x6061 | 0 | Modes of operation display | I8 | ro | |
-//! | 0x6064 | 0 | Position actual value | I32 | ro | encoder counts (joint side, see 0x2006) |
-//! | 0x606C | 0 | Velocity actual value | I32 | ro | counts/s |
-//! | 0x6071 | 0 | Target torque | I16 | rw | ‰ of 0x6076 |
-//! | 0x6072 | 0 | Max torque | U16 | rw | ‰ of 0x6076; default = record torque limit |
-//! | 0x6076 | 0 | Motor rated torque | U32 | ro | mN·m (joint side; the record's rated torque) |
-//! | 0x6077 | 0 | Torque actual value | I16 | ro | ‰ of 0x6076 (the torque the commanded current produces) |
-//! | 0x607D | 1, 2 | Software position limit: min, max | I32 | ro | encoder counts: the record's `lower_limit`, `upper_limit` (enforced by the drive, `crate::drive`) |
-//! | 0x607F | 0 | Max profile velocity | U32 | ro | counts/s: the record's `velocity_limit` (joint side, the units of 0x606C; 0x6080 would be motor rpm) |
-//! | 0x2006 | 0 | Encoder counts per revolution | U32 | ro | joint side |
-//! | 0x1F50 | 1 | Program data | DOMAIN | wo | CiA 302-3: the update image (`modrob firmware pack`), streamed to the dfu slot; pre-operational, program stopped |
-//! | 0x1F51 | 1 | Program control | U8 | rw | write 0 stop, 1 start, 2 reset, 3 clear; reads 1 running / 0 stopped |
-//! | 0x1F56 | 1 | Program software identification | U32 | ro | of the running image (its header) |
-//! | 0x1F57 | 1 | Flash status identification | U32 | ro | see [`flash_status`] |
+//! The module's object dictionary: the data behind every object of the device profile's table
+//! [`OBJECTS`] (which the SDO server checks every access against), read and written through
+//! [`ObjectDictionary`]. The numbers — indices, status bits, the table — are
+//! [`protocol::profile`], re-exported here. A committed write that the application must act on
+//! (heartbeat, PDO, drive, program) is reported as a typed [`Change`]; the CiA 402 state is the
+//! drive's ([`crate::drive::Cia402`]); the CiA 302-3 program objects are in [`program`].
 
-use protocol::od::{Access, DataType, DefaultValue, ObjectInfo};
+use protocol::cia402::ModeOfOperation;
+use protocol::cob::NodeId;
+use protocol::nmt::NmtState;
+use protocol::od::{self as pod, AbortCode, ObjectDictionary};
+use protocol::pdo::{MappingEntry, PdoMapping};
+use protocol::record::{self, Identity, MAX_ENCODED_LEN, ModuleName};
 
-/// Device type.
-pub const DEVICE_TYPE: u16 = 0x1000;
-/// Error register.
-pub const ERROR_REGISTER: u16 = 0x1001;
-/// Manufacturer device name.
-pub const DEVICE_NAME: u16 = 0x1008;
-/// Store parameters.
-pub const STORE: u16 = 0x1010;
-/// Consumer heartbeat time.
-pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
-/// Producer heartbeat time.
-pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
-/// Identity.
-pub const IDENTITY: u16 = 0x1018;
-/// RPDO1 communication parameters.
-pub const RPDO1_COMM: u16 = 0x1400;
-/// RPDO1 mapping.
-pub const RPDO1_MAP: u16 = 0x1600;
-/// TPDO1 communication parameters.
-pub const TPDO1_COMM: u16 = 0x1800;
-/// TPDO1 mapping.
-pub const TPDO1_MAP: u16 = 0x1A00;
-/// The module record (DOMAIN).
-pub const RECORD: u16 = 0x2000;
-/// CRC-32 of the record.
-pub const RECORD_CRC: u16 = 0x2001;
-/// Record format version.
-pub const RECORD_VERSION: u16 = 0x2002;
-/// Characterization unlock.
-pub const UNLOCK: u16 = 0x2003;
-/// Module status bit field ([`status`]).
-pub const STATUS: u16 = 0x2004;
-/// RX FIFO overrun count.
-pub const RX_OVERRUNS: u16 = 0x2005;
-/// Encoder counts per joint revolution.
-pub const COUNTS_PER_REV: u16 = 0x2006;
-/// CiA 302-3 program data (DOMAIN, sub 1).
-pub const PROGRAM_DATA: u16 = 0x1F50;
-/// CiA 302-3 program control (U8, sub 1).
-pub const PROGRAM_CONTROL: u16 = 0x1F51;
-/// CiA 302-3 program software identification (U32, sub 1).
-pub const PROGRAM_SOFTWARE_ID: u16 = 0x1F56;
-/// CiA 302-3 flash status identification (U32, sub 1).
-pub const FLASH_STATUS: u16 = 0x1F57;
-/// 0x1F51 value: stop the program (required before a download; torque is refused while stopped).
-pub const PROGRAM_STOP: u32 = 0;
-/// 0x1F51 value: start the program — after a verified download: install it (reset, the boot
-/// decision copies it to the active slot, it boots on trial and confirms itself).
-pub const PROGRAM_START: u32 = 1;
-/// 0x1F51 value: reset the program (a warm reset, no install).
-pub const PROGRAM_RESET: u32 = 2;
-/// 0x1F51 value: clear the program slot (invalidates the dfu slot, starts a new update log).
-pub const PROGRAM_CLEAR: u32 = 3;
+pub use protocol::profile::*;
 
-/// Bits of the flash status object 0x1F57:1 (U32; bit 0 and bits 1..=7 as CiA 302-3, bits 16..
-/// manufacturer-specific).
-pub mod flash_status {
-    /// Bit 0: a download is in progress.
-    pub const IN_PROGRESS: u32 = 1 << 0;
-    /// Bits 1..=7: error code of the last program operation (the values below, shifted by 1).
-    pub const ERROR_MASK: u32 = 0xFE;
-    /// Error code: no valid program.
-    pub const ERR_NO_PROGRAM: u32 = 1;
-    /// Error code: data format unknown (magic or format version).
-    pub const ERR_FORMAT_UNKNOWN: u32 = 2;
-    /// Error code: data format error or data CRC error.
-    pub const ERR_FORMAT: u32 = 3;
-    /// Error code: flash write error.
-    pub const ERR_WRITE: u32 = 5;
-    /// Error code: general address error (image size does not fit or disagrees with its header).
-    pub const ERR_ADDRESS: u32 = 6;
-    /// Bit 16: a downloaded image verified (CRC read back from flash) and waits for "start".
-    pub const READY: u32 = 1 << 16;
-    /// Bit 17: the last update did not confirm and was rolled back to the previous image.
-    pub const ROLLED_BACK: u32 = 1 << 17;
-    /// Bit 18: the last install found no valid image in the dfu slot; nothing was installed.
-    pub const INSTALL_FAILED: u32 = 1 << 18;
-    /// Bit 19: the running image booted on trial and has not confirmed yet.
-    pub const TRIAL: u32 = 1 << 19;
-    /// Bit 20: the running image was installed by the last update and confirmed.
-    pub const UPDATED: u32 = 1 << 20;
+use crate::drive::{Cia402, SwitchOnRefused};
+use crate::hal::NorFlash;
+use crate::storage::RecordStore;
+use crate::update::{DfuWriter, ImageHeader, UpdateLayout};
+
+mod program;
+
+/// What a committed write changed that the application must act on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub(crate) enum Change {
+    /// 0x1017: the producer heartbeat period.
+    ProducerHeartbeat,
+    /// 0x1016:1: the consumer heartbeat entry (the host's node-ID and timeout).
+    ConsumerHeartbeat,
+    /// 0x1400/0x1600/0x1800/0x1A00: a PDO's COB-ID, transmission type or mapping.
+    Pdo,
+    /// 0x6040: a controlword was accepted; the power stage follows the CiA 402 state.
+    Controlword,
+    /// 0x6071: a new target torque.
+    TargetTorque,
+    /// 0x1F51:1 ← stop: the program stopped for a download (torque off).
+    ProgramStopped,
+    /// 0x1F51:1 ← start (an image installs) or reset: the module resets.
+    Reset,
 }
 
-/// Value of 0x1000: CiA 402 (0x192) servo drive (additional information 0x0002).
-pub const DEVICE_TYPE_VALUE: u32 = 0x0002_0192;
-/// The "save" signature (ASCII `s a v e`, little endian) written to 0x1010 sub 1.
-pub const SAVE_SIGNATURE: u32 = 0x6576_6173;
-/// The key (ASCII `c h a r`, little endian) written to 0x2003 to enter the characterization state.
-pub const UNLOCK_KEY: u32 = 0x7261_6863;
-
-/// Bits of the module status object 0x2004 (U32).
-pub mod status {
-    /// Bits 0..=3: record status code, see [`RECORD_VALID`] … [`RECORD_INVALID`].
-    pub const RECORD_MASK: u32 = 0xF;
-    /// The stored record decoded and validated.
-    pub const RECORD_VALID: u32 = 0;
-    /// No record stored (both flash slots blank).
-    pub const RECORD_MISSING: u32 = 1;
-    /// The record storage is unreadable (both slots corrupt, flash error).
-    pub const RECORD_UNREADABLE: u32 = 2;
-    /// The stored bytes do not decode (version, CRC, layout).
-    pub const RECORD_UNDECODABLE: u32 = 3;
-    /// The record decodes but a field is out of range.
-    pub const RECORD_INVALID: u32 = 4;
-    /// Torque can never be enabled (no valid joint record, or a link module).
-    pub const TORQUE_REFUSED: u32 = 1 << 4;
-    /// The characterization state is unlocked (0x2003).
-    pub const UNLOCKED: u32 = 1 << 5;
-    /// A downloaded record is staged and waits for "save" on 0x1010.
-    pub const STAGED: u32 = 1 << 6;
-    /// The last "save" failed in flash (the previous record stays in force).
-    pub const STORE_FAILED: u32 = 1 << 7;
-    /// The RX FIFO overflowed at least once since boot.
-    pub const RX_OVERRUN: u32 = 1 << 8;
-    /// The host heartbeat (0x1016) was lost.
-    pub const HEARTBEAT_LOST: u32 = 1 << 9;
-    /// A torque command missed its deadline.
-    pub const COMMAND_TIMEOUT: u32 = 1 << 10;
-    /// The actuator or encoder reported an error.
-    pub const HARDWARE: u32 = 1 << 11;
-    /// A staged record was committed since boot; it is served after the next reset.
-    pub const COMMITTED: u32 = 1 << 12;
-    /// The joint went beyond a record limit plus the drive's margin (EMCY 0x8612 / 0x8400);
-    /// cleared by the fault reset.
-    pub const JOINT_LIMIT: u32 = 1 << 13;
+/// The object dictionary's data: what every object of [`OBJECTS`] reads and writes.
+pub(crate) struct Dict<F: NorFlash> {
+    pub(crate) store: Option<RecordStore<F>>,
+    pub(crate) record: [u8; MAX_ENCODED_LEN],
+    pub(crate) record_len: usize,
+    pub(crate) staged: [u8; MAX_ENCODED_LEN],
+    pub(crate) staged_len: usize,
+    pub(crate) staged_ok: bool,
+    pub(crate) small: [u8; 8],
+    pub(crate) small_len: usize,
+    pub(crate) identity: Identity,
+    pub(crate) name: ModuleName,
+    pub(crate) status: u32,
+    pub(crate) error_register: u8,
+    pub(crate) producer_ms: u16,
+    pub(crate) consumer: u32,
+    pub(crate) rpdo_cob: u32,
+    pub(crate) rpdo_type: u8,
+    pub(crate) rpdo_map: [u32; 4],
+    pub(crate) rpdo_count: u8,
+    pub(crate) tpdo_cob: u32,
+    pub(crate) tpdo_type: u8,
+    pub(crate) tpdo_map: [u32; 4],
+    pub(crate) tpdo_count: u8,
+    pub(crate) unlocked: bool,
+    pub(crate) nmt: NmtState,
+    /// The CiA 402 state: 0x6040, 0x6041, 0x6060/0x6061.
+    pub(crate) cia: Cia402,
+    pub(crate) torque_allowed: bool,
+    pub(crate) target_torque: i16,
+    pub(crate) max_torque: u16,
+    pub(crate) rated_mnm: u32,
+    pub(crate) torque_actual: i16,
+    pub(crate) position: i32,
+    pub(crate) velocity: i32,
+    pub(crate) counts_per_rev: u32,
+    /// 0x607D:1, :2 — the record's position limits in encoder counts.
+    pub(crate) position_limits: [i32; 2],
+    /// 0x607F — the record's velocity limit in counts/s.
+    pub(crate) max_velocity: u32,
+    pub(crate) rx_overruns: u32,
+    /// The host heartbeat is lost: a fault reset cannot succeed until it is back.
+    pub(crate) host_lost: bool,
+    /// What the last committed SDO download changed, for the application to act on (one SDO
+    /// frame commits at most one download).
+    pub(crate) change: Option<Change>,
+    /// Update slots ([`FlashLayout::update`]).
+    pub(crate) update: Option<UpdateLayout>,
+    /// 0x1F51: the application program runs (1) or is stopped for a download (0).
+    pub(crate) program_running: bool,
+    /// The 0x1F50 download in progress.
+    pub(crate) dfu: DfuWriter,
+    pub(crate) dfu_active: bool,
+    /// A downloaded and verified image waiting for "start".
+    pub(crate) dfu_ready: Option<ImageHeader>,
+    /// 0x1F56:1 — software identification of the running image (0: none known).
+    pub(crate) software_id: u32,
+    /// 0x1F57:1 — flash status ([`flash_status`]).
+    pub(crate) flash_status: u32,
 }
 
-const fn var(
-    index: u16,
-    sub: u8,
-    name: &'static str,
-    data_type: DataType,
-    access: Access,
-    default: DefaultValue,
-) -> ObjectInfo {
-    ObjectInfo {
-        index,
-        sub,
-        name,
-        data_type,
-        access,
-        pdo_mappable: false,
-        default,
+fn le_value(b: &[u8]) -> u32 {
+    let mut w = [0u8; 4];
+    let n = b.len().min(4);
+    w[..n].copy_from_slice(&b[..n]);
+    u32::from_le_bytes(w)
+}
+
+impl<F: NorFlash> Dict<F> {
+    /// Bytes of a readable value; `scratch` holds scalars.
+    fn bytes<'a>(
+        &'a self,
+        index: u16,
+        sub: u8,
+        scratch: &'a mut [u8; 4],
+    ) -> Result<&'a [u8], AbortCode> {
+        let info = pod::find(OBJECTS, index, sub)?;
+        if !info.access.readable() {
+            return Err(AbortCode::WriteOnly);
+        }
+        let v: u32 = match (index, sub) {
+            (DEVICE_NAME, 0) => return Ok(self.name.as_bytes()),
+            (RECORD, 0) => {
+                if self.record_len == 0 {
+                    return Err(AbortCode::NoData);
+                }
+                return Ok(&self.record[..self.record_len]);
+            }
+            (DEVICE_TYPE, 0) => DEVICE_TYPE_VALUE,
+            (ERROR_REGISTER, 0) => u32::from(self.error_register),
+            (STORE, 0) | (CONSUMER_HEARTBEAT, 0) => 1,
+            (STORE, 1) => 1, // saves on command
+            (CONSUMER_HEARTBEAT, 1) => self.consumer,
+            (PRODUCER_HEARTBEAT, 0) => u32::from(self.producer_ms),
+            (IDENTITY, 0) => 4,
+            (IDENTITY, 1) => self.identity.vendor_id,
+            (IDENTITY, 2) => self.identity.product_code,
+            (IDENTITY, 3) => self.identity.revision,
+            (IDENTITY, 4) => self.identity.serial,
+            (RPDO1_COMM, 0) | (TPDO1_COMM, 0) => 2,
+            (RPDO1_COMM, 1) => self.rpdo_cob,
+            (RPDO1_COMM, 2) => u32::from(self.rpdo_type),
+            (RPDO1_MAP, 0) => u32::from(self.rpdo_count),
+            (RPDO1_MAP, s @ 1..=4) => self.rpdo_map[usize::from(s - 1)],
+            (TPDO1_COMM, 1) => self.tpdo_cob,
+            (TPDO1_COMM, 2) => u32::from(self.tpdo_type),
+            (TPDO1_MAP, 0) => u32::from(self.tpdo_count),
+            (TPDO1_MAP, s @ 1..=4) => self.tpdo_map[usize::from(s - 1)],
+            (RECORD_CRC, 0) => {
+                if self.record_len >= record::CRC_LEN {
+                    le_value(&self.record[self.record_len - record::CRC_LEN..self.record_len])
+                } else {
+                    0
+                }
+            }
+            (RECORD_VERSION, 0) => {
+                if self.record_len > 0 {
+                    u32::from(self.record[0])
+                } else {
+                    0
+                }
+            }
+            (UNLOCK, 0) => u32::from(self.unlocked),
+            (PROGRAM_DATA, 0)
+            | (PROGRAM_CONTROL, 0)
+            | (PROGRAM_SOFTWARE_ID, 0)
+            | (FLASH_STATUS, 0) => 1,
+            (PROGRAM_CONTROL, 1) => u32::from(self.program_running),
+            (PROGRAM_SOFTWARE_ID, 1) => self.software_id,
+            (FLASH_STATUS, 1) => self.flash_status(),
+            (STATUS, 0) => self.status,
+            (RX_OVERRUNS, 0) => self.rx_overruns,
+            (COUNTS_PER_REV, 0) => self.counts_per_rev,
+            (CONTROLWORD, 0) => u32::from(self.cia.controlword()),
+            (STATUSWORD, 0) => u32::from(self.statusword()),
+            (MODES_OF_OPERATION, 0) | (MODES_OF_OPERATION_DISPLAY, 0) => {
+                self.cia.mode().to_i8() as u8 as u32
+            }
+            (POSITION_ACTUAL, 0) => self.position as u32,
+            (VELOCITY_ACTUAL, 0) => self.velocity as u32,
+            (TARGET_TORQUE, 0) => self.target_torque as u16 as u32,
+            (MAX_TORQUE, 0) => u32::from(self.max_torque),
+            (MOTOR_RATED_TORQUE, 0) => self.rated_mnm,
+            (TORQUE_ACTUAL, 0) => self.torque_actual as u16 as u32,
+            (SOFTWARE_POSITION_LIMIT, 0) => 2,
+            (SOFTWARE_POSITION_LIMIT, 1) => self.position_limits[0] as u32,
+            (SOFTWARE_POSITION_LIMIT, 2) => self.position_limits[1] as u32,
+            (MAX_PROFILE_VELOCITY, 0) => self.max_velocity,
+            _ => return Err(AbortCode::NoObject),
+        };
+        let n = info.data_type.size().unwrap_or(4).min(4);
+        *scratch = v.to_le_bytes();
+        Ok(&scratch[..n])
     }
-}
 
-const fn mappable(
-    index: u16,
-    name: &'static str,
-    data_type: DataType,
-    access: Access,
-    default: DefaultValue,
-) -> ObjectInfo {
-    ObjectInfo {
-        index,
-        sub: 0,
-        name,
-        data_type,
-        access,
-        pdo_mappable: true,
-        default,
+    pub(crate) fn statusword(&self) -> u16 {
+        let warning = self.status & (status::HEARTBEAT_LOST | status::COMMAND_TIMEOUT) != 0;
+        self.cia.statusword(warning)
     }
-}
 
-use Access::{Const, Ro, Rw, Wo};
-use DataType::{Domain, I8, I16, I32, U8, U16, U32, VisibleString};
-use DefaultValue::{NodeIdPlus, None as NoDefault, Unsigned};
-
-/// The module's object dictionary, sorted by (index, sub). Every RECORD lists its sub-index 0
-/// ("highest sub-index supported", or the number of mapped objects), and that entry carries the
-/// RECORD's name: `host::eds` names a RECORD after its first entry, so `[1018]` is "Identity" and
-/// tools find `node.sdo["Identity"]["Serial number"]`.
-pub static OBJECTS: &[ObjectInfo] = &[
-    var(
-        DEVICE_TYPE,
-        0,
-        "Device type",
-        U32,
-        Ro,
-        Unsigned(DEVICE_TYPE_VALUE as u64),
-    ),
-    var(ERROR_REGISTER, 0, "Error register", U8, Ro, Unsigned(0)),
-    var(
-        DEVICE_NAME,
-        0,
-        "Manufacturer device name",
-        VisibleString,
-        Ro,
-        NoDefault,
-    ),
-    var(STORE, 0, "Store parameters", U8, Const, Unsigned(1)),
-    var(STORE, 1, "Save all parameters", U32, Rw, Unsigned(1)),
-    var(
-        CONSUMER_HEARTBEAT,
-        0,
-        "Consumer heartbeat time",
-        U8,
-        Const,
-        Unsigned(1),
-    ),
-    var(
-        CONSUMER_HEARTBEAT,
-        1,
-        "Consumer heartbeat time",
-        U32,
-        Rw,
-        Unsigned(0),
-    ),
-    var(
-        PRODUCER_HEARTBEAT,
-        0,
-        "Producer heartbeat time",
-        U16,
-        Rw,
-        Unsigned(0),
-    ),
-    var(IDENTITY, 0, "Identity", U8, Const, Unsigned(4)),
-    var(IDENTITY, 1, "Vendor-ID", U32, Ro, NoDefault),
-    var(IDENTITY, 2, "Product code", U32, Ro, NoDefault),
-    var(IDENTITY, 3, "Revision number", U32, Ro, NoDefault),
-    var(IDENTITY, 4, "Serial number", U32, Ro, NoDefault),
-    var(
-        RPDO1_COMM,
-        0,
-        "RPDO1 communication parameter",
-        U8,
-        Const,
-        Unsigned(2),
-    ),
-    var(RPDO1_COMM, 1, "COB-ID used by RPDO", U32, Rw, NoDefault),
-    var(RPDO1_COMM, 2, "Transmission type", U8, Rw, Unsigned(1)),
-    var(RPDO1_MAP, 0, "RPDO1 mapping parameter", U8, Rw, NoDefault),
-    var(RPDO1_MAP, 1, "Application object 1", U32, Rw, NoDefault),
-    var(RPDO1_MAP, 2, "Application object 2", U32, Rw, NoDefault),
-    var(RPDO1_MAP, 3, "Application object 3", U32, Rw, NoDefault),
-    var(RPDO1_MAP, 4, "Application object 4", U32, Rw, NoDefault),
-    var(
-        TPDO1_COMM,
-        0,
-        "TPDO1 communication parameter",
-        U8,
-        Const,
-        Unsigned(2),
-    ),
-    var(
-        TPDO1_COMM,
-        1,
-        "COB-ID used by TPDO",
-        U32,
-        Rw,
-        NodeIdPlus(0x180),
-    ),
-    var(TPDO1_COMM, 2, "Transmission type", U8, Rw, Unsigned(1)),
-    var(TPDO1_MAP, 0, "TPDO1 mapping parameter", U8, Rw, Unsigned(2)),
-    var(
-        TPDO1_MAP,
-        1,
-        "Application object 1",
-        U32,
-        Rw,
-        Unsigned(0x6064_0020),
-    ),
-    var(
-        TPDO1_MAP,
-        2,
-        "Application object 2",
-        U32,
-        Rw,
-        Unsigned(0x606C_0020),
-    ),
-    var(PROGRAM_DATA, 0, "Program data", U8, Const, Unsigned(1)),
-    var(PROGRAM_DATA, 1, "Program number 1", Domain, Wo, NoDefault),
-    var(
-        PROGRAM_CONTROL,
-        0,
-        "Program control",
-        U8,
-        Const,
-        Unsigned(1),
-    ),
-    var(PROGRAM_CONTROL, 1, "Program number 1", U8, Rw, NoDefault),
-    var(
-        PROGRAM_SOFTWARE_ID,
-        0,
-        "Program software identification",
-        U8,
-        Const,
-        Unsigned(1),
-    ),
-    var(
-        PROGRAM_SOFTWARE_ID,
-        1,
-        "Program number 1",
-        U32,
-        Ro,
-        NoDefault,
-    ),
-    var(
-        FLASH_STATUS,
-        0,
-        "Flash status identification",
-        U8,
-        Const,
-        Unsigned(1),
-    ),
-    var(FLASH_STATUS, 1, "Program number 1", U32, Ro, NoDefault),
-    var(RECORD, 0, "Module record", Domain, Rw, NoDefault),
-    var(RECORD_CRC, 0, "Module record CRC", U32, Ro, NoDefault),
-    var(
-        RECORD_VERSION,
-        0,
-        "Module record version",
-        U8,
-        Ro,
-        NoDefault,
-    ),
-    var(UNLOCK, 0, "Characterization unlock", U32, Rw, Unsigned(0)),
-    var(STATUS, 0, "Module status", U32, Ro, NoDefault),
-    var(RX_OVERRUNS, 0, "CAN RX overruns", U32, Ro, Unsigned(0)),
-    var(
-        COUNTS_PER_REV,
-        0,
-        "Encoder counts per revolution",
-        U32,
-        Ro,
-        NoDefault,
-    ),
-    mappable(0x6040, "Controlword", U16, Rw, Unsigned(0)),
-    mappable(0x6041, "Statusword", U16, Ro, NoDefault),
-    var(
-        0x6060,
-        0,
-        "Modes of operation",
-        I8,
-        Rw,
-        DefaultValue::Signed(0),
-    ),
-    mappable(0x6061, "Modes of operation display", I8, Ro, NoDefault),
-    mappable(0x6064, "Position actual value", I32, Ro, NoDefault),
-    mappable(0x606C, "Velocity actual value", I32, Ro, NoDefault),
-    mappable(0x6071, "Target torque", I16, Rw, DefaultValue::Signed(0)),
-    var(0x6072, 0, "Max torque", U16, Rw, NoDefault),
-    var(0x6076, 0, "Motor rated torque", U32, Ro, NoDefault),
-    mappable(0x6077, "Torque actual value", I16, Ro, NoDefault),
-    var(0x607D, 0, "Software position limit", U8, Const, Unsigned(2)),
-    var(0x607D, 1, "Min position limit", I32, Ro, NoDefault),
-    var(0x607D, 2, "Max position limit", I32, Ro, NoDefault),
-    var(0x607F, 0, "Max profile velocity", U32, Ro, NoDefault),
-];
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn table_is_sorted_and_unique() {
-        for w in OBJECTS.windows(2) {
-            assert!(
-                (w[0].index, w[0].sub) < (w[1].index, w[1].sub),
-                "{:#06x}:{} before {:#06x}:{}",
-                w[0].index,
-                w[0].sub,
-                w[1].index,
-                w[1].sub
-            );
+    /// Value of a mapped object as a PDO value (low bits).
+    pub(crate) fn pdo_value(&self, e: MappingEntry) -> u64 {
+        let mut s = [0u8; 4];
+        match self.bytes(e.index, e.sub, &mut s) {
+            Ok(b) => u64::from(le_value(b)),
+            Err(_) => 0,
         }
     }
 
-    #[test]
-    fn save_and_unlock_signatures_are_ascii() {
-        assert_eq!(&SAVE_SIGNATURE.to_le_bytes(), b"save");
-        assert_eq!(&UNLOCK_KEY.to_le_bytes(), b"char");
+    pub(crate) fn mapping(map: &[u32; 4], count: u8) -> Result<PdoMapping, AbortCode> {
+        let n = usize::from(count);
+        if n > 4 {
+            return Err(AbortCode::ValueTooHigh);
+        }
+        let mut e = [MappingEntry::from_u32(0); 4];
+        for (d, s) in e.iter_mut().zip(map.iter()) {
+            *d = MappingEntry::from_u32(*s);
+        }
+        PdoMapping::new(&e[..n]).map_err(|err| err.abort_code())
+    }
+
+    /// Check that `m` maps only PDO-mappable objects with matching lengths (`rx`: also writable).
+    fn check_mapping(m: &PdoMapping, rx: bool) -> Result<(), AbortCode> {
+        for e in m.entries() {
+            if e.is_dummy() {
+                if !rx {
+                    return Err(AbortCode::NotMappable);
+                }
+                continue;
+            }
+            let info = pod::find(OBJECTS, e.index, e.sub)?;
+            let ok_access = if rx {
+                info.access.writable()
+            } else {
+                info.access.readable()
+            };
+            let bits = info.data_type.size().map(|s| s * 8);
+            if !info.pdo_mappable || !ok_access || bits != Some(usize::from(e.bits)) {
+                return Err(AbortCode::NotMappable);
+            }
+        }
+        Ok(())
+    }
+
+    /// Commit a finished scalar download; returns what it changed for the application.
+    fn write_scalar(
+        &mut self,
+        index: u16,
+        sub: u8,
+        data: &[u8],
+    ) -> Result<Option<Change>, AbortCode> {
+        let info = pod::find(OBJECTS, index, sub)?;
+        let size = info.data_type.size().unwrap_or(0);
+        if data.len() > size {
+            return Err(AbortCode::LengthTooHigh);
+        }
+        if data.len() < size {
+            return Err(AbortCode::LengthTooLow);
+        }
+        let v = le_value(data);
+        match (index, sub) {
+            (STORE, 1) => {
+                if v != SAVE_SIGNATURE {
+                    return Err(AbortCode::CannotStore);
+                }
+                self.save().map(|()| None)
+            }
+            (CONSUMER_HEARTBEAT, 1) => {
+                let node = (v >> 16) as u8;
+                if v & 0xFF00_0000 != 0 || (v & 0xFFFF != 0 && NodeId::new(node).is_none()) {
+                    return Err(AbortCode::InvalidValue);
+                }
+                self.consumer = v;
+                Ok(Some(Change::ConsumerHeartbeat))
+            }
+            (PRODUCER_HEARTBEAT, 0) => {
+                self.producer_ms = v as u16;
+                Ok(Some(Change::ProducerHeartbeat))
+            }
+            (RPDO1_COMM, 1) => {
+                self.rpdo_cob = v;
+                Ok(Some(Change::Pdo))
+            }
+            (RPDO1_COMM, 2) => {
+                self.rpdo_type = v as u8;
+                Ok(Some(Change::Pdo))
+            }
+            (TPDO1_COMM, 1) => {
+                self.tpdo_cob = v;
+                Ok(Some(Change::Pdo))
+            }
+            (TPDO1_COMM, 2) => {
+                self.tpdo_type = v as u8;
+                Ok(Some(Change::Pdo))
+            }
+            (RPDO1_MAP, 0) => {
+                let m = Self::mapping(&self.rpdo_map, v as u8)?;
+                Self::check_mapping(&m, true)?;
+                self.rpdo_count = v as u8;
+                Ok(Some(Change::Pdo))
+            }
+            (TPDO1_MAP, 0) => {
+                let m = Self::mapping(&self.tpdo_map, v as u8)?;
+                Self::check_mapping(&m, false)?;
+                self.tpdo_count = v as u8;
+                Ok(Some(Change::Pdo))
+            }
+            (RPDO1_MAP, s @ 1..=4) | (TPDO1_MAP, s @ 1..=4) => {
+                let count = if index == RPDO1_MAP {
+                    self.rpdo_count
+                } else {
+                    self.tpdo_count
+                };
+                if count != 0 {
+                    // CiA 301: entries change only while sub 0 is 0.
+                    return Err(AbortCode::UnsupportedAccess);
+                }
+                let map = if index == RPDO1_MAP {
+                    &mut self.rpdo_map
+                } else {
+                    &mut self.tpdo_map
+                };
+                map[usize::from(s - 1)] = v;
+                Ok(None)
+            }
+            (UNLOCK, 0) => {
+                if self.nmt != NmtState::PreOperational {
+                    return Err(AbortCode::CannotStoreDeviceState);
+                }
+                self.unlocked = v == UNLOCK_KEY;
+                if self.unlocked {
+                    self.status |= status::UNLOCKED;
+                } else {
+                    self.staged_ok = false;
+                    self.status &= !status::UNLOCKED;
+                }
+                Ok(None)
+            }
+            (CONTROLWORD, 0) => self
+                .controlword(v as u16)
+                .map(Some)
+                .map_err(|SwitchOnRefused| AbortCode::CannotStoreDeviceState),
+            (MODES_OF_OPERATION, 0) => {
+                let mode = ModeOfOperation::from_i8(v as u8 as i8);
+                self.cia
+                    .set_mode(mode)
+                    .map_err(|_| AbortCode::InvalidValue)?;
+                Ok(None)
+            }
+            (TARGET_TORQUE, 0) => {
+                self.target_torque = v as u16 as i16;
+                Ok(Some(Change::TargetTorque))
+            }
+            (MAX_TORQUE, 0) => {
+                self.max_torque = v as u16;
+                Ok(None)
+            }
+            (PROGRAM_CONTROL, 1) => self.program_control(v),
+            _ => Err(AbortCode::ReadOnly),
+        }
+    }
+
+    /// A controlword 0x6040 from an SDO write or an RPDO, gated by the record and the program
+    /// state ([`Cia402::handle_controlword`]).
+    pub(crate) fn controlword(&mut self, cw: u16) -> Result<Change, SwitchOnRefused> {
+        let allowed = self.torque_allowed && self.program_running;
+        self.cia.handle_controlword(cw, allowed, self.host_lost)?;
+        Ok(Change::Controlword)
+    }
+
+    /// "save" on 0x1010:1: commit the staged record (nothing staged: nothing to do).
+    fn save(&mut self) -> Result<(), AbortCode> {
+        if !self.staged_ok {
+            return Ok(());
+        }
+        let Some(store) = self.store.as_mut() else {
+            return Err(AbortCode::HardwareError);
+        };
+        match crate::boot::commit_record(store, &self.staged[..self.staged_len]) {
+            Ok(_) => {
+                self.record[..self.staged_len].copy_from_slice(&self.staged[..self.staged_len]);
+                self.record_len = self.staged_len;
+                self.staged_ok = false;
+                self.status &= !(status::STAGED | status::STORE_FAILED);
+                self.status |= status::COMMITTED;
+                Ok(())
+            }
+            Err(crate::boot::CommitError::Storage(_)) => {
+                warn!("record commit failed in flash; previous record kept");
+                self.status |= status::STORE_FAILED;
+                Err(AbortCode::HardwareError)
+            }
+            Err(_) => Err(AbortCode::InvalidValue),
+        }
+    }
+}
+
+impl<F: NorFlash> ObjectDictionary for Dict<F> {
+    fn size(&self, index: u16, sub: u8) -> Result<usize, AbortCode> {
+        let mut s = [0u8; 4];
+        self.bytes(index, sub, &mut s).map(<[u8]>::len)
+    }
+
+    fn read(
+        &mut self,
+        index: u16,
+        sub: u8,
+        offset: usize,
+        buf: &mut [u8],
+    ) -> Result<usize, AbortCode> {
+        let mut s = [0u8; 4];
+        let b = self.bytes(index, sub, &mut s)?;
+        let rest = b.get(offset..).unwrap_or(&[]);
+        let n = rest.len().min(buf.len());
+        buf[..n].copy_from_slice(&rest[..n]);
+        Ok(n)
+    }
+
+    fn begin_write(&mut self, index: u16, sub: u8, size: Option<usize>) -> Result<(), AbortCode> {
+        let info = pod::find(OBJECTS, index, sub)?;
+        if !info.access.writable() {
+            return Err(AbortCode::ReadOnly);
+        }
+        if index == PROGRAM_DATA {
+            self.program_access()?;
+            if self.program_running {
+                return Err(AbortCode::CannotStoreDeviceState);
+            }
+            let Some(l) = self.update else {
+                return Err(AbortCode::UnsupportedAccess);
+            };
+            self.dfu_ready = None;
+            if let Err(e) = self.dfu.begin(size, &l) {
+                return Err(self.download_failed(e));
+            }
+            self.dfu_active = true;
+            self.flash_status &= !flash_status::ERROR_MASK;
+            return Ok(());
+        }
+        if index == RECORD {
+            if !self.unlocked || self.nmt != NmtState::PreOperational {
+                return Err(AbortCode::CannotStoreDeviceState);
+            }
+            if size.is_some_and(|s| s > MAX_ENCODED_LEN) {
+                return Err(AbortCode::LengthTooHigh);
+            }
+            self.staged_len = 0;
+            self.staged_ok = false;
+            self.status &= !status::STAGED;
+        } else {
+            match (info.data_type.size(), size) {
+                (Some(t), Some(s)) if s > t => return Err(AbortCode::LengthTooHigh),
+                (Some(t), Some(s)) if s < t => return Err(AbortCode::LengthTooLow),
+                _ => {}
+            }
+            self.small_len = 0;
+        }
+        Ok(())
+    }
+
+    fn write(
+        &mut self,
+        index: u16,
+        sub: u8,
+        offset: usize,
+        data: &[u8],
+        last: bool,
+    ) -> Result<(), AbortCode> {
+        if index == PROGRAM_DATA {
+            if let Err(code) = self.program_access() {
+                self.dfu_active = false;
+                return Err(code);
+            }
+            let (Some(l), Some(store), true) = (self.update, self.store.as_mut(), self.dfu_active)
+            else {
+                return Err(AbortCode::General);
+            };
+            return match self.dfu.write(store.flash_mut(), &l, offset, data, last) {
+                Ok(Some(h)) => {
+                    info!("program downloaded and verified: {:#x}", h.software_id);
+                    self.dfu_active = false;
+                    self.dfu_ready = Some(h);
+                    Ok(())
+                }
+                Ok(None) => Ok(()),
+                Err(e) => Err(self.download_failed(e)),
+            };
+        }
+        if index == RECORD {
+            if !self.unlocked || self.nmt != NmtState::PreOperational {
+                return Err(AbortCode::CannotStoreDeviceState);
+            }
+            let end = offset + data.len();
+            if offset != self.staged_len || end > MAX_ENCODED_LEN {
+                self.staged_len = 0;
+                return Err(AbortCode::LengthTooHigh);
+            }
+            self.staged[offset..end].copy_from_slice(data);
+            self.staged_len = end;
+            if last {
+                let bytes = &self.staged[..self.staged_len];
+                let ok = record::decode(bytes)
+                    .ok()
+                    .is_some_and(|r| record::validate(&r).is_ok());
+                if !ok {
+                    self.staged_len = 0;
+                    return Err(AbortCode::InvalidValue);
+                }
+                self.staged_ok = true;
+                self.status |= status::STAGED;
+            }
+            return Ok(());
+        }
+        let end = offset + data.len();
+        if end > self.small.len() || offset != self.small_len {
+            return Err(AbortCode::LengthTooHigh);
+        }
+        self.small[offset..end].copy_from_slice(data);
+        self.small_len = end;
+        if last {
+            let buf = self.small;
+            self.change = self.write_scalar(index, sub, &buf[..self.small_len])?;
+        }
+        Ok(())
+    }
+
+    fn abort_write(&mut self, index: u16, _sub: u8) {
+        if index == PROGRAM_DATA {
+            self.dfu_active = false;
+            self.dfu_ready = None;
+        }
+        if index == RECORD {
+            self.staged_len = 0;
+            self.staged_ok = false;
+            self.status &= !status::STAGED;
+        }
+        self.small_len = 0;
     }
 }

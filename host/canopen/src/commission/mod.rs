@@ -26,7 +26,7 @@
 //!    during the scan, right after its module booted, while the stuck-high probe of that
 //!    position is outstanding — the probe's window would otherwise be idle bus time (the
 //!    `Timing` phases report that time as upload time);
-//! 5. **synthesis** — [`Model::from_records`] (paper §III);
+//! 5. **synthesis** — [`Model::from_validated`] (paper §III);
 //! 6. **configure** — heartbeat producer time (0x1017) and, if asked, the consumer time of the
 //!    host's heartbeat (0x1016:1) on every module. The PDO mappings are left at the firmware
 //!    defaults, which already are the mapping the real-time loop uses (RPDO1 = the torque group
@@ -57,7 +57,8 @@ pub mod watch;
 use std::time::Instant as WallInstant;
 
 use protocol::cob::NodeId;
-use protocol::record::{self, MAX_ENCODED_LEN, ModuleKind, ModuleRecord};
+use protocol::profile;
+use protocol::record::{self, MAX_ENCODED_LEN, ModuleKind, ModuleRecord, ValidatedRecord};
 use protocol::sdo::client::{ClientConfig, Mode};
 use protocol::time::Duration;
 
@@ -68,16 +69,6 @@ pub use watch::{Change, WatchOptions, WatchOutcome, watch};
 
 use crate::bus::CanBus;
 use modrob_model::{Model, SynthesisOptions};
-
-/// Object indices the master uses.
-pub mod objects {
-    /// Consumer heartbeat time (sub 1: `node << 16 | ms`).
-    pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
-    /// Producer heartbeat time, ms (U16).
-    pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
-    /// The module record (DOMAIN).
-    pub const RECORD: u16 = 0x2000;
-}
 
 /// How node-IDs are assigned.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -490,7 +481,7 @@ fn attempt_once<B: CanBus + ?Sized>(
     up.catch_up(&mut link, &assigned)?;
     up.absorb_boot_ups(&mut link, &assigned, Phase::Upload)?;
     notes.append(&mut up.notes);
-    let (modules, records): (Vec<ModuleInfo>, Vec<ModuleRecord>) = up.done.drain(..).unzip();
+    let (modules, records): (Vec<ModuleInfo>, Vec<ValidatedRecord>) = up.done.drain(..).unzip();
     phase_done("upload", &link, &mut phases, -interleaved);
 
     if opts.addressing == Addressing::Chain
@@ -505,7 +496,11 @@ fn attempt_once<B: CanBus + ?Sized>(
     }
 
     // 5. synthesis
-    let model = Model::from_records(&records, &opts.synthesis)?;
+    let model = Model::from_validated(&records, &opts.synthesis)?;
+    let records: Vec<ModuleRecord> = records
+        .into_iter()
+        .map(ValidatedRecord::into_record)
+        .collect();
     phase_done("synthesis", &link, &mut phases, 0.0);
 
     // 6. configuration
@@ -520,12 +515,12 @@ fn attempt_once<B: CanBus + ?Sized>(
                 &mut link,
                 a.node,
                 opts.sdo,
-                objects::PRODUCER_HEARTBEAT,
+                profile::PRODUCER_HEARTBEAT,
                 0,
                 &v.to_le_bytes(),
             )
             .map_err(|e| {
-                CommissionError::sdo(Phase::Configure, a, objects::PRODUCER_HEARTBEAT, 0, e)
+                CommissionError::sdo(Phase::Configure, a, profile::PRODUCER_HEARTBEAT, 0, e)
             })?;
         }
         if let Some((host, t)) = opts.host_heartbeat {
@@ -535,12 +530,12 @@ fn attempt_once<B: CanBus + ?Sized>(
                 &mut link,
                 a.node,
                 opts.sdo,
-                objects::CONSUMER_HEARTBEAT,
+                profile::CONSUMER_HEARTBEAT,
                 1,
                 &v.to_le_bytes(),
             )
             .map_err(|e| {
-                CommissionError::sdo(Phase::Configure, a, objects::CONSUMER_HEARTBEAT, 1, e)
+                CommissionError::sdo(Phase::Configure, a, profile::CONSUMER_HEARTBEAT, 1, e)
             })?;
         }
     }
@@ -623,7 +618,7 @@ fn read_identity<B: CanBus + ?Sized>(
             link,
             node,
             cfg,
-            0x1018,
+            profile::IDENTITY,
             i as u8 + 1,
             Mode::Segmented,
             &mut b,
@@ -740,7 +735,7 @@ struct Uploader<'o> {
     opts: &'o CommissionOptions,
     buf: Vec<u8>,
     /// Modules done, chain order.
-    done: Vec<(ModuleInfo, ModuleRecord)>,
+    done: Vec<(ModuleInfo, ValidatedRecord)>,
     /// Addressed nodes whose boot-up was seen.
     booted: Vec<NodeId>,
     /// Retries and fallbacks.
@@ -791,7 +786,7 @@ impl<'o> Uploader<'o> {
         &mut self,
         link: &mut Link<'_, B>,
         a: &Assigned,
-    ) -> Result<(ModuleInfo, ModuleRecord), CommissionError> {
+    ) -> Result<(ModuleInfo, ValidatedRecord), CommissionError> {
         let serial = a.address.serial;
         // Its own bound; time spent here does not count against the addressing bound.
         let t0 = link.now();
@@ -803,7 +798,7 @@ impl<'o> Uploader<'o> {
             link,
             a.node,
             self.opts.sdo,
-            objects::RECORD,
+            profile::RECORD,
             0,
             Mode::Block,
             &mut self.buf,
@@ -811,7 +806,7 @@ impl<'o> Uploader<'o> {
         let pause = link.now() - t0;
         link.restore_bound(outer, pause);
         let (len, n) =
-            r.map_err(|e| CommissionError::sdo(Phase::Upload, a, objects::RECORD, 0, e))?;
+            r.map_err(|e| CommissionError::sdo(Phase::Upload, a, profile::RECORD, 0, e))?;
         if n.retries > 0 {
             self.notes.push(format!(
                 "node {} (serial {serial}): record upload retried {} time(s)",
@@ -832,7 +827,7 @@ impl<'o> Uploader<'o> {
             len,
             reason,
         })?;
-        record::validate(&rec).map_err(|error| CommissionError::Invalid {
+        let rec = ValidatedRecord::new(rec).map_err(|error| CommissionError::Invalid {
             node: a.node.get(),
             serial,
             error,
