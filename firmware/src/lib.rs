@@ -16,6 +16,7 @@ pub mod app;
 pub mod boot;
 pub mod drive;
 pub mod hal;
+pub mod handoff;
 pub mod layout;
 pub mod od;
 pub mod storage;

@@ -1,10 +1,20 @@
-//! `memory.x` (what the linker places) agrees with `firmware::layout` (what the firmware, the host's
-//! provisioning images and the simulator use): the `RECORD` region is exactly the record region,
-//! and no other region overlaps it, so the program can never be linked over the record.
+//! The linker scripts (what the linker places) agree with `firmware::layout` (what the firmware,
+//! the bootloader, the host's provisioning and update images and the simulator use): `memory.x`
+//! (the application) has its `FLASH` exactly the active slot's program and `RECORD` exactly the
+//! record region, `memory-bootloader.x` has its `FLASH` exactly the bootloader region, and no
+//! linked region overlaps another region of the layout. The layout itself is checked against the
+//! literal map (README, `firmware/src/layout.rs`), and the release ELFs, when built, against the
+//! regions they must stay in.
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
-use firmware::layout::{FLASH_BASE, FLASH_SIZE, RECORD_LEN, RECORD_START};
+use firmware::layout::{
+    ACTIVE_START, APP_LEN, APP_START, BACKUP_START, BOARD_LAYOUT, BOARD_UPDATE_LAYOUT, BOOT_LEN,
+    BOOT_START, DFU_START, FLASH_BASE, FLASH_PAGE, FLASH_SIZE, RAM_LEN, RAM_START, RECORD_LEN,
+    RECORD_START, RESUME_ADDR, SLOT_LEN, STATE_LEN, STATE_START,
+};
+use firmware::update::{IMAGE_OFFSET, Region as Slot};
 
 /// A `MEMORY` region of a linker script: origin and length, bytes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -179,6 +189,7 @@ fn memory_regions(script: &str) -> Result<BTreeMap<String, Region>, String> {
 }
 
 const MEMORY_X: &str = include_str!("../memory.x");
+const MEMORY_BOOTLOADER_X: &str = include_str!("../memory-bootloader.x");
 
 #[test]
 fn memory_x_record_region_is_the_layout_constant() {
@@ -241,4 +252,214 @@ fn the_parser_reads_what_memory_x_may_say() {
     let moved = MEMORY_X.replace("0x0807C000", "0x0807A000");
     let r = memory_regions(&moved).unwrap_or_else(|e| panic!("{e}"));
     assert_ne!(r["RECORD"].origin, u64::from(RECORD_START));
+}
+
+fn regions_of(name: &str, script: &str) -> BTreeMap<String, Region> {
+    memory_regions(script).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+fn region(name: &str, regions: &BTreeMap<String, Region>, r: &str) -> (u64, u64) {
+    let x = regions
+        .get(r)
+        .unwrap_or_else(|| panic!("{name} has no {r} region: {regions:?}"));
+    (x.origin, x.length)
+}
+
+/// The map as the README and `firmware/src/layout.rs` state it (literal addresses).
+#[test]
+fn the_board_layout_is_the_documented_map() {
+    assert_eq!((BOOT_START, BOOT_LEN), (0x0800_0000, 32 * 1024));
+    assert_eq!(SLOT_LEN, 152 * 1024);
+    assert_eq!(
+        (ACTIVE_START, DFU_START, BACKUP_START),
+        (0x0800_8000, 0x0802_E000, 0x0805_4000)
+    );
+    assert_eq!((STATE_START, STATE_LEN), (0x0807_A000, 4096));
+    assert_eq!((APP_START, APP_LEN), (0x0800_8200, 152 * 1024 - 0x200));
+    assert_eq!((RECORD_START, RECORD_LEN), (0x0807_C000, 16 * 1024));
+    // The firmware's update slots are these addresses as flash-driver offsets.
+    let u = BOARD_LAYOUT
+        .update
+        .expect("the board layout has update slots");
+    assert_eq!(u, BOARD_UPDATE_LAYOUT);
+    let abs = |s: Slot| (FLASH_BASE + s.base, s.len);
+    assert_eq!(abs(u.active), (0x0800_8000, 152 * 1024));
+    assert_eq!(abs(u.dfu), (0x0802_E000, 152 * 1024));
+    assert_eq!(abs(u.backup), (0x0805_4000, 152 * 1024));
+    assert_eq!(abs(u.state), (0x0807_A000, 4096));
+    assert_eq!(BOARD_LAYOUT.record_base, 0x7_C000);
+}
+
+/// Every region of the layout: inside the flash, page-aligned, no two overlapping; the program
+/// starts 512-byte aligned (VTOR) after the image header.
+#[test]
+fn layout_regions_are_page_aligned_inside_the_flash_and_disjoint() {
+    let u = BOARD_UPDATE_LAYOUT;
+    let regions: [(&str, u64, u64); 6] = [
+        ("bootloader", BOOT_START.into(), BOOT_LEN.into()),
+        (
+            "active",
+            (FLASH_BASE + u.active.base).into(),
+            u.active.len.into(),
+        ),
+        ("dfu", (FLASH_BASE + u.dfu.base).into(), u.dfu.len.into()),
+        (
+            "backup",
+            (FLASH_BASE + u.backup.base).into(),
+            u.backup.len.into(),
+        ),
+        (
+            "state",
+            (FLASH_BASE + u.state.base).into(),
+            u.state.len.into(),
+        ),
+        ("record", RECORD_START.into(), RECORD_LEN.into()),
+    ];
+    let (lo, hi) = (
+        u64::from(FLASH_BASE),
+        u64::from(FLASH_BASE) + u64::from(FLASH_SIZE),
+    );
+    for (i, &(n, a, l)) in regions.iter().enumerate() {
+        assert!(
+            a >= lo && a + l <= hi,
+            "{n} {a:#x}+{l:#x} outside the flash"
+        );
+        let page = u64::from(FLASH_PAGE);
+        assert!(
+            a % page == 0 && l % page == 0,
+            "{n} {a:#x}+{l:#x} not page-aligned"
+        );
+        for &(m, b, k) in &regions[i + 1..] {
+            assert!(
+                a + l <= b || b + k <= a,
+                "{n} {a:#x}..{:#x} overlaps {m} {b:#x}..{:#x}",
+                a + l,
+                b + k
+            );
+        }
+    }
+    assert_eq!(
+        APP_START % 512,
+        0,
+        "VTOR needs the vector table 512-byte aligned"
+    );
+    assert_eq!(APP_START, ACTIVE_START + IMAGE_OFFSET);
+    assert!(u.capacity() == APP_LEN);
+}
+
+/// `memory.x` links the application exactly at the active slot's program, `memory-bootloader.x`
+/// the bootloader exactly at its region; both link the same RAM, which does not hold the
+/// node-ID resume words.
+#[test]
+fn linker_scripts_are_the_layout() {
+    let app = regions_of("memory.x", MEMORY_X);
+    let boot = regions_of("memory-bootloader.x", MEMORY_BOOTLOADER_X);
+    assert_eq!(
+        region("memory.x", &app, "FLASH"),
+        (u64::from(APP_START), u64::from(APP_LEN)),
+        "memory.x FLASH differs from firmware::layout APP_START/APP_LEN"
+    );
+    assert_eq!(
+        region("memory-bootloader.x", &boot, "FLASH"),
+        (u64::from(BOOT_START), u64::from(BOOT_LEN)),
+        "memory-bootloader.x FLASH differs from firmware::layout BOOT_START/BOOT_LEN"
+    );
+    let ram = (u64::from(RAM_START), u64::from(RAM_LEN));
+    assert_eq!(region("memory.x", &app, "RAM"), ram);
+    assert_eq!(region("memory-bootloader.x", &boot, "RAM"), ram);
+    let resume = u64::from(RESUME_ADDR);
+    assert!(
+        !(ram.0..ram.0 + ram.1).contains(&resume)
+            && !(ram.0..ram.0 + ram.1).contains(&(resume + 7)),
+        "the resume words {resume:#x} lie in the linked RAM"
+    );
+    // The bootloader's script has nothing but its flash and the RAM.
+    assert_eq!(boot.keys().collect::<Vec<_>>(), ["FLASH", "RAM"]);
+}
+
+/// The allocated sections of an ELF32: (name, address, size, has contents in the file).
+fn elf_sections(path: &Path) -> Vec<(String, u64, u64, bool)> {
+    let elf = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(elf.len() > 52 && &elf[..4] == b"\x7fELF" && elf[4] == 1 && elf[5] == 1);
+    let u16at = |o: usize| u64::from(u16::from_le_bytes([elf[o], elf[o + 1]]));
+    let u32at = |o: usize| {
+        u64::from(u32::from_le_bytes([
+            elf[o],
+            elf[o + 1],
+            elf[o + 2],
+            elf[o + 3],
+        ]))
+    };
+    let (shoff, shentsize, shnum, shstrndx) = (
+        u32at(0x20) as usize,
+        u16at(0x2E) as usize,
+        u16at(0x30) as usize,
+        u16at(0x32) as usize,
+    );
+    let sh = |i: usize, f: usize| u32at(shoff + i * shentsize + 4 * f);
+    let strtab = sh(shstrndx, 4) as usize;
+    let mut out = Vec::new();
+    for i in 0..shnum {
+        let (name, typ, flags, addr, size) =
+            (sh(i, 0) as usize, sh(i, 1), sh(i, 2), sh(i, 3), sh(i, 5));
+        if flags & 0x2 == 0 || size == 0 {
+            continue; // not allocated
+        }
+        let start = strtab + name;
+        let end = start + elf[start..].iter().position(|&b| b == 0).unwrap_or(0);
+        let name = String::from_utf8_lossy(&elf[start..end]).into_owned();
+        out.push((name, addr, size, typ != 8));
+    }
+    out
+}
+
+fn release_elf(name: &str) -> PathBuf {
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../target"),
+        PathBuf::from,
+    );
+    target.join("thumbv7em-none-eabihf/release").join(name)
+}
+
+/// The built release ELFs (`cargo build -p firmware --release --target thumbv7em-none-eabihf`):
+/// every flash section of the application lies in the active slot's program area and its
+/// vector table starts there; the bootloader's in the bootloader region, table at 0x08000000.
+/// Skipped (with a note) when the ELFs are not built; in CI (`CI` set) a missing ELF fails.
+#[test]
+fn the_release_elfs_stay_in_their_regions() {
+    let ci = std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "false");
+    for (bin, start, len) in [
+        ("firmware", APP_START, APP_LEN),
+        ("bootloader", BOOT_START, BOOT_LEN),
+    ] {
+        let elf = release_elf(bin);
+        if !elf.is_file() {
+            assert!(!ci, "{} not built", elf.display());
+            eprintln!("SKIPPED: {} not built", elf.display());
+            continue;
+        }
+        let (lo, hi) = (u64::from(start), u64::from(start) + u64::from(len));
+        let mut flash_bytes = 0;
+        let mut table = None;
+        for (name, addr, size, contents) in elf_sections(&elf) {
+            let in_flash =
+                (u64::from(FLASH_BASE)..u64::from(FLASH_BASE + FLASH_SIZE)).contains(&addr);
+            if name == ".vector_table" {
+                table = Some(addr);
+            }
+            if in_flash && contents {
+                assert!(
+                    addr >= lo && addr + size <= hi,
+                    "{bin}: section {name} {addr:#x}..{:#x} outside {lo:#x}..{hi:#x}",
+                    addr + size
+                );
+                flash_bytes += size;
+            }
+        }
+        assert_eq!(table, Some(lo), "{bin}: .vector_table not at {lo:#x}");
+        eprintln!(
+            "{bin}: {flash_bytes} flash bytes of {len} ({:.1} %)",
+            100.0 * flash_bytes as f64 / f64::from(len)
+        );
+    }
 }

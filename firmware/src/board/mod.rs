@@ -4,9 +4,12 @@
 //! Pins: FDCAN1 RX = PA11, TX = PA12 (classic CAN, 1 Mbit/s, to an external transceiver);
 //! chain enable input = PB0 (pull-down), chain enable output = PB1 (push-pull, starts low).
 //! Record region: the last 16 KiB of flash (`firmware::layout`, agreeing with `memory.x`), two
-//! 8 KiB slots.
+//! 8 KiB slots. The application runs from the *active* update slot, started by the bootloader
+//! (`src/bin/bootloader.rs`); a program start (0x1F51) resets the MCU into it, keeping the
+//! node-ID ([`resume`]).
 
 mod can;
+mod resume;
 
 use defmt_rtt as _;
 use panic_probe as _;
@@ -62,20 +65,15 @@ fn main() -> ! {
         serial,
     };
     // Flash layout: `firmware::layout` (the 16 KiB record region is all record slots: LSS "store
-    // configuration" is refused; no update slots without a bootloader: 0x1F50 is refused).
+    // configuration" is refused; update slots for 0x1F50, installed by the bootloader).
     let layout = firmware::layout::BOARD_LAYOUT;
+    let mut config = ModuleConfig::new(layout, factory);
+    config.resume_node_id = resume::take();
     // Boot: the application loads, decodes and validates the stored record. A module without a
     // valid record still runs (answers SDO, reports the problem) but never enables torque. This
     // board has no power stage yet: it runs as a module without joint hardware.
-    let mut module: Module<_, _, _, _, NoJoint, NoJoint> = Module::new(
-        can,
-        chain_in,
-        chain_out,
-        flash,
-        None,
-        ModuleConfig::new(layout, factory),
-        now(),
-    );
+    let mut module: Module<_, _, _, _, NoJoint, NoJoint> =
+        Module::new(can, chain_in, chain_out, flash, None, config, now());
     defmt::info!(
         "record status {=u32:#x}, {=usize} record bytes",
         module.status(),
@@ -83,7 +81,15 @@ fn main() -> ! {
     );
 
     // The loop busy-polls (no WFE) so the drive watchdog and the heartbeat run every iteration.
+    // A program start or reset (0x1F51) answered on the wire: reset into the bootloader (which
+    // installs a downloaded image), keeping the node-ID.
     loop {
         let _next_wakeup = module.poll(now());
+        if module.reset_requested() {
+            if let Some(n) = module.node_id() {
+                resume::store(n);
+            }
+            cortex_m::peripheral::SCB::sys_reset();
+        }
     }
 }
