@@ -46,4 +46,7 @@ host_cases!(
     module::sdo_server_expedited_segmented_block_and_aborts,
     module::record_download_is_validated_then_saved,
     module::drive_cycle_over_pdo_clamps_and_stops_on_the_deadline,
+    handoff::a_verified_image_starts_at_its_vector_table,
+    handoff::a_damaged_or_half_written_image_is_not_started,
+    handoff::a_vector_table_that_cannot_start_is_refused,
 );

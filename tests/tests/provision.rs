@@ -519,7 +519,7 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
     };
     let stdout = run("bin", &bin);
     assert!(
-        stdout.contains("--binary-format bin --base-address 0x08000000"),
+        stdout.contains("--binary-format bin --base-address 0x08008200"),
         "{stdout}"
     );
     run("hex", &hex);
@@ -560,7 +560,7 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
         mine.iter().zip(&covered).all(|(&x, &c)| c || x == 0xFF),
         "gaps must be erased flash (0xFF)"
     );
-    assert_eq!(min, 0x0800_0000);
+    assert_eq!(min, 0x0800_8200, "the application links at the active slot's program");
     assert_eq!((min, &v["segments"]), (rmin, &rv["segments"]));
     assert_eq!(v["start"], rv["start"], "entry point");
     assert!(

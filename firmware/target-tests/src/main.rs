@@ -6,11 +6,12 @@
 //! the same module under `cargo test`). Here every case runs in turn; a failing assertion panics,
 //! the panic handler prints the message and exits QEMU with status 1; a HardFault does the same.
 //! After the cases the harness prints the stack high-water marks it measured by stack painting
-//! (see [`probe`]) and exits 0.
+//! (see [`probe`]), then runs the bootloader's jump into a test image ([`jump`]), which exits 0.
 #![no_std]
 #![no_main]
 
 mod cases;
+mod jump;
 mod probe;
 
 use cortex_m_rt::{ExceptionFrame, entry, exception};
@@ -48,7 +49,10 @@ fn main() -> ! {
         core::mem::size_of::<cases::module::LinkModule<'static>>(),
         core::mem::size_of::<cases::module::JointModule<'static>>()
     );
-    debug::exit(debug::EXIT_SUCCESS);
+    // The last step: it does not come back (the test image exits); a return is a failure.
+    jump::run();
+    out!("FAILED: the bootloader code returned instead of starting the test image");
+    debug::exit(debug::EXIT_FAILURE);
     // `exit` returns only if semihosting is off (not under QEMU with semihosting enabled).
     loop {
         cortex_m::asm::bkpt();

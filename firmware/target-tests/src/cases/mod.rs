@@ -8,6 +8,7 @@
 
 pub mod drive;
 pub mod fakes;
+pub mod handoff;
 pub mod module;
 pub mod record;
 pub mod storage;
@@ -109,5 +110,17 @@ pub const ALL: &[(&str, fn())] = &[
     (
         "module::drive_cycle_over_pdo_clamps_and_stops_on_the_deadline",
         module::drive_cycle_over_pdo_clamps_and_stops_on_the_deadline,
+    ),
+    (
+        "handoff::a_verified_image_starts_at_its_vector_table",
+        handoff::a_verified_image_starts_at_its_vector_table,
+    ),
+    (
+        "handoff::a_damaged_or_half_written_image_is_not_started",
+        handoff::a_damaged_or_half_written_image_is_not_started,
+    ),
+    (
+        "handoff::a_vector_table_that_cannot_start_is_refused",
+        handoff::a_vector_table_that_cannot_start_is_refused,
     ),
 ];
