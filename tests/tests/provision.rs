@@ -560,7 +560,10 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
         mine.iter().zip(&covered).all(|(&x, &c)| c || x == 0xFF),
         "gaps must be erased flash (0xFF)"
     );
-    assert_eq!(min, 0x0800_8200, "the application links at the active slot's program");
+    assert_eq!(
+        min, 0x0800_8200,
+        "the application links at the active slot's program"
+    );
     assert_eq!((min, &v["segments"]), (rmin, &rv["segments"]));
     assert_eq!(v["start"], rv["start"], "entry point");
     assert!(
@@ -598,4 +601,86 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
         assert!(!refused.exists(), "nothing may be written");
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The board's layout has firmware-update slots (the bootloader installs from them): a module of
+/// the board geometry, provisioned with its record image, takes `modrob firmware pack`'s update
+/// file over CAN. Afterwards the active slot at 0x08008000 holds exactly the file's bytes, the
+/// backup slot at 0x08054000 the factory image, 0x1F56 serves the new version, and the record
+/// is still the provisioned one. The update file is packed from the release ELF when it is built
+/// (the program a user flashes), else from a stand-in program.
+#[test]
+fn a_provisioned_board_module_is_updated_over_can_into_its_slots() {
+    use firmware::hal::ReadNorFlash;
+    use host::update::{SoftwareId, UpdateOptions, update};
+    use protocol::sdo::client::ClientConfig;
+
+    let dir = scratch("update");
+    let file = tests::lwa4p_path();
+    let rec = module_record("PB1.1");
+    let bin = dir.join("pb11.bin");
+    ok(&record_image(&file, "PB1.1", "bin", &bin), "record image");
+    let mut seen = Seen::default();
+    let mut asm = boot(&rec, std::fs::read(&bin).unwrap(), &mut seen);
+
+    let elf = firmware_elf();
+    let program = if elf.is_file() {
+        elf
+    } else {
+        assert!(!in_ci(), "{} not built", elf.display());
+        eprintln!(
+            "note: {} not built, packing a stand-in program",
+            elf.display()
+        );
+        let p = dir.join("prog.bin");
+        std::fs::write(&p, sim::assembly::sim_program(7, 5000)).unwrap();
+        p
+    };
+    let img_path = dir.join("fw.img");
+    let o = modrob()
+        .args(["firmware", "pack", "--version", "1.1.0", "--product-code"])
+        .arg(rec.identity.product_code.to_string())
+        .arg(&program)
+        .arg("-o")
+        .arg(&img_path)
+        .output()
+        .unwrap();
+    ok(&o, "firmware pack");
+    let img = std::fs::read(&img_path).unwrap();
+
+    let opts = UpdateOptions {
+        sdo: ClientConfig {
+            timeout: Duration::from_millis(20),
+            ..ClientConfig::default()
+        },
+        allow_other_product: false,
+        boot_timeout: Duration::from_millis(2000),
+        download_timeout: Duration::from_millis(60_000),
+    };
+    let n1 = protocol::cob::NodeId::new(1).unwrap();
+    let r = update(&mut asm, n1, &img, &opts, &mut |_, _| {}).unwrap();
+    assert_eq!(
+        (r.old, r.new, r.rolled_back),
+        (SoftwareId(0x0100_0000), SoftwareId(0x0101_0000), false)
+    );
+    let mut flash = asm.module(0).flash.clone();
+    let mut active = vec![0u8; img.len()];
+    flash.read(0x0800_8000 - 0x0800_0000, &mut active).unwrap();
+    assert!(
+        active == img,
+        "the active slot differs from the update file"
+    );
+    let backup = firmware::update::verify_slot(
+        &mut flash,
+        firmware::update::Region {
+            base: 0x0805_4000 - 0x0800_0000,
+            len: 152 * 1024,
+        },
+    )
+    .unwrap()
+    .expect("the factory image is kept as the backup");
+    assert_eq!(backup.software_id, 0x0100_0000);
+    // The record region was not touched: the module still serves the provisioned record.
+    let served = upload(&mut asm, 1, fod::RECORD, 0, Mode::Block, &mut seen).unwrap();
+    assert_eq!(served, record_encode(&file, "PB1.1", &dir.join("pb11.rec")));
 }
