@@ -41,7 +41,7 @@ use crate::world::{Device, DeviceCtx, DeviceId, SimBusClient, World};
 
 /// Flash layout of a simulated module (2 KiB sectors): record slots of 4 KiB at 0 and 4 KiB,
 /// node configuration slots of 2 KiB at 8 KiB and 10 KiB, then the firmware update slots of
-/// [`SIM_UPDATE_LAYOUT`] (the board's sizes, `firmware/memory.x`).
+/// [`SIM_UPDATE_LAYOUT`] (the board's slot sizes, `firmware::layout::SLOT_LEN`).
 pub const SIM_LAYOUT: FlashLayout = FlashLayout {
     record_base: 0,
     record_slot: 4096,
@@ -121,8 +121,9 @@ pub enum FlashGeometry {
     #[default]
     Sim,
     /// The STM32G474RE board: 512 KiB of 2 KiB pages, programmed in 8-byte words, with
-    /// [`firmware::layout::BOARD_LAYOUT`] (record region at 0x0807C000, i.e. offset 0x7C000; no
-    /// node configuration region, so [`NodeIds::Stored`] is refused).
+    /// [`firmware::layout::BOARD_LAYOUT`] (update slots at 0x08008000.., record region at
+    /// 0x0807C000, i.e. offset 0x7C000; no node configuration region, so [`NodeIds::Stored`] is
+    /// refused).
     Board,
 }
 
@@ -716,8 +717,8 @@ fn flash_image(
             .map_err(flash_err)?;
         store.store(bytes).map_err(flash_err)?;
     }
-    // The factory image in the active slot (what the board's programmer flashes), where the
-    // layout has update slots (the board's has none until it has a bootloader).
+    // The factory image in the active slot (what the board's programmer flashes: `modrob
+    // firmware pack` output at 0x08008000), where the layout has update slots.
     if let Some(slots) = layout.update {
         let program = sim_program(SIM_FACTORY_SOFTWARE_ID, SIM_FACTORY_PROGRAM_LEN);
         let header = ImageHeader::for_program(

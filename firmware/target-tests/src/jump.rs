@@ -13,7 +13,7 @@ use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m_semihosting::debug;
 use embedded_storage::nor_flash::{ErrorType, NorFlash, NorFlashErrorKind, ReadNorFlash};
 use firmware::handoff::{self, Refusal, VTOR};
-use firmware::update::{ImageHeader, Region, UpdateLayout, write_image};
+use firmware::update::{self, ImageHeader, Region, UpdateLayout, write_image};
 
 use crate::out;
 
@@ -144,9 +144,28 @@ pub fn run() {
         "a slot with a bad CRC must not start"
     );
     out!("jump: a slot with a bad program CRC is not started");
-    flash.0[0x200 + 0x41] ^= 0x01;
 
-    let s = handoff::decide(&mut flash, &LAYOUT, base, &ram).expect("the good slot starts");
+    // The good path, and the bootloader's deepest one: an install. The active slot holds the
+    // same program as version 0x0102_0002, the dfu slot the test image (0x0102_0003), the log
+    // says INSTALL; the decision copies active → backup and dfu → active, then starts it on
+    // trial. Its stack is measured by painting (the flash model is a static here, not on the
+    // stack, as the board's flash is not).
+    flash.0.fill(0xFF);
+    let old = ImageHeader::for_program(0xA1D, 1, 0x0102_0002, &p);
+    write_image(&mut flash, LAYOUT.active, &old, &p).expect("write the old image");
+    write_image(&mut flash, LAYOUT.dfu, &h, &p).expect("write the new image");
+    let req = update::request_install(&mut flash, &LAYOUT).expect("flash");
+    assert_eq!(req, Ok(h));
+    let w = crate::probe::Window::paint_below_here();
+    let s = handoff::decide(&mut flash, &LAYOUT, base, &ram).expect("the new image starts");
+    out!(
+        "stack: handoff::decide (the bootloader's path: install copies, marks, vector check): {} B",
+        w.used()
+    );
+    assert_eq!(
+        (s.boot.image.software_id, s.boot.trial),
+        (0x0102_0003, true)
+    );
     assert_eq!((s.table, s.stack), (table, stack_top));
     WANT_VTOR.store(table, Ordering::SeqCst);
     WANT_SP.store(stack_top, Ordering::SeqCst);

@@ -40,8 +40,9 @@ pub type LinkModule<'a> = M<'a, NoJoint, NoJoint>;
 /// A joint module on these fakes.
 pub type JointModule<'a> = M<'a, FakeActuator<'a>, FakeEncoder<'a>>;
 
-/// The board's layout: the record region is two 8 KiB slots, no node-configuration region, no
-/// update slots (the board has no bootloader yet).
+/// The board's record layout: the record region is two 8 KiB slots, no node-configuration
+/// region; the update slots do not fit this 16 KiB model (the `handoff` cases and the simulator's
+/// `update_slots` tests cover them).
 const LAYOUT: FlashLayout = FlashLayout {
     record_base: 0,
     record_slot: SLOT,

@@ -21,9 +21,13 @@ const MAX_ELF_BYTES: u64 = 256 * 1024 * 1024;
 The image holds every loadable ELF segment with contents at its load address (.vector_table, \
 .text, .rodata and the initial values of .data), gaps filled with 0xFF. Intel HEX carries the \
 absolute addresses (and the entry point); the raw binary starts at the lowest load address \
-(0x08000000 for the board firmware), printed after writing, which a flasher needs:
+(0x08008200 for the board application, the active slot's program; 0x08000000 for the \
+bootloader), printed after writing, which a flasher needs:
   probe-rs download --chip STM32G474RETx --binary-format hex OUT.hex
-  probe-rs download --chip STM32G474RETx --binary-format bin --base-address 0x08000000 OUT.bin
+  probe-rs download --chip STM32G474RETx --binary-format bin --base-address 0x08008200 OUT.bin
+The application runs behind the bootloader, which starts it only with its image header in front \
+(0x08008000): provision the active slot with `modrob firmware pack` output instead of the bare \
+program (see `modrob firmware pack --help`).
 A segment outside the flash or over the record region 0x0807C000..0x08080000 is refused: \
 flashing the program never touches the module's record.")]
 pub struct ImageArgs {
