@@ -69,6 +69,9 @@ fn main() -> ! {
     let layout = firmware::layout::BOARD_LAYOUT;
     let mut config = ModuleConfig::new(layout, factory);
     config.resume_node_id = resume::take();
+    if !resume::survives_reset() {
+        defmt::warn!("option bit CCMSRAM_RST = 0: the node-ID is lost at a program start (0x1F51)");
+    }
     // Boot: the application loads, decodes and validates the stored record. A module without a
     // valid record still runs (answers SDO, reports the problem) but never enables torque. This
     // board has no power stage yet: it runs as a module without joint hardware.

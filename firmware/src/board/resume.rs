@@ -2,6 +2,11 @@
 //! at [`firmware::layout::RESUME_ADDR`], which neither the bootloader nor the application links
 //! (so neither start-up touches them) and which a system reset does not clear. A power-on leaves
 //! them random: the word pair counts only with its magic and the complement check.
+//!
+//! CCM SRAM keeps its contents over a system reset only with the option bit `CCMSRAM_RST` = 1
+//! (RM0440, FLASH_OPTR bit 25; 1 is the factory value). With 0 the node-ID is lost at a program
+//! start and the module comes back unconfigured (commission it again); [`survives_reset`] lets
+//! the board say so at boot.
 
 use firmware::layout::RESUME_ADDR;
 use protocol::cob::NodeId;
@@ -27,6 +32,16 @@ pub fn take() -> Option<NodeId> {
         return None;
     }
     NodeId::new(value as u8)
+}
+
+/// Whether CCM SRAM survives a system reset (option bit `CCMSRAM_RST` = 1).
+pub fn survives_reset() -> bool {
+    /// FLASH_OPTR (RM0440: FLASH registers at 0x4002_2000, OPTR at offset 0x20).
+    const FLASH_OPTR: u32 = 0x4002_2020;
+    // SAFETY: a read-only volatile access to a memory-mapped register of the flash interface,
+    // always readable; it has no side effects.
+    let optr = unsafe { (FLASH_OPTR as *const u32).read_volatile() };
+    optr & (1 << 25) != 0
 }
 
 /// Keeps `node` for the next start (called just before the reset).
