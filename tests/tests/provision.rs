@@ -684,3 +684,83 @@ fn a_provisioned_board_module_is_updated_over_can_into_its_slots() {
     let served = upload(&mut asm, 1, fod::RECORD, 0, Mode::Block, &mut seen).unwrap();
     assert_eq!(served, record_encode(&file, "PB1.1", &dir.join("pb11.rec")));
 }
+
+/// `modrob firmware pack` of the application ELF and of its `modrob firmware image --format bin`
+/// output are the same file: the header, 0xFF to byte 512, then exactly the bin; the bootloader's
+/// ELF (linked at 0x08000000) is refused and nothing is written.
+#[test]
+fn firmware_pack_takes_the_application_elf_or_its_bin_and_refuses_the_bootloader() {
+    let elf = firmware_elf();
+    let boot = elf.with_file_name("bootloader");
+    if !elf.is_file() || !boot.is_file() {
+        let why = format!(
+            "needs {} and {} (cargo build -p firmware --release --target thumbv7em-none-eabihf)",
+            elf.display(),
+            boot.display()
+        );
+        assert!(!in_ci(), "{why}");
+        eprintln!("SKIPPED: {why}");
+        return;
+    }
+    let dir = scratch("pack");
+    let pack = |program: &Path, out: &Path| {
+        modrob()
+            .args([
+                "firmware",
+                "pack",
+                "--product-code",
+                "1",
+                "--version",
+                "2.0.1",
+            ])
+            .arg(program)
+            .arg("-o")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let (bin, a, b) = (dir.join("fw.bin"), dir.join("a.img"), dir.join("b.img"));
+    let o = modrob()
+        .args(["firmware", "image"])
+        .arg(&elf)
+        .args(["--format", "bin", "-o"])
+        .arg(&bin)
+        .output()
+        .unwrap();
+    ok(&o, "firmware image");
+    let stdout = ok(&pack(&elf, &a), "firmware pack ELF");
+    assert!(
+        stdout.contains("--binary-format bin --base-address 0x08008000"),
+        "{stdout}"
+    );
+    ok(&pack(&bin, &b), "firmware pack bin");
+    let (a, b, bin) = (
+        std::fs::read(&a).unwrap(),
+        std::fs::read(&b).unwrap(),
+        std::fs::read(&bin).unwrap(),
+    );
+    assert!(
+        a == b,
+        "pack of the ELF ≠ pack of its bin: {}",
+        difference(&a, &b)
+    );
+    assert_eq!(&a[..4], b"MRFW");
+    assert_eq!(a.len(), 512 + bin.len());
+    assert!(a[64..512].iter().all(|&x| x == 0xFF));
+    assert!(
+        a[512..] == bin[..],
+        "the program after the header is not the bin"
+    );
+    // Software id 2.0.1 = 0x02000001 at bytes 16..20, product code 1 at 12..16.
+    assert_eq!(&a[12..20], &[1, 0, 0, 0, 0x01, 0x00, 0x00, 0x02]);
+
+    let c = dir.join("c.img");
+    let o = pack(&boot, &c);
+    assert!(!o.status.success(), "the bootloader ELF was packed");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("start at 0x08000000, not at the active slot's program 0x08008200"),
+        "{stderr}"
+    );
+    assert!(!c.exists(), "a refused pack wrote {}", c.display());
+}
