@@ -520,7 +520,7 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
     };
     let stdout = run("bin", &bin);
     assert!(
-        stdout.contains("--binary-format bin --base-address 0x08000000"),
+        stdout.contains("--binary-format bin --base-address 0x08008200"),
         "{stdout}"
     );
     run("hex", &hex);
@@ -561,7 +561,10 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
         mine.iter().zip(&covered).all(|(&x, &c)| c || x == 0xFF),
         "gaps must be erased flash (0xFF)"
     );
-    assert_eq!(min, 0x0800_0000);
+    assert_eq!(
+        min, 0x0800_8200,
+        "the application links at the active slot's program"
+    );
     assert_eq!((min, &v["segments"]), (rmin, &rv["segments"]));
     assert_eq!(v["start"], rv["start"], "entry point");
     assert!(
@@ -599,4 +602,166 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
         assert!(!refused.exists(), "nothing may be written");
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The board's layout has firmware-update slots (the bootloader installs from them): a module of
+/// the board geometry, provisioned with its record image, takes `modrob firmware pack`'s update
+/// file over CAN. Afterwards the active slot at 0x08008000 holds exactly the file's bytes, the
+/// backup slot at 0x08054000 the factory image, 0x1F56 serves the new version, and the record
+/// is still the provisioned one. The update file is packed from the release ELF when it is built
+/// (the program a user flashes), else from a stand-in program.
+#[test]
+fn a_provisioned_board_module_is_updated_over_can_into_its_slots() {
+    use firmware::hal::ReadNorFlash;
+    use modrob_update::{SoftwareId, UpdateOptions, update};
+    use protocol::sdo::client::ClientConfig;
+
+    let dir = scratch("update");
+    let file = tests::lwa4p_path();
+    let rec = module_record("PB1.1");
+    let bin = dir.join("pb11.bin");
+    ok(&record_image(&file, "PB1.1", "bin", &bin), "record image");
+    let mut seen = Seen::default();
+    let mut asm = boot(&rec, std::fs::read(&bin).unwrap(), &mut seen);
+
+    let elf = firmware_elf();
+    let program = if elf.is_file() {
+        elf
+    } else {
+        assert!(!in_ci(), "{} not built", elf.display());
+        eprintln!(
+            "note: {} not built, packing a stand-in program",
+            elf.display()
+        );
+        let p = dir.join("prog.bin");
+        std::fs::write(&p, sim::assembly::sim_program(7, 5000)).unwrap();
+        p
+    };
+    let img_path = dir.join("fw.img");
+    let o = modrob()
+        .args(["firmware", "pack", "--version", "1.1.0", "--product-code"])
+        .arg(rec.identity.product_code.to_string())
+        .arg(&program)
+        .arg("-o")
+        .arg(&img_path)
+        .output()
+        .unwrap();
+    ok(&o, "firmware pack");
+    let img = std::fs::read(&img_path).unwrap();
+
+    let opts = UpdateOptions {
+        sdo: ClientConfig {
+            timeout: Duration::from_millis(20),
+            ..ClientConfig::default()
+        },
+        allow_other_product: false,
+        boot_timeout: Duration::from_millis(2000),
+        download_timeout: Duration::from_millis(60_000),
+    };
+    let n1 = protocol::cob::NodeId::new(1).unwrap();
+    let r = update(&mut asm, n1, &img, &opts, &mut |_, _| {}).unwrap();
+    assert_eq!(
+        (r.old, r.new, r.rolled_back),
+        (SoftwareId(0x0100_0000), SoftwareId(0x0101_0000), false)
+    );
+    let mut flash = asm.module(0).flash.clone();
+    let mut active = vec![0u8; img.len()];
+    flash.read(0x0800_8000 - 0x0800_0000, &mut active).unwrap();
+    assert!(
+        active == img,
+        "the active slot differs from the update file"
+    );
+    let backup = firmware::update::verify_slot(
+        &mut flash,
+        firmware::update::Region {
+            base: 0x0805_4000 - 0x0800_0000,
+            len: 152 * 1024,
+        },
+    )
+    .unwrap()
+    .expect("the factory image is kept as the backup");
+    assert_eq!(backup.software_id, 0x0100_0000);
+    // The record region was not touched: the module still serves the provisioned record.
+    let served = upload(&mut asm, 1, fod::RECORD, 0, Mode::Block, &mut seen).unwrap();
+    assert_eq!(served, record_encode(&file, "PB1.1", &dir.join("pb11.rec")));
+}
+
+/// `modrob firmware pack` of the application ELF and of its `modrob firmware image --format bin`
+/// output are the same file: the header, 0xFF to byte 512, then exactly the bin; the bootloader's
+/// ELF (linked at 0x08000000) is refused and nothing is written.
+#[test]
+fn firmware_pack_takes_the_application_elf_or_its_bin_and_refuses_the_bootloader() {
+    let elf = firmware_elf();
+    let boot = elf.with_file_name("bootloader");
+    if !elf.is_file() || !boot.is_file() {
+        let why = format!(
+            "needs {} and {} (cargo build -p firmware --release --target thumbv7em-none-eabihf)",
+            elf.display(),
+            boot.display()
+        );
+        assert!(!in_ci(), "{why}");
+        eprintln!("SKIPPED: {why}");
+        return;
+    }
+    let dir = scratch("pack");
+    let pack = |program: &Path, out: &Path| {
+        modrob()
+            .args([
+                "firmware",
+                "pack",
+                "--product-code",
+                "1",
+                "--version",
+                "2.0.1",
+            ])
+            .arg(program)
+            .arg("-o")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let (bin, a, b) = (dir.join("fw.bin"), dir.join("a.img"), dir.join("b.img"));
+    let o = modrob()
+        .args(["firmware", "image"])
+        .arg(&elf)
+        .args(["--format", "bin", "-o"])
+        .arg(&bin)
+        .output()
+        .unwrap();
+    ok(&o, "firmware image");
+    let stdout = ok(&pack(&elf, &a), "firmware pack ELF");
+    assert!(
+        stdout.contains("--binary-format bin --base-address 0x08008000"),
+        "{stdout}"
+    );
+    ok(&pack(&bin, &b), "firmware pack bin");
+    let (a, b, bin) = (
+        std::fs::read(&a).unwrap(),
+        std::fs::read(&b).unwrap(),
+        std::fs::read(&bin).unwrap(),
+    );
+    assert!(
+        a == b,
+        "pack of the ELF ≠ pack of its bin: {}",
+        difference(&a, &b)
+    );
+    assert_eq!(&a[..4], b"MRFW");
+    assert_eq!(a.len(), 512 + bin.len());
+    assert!(a[64..512].iter().all(|&x| x == 0xFF));
+    assert!(
+        a[512..] == bin[..],
+        "the program after the header is not the bin"
+    );
+    // Software id 2.0.1 = 0x02000001 at bytes 16..20, product code 1 at 12..16.
+    assert_eq!(&a[12..20], &[1, 0, 0, 0, 0x01, 0x00, 0x00, 0x02]);
+
+    let c = dir.join("c.img");
+    let o = pack(&boot, &c);
+    assert!(!o.status.success(), "the bootloader ELF was packed");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("start at 0x08000000, not at the active slot's program 0x08008200"),
+        "{stderr}"
+    );
+    assert!(!c.exists(), "a refused pack wrote {}", c.display());
 }
