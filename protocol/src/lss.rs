@@ -21,6 +21,35 @@
 //! 4. So node-ID k is the k-th module from the base, and the master learns each one's LSS address in
 //!    order ([`ChainEvent::Assigned`]).
 //!
+//! # Addressing by chain position alone (modrob rule, no identity scan)
+//!
+//! The scan above must single out the new module by its LSS address because a *configured*
+//! module whose input is asserted still obeys *switch state global* and *configure node-ID*. The
+//! chain rule removes that need:
+//!
+//! 5. **An enabled unconfigured slave in waiting state takes a node-ID at once.** A slave whose
+//!    chain input is asserted, which has no node-ID (active and pending 0xFF) and is in LSS
+//!    waiting state, answers *configure node-ID* k (k in 1..=127) like a slave in configuration
+//!    state (confirmation 0x11, error 0) and activates k immediately
+//!    ([`LssEvent::NodeIdActivated`]: boot-up, chain output asserted) — as if *switch state
+//!    global (waiting)* had followed. Configured slaves in waiting state ignore *configure
+//!    node-ID* as CiA 305 says, so with healthy chain lines exactly one module takes it.
+//! 6. **Unless another slave was selected.** A slave that sees a *switch state selective* (the
+//!    serial-number part, 0x43) or a Fastscan confirmation of the serial (`BitChecked` 0,
+//!    `LSSNext < LSSSub`) that did not select itself leaves rule 5 disarmed until the next
+//!    *switch state global*: a foreign tool that selected one slave and configures it gets
+//!    exactly CiA 305 behaviour, even while an unaddressed module is enabled.
+//!
+//! So the master assigns node-ID k to "the one enabled unconfigured module" with *configure
+//! node-ID* k + its confirmation (and the module's boot-up), 3 frames per module. Nothing else
+//! changes: *switch state global* / *selective*, Fastscan (still only answered in waiting state
+//! by unconfigured slaves), inquire, identify, store behave as CiA 305 specifies, so the
+//! [`ChainMaster`] above and foreign LSS masters keep working. The identity is then checked from
+//! the uploaded record and 0x1018 (see `protocol::master`). A chain line stuck high enables two
+//! unconfigured modules at once: both take the same node-ID and their identical LSS answers and
+//! boot-ups merge on CAN, so that is detected at the first SDO answer in which they differ (the
+//! serial, 0x1018:4) — see `protocol::master`.
+//!
 //! To re-learn the order (modules re-plugged), the master un-configures everybody: switch global
 //! configuration, configure node-ID 0xFF, switch global waiting; every slave drops its output
 //! ([`LssEvent::Unconfigured`]) and the scan starts again from the base.
@@ -86,6 +115,8 @@ pub struct LssSlave {
     identify_ok: bool,
     fastscan_pos: u8,
     chain_in: bool,
+    /// Rule 6 of the module docs: another slave was selected since the last switch state global.
+    other_selected: bool,
     store_supported: bool,
     out: Option<CanFrame>,
     event: Option<LssEvent>,
@@ -106,6 +137,7 @@ impl LssSlave {
             identify_ok: true,
             fastscan_pos: 0,
             chain_in: false,
+            other_selected: false,
             store_supported,
             out: None,
             event: None,
@@ -199,6 +231,7 @@ impl LssSlave {
                     self.enter_waiting();
                 }
                 self.selective_step = 0;
+                self.other_selected = false;
             }
             LssRequest::SwitchSelective { part, value } => {
                 if self.mode != LssMode::Waiting {
@@ -213,10 +246,27 @@ impl LssSlave {
                     }
                 } else {
                     self.selective_step = 0;
+                    if part == 3 {
+                        self.other_selected = true;
+                    }
                 }
             }
             LssRequest::ConfigureNodeId { node_id } => {
                 if self.mode != LssMode::Configuration {
+                    // Rule 5 of the module docs (chain position alone).
+                    if let Some(n) = NodeId::new(node_id)
+                        && unconfigured
+                        && !self.other_selected
+                    {
+                        self.pending = node_id;
+                        self.active = node_id;
+                        self.event = Some(LssEvent::NodeIdActivated(n));
+                        self.reply(LssResponse::Confirm {
+                            cs: 0x11,
+                            error: 0,
+                            spec: 0,
+                        });
+                    }
                     return;
                 }
                 let ok = NodeId::new(node_id).is_some() || node_id == UNCONFIGURED;
@@ -302,6 +352,12 @@ impl LssSlave {
                 sub,
                 next,
             } => {
+                // Rule 6: a confirmation of the serial that does not select this slave selects
+                // another one (cleared below if it does select this one).
+                let confirms_serial = bit_checked == 0 && next < sub;
+                if confirms_serial {
+                    self.other_selected = true;
+                }
                 if !unconfigured || self.mode != LssMode::Waiting {
                     return;
                 }
@@ -327,6 +383,7 @@ impl LssSlave {
                     if next < sub {
                         self.mode = LssMode::Configuration;
                         self.fastscan_pos = 0;
+                        self.other_selected = false;
                     } else {
                         self.fastscan_pos = next;
                     }
@@ -755,5 +812,127 @@ mod tests {
         assert_eq!(s.apply_pending(), Some(LssEvent::Unconfigured));
         assert_eq!(s.node_id(), None);
         assert!(!s.chain_output());
+    }
+
+    fn confirm_11() -> CanFrame {
+        let mut b = [0u8; 8];
+        LssResponse::Confirm {
+            cs: 0x11,
+            error: 0,
+            spec: 0,
+        }
+        .emit(&mut b);
+        CanFrame::new_standard(cob::LSS_SLAVE_TO_MASTER, &b).unwrap()
+    }
+
+    #[test]
+    fn enabled_unconfigured_slave_takes_a_node_id_in_waiting_state() {
+        let address = LssAddress::from_parts([1, 2, 3, 4]);
+        let mut s = LssSlave::new(address, None, false);
+        // Input deasserted: ignored.
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
+        assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
+        s.set_chain_input(true);
+        // 0xFF is not a node-ID to take.
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 0xFF }));
+        assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
+        assert_eq!(s.mode(), LssMode::Waiting);
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
+        assert_eq!(s.poll_transmit(), Some(confirm_11()));
+        assert_eq!(
+            s.poll_event(),
+            Some(LssEvent::NodeIdActivated(NodeId::new(5).unwrap()))
+        );
+        assert_eq!(s.node_id(), NodeId::new(5));
+        assert!(s.chain_output());
+        assert_eq!(s.mode(), LssMode::Waiting);
+        // Now configured: a further configure node-ID in waiting state is ignored (CiA 305).
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 6 }));
+        assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
+        assert_eq!(s.node_id(), NodeId::new(5));
+        assert_eq!(s.apply_pending(), None);
+    }
+
+    #[test]
+    fn chain_rule_is_disarmed_while_another_slave_is_selected() {
+        let address = LssAddress::from_parts([1, 2, 3, 4]);
+        let other = LssAddress::from_parts([1, 2, 3, 9]);
+        let mut s = LssSlave::new(address, None, false);
+        s.set_chain_input(true);
+        for part in 0..4u8 {
+            s.handle_frame(&req(LssRequest::SwitchSelective {
+                part,
+                value: other.part(part).unwrap(),
+            }));
+        }
+        assert_eq!(s.poll_transmit(), None);
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
+        assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
+        // A Fastscan confirmation of another slave's serial disarms it too.
+        s.handle_frame(&req(LssRequest::SwitchGlobal {
+            configuration: false,
+        }));
+        s.handle_frame(&req(LssRequest::Fastscan {
+            id_number: 9,
+            bit_checked: 0,
+            sub: 3,
+            next: 0,
+        }));
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
+        assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
+        // Switch state global ends the selection: armed again.
+        s.handle_frame(&req(LssRequest::SwitchGlobal {
+            configuration: false,
+        }));
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
+        assert_eq!(s.poll_transmit(), Some(confirm_11()));
+        assert_eq!(s.node_id(), NodeId::new(5));
+    }
+
+    #[test]
+    fn fastscan_and_selective_switching_still_follow_cia_305() {
+        let address = LssAddress::from_parts([0x0A, 0x1B, 0x2C, 0x3D]);
+        let mut s = LssSlave::new(address, None, false);
+        s.set_chain_input(true);
+        let mut m = FastscanMaster::new(Duration::from_millis(1));
+        let mut now = Instant::ZERO;
+        m.start(now);
+        let mut result = None;
+        for _ in 0..200 {
+            while let Some(f) = m.poll_transmit() {
+                s.handle_frame(&f);
+                if let Some(r) = s.poll_transmit() {
+                    m.handle_frame(now, &r);
+                }
+            }
+            now += Duration::from_millis(1);
+            m.handle_timeout(now);
+            if let Some(r) = m.poll_result() {
+                result = Some(r);
+                break;
+            }
+        }
+        assert_eq!(result, Some(FastscanResult::Found(address)));
+        assert_eq!(s.mode(), LssMode::Configuration);
+        // Selected by Fastscan: the standard path (pending until switch state global waiting).
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 7 }));
+        assert_eq!(s.poll_transmit(), Some(confirm_11()));
+        assert_eq!(s.node_id(), None);
+        s.handle_frame(&req(LssRequest::SwitchGlobal {
+            configuration: false,
+        }));
+        assert_eq!(s.node_id(), NodeId::new(7));
+        // Selective switching of a configured slave, then a new node-ID at reset communication.
+        for part in 0..4u8 {
+            s.handle_frame(&req(LssRequest::SwitchSelective {
+                part,
+                value: address.part(part).unwrap(),
+            }));
+        }
+        assert_eq!(s.mode(), LssMode::Configuration);
+        assert!(s.poll_transmit().is_some());
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 8 }));
+        assert_eq!(s.poll_transmit(), Some(confirm_11()));
+        assert_eq!(s.node_id(), NodeId::new(7));
     }
 }
