@@ -17,6 +17,7 @@ pub mod crc16;
 pub mod emcy;
 pub mod heartbeat;
 pub mod lss;
+pub mod master;
 pub mod nmt;
 pub mod od;
 pub mod pdo;

@@ -28,7 +28,8 @@
 //! chain rule removes that need:
 //!
 //! 5. **An enabled unconfigured slave in waiting state takes a node-ID at once.** A slave whose
-//!    chain input is asserted, which has no node-ID (active and pending 0xFF) and is in LSS
+//!    chain input is asserted and was already asserted when it handled an earlier LSS frame
+//!    (*armed*, see below), which has no node-ID (active and pending 0xFF) and is in LSS
 //!    waiting state, answers *configure node-ID* k (k in 1..=127) like a slave in configuration
 //!    state (confirmation 0x11, error 0) and activates k immediately
 //!    ([`LssEvent::NodeIdActivated`]: boot-up, chain output asserted) — as if *switch state
@@ -40,8 +41,18 @@
 //!    *switch state global*: a foreign tool that selected one slave and configures it gets
 //!    exactly CiA 305 behaviour, even while an unaddressed module is enabled.
 //!
+//! 7. **Armed only by a frame after the input rose.** Module k asserts its output while it
+//!    handles *configure node-ID* k; module k+1 may handle that same frame a moment later with
+//!    its input already asserted (on the simulated bus it does, at the same instant), and must
+//!    not take k as well. So a slave is armed only by an LSS frame it handled while enabled
+//!    *before* the *configure node-ID*; deasserting the input disarms it. Between the
+//!    confirmation of k and *configure node-ID* k+1 the master sends one **arming frame**: COB-ID
+//!    0x7E5 without data (47 bits; every CiA 305 service has 8 data bytes, so CiA 305 slaves
+//!    ignore it). The base module is armed by the un-configure frames of the reset.
+//!
 //! So the master assigns node-ID k to "the one enabled unconfigured module" with *configure
-//! node-ID* k + its confirmation (and the module's boot-up), 3 frames per module. Nothing else
+//! node-ID* k + its confirmation (and the module's boot-up), plus the arming frame: 4 frames per
+//! module. Nothing else
 //! changes: *switch state global* / *selective*, Fastscan (still only answered in waiting state
 //! by unconfigured slaves), inquire, identify, store behave as CiA 305 specifies, so the
 //! [`ChainMaster`] above and foreign LSS masters keep working. The identity is then checked from
@@ -117,6 +128,8 @@ pub struct LssSlave {
     chain_in: bool,
     /// Rule 6 of the module docs: another slave was selected since the last switch state global.
     other_selected: bool,
+    /// Rule 7 of the module docs: an LSS frame was handled while the input was asserted.
+    armed: bool,
     store_supported: bool,
     out: Option<CanFrame>,
     event: Option<LssEvent>,
@@ -138,6 +151,7 @@ impl LssSlave {
             fastscan_pos: 0,
             chain_in: false,
             other_selected: false,
+            armed: false,
             store_supported,
             out: None,
             event: None,
@@ -147,6 +161,9 @@ impl LssSlave {
     /// The daisy-chain enable input (from the proximal module).
     pub fn set_chain_input(&mut self, asserted: bool) {
         self.chain_in = asserted;
+        if !asserted {
+            self.armed = false;
+        }
     }
 
     /// The daisy-chain enable output: input asserted and a node-ID active.
@@ -223,6 +240,7 @@ impl LssSlave {
             return;
         }
         let unconfigured = self.active == UNCONFIGURED && self.pending == UNCONFIGURED;
+        let armed = core::mem::replace(&mut self.armed, true);
         match LssRequest::parse(frame.payload()) {
             LssRequest::SwitchGlobal { configuration } => {
                 if configuration {
@@ -256,6 +274,7 @@ impl LssSlave {
                     // Rule 5 of the module docs (chain position alone).
                     if let Some(n) = NodeId::new(node_id)
                         && unconfigured
+                        && armed
                         && !self.other_selected
                     {
                         self.pending = node_id;
@@ -833,10 +852,23 @@ mod tests {
         s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
         assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
         s.set_chain_input(true);
+        // Not armed yet: the frame handled right after the input rose could be the one that
+        // enabled it (rule 7).
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 4 }));
+        assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
         // 0xFF is not a node-ID to take.
         s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 0xFF }));
         assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
         assert_eq!(s.mode(), LssMode::Waiting);
+        // Deasserting the input disarms; the arming frame (0x7E5, no data) arms again.
+        s.set_chain_input(false);
+        s.set_chain_input(true);
+        s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 4 }));
+        assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
+        s.set_chain_input(false);
+        s.set_chain_input(true);
+        s.handle_frame(&CanFrame::new_standard(cob::LSS_MASTER_TO_SLAVE, &[]).unwrap());
+        assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
         s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
         assert_eq!(s.poll_transmit(), Some(confirm_11()));
         assert_eq!(
@@ -859,6 +891,7 @@ mod tests {
         let other = LssAddress::from_parts([1, 2, 3, 9]);
         let mut s = LssSlave::new(address, None, false);
         s.set_chain_input(true);
+        s.handle_frame(&CanFrame::new_standard(cob::LSS_MASTER_TO_SLAVE, &[]).unwrap());
         for part in 0..4u8 {
             s.handle_frame(&req(LssRequest::SwitchSelective {
                 part,

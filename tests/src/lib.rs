@@ -4,3 +4,5 @@
 pub fn lwa4p_path() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/modules/schunk-lwa4p.toml")
 }
+
+pub mod master_pump;

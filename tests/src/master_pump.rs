@@ -1,0 +1,92 @@
+//! A pump loop driving `protocol::master::Master` over a simulated assembly in virtual time —
+//! test code, the shape every bus backend takes: hand out frames, sleep until the next
+//! deadline or frame, feed it back. The master itself knows nothing about virtual time.
+
+use protocol::master::{Config, Event, Master};
+use protocol::time::{Duration, Instant};
+use protocol::wire::CanFrame;
+use sim::assembly::SimAssembly;
+
+/// What one run produced.
+#[derive(Debug, Default)]
+pub struct Run {
+    /// Virtual time of `commission` (the NMT reset enters the host's mailbox on an idle bus).
+    pub start: Instant,
+    /// Every event with the virtual time it was polled.
+    pub events: Vec<(Instant, Event)>,
+    /// Frames the master handed out.
+    pub sent: u64,
+    /// Frames the host received.
+    pub received: u64,
+    /// Virtual time when the run ended (final event, or the limit).
+    pub end: Instant,
+    /// The run reached `limit` without a final event.
+    pub hung: bool,
+}
+
+impl Run {
+    /// The final event (`Commissioned` or `Failed`), if any.
+    pub fn outcome(&self) -> Option<&Event> {
+        self.events
+            .iter()
+            .map(|(_, e)| e)
+            .rfind(|e| matches!(e, Event::Commissioned { .. } | Event::Failed(_)))
+    }
+}
+
+/// Runs `master.commission(now, cfg)` on `asm` until the final event or `limit` of virtual time.
+pub fn commission<const N: usize>(
+    asm: &mut SimAssembly,
+    master: &mut Master<N>,
+    cfg: Config,
+    limit: Duration,
+) -> Run {
+    let mut run = Run {
+        start: asm.now(),
+        ..Run::default()
+    };
+    let stop = run.start + limit;
+    master.commission(run.start, cfg);
+    let client = asm.client();
+    let mut backlog: Option<CanFrame> = None;
+    loop {
+        let now = client.now();
+        // Hand out frames; a full send queue keeps the rest for the next turn.
+        loop {
+            let Some(f) = backlog.take().or_else(|| master.poll_transmit(now)) else {
+                break;
+            };
+            if client.send(&f).is_err() {
+                backlog = Some(f);
+                break;
+            }
+            run.sent += 1;
+        }
+        while let Some(e) = master.poll_event() {
+            let last = matches!(e, Event::Commissioned { .. } | Event::Failed(_));
+            run.events.push((now, e));
+            if last {
+                run.end = now;
+                return run;
+            }
+        }
+        if now >= stop {
+            run.end = now;
+            run.hung = true;
+            return run;
+        }
+        let mut deadline = master.poll_timeout().unwrap_or(stop).min(stop);
+        if backlog.is_some() {
+            // Retry the send soon (bounded: the queue drains at bus speed).
+            deadline = deadline.min(now + Duration::from_micros(50));
+        }
+        match client.recv(deadline) {
+            Ok(Some(f)) => {
+                run.received += 1;
+                master.handle_frame(client.now(), &f);
+            }
+            Ok(None) => master.handle_timeout(client.now()),
+            Err(_) => master.handle_timeout(client.now()),
+        }
+    }
+}
