@@ -31,7 +31,9 @@
 //!    chain input is asserted and was already asserted when it handled an earlier LSS frame
 //!    (*armed*, see below), which has no node-ID (active and pending 0xFF) and is in LSS
 //!    waiting state, answers *configure node-ID* k (k in 1..=127) like a slave in configuration
-//!    state (confirmation 0x11, error 0) and activates k immediately
+//!    state (confirmation 0x11, error 0 — with k echoed in byte 3, reserved in CiA 305, so that
+//!    the master cannot take a repeated or stale confirmation for the one of k) and activates k
+//!    immediately
 //!    ([`LssEvent::NodeIdActivated`]: boot-up, chain output asserted) — as if *switch state
 //!    global (waiting)* had followed. Configured slaves in waiting state ignore *configure
 //!    node-ID* as CiA 305 says, so with healthy chain lines exactly one module takes it.
@@ -280,11 +282,10 @@ impl LssSlave {
                         self.pending = node_id;
                         self.active = node_id;
                         self.event = Some(LssEvent::NodeIdActivated(n));
-                        self.reply(LssResponse::Confirm {
-                            cs: 0x11,
-                            error: 0,
-                            spec: 0,
-                        });
+                        self.out = CanFrame::new_standard(
+                            cob::LSS_SLAVE_TO_MASTER,
+                            &chain_confirmation(node_id),
+                        );
                     }
                     return;
                 }
@@ -421,6 +422,12 @@ impl LssSlave {
             LssRequest::Unknown(_) => {}
         }
     }
+}
+
+/// The confirmation of *configure node-ID* `node_id` under rule 5 of the module docs: the
+/// CiA 305 confirmation (0x11, error 0, spec 0) with the node-ID echoed in byte 3.
+pub const fn chain_confirmation(node_id: u8) -> [u8; 8] {
+    [0x11, 0, 0, node_id, 0, 0, 0, 0]
 }
 
 /// Outcome of a Fastscan run.
@@ -870,7 +877,10 @@ mod tests {
         s.handle_frame(&CanFrame::new_standard(cob::LSS_MASTER_TO_SLAVE, &[]).unwrap());
         assert_eq!((s.poll_transmit(), s.poll_event()), (None, None));
         s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
-        assert_eq!(s.poll_transmit(), Some(confirm_11()));
+        assert_eq!(
+            s.poll_transmit(),
+            CanFrame::new_standard(0x7E4, &[0x11, 0, 0, 5, 0, 0, 0, 0])
+        );
         assert_eq!(
             s.poll_event(),
             Some(LssEvent::NodeIdActivated(NodeId::new(5).unwrap()))
@@ -918,7 +928,10 @@ mod tests {
             configuration: false,
         }));
         s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 5 }));
-        assert_eq!(s.poll_transmit(), Some(confirm_11()));
+        assert_eq!(
+            s.poll_transmit(),
+            CanFrame::new_standard(0x7E4, &[0x11, 0, 0, 5, 0, 0, 0, 0])
+        );
         assert_eq!(s.node_id(), NodeId::new(5));
     }
 

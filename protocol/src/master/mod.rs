@@ -21,12 +21,13 @@
 //!
 //! 1. **Reset**: NMT *reset communication* (all nodes), then the LSS un-configure (switch state
 //!    global configuration, configure node-ID 0xFF, switch state global waiting) so that modules
-//!    configured before lose their node-ID and the chain starts again from the base; then a
-//!    quiet window ([`Config::reset_settle`]) so that the un-configure's confirmations and the
-//!    boot-ups the reset causes are over before addressing starts.
+//!    configured before lose their node-ID and the chain starts again from the base. The
+//!    un-configure's confirmations (one per module it reached) need no waiting: they carry no
+//!    node-ID, and only a confirmation echoing k counts for k (next step).
 //! 2. **Addressing by chain position** (`protocol::lss` rule 5): *configure node-ID* k goes to
-//!    "the one enabled unconfigured module"; its confirmation is the assignment — node-ID k is the
-//!    k-th module from the base. The arming frame (`protocol::lss` rule 7: 0x7E5 without data)
+//!    "the one enabled unconfigured module"; its confirmation, which echoes k in byte 3
+//!    ([`crate::lss::chain_confirmation`]), is the assignment — node-ID k is the k-th module from
+//!    the base. A repeated confirmation of k (a CAN duplicate) is not taken for k+1's. The arming frame (`protocol::lss` rule 7: 0x7E5 without data)
 //!    and the next *configure node-ID* k+1 go out at once: module k asserted its chain output
 //!    before it answered, and module k+1 is armed by a frame it handles after its input rose.
 //! 3. **Per node, concurrently with the addressing of the next ones**: an expedited upload of
@@ -60,16 +61,18 @@
 //! are not a second module.
 
 pub mod bound;
+#[doc(hidden)]
+pub mod fuzz;
 
 use crate::cob::{self, NodeId};
-use crate::lss::UNCONFIGURED;
+use crate::lss::{UNCONFIGURED, chain_confirmation};
 use crate::nmt::{NmtCommand, NmtRequest};
 use crate::record::{self, DecodeError, MAX_ENCODED_LEN, ValidationError};
 use crate::sdo::AbortCode;
 use crate::sdo::client::{ClientConfig, ClientError, ClientEvent, Mode, SdoClient};
 use crate::time::{Duration, Instant};
 use crate::wire::CanFrame;
-use crate::wire::lss::{LssRequest, LssResponse};
+use crate::wire::lss::LssRequest;
 use crate::wire::sdo::{Initiate, SdoResponse};
 
 /// Identity object (CiA 301).
@@ -99,13 +102,6 @@ pub struct Config {
     pub concurrent_uploads: u8,
     /// Total bound of the whole commissioning, from [`Master::commission`].
     pub total_timeout: Duration,
-    /// The reset is over when no LSS answer and no boot-up came for this long after the reset
-    /// frames were handed out (the un-configure's *configure node-ID* 0xFF is confirmed by
-    /// every module it reaches — identical frames, one on CAN, one each on the simulated bus —
-    /// and those confirmations must not be taken for the one of node-ID 1). Must cover the
-    /// reset frames' and one answer's frame time (≈ 0.55 ms at 1 Mbit/s) plus the modules'
-    /// latency.
-    pub reset_settle: Duration,
 }
 
 impl Default for Config {
@@ -119,7 +115,6 @@ impl Default for Config {
             },
             concurrent_uploads: 127,
             total_timeout: Duration::from_secs(10),
-            reset_settle: Duration::from_micros(600),
         }
     }
 }
@@ -177,13 +172,6 @@ pub enum Error {
         object_serial: u32,
         /// Serial in the record.
         record_serial: u32,
-    },
-    /// A module refused node-ID `position` (LSS confirmation with an error code).
-    NodeIdRefused {
-        /// Chain position.
-        position: NodeId,
-        /// LSS error code.
-        code: u8,
     },
     /// No module confirmed node-ID 1.
     NoModules,
@@ -257,10 +245,6 @@ struct Slot {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum State {
     Idle,
-    /// Reset frames out; waiting for the bus to settle (`deadline` set once they are handed out).
-    Reset {
-        deadline: Option<Instant>,
-    },
     /// Waiting for the confirmation of *configure node-ID* `k` (`deadline` set once the frame
     /// was handed out).
     Configure {
@@ -344,7 +328,7 @@ impl<const N: usize> Master<N> {
         self.lss(LssRequest::SwitchGlobal {
             configuration: false,
         });
-        self.state = State::Reset { deadline: None };
+        self.configure(1, 0);
     }
 
     /// Stop: SDO transfers are aborted (their abort frames still come out of
@@ -476,33 +460,12 @@ impl<const N: usize> Master<N> {
             return;
         }
         let Some(id) = frame.cob_id() else { return };
-        if let State::Reset { deadline: Some(_) } = self.state
-            && (id == cob::LSS_SLAVE_TO_MASTER || (0x701..=0x77F).contains(&id))
-        {
-            self.state = State::Reset {
-                deadline: Some(now + self.cfg.reset_settle),
-            };
-            return;
-        }
         if id == cob::LSS_SLAVE_TO_MASTER {
-            if let (
-                State::Configure { k, .. },
-                LssResponse::Confirm {
-                    cs: 0x11, error, ..
-                },
-            ) = (self.state, LssResponse::parse(frame.payload()))
+            if let State::Configure { k, .. } = self.state
+                && frame.payload() == chain_confirmation(k)
             {
-                if error != 0 {
-                    if let Some(position) = NodeId::new(k) {
-                        self.fail(Error::NodeIdRefused {
-                            position,
-                            code: error,
-                        });
-                    }
-                } else {
-                    self.configure_queued = false;
-                    self.assigned(now, k);
-                }
+                self.configure_queued = false;
+                self.assigned(now, k);
             }
         } else if (0x581..=0x5FF).contains(&id) {
             let i = usize::from(id - 0x581);
@@ -673,12 +636,6 @@ impl<const N: usize> Master<N> {
                 .map(|s| s.client.node());
             return self.fail(Error::Timeout { position, node });
         }
-        if let State::Reset { deadline: Some(d) } = self.state
-            && now >= d
-        {
-            self.configure(1, 0);
-            return;
-        }
         if let State::Configure {
             k,
             attempt,
@@ -708,13 +665,6 @@ impl<const N: usize> Master<N> {
     #[must_use]
     pub fn poll_transmit(&mut self, now: Instant) -> Option<CanFrame> {
         if let Some(f) = self.out.pop_front() {
-            if self.out.is_empty()
-                && let State::Reset { deadline: None } = self.state
-            {
-                self.state = State::Reset {
-                    deadline: Some(now + self.cfg.reset_settle),
-                };
-            }
             if self.configure_queued
                 && self.out.is_empty()
                 && let State::Configure {
@@ -759,7 +709,7 @@ impl<const N: usize> Master<N> {
                 t = Some(t.map_or(x, |t: Instant| t.min(x)));
             }
         };
-        if let State::Configure { deadline, .. } | State::Reset { deadline } = self.state {
+        if let State::Configure { deadline, .. } = self.state {
             take(deadline);
         }
         for s in &self.slots {
