@@ -52,10 +52,7 @@ pub fn commission<const N: usize>(
     loop {
         let now = client.now();
         // Hand out frames; a full send queue keeps the rest for the next turn.
-        loop {
-            let Some(f) = backlog.take().or_else(|| master.poll_transmit(now)) else {
-                break;
-            };
+        while let Some(f) = backlog.take().or_else(|| master.poll_transmit(now)) {
             if client.send(&f).is_err() {
                 backlog = Some(f);
                 break;
