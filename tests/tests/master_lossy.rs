@@ -46,11 +46,18 @@ proptest! {
             Some(Event::Commissioned { count }) => {
                 let count = usize::from(*count);
                 // A prefix of the chain at most (the master cannot know how many modules there
-                // are; the host compares with what it expects) — in order, byte for byte.
+                // are — a configure node-ID lost at every attempt ends the chain; the host
+                // compares with what it expects) — in order, byte for byte, and what the
+                // modules themselves hold: modules 1..=count have node-IDs 1..=count, the
+                // others none.
                 prop_assert!(count <= recs.len());
                 for (k, rec) in recs.iter().take(count).enumerate() {
                     let node = NodeId::new(u8::try_from(k + 1).unwrap()).unwrap();
                     prop_assert_eq!(m.record(node), Some(&encoded(rec)[..]), "node {}", k + 1);
+                }
+                for k in 0..recs.len() {
+                    let want = (k < count).then(|| u8::try_from(k + 1).unwrap());
+                    prop_assert_eq!(asm.module(k).snapshot().node_id, want, "module {}", k + 1);
                 }
             }
             Some(Event::Failed(_)) => {}
