@@ -197,3 +197,15 @@ fn every_run_ends_within_its_total_bound() {
     );
     assert!(run.end - run.start <= Duration::from_millis(10));
 }
+
+#[test]
+fn more_modules_than_capacity_is_an_error_naming_it() {
+    let recs = lwa4p("I");
+    let mut a = asm(&recs, 9);
+    let mut m = Master::<4>::new();
+    let run = commission(&mut a, &mut m, Config::default(), LIMIT);
+    assert_eq!(
+        run.outcome(),
+        Some(&Event::Failed(Error::TooManyModules { capacity: 4 }))
+    );
+}

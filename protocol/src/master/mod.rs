@@ -724,3 +724,79 @@ impl<const N: usize> Master<N> {
         self.events.pop_front()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn drain_tx(m: &mut Master<4>, now: Instant) -> heapless::Vec<CanFrame, 16> {
+        let mut v = heapless::Vec::new();
+        while let Some(f) = m.poll_transmit(now) {
+            let _ = v.push(f);
+        }
+        v
+    }
+
+    #[test]
+    fn commission_starts_with_reset_unconfigure_and_configure_1() {
+        let mut m = Master::<4>::new();
+        let now = Instant::from_millis(1);
+        m.commission(now, Config::default());
+        let tx = drain_tx(&mut m, now);
+        let payloads: heapless::Vec<(u16, &[u8]), 16> = tx
+            .iter()
+            .map(|f| (f.cob_id().unwrap_or(0xFFFF), f.payload()))
+            .collect();
+        assert_eq!(
+            &payloads[..],
+            &[
+                (0x000, &[0x82, 0][..]),
+                (0x7E5, &[0x04, 1, 0, 0, 0, 0, 0, 0][..]),
+                (0x7E5, &[0x11, 0xFF, 0, 0, 0, 0, 0, 0][..]),
+                (0x7E5, &[0x04, 0, 0, 0, 0, 0, 0, 0][..]),
+                (0x7E5, &[0x11, 1, 0, 0, 0, 0, 0, 0][..]),
+            ]
+        );
+        // The confirmation window starts when configure node-ID 1 is handed out.
+        assert_eq!(m.poll_timeout(), Some(now + Config::default().lss_timeout));
+        // A standard confirmation (the un-configure's) is not the one of node-ID 1 ...
+        m.handle_frame(
+            now,
+            &CanFrame::new_standard(0x7E4, &[0x11, 0, 0, 0, 0, 0, 0, 0]).unwrap(),
+        );
+        assert_eq!(m.poll_event(), None);
+        // ... the chain-rule confirmation echoing 1 is: arming frame, configure 2, serial read.
+        m.handle_frame(
+            now,
+            &CanFrame::new_standard(0x7E4, &crate::lss::chain_confirmation(1)).unwrap(),
+        );
+        assert_eq!(
+            m.poll_event(),
+            Some(Event::Assigned {
+                node: NodeId::new(1).unwrap()
+            })
+        );
+        let tx = drain_tx(&mut m, now);
+        let ids: heapless::Vec<(u16, usize), 16> = tx
+            .iter()
+            .map(|f| (f.cob_id().unwrap_or(0xFFFF), f.payload().len()))
+            .collect();
+        assert_eq!(&ids[..], &[(0x7E5, 0), (0x7E5, 8), (0x601, 8)]);
+        assert_eq!(&tx[1].payload()[..2], &[0x11, 2]);
+        assert_eq!(&tx[2].payload()[..4], &[0x40, 0x18, 0x10, 0x04]);
+    }
+
+    #[test]
+    fn abort_ends_with_one_failed_event() {
+        let mut m = Master::<4>::new();
+        m.commission(Instant::ZERO, Config::default());
+        assert!(m.is_busy());
+        m.abort();
+        assert_eq!(m.poll_event(), Some(Event::Failed(Error::Aborted)));
+        assert_eq!(m.poll_event(), None);
+        assert!(!m.is_busy());
+        assert_eq!(m.poll_timeout(), None);
+        m.abort();
+        assert_eq!(m.poll_event(), None);
+    }
+}
