@@ -31,7 +31,8 @@ fn main() {
         "→Commissioned"
     );
     for name in ["I", "II", "III"] {
-        let recs = host::characterization::load_assembly(&path, name).expect("bundled assembly");
+        let recs =
+            modrob_records::characterization::load_assembly(&path, name).expect("bundled assembly");
         let lens: Vec<usize> = recs
             .iter()
             .map(|r| {

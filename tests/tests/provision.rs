@@ -613,6 +613,7 @@ fn firmware_image_matches_llvm_objcopy_on_the_thumbv7em_elf() {
 #[test]
 fn a_provisioned_board_module_is_updated_over_can_into_its_slots() {
     use firmware::hal::ReadNorFlash;
+    use modrob_lab::sim_bus::SimBus;
     use modrob_update::{SoftwareId, UpdateOptions, update};
     use protocol::sdo::client::ClientConfig;
 
@@ -659,7 +660,7 @@ fn a_provisioned_board_module_is_updated_over_can_into_its_slots() {
         download_timeout: Duration::from_millis(60_000),
     };
     let n1 = protocol::cob::NodeId::new(1).unwrap();
-    let r = update(&mut asm, n1, &img, &opts, &mut |_, _| {}).unwrap();
+    let r = update(&mut SimBus(&mut asm), n1, &img, &opts, &mut |_, _| {}).unwrap();
     assert_eq!(
         (r.old, r.new, r.rolled_back),
         (SoftwareId(0x0100_0000), SoftwareId(0x0101_0000), false)
