@@ -16,6 +16,7 @@ pub mod cob;
 pub mod crc16;
 pub mod emcy;
 pub mod heartbeat;
+pub mod image;
 pub mod lss;
 pub mod master;
 pub mod nmt;

@@ -30,12 +30,11 @@ const LAYERS: &[(&str, &[&str])] = &[
             "modrob-canopen",
         ],
     ),
-    // The update client reads the firmware library's image format and object indices (no sim).
+    // The update client: the image format is `protocol::image`, the indices `protocol::profile`.
     (
         "modrob-update",
         &[
             "protocol",
-            "firmware",
             "modrob-model",
             "modrob-records",
             "modrob-canopen",
@@ -56,8 +55,9 @@ const LAYERS: &[(&str, &[&str])] = &[
 ];
 
 /// Crates no production layer may reach at all (the lab and the binary are not production
-/// layers in this sense: the lab is where the simulator lives, the binary offers both).
-const NEVER_IN_PRODUCTION: &[&str] = &["sim"];
+/// layers in this sense: the lab is where the simulator lives, the binary offers both). The
+/// firmware library is the module's side: the host talks to it through `protocol` only.
+const NEVER_IN_PRODUCTION: &[&str] = &["sim", "firmware"];
 
 /// `cargo metadata` of this workspace, waited for at most `limit`.
 fn metadata(limit: Duration) -> Value {

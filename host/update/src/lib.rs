@@ -16,8 +16,8 @@
 
 use std::fmt;
 
-use firmware::update::{HEADER_LEN, IMAGE_OFFSET, ImageHeader, crc32};
 use protocol::cob::{self, NodeId};
+use protocol::image::{HEADER_LEN, IMAGE_OFFSET, ImageHeader, crc32};
 use protocol::profile::{self as od, flash_status as fs};
 use protocol::sdo::AbortCode;
 use protocol::sdo::client::{ClientConfig, Mode};
@@ -92,7 +92,7 @@ pub enum ImageFileError {
     Short { len: usize, min: usize },
     /// The header does not check.
     #[error("header: {0}")]
-    Header(firmware::update::ImageError),
+    Header(protocol::image::ImageError),
     /// The file length disagrees with the header's program length.
     #[error(
         "{len} bytes, but the header (bytes 20..24) says {expected} (512 + program of {program})"
