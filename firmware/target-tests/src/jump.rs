@@ -13,27 +13,14 @@ use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m_semihosting::debug;
 use embedded_storage::nor_flash::{ErrorType, NorFlash, NorFlashErrorKind, ReadNorFlash};
 use firmware::handoff::{self, Refusal, VTOR};
-use firmware::update::{self, ImageHeader, Region, UpdateLayout, write_image};
+use firmware::update::{self, ImageHeader, UpdateLayout, write_image};
 
 use crate::out;
 
 /// Bytes of the model: three 4 KiB slots and the 4 KiB state log.
 const LEN: usize = 16384;
-const LAYOUT: UpdateLayout = UpdateLayout {
-    active: Region { base: 0, len: 4096 },
-    dfu: Region {
-        base: 4096,
-        len: 4096,
-    },
-    backup: Region {
-        base: 8192,
-        len: 4096,
-    },
-    state: Region {
-        base: 12288,
-        len: 4096,
-    },
-};
+/// The handoff cases' layout.
+const LAYOUT: UpdateLayout = crate::cases::handoff::L;
 
 /// The flash model's bytes (a `cortex_m::singleton!` static), page-aligned so the active
 /// slot's vector table (offset 0x200) is 512-byte aligned as VTOR requires.

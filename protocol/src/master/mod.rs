@@ -75,12 +75,8 @@ use crate::wire::CanFrame;
 use crate::wire::lss::LssRequest;
 use crate::wire::sdo::{Initiate, SdoResponse};
 
-/// Identity object (CiA 301).
-pub const IDENTITY: u16 = 0x1018;
-/// Its serial-number sub-index.
-pub const IDENTITY_SERIAL: u8 = 4;
-/// The module record object (DOMAIN).
-pub const RECORD: u16 = 0x2000;
+/// The objects the master reads, from the device profile (0x1018:4 serial, 0x2000 record).
+pub use crate::profile::{IDENTITY, IDENTITY_SERIAL, RECORD};
 
 /// Capacity of the transmit queue of NMT and LSS frames (SDO frames come from the clients).
 pub const TX_QUEUE: usize = 8;
@@ -429,7 +425,14 @@ impl<const N: usize> Master<N> {
         if let Some(s) = self.slots.get_mut(usize::from(k) - 1) {
             s.assigned = true;
         }
+        self.next_position(node);
+    }
+
+    /// Position `node` has its node-ID: report it, then address the next position (or, after
+    /// node-ID 127, finish).
+    fn next_position(&mut self, node: NodeId) {
         self.event(Event::Assigned { node });
+        let k = node.get();
         if k >= 127 {
             self.state = State::Finishing { count: k };
         } else {
@@ -529,13 +532,7 @@ impl<const N: usize> Master<N> {
                     && k == node.get()
                 {
                     // The probe answered: the module took the node-ID, its confirmation was lost.
-                    self.event(Event::Assigned { node });
-                    if k >= 127 {
-                        self.state = State::Finishing { count: k };
-                    } else {
-                        self.arm();
-                        self.configure(k + 1, 0);
-                    }
+                    self.next_position(node);
                 }
             }
             ClientEvent::Uploaded {

@@ -16,7 +16,8 @@ use super::fakes::{Cut, RamFlash};
 
 type Flash = RamFlash<16384>;
 
-const L: UpdateLayout = UpdateLayout {
+/// Three 4 KiB slots and the 4 KiB state log in a 16 KiB flash model (also the jump's layout).
+pub const L: UpdateLayout = UpdateLayout {
     active: Region { base: 0, len: 4096 },
     dfu: Region {
         base: 4096,
