@@ -11,26 +11,47 @@ use protocol::record::ModuleRecord;
 use sim::plant::PlantConfig;
 
 use modrob_rt::arm::ArmSide;
-use modrob_rt::control_loop::{ControlCycle, ControllerKind, TrackingSummary};
+use modrob_rt::control_loop::{ControlCycle, ControllerKind, TrackingSummary, Tuning};
 use modrob_rt::gate::Actuation;
 use modrob_rt::payload::{ArmState, JointState, TorqueCommand};
 
 use crate::plant_arm::SimPlantArm;
 
-/// Runs `kind` on the plant of `records` for `duration_s` of arm time at `rate_hz`.
+/// One in-process run: the law, its gains, the plant and how long.
+#[derive(Clone, Debug)]
+pub struct TrackRun {
+    /// The control law.
+    pub kind: ControllerKind,
+    /// Its gains.
+    pub tuning: Tuning,
+    /// The simulated plant.
+    pub plant: PlantConfig,
+    /// Seed of the plant's noise.
+    pub seed: u64,
+    /// Cycle rate, Hz.
+    pub rate_hz: u32,
+    /// Arm time to run, s.
+    pub duration_s: f64,
+}
+
+/// Runs `run.kind` on the plant of `records` for `run.duration_s` of arm time at `run.rate_hz`.
 pub fn track(
     records: &[ModuleRecord],
     name: &str,
-    kind: ControllerKind,
-    plant: PlantConfig,
-    seed: u64,
-    rate_hz: u32,
-    duration_s: f64,
+    run: TrackRun,
 ) -> anyhow::Result<TrackingSummary> {
+    let TrackRun {
+        kind,
+        tuning,
+        plant,
+        seed,
+        rate_hz,
+        duration_s,
+    } = run;
     anyhow::ensure!(rate_hz > 0, "rate must be > 0 Hz");
     let period_ns = 1_000_000_000u64 / u64::from(rate_hz);
     let mut arm = SimPlantArm::new(name, records, plant, seed, Duration::from_nanos(period_ns))?;
-    let mut cycle = ControlCycle::new(kind, records)?;
+    let mut cycle = ControlCycle::new(kind, tuning, records)?;
     let mut st = JointState::ZERO;
     let mut cmd = TorqueCommand::ZERO;
     let mut k = 0u64;

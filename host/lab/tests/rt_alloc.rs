@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use modrob_lab::plant_arm::SimPlantArm;
 use modrob_rt::arm::ArmSide;
-use modrob_rt::control_loop::{ControlCycle, ControllerKind};
+use modrob_rt::control_loop::{ControlCycle, ControllerKind, Tuning};
 use modrob_rt::gate::{Actuation, CommandGate};
 use modrob_rt::payload::{ArmState, JointState, MAX_JOINTS, TorqueCommand};
 
@@ -33,7 +33,7 @@ fn control_cycle_allocates_nothing() {
         ControllerKind::Pbafc,
         ControllerKind::Pid,
     ] {
-        let mut cycle = ControlCycle::new(kind, &recs).unwrap();
+        let mut cycle = ControlCycle::new(kind, Tuning::default(), &recs).unwrap();
         let mut st = JointState::ZERO;
         st.n = cycle.dof() as u32;
         st.period_ns = 1_000_000;

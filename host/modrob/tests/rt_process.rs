@@ -65,11 +65,14 @@ fn two_processes_track_like_the_in_process_run() {
     let reference = modrob_lab::inprocess::track(
         &recs,
         "II",
-        ControllerKind::Id,
-        sim::plant::PlantConfig::nominal(&recs),
-        1,
-        RATE,
-        duration,
+        modrob_lab::inprocess::TrackRun {
+            kind: ControllerKind::Id,
+            tuning: modrob_rt::control_loop::Tuning::default(),
+            plant: sim::plant::PlantConfig::nominal(&recs),
+            seed: 1,
+            rate_hz: RATE,
+            duration_s: duration,
+        },
     )
     .unwrap();
     let two = &report["tracking"];

@@ -53,23 +53,58 @@ impl ControllerKind {
     }
 }
 
-/// Builds the control law for joints `joints` with the paper's gains.
+/// The gains of the control laws, uniform over the joints. [`Tuning::default`] is the paper's
+/// (§V: ω_n = 55 rad/s, ζ = 0.65 for ID and PID; `K_V = K = 30 I` for PB and PBAFC), designed
+/// for its 1 kHz loop on a real-time kernel. A slower loop, or one whose period jitters (a
+/// loaded machine, a TCP hub between bus and host), needs a lower bandwidth: the error
+/// dynamics see every late or held command as extra dead time, and `ω_n · dead time` must stay
+/// well below 1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tuning {
+    /// Natural frequency of the ID and PID error dynamics, rad/s (`K_P = ω_n² I`,
+    /// `K_D = 2ζω_n I`).
+    pub omega_n: f64,
+    /// Damping ratio of the ID and PID error dynamics.
+    pub zeta: f64,
+    /// The PB and PBAFC gains `K_V = kv I` (1/s) and `K = kv I` (N·m·s/rad).
+    pub pb_gain: f64,
+}
+
+impl Default for Tuning {
+    fn default() -> Self {
+        Tuning {
+            omega_n: modrob_model::control::PAPER_OMEGA_N,
+            zeta: modrob_model::control::PAPER_ZETA,
+            pb_gain: modrob_model::control::PAPER_PB_GAIN,
+        }
+    }
+}
+
+/// Builds the control law for joints `joints` with the gains of `tuning`.
 pub fn build_controller(
     kind: ControllerKind,
+    tuning: Tuning,
     joints: &[modrob_model::control::JointParams],
 ) -> Result<Box<dyn Controller>, ControlError> {
     let n = joints.len();
     let f = FrictionConfig::default();
+    let id = IdGains::from_natural_frequency(n, tuning.omega_n, tuning.zeta);
+    let pb = PbGains::uniform(n, tuning.pb_gain, tuning.pb_gain);
+    let pid = PidTuning {
+        omega_n: tuning.omega_n,
+        zeta: tuning.zeta,
+        ..PidTuning::default()
+    };
     Ok(match kind {
-        ControllerKind::Id => Box::new(InverseDynamics::new(joints, IdGains::paper(n), f)?),
-        ControllerKind::Pb => Box::new(PassivityBased::new(joints, PbGains::paper(n), f)?),
+        ControllerKind::Id => Box::new(InverseDynamics::new(joints, id, f)?),
+        ControllerKind::Pb => Box::new(PassivityBased::new(joints, pb, f)?),
         ControllerKind::Pbafc => Box::new(PassivityBased::adaptive(
             joints,
-            PbGains::paper(n),
+            pb,
             AdaptationGains::paper(n),
             f,
         )?),
-        ControllerKind::Pid => Box::new(DecentralizedPid::new(joints, PidTuning::default(), f)?),
+        ControllerKind::Pid => Box::new(DecentralizedPid::new(joints, pid, f)?),
     })
 }
 
@@ -144,8 +179,13 @@ pub struct ControlCycle {
 }
 
 impl ControlCycle {
-    /// Synthesizes the model of `records` and builds the `kind` controller on it.
-    pub fn new(kind: ControllerKind, records: &[ModuleRecord]) -> anyhow::Result<ControlCycle> {
+    /// Synthesizes the model of `records` and builds the `kind` controller on it with the gains
+    /// of `tuning`.
+    pub fn new(
+        kind: ControllerKind,
+        tuning: Tuning,
+        records: &[ModuleRecord],
+    ) -> anyhow::Result<ControlCycle> {
         let model = Model::from_records(records, &SynthesisOptions::default())
             .context("synthesizing the model")?;
         let n = model.dof();
@@ -153,7 +193,7 @@ impl ControlCycle {
             bail!("the assembly has {n} joints, the real-time services carry at most {MAX_JOINTS}");
         }
         let joints = model.joint_params();
-        let controller = build_controller(kind, &joints)
+        let controller = build_controller(kind, tuning, &joints)
             .map_err(|e| anyhow!("building the {kind:?} controller: {e}"))?;
         Ok(ControlCycle {
             kind,
@@ -309,6 +349,8 @@ pub struct ControlOptions {
     pub stall_timeout_ms: u64,
     /// How long to wait for the bus at start, ms.
     pub connect_timeout_ms: u64,
+    /// The control law's gains.
+    pub tuning: Tuning,
 }
 
 /// How the controller run ended.
@@ -515,7 +557,7 @@ pub fn run_controller(
             (&bus_records[..], Some(m.model_hash))
         }
     };
-    let mut cycle = ControlCycle::new(kind, records)?;
+    let mut cycle = ControlCycle::new(kind, opts.tuning, records)?;
     let hash = super::model_hash(records)?;
     if let Some(h) = published
         && h != hash

@@ -15,7 +15,9 @@ use anyhow::Context;
 
 use crate::cli::bus::{PlantArgs, RtArgs};
 use modrob_rt::bus_cycle;
-use modrob_rt::control_loop::{self, ControlExit, ControlOptions, ControllerKind, ModelSource};
+use modrob_rt::control_loop::{
+    self, ControlExit, ControlOptions, ControllerKind, ModelSource, Tuning,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct ControlArgs {
@@ -57,9 +59,40 @@ pub struct ControlArgs {
     #[arg(long, default_value_t = 1000, value_parser = crate::cli::args::rate_hz::<u32>())]
     pub rate: u32,
     #[command(flatten)]
+    pub tuning: TuningArgs,
+    #[command(flatten)]
     pub plant: PlantArgs,
     #[command(flatten)]
     pub rt: RtArgs,
+}
+
+/// The control law's gains (default: the paper's, for its 1 kHz loop).
+#[derive(Debug, clap::Args)]
+pub struct TuningArgs {
+    /// Natural frequency of the ID and PID error dynamics, rad/s (paper: 55). Lower it for a
+    /// slow or jittery loop: every late or held command adds dead time, and ω_n times the
+    /// dead time must stay well below 1.
+    #[arg(long, default_value_t = modrob_model::control::PAPER_OMEGA_N,
+          value_parser = crate::cli::args::real(0.0, true, 1000.0, "RAD_S", "rad/s"))]
+    pub omega_n: f64,
+    /// Damping ratio of the ID and PID error dynamics (paper: 0.65).
+    #[arg(long, default_value_t = modrob_model::control::PAPER_ZETA,
+          value_parser = crate::cli::args::real(0.0, true, 10.0, "ZETA", ""))]
+    pub zeta: f64,
+    /// PB / PBAFC gains K_V = K (1/s, N·m·s/rad; paper: 30).
+    #[arg(long, default_value_t = modrob_model::control::PAPER_PB_GAIN,
+          value_parser = crate::cli::args::real(0.0, true, 1000.0, "GAIN", ""))]
+    pub pb_gain: f64,
+}
+
+impl TuningArgs {
+    pub fn tuning(&self) -> Tuning {
+        Tuning {
+            omega_n: self.omega_n,
+            zeta: self.zeta,
+            pb_gain: self.pb_gain,
+        }
+    }
 }
 
 pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
@@ -82,11 +115,14 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
         let summary = modrob_lab::inprocess::track(
             records,
             assembly,
-            a.controller,
-            a.plant.config(records),
-            1,
-            a.rate,
-            duration,
+            modrob_lab::inprocess::TrackRun {
+                kind: a.controller,
+                tuning: a.tuning.tuning(),
+                plant: a.plant.config(records),
+                seed: 1,
+                rate_hz: a.rate,
+                duration_s: duration,
+            },
         )?;
         crate::outln!(
             "{}",
@@ -102,6 +138,7 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
         busy_wait: a.busy_wait,
         stall_timeout_ms: a.stall_timeout_ms,
         connect_timeout_ms: a.connect_timeout_ms,
+        tuning: a.tuning.tuning(),
     };
     bus_cycle::install_signal_handlers();
     a.rt.apply();
