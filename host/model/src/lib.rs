@@ -24,6 +24,7 @@ pub mod crba;
 pub mod dynamics;
 pub mod json;
 pub mod kinematics;
+pub mod mjcf;
 pub mod rnea;
 pub mod synthesis;
 pub mod transform;

@@ -13,6 +13,7 @@ pub mod dynamics;
 pub mod eds;
 pub mod experiment;
 pub mod firmware;
+pub mod mjcf;
 pub mod model;
 pub mod record;
 pub mod record_image;
@@ -38,6 +39,8 @@ pub enum Command {
     Dynamics(dynamics::DynamicsArgs),
     /// Export the synthesized arm as URDF.
     Urdf(urdf::UrdfArgs),
+    /// Export the synthesized arm as MJCF for MuJoCo (rotor inertia as armature).
+    Mjcf(mjcf::MjcfArgs),
     /// Benchmarks that print measured figures.
     #[command(subcommand)]
     Bench(bench::BenchCmd),
@@ -92,6 +95,7 @@ pub fn main() -> ExitCode {
         Command::Model(a) => model::run(a),
         Command::Dynamics(a) => dynamics::run(a),
         Command::Urdf(a) => urdf::run(a),
+        Command::Mjcf(a) => mjcf::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Sim(a) => sim::run(a),
         Command::Eds(a) => eds::run(a),

@@ -1,0 +1,93 @@
+//! MuJoCo as a peer of the simulated plant (issue 18 item 2): the MJCF of `modrob mjcf`
+//! (`modrob_model::mjcf`, from the synthesized model) loaded in MuJoCo, whose `mj_forward`
+//! must give the plant's frictionless forward dynamics (`sim::plant`, built from the records by
+//! its own path) at a few hundred random states of assemblies I, II and III, to 1e-8 relative
+//! (tests/py/mujoco_peer.py states the check). Three independent implementations of the same
+//! physics: MuJoCo, the plant, and the host model that wrote the MJCF. MuJoCo is pip-installed on
+//! first use (the version of tests/py/requirements.txt, which `.ci/run` installs); if it still
+//! cannot be imported this test fails, it does not skip.
+
+use std::path::Path;
+use std::process::Command;
+
+use modrob_model::SynthesisOptions;
+use modrob_model::mjcf::to_mjcf;
+use sim::plant::Chain;
+
+/// SplitMix64: a seeded, reproducible sequence of states.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next()
+    }
+}
+
+fn has_mujoco() -> bool {
+    Command::new("python3")
+        .args(["-c", "import mujoco"])
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+#[test]
+fn mujoco_forward_dynamics_equals_the_plant_s() {
+    if !has_mujoco() {
+        let _ = Command::new("python3")
+            .args(["-m", "pip", "install", "--quiet", "mujoco==4.2.0"])
+            .status();
+        assert!(
+            has_mujoco(),
+            "`import mujoco` fails after `python3 -m pip install mujoco==4.2.0`"
+        );
+    }
+    let path = modrob_records::default_modules();
+    let mut rng = Rng(18);
+    let mut assemblies = Vec::new();
+    for name in ["I", "II", "III"] {
+        let recs = modrob_records::characterization::load_assembly(&path, name).unwrap();
+        let model = modrob_model::Model::from_records(&recs, &SynthesisOptions::default()).unwrap();
+        let chain = Chain::from_records(&recs).unwrap();
+        let n = chain.dof();
+        let mut states = Vec::new();
+        for _ in 0..200 {
+            let q: Vec<f64> = (0..n).map(|_| rng.uniform(-3.1, 3.1)).collect();
+            let dq: Vec<f64> = (0..n).map(|_| rng.uniform(-2.0, 2.0)).collect();
+            let tau: Vec<f64> = (0..n).map(|_| rng.uniform(-40.0, 40.0)).collect();
+            let ddq = chain.forward_dynamics(&q, &dq, &tau).unwrap();
+            states.push(serde_json::json!({
+                "q": q, "dq": dq, "tau": tau, "ddq": ddq.as_slice(),
+            }));
+        }
+        assemblies.push(serde_json::json!({
+            "name": name,
+            "mjcf": to_mjcf(&model, &format!("modrob_{name}")),
+            "states": states,
+        }));
+    }
+    let input = Path::new(env!("CARGO_TARGET_TMPDIR")).join("mujoco_peer.json");
+    std::fs::write(
+        &input,
+        serde_json::to_string(&serde_json::json!({ "assemblies": assemblies })).unwrap(),
+    )
+    .unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/py/mujoco_peer.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .arg(&input)
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}");
+    eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "the MuJoCo peer failed");
+    assert!(stdout.contains("all checks passed"));
+}
