@@ -10,6 +10,12 @@ For every state MuJoCo computes qacc with mj_forward: qpos = q, qvel = dq, qfrc_
 damping, springs and friction loss disabled, no contacts, no limits. Both sides are exact
 rigid-body dynamics in double precision, so they must agree to round-off: the check is
 max_i |ddq_mujoco - ddq_plant|_i <= 1e-8 * max(|ddq_plant|_inf, 1 rad/s^2).
+Then a trajectory: from the same (q0, dq0), the same torques held for `steps_per_hold` steps of
+`step_s` each (0.5 s in all), MuJoCo's RK4 (mj_step, integrator="RK4", the same step) against the
+plant's classical RK4 with the same zero-order hold. Same method, same step, same vector field:
+the two differ only by the accelerations' round-off (~1e-15 relative, above) carried through
+1000 steps, not by truncation error (both make the same one), so the end state must agree to
+1e-9 (rad, rad/s). A different method or step would differ by the RK4 truncation error instead.
 Prints one line per assembly and "all checks passed"; exits 1 on any failure.
 """
 import json
@@ -19,6 +25,7 @@ import numpy as np
 import mujoco
 
 TOL = 1e-8
+TRAJ_TOL = 1e-9
 
 
 def main() -> int:
@@ -50,6 +57,23 @@ def main() -> int:
                 break
         print(f"{asm['name']}: {len(asm['states'])} states, {model.nv} joints, "
               f"max relative error {worst:.3e} (tolerance {TOL:g})")
+        tr = asm["trajectory"]
+        model.opt.timestep = tr["step_s"]
+        model.opt.integrator = int(mujoco.mjtIntegrator.mjINT_RK4)
+        mujoco.mj_resetData(model, d)
+        d.qpos[:] = tr["q0"]
+        d.qvel[:] = tr["dq0"]
+        for tau in tr["torques"]:
+            d.qfrc_applied[:] = tau
+            for _ in range(tr["steps_per_hold"]):
+                mujoco.mj_step(model, d)
+        dq_err = np.max(np.abs(d.qvel - np.asarray(tr["dq_end"])))
+        q_err = np.max(np.abs(d.qpos - np.asarray(tr["q_end"])))
+        t_end = d.time
+        print(f"{asm['name']}: trajectory of {t_end:.3f} s, end state differs by "
+              f"{q_err:.3e} rad, {dq_err:.3e} rad/s (tolerance {TRAJ_TOL:g})")
+        if not (q_err <= TRAJ_TOL and dq_err <= TRAJ_TOL):
+            ok = False
     if ok:
         print("all checks passed")
     return 0 if ok else 1

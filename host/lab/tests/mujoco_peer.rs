@@ -12,7 +12,14 @@ use std::process::Command;
 
 use modrob_model::SynthesisOptions;
 use modrob_model::mjcf::to_mjcf;
-use sim::plant::Chain;
+use sim::plant::{Chain, Plant, PlantConfig};
+
+/// Integration step of both simulators for the trajectory check, s.
+const STEP_S: f64 = 0.0005;
+/// Torque hold period (one control cycle), s: two steps.
+const HOLD_S: f64 = 0.001;
+/// Horizon, s.
+const HORIZON_S: f64 = 0.5;
 
 /// SplitMix64: a seeded, reproducible sequence of states.
 struct Rng(u64);
@@ -67,10 +74,41 @@ fn mujoco_forward_dynamics_equals_the_plant_s() {
                 "q": q, "dq": dq, "tau": tau, "ddq": ddq.as_slice(),
             }));
         }
+        // A trajectory: the same piecewise-constant torques (held for HOLD_S, gravity at the
+        // start plus ±3 N·m, changing every hold) from the same state, both integrated by
+        // classical RK4 with a zero-order hold at STEP_S.
+        let mut plant = Plant::new(
+            &recs,
+            PlantConfig::frictionless(&recs).with_step(std::time::Duration::from_secs_f64(STEP_S)),
+            1,
+        )
+        .unwrap();
+        let q0: Vec<f64> = (0..n).map(|_| rng.uniform(-1.5, 1.5)).collect();
+        let dq0: Vec<f64> = (0..n).map(|_| rng.uniform(-0.5, 0.5)).collect();
+        plant.set_state(&q0, &dq0).unwrap();
+        let g0 = chain.gravity(&q0);
+        let mut torques = Vec::new();
+        let mut q_end = Vec::new();
+        let holds = (HORIZON_S / HOLD_S).round() as usize;
+        for _ in 0..holds {
+            let tau: Vec<f64> = (0..n).map(|j| g0[j] + rng.uniform(-3.0, 3.0)).collect();
+            let sat = plant.set_torque(&tau).unwrap();
+            assert!(sat.is_empty(), "{name}: a torque of the check saturates");
+            plant
+                .advance(std::time::Duration::from_secs_f64(HOLD_S))
+                .unwrap();
+            torques.push(tau);
+        }
+        q_end.extend_from_slice(plant.q());
         assemblies.push(serde_json::json!({
             "name": name,
             "mjcf": to_mjcf(&model, &format!("modrob_{name}")),
             "states": states,
+            "trajectory": {
+                "step_s": STEP_S, "steps_per_hold": (HOLD_S / STEP_S).round() as usize,
+                "q0": q0, "dq0": dq0, "torques": torques,
+                "q_end": q_end, "dq_end": plant.dq(),
+            },
         }));
     }
     let input = Path::new(env!("CARGO_TARGET_TMPDIR")).join("mujoco_peer.json");

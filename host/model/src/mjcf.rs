@@ -21,7 +21,7 @@
 //! frictionless dynamics with `mjDSBL_DAMPER | mjDSBL_FRICTIONLOSS`, MuJoCo 4). Joints are not limited
 //! (a limit is a constraint force, not dynamics); the records' limits are in comments.
 //! A massless body (a joint module without output-side data) gets MuJoCo's lower bound
-//! [`MIN_MASS`] / [`MIN_INERTIA`] (MuJoCo refuses massless moving bodies).
+//! [`MIN_MASS`] / [`MIN_INERTIA`] (MuJoCo refuses massless moving bodies; `mjMINVAL` = 1e-15).
 //! Gravity `(0, 0, −9.81)` m/s² in the world frame, contacts off, units SI, angles in radians.
 
 use std::fmt::Write;
@@ -32,11 +32,11 @@ use protocol::record::JointType;
 use super::arm::{Body, Model};
 use super::transform::{rot, rx, rz, trans, tx, tz};
 
-/// The mass MuJoCo gives a massless body (`<compiler boundmass>`), kg: against the smallest
-/// rotor inertia of a joint (≈ 0.05 kg·m² for the LWA-4P) its effect is below 1e-10 relative.
-pub const MIN_MASS: f64 = 1e-9;
+/// The mass MuJoCo gives a massless body (`<compiler boundmass>`), kg: on the LWA-4P's
+/// assembly III (massless last body) it changes q̈ by 2.4e-13 relative (`mujoco_peer` test).
+pub const MIN_MASS: f64 = 1e-12;
 /// The principal inertia MuJoCo gives a body below it (`<compiler boundinertia>`), kg·m².
-pub const MIN_INERTIA: f64 = 1e-12;
+pub const MIN_INERTIA: f64 = 1e-14;
 
 fn xml_escape(s: &str) -> String {
     s.replace('&', "&amp;")
