@@ -47,27 +47,61 @@ impl fmt::Display for SoftwareId {
     }
 }
 
+/// Why a software identification does not parse (`modrob firmware pack --version`).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SoftwareIdError {
+    /// `0x…` with something that is not a 32-bit hexadecimal number.
+    #[error("'{text}': not a 32-bit hexadecimal number after 0x")]
+    Hex { text: String },
+    /// Not three dot-separated parts.
+    #[error("'{text}': expected MAJOR.MINOR.PATCH or 0xHEX")]
+    Shape { text: String },
+    /// A part is not a decimal number.
+    #[error("'{text}': {part} '{value}' is not a number")]
+    NotANumber {
+        text: String,
+        part: &'static str,
+        value: String,
+    },
+    /// A part is out of its range.
+    #[error("'{text}': {part} {value} exceeds {max}")]
+    Range {
+        text: String,
+        part: &'static str,
+        value: u32,
+        max: u32,
+    },
+}
+
 impl std::str::FromStr for SoftwareId {
-    type Err = String;
+    type Err = SoftwareIdError;
     /// `MAJOR.MINOR.PATCH` (major, minor ≤ 255, patch ≤ 65535) or `0x…` (a raw 0x1F56 value).
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, SoftwareIdError> {
+        let text = || s.to_owned();
         if let Some(hex) = s.strip_prefix("0x") {
             return u32::from_str_radix(hex, 16)
                 .map(SoftwareId)
-                .map_err(|e| format!("'{s}': {e}"));
+                .map_err(|_| SoftwareIdError::Hex { text: text() });
         }
         let parts: Vec<&str> = s.split('.').collect();
         let [a, b, c] = parts.as_slice() else {
-            return Err(format!("'{s}': expected MAJOR.MINOR.PATCH or 0xHEX"));
+            return Err(SoftwareIdError::Shape { text: text() });
         };
-        let num = |x: &str, max: u32, what: &str| -> Result<u32, String> {
-            let v: u32 = x
-                .parse()
-                .map_err(|_| format!("'{s}': {what} '{x}' is not a number"))?;
-            if v > max {
-                return Err(format!("'{s}': {what} {v} exceeds {max}"));
+        let num = |x: &str, max: u32, part: &'static str| -> Result<u32, SoftwareIdError> {
+            let value: u32 = x.parse().map_err(|_| SoftwareIdError::NotANumber {
+                text: text(),
+                part,
+                value: x.to_owned(),
+            })?;
+            if value > max {
+                return Err(SoftwareIdError::Range {
+                    text: text(),
+                    part,
+                    value,
+                    max,
+                });
             }
-            Ok(v)
+            Ok(value)
         };
         Ok(SoftwareId(
             num(a, 255, "major")? << 24 | num(b, 255, "minor")? << 16 | num(c, 65535, "patch")?,
@@ -447,4 +481,38 @@ fn block_download<B: CanBus + ?Sized>(
         progress(total, total);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod software_id_tests {
+    use super::{SoftwareId, SoftwareIdError};
+
+    #[test]
+    fn versions_parse_and_bad_ones_name_the_part() {
+        assert_eq!("1.2.3".parse(), Ok(SoftwareId(0x0102_0003)));
+        assert_eq!("0x01020003".parse(), Ok(SoftwareId(0x0102_0003)));
+        assert!(matches!(
+            "1.256.0".parse::<SoftwareId>(),
+            Err(SoftwareIdError::Range {
+                part: "minor",
+                value: 256,
+                max: 255,
+                ..
+            })
+        ));
+        assert!(matches!(
+            "1.x.0".parse::<SoftwareId>(),
+            Err(SoftwareIdError::NotANumber { part: "minor", .. })
+        ));
+        assert!(matches!(
+            "1.2".parse::<SoftwareId>(),
+            Err(SoftwareIdError::Shape { .. })
+        ));
+        assert!(matches!(
+            "0xZZ".parse::<SoftwareId>(),
+            Err(SoftwareIdError::Hex { .. })
+        ));
+        let e = "1.2.70000".parse::<SoftwareId>().unwrap_err().to_string();
+        assert_eq!(e, "'1.2.70000': patch 70000 exceeds 65535");
+    }
 }
