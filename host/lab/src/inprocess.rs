@@ -11,7 +11,9 @@ use protocol::record::ModuleRecord;
 use sim::plant::PlantConfig;
 
 use modrob_rt::arm::ArmSide;
-use modrob_rt::control_loop::{ControlCycle, ControllerKind, TrackingSummary, Tuning};
+use modrob_rt::control_loop::{
+    ControlCycle, ControllerKind, MotionRequest, TrackingSummary, Tuning,
+};
 use modrob_rt::gate::Actuation;
 use modrob_rt::payload::{ArmState, JointState, TorqueCommand};
 
@@ -32,14 +34,21 @@ pub struct TrackRun {
     pub rate_hz: u32,
     /// Arm time to run, s.
     pub duration_s: f64,
+    /// What to command (resolved at the plant's start, q = 0, and checked against the limits).
+    pub motion: MotionRequest,
+}
+
+/// The result of an in-process run.
+#[derive(Clone, Debug)]
+pub struct TrackOutcome {
+    /// Tracking figures.
+    pub summary: TrackingSummary,
+    /// The plant's joint positions at the end, rad (m).
+    pub final_q: Vec<f64>,
 }
 
 /// Runs `run.kind` on the plant of `records` for `run.duration_s` of arm time at `run.rate_hz`.
-pub fn track(
-    records: &[ModuleRecord],
-    name: &str,
-    run: TrackRun,
-) -> anyhow::Result<TrackingSummary> {
+pub fn track(records: &[ModuleRecord], name: &str, run: TrackRun) -> anyhow::Result<TrackOutcome> {
     let TrackRun {
         kind,
         tuning,
@@ -47,11 +56,15 @@ pub fn track(
         seed,
         rate_hz,
         duration_s,
+        motion,
     } = run;
     anyhow::ensure!(rate_hz > 0, "rate must be > 0 Hz");
     let period_ns = 1_000_000_000u64 / u64::from(rate_hz);
     let mut arm = SimPlantArm::new(name, records, plant, seed, Duration::from_nanos(period_ns))?;
     let mut cycle = ControlCycle::new(kind, tuning, records)?;
+    let n = cycle.dof();
+    let start = vec![0.0; n];
+    cycle.set_motion(motion.resolve(cycle.model(), &start)?);
     let mut st = JointState::ZERO;
     let mut cmd = TorqueCommand::ZERO;
     let mut k = 0u64;
@@ -74,5 +87,8 @@ pub fn track(
         }
         k += 1;
     }
-    Ok(cycle.summary())
+    Ok(TrackOutcome {
+        summary: cycle.summary(),
+        final_q: st.q[..n].to_vec(),
+    })
 }

@@ -18,9 +18,11 @@ fn max_error(kind: ControllerKind, tuning: Tuning) -> f64 {
         seed: 1,
         rate_hz: 1000,
         duration_s: 2.0,
+        motion: modrob_rt::control_loop::MotionRequest::Paper,
     };
     modrob_lab::inprocess::track(&recs, "II", run)
         .unwrap()
+        .summary
         .max_all
 }
 

@@ -72,9 +72,11 @@ fn two_processes_track_like_the_in_process_run() {
             seed: 1,
             rate_hz: RATE,
             duration_s: duration,
+            motion: modrob_rt::control_loop::MotionRequest::Paper,
         },
     )
-    .unwrap();
+    .unwrap()
+    .summary;
     let two = &report["tracking"];
     let rms2 = two["rms_all"].as_f64().unwrap();
     let max2 = two["max_all"].as_f64().unwrap();

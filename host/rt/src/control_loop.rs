@@ -1,9 +1,12 @@
 //! The controller side: one control cycle per received [`JointState`] ([`ControlCycle`]), and
 //! the process loop around it ([`run_controller`]) for `modrob control`.
 //!
-//! Reference: the paper's test trajectory (§V) started where the arm is when it starts
-//! running: `q_d(t) = q₀ + ρ sin(πt/10) sin(πt/5)`, `t` = arm time since the first running
-//! state. From a standstill at q₀ = 0 this is exactly the paper's trajectory.
+//! Reference: a [`Motion`] started where the arm is when it starts running — by default the
+//! paper's test trajectory (§V) `q_d(t) = q₀ + ρ sin(πt/10) sin(πt/5)`, `t` = arm time since
+//! the first running state (from a standstill at q₀ = 0 exactly the paper's trajectory); or hold,
+//! a minimum-jerk move to a target, or a table of positions ([`MotionRequest`]). The motion is
+//! resolved and checked against the records' limits at the first state, before the enable is
+//! requested: a motion beyond a limit never reaches the arm.
 
 use std::sync::Arc;
 
@@ -15,7 +18,8 @@ use serde::Serialize;
 
 use modrob_model::control::{
     AdaptationGains, ControlError, Controller, DecentralizedPid, FrictionConfig, IdGains,
-    InverseDynamics, PaperTrajectory, PassivityBased, PbGains, PidTuning, Reference,
+    InverseDynamics, Motion, MotionError, PaperTrajectory, PassivityBased, PbGains, PidTuning,
+    Reference, SplineTable, motion,
 };
 use modrob_model::{Model, ModelDynamics, SynthesisOptions};
 
@@ -77,6 +81,62 @@ impl Default for Tuning {
             zeta: modrob_model::control::PAPER_ZETA,
             pb_gain: modrob_model::control::PAPER_PB_GAIN,
         }
+    }
+}
+
+/// What `modrob control` is asked to do (`--trajectory paper`, `--hold`, `--goto`,
+/// `--trajectory FILE.csv`), resolved against the arm's position at start.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MotionRequest {
+    /// The paper's test trajectory from the start position (the default).
+    Paper,
+    /// Hold the position at enable.
+    Hold,
+    /// Minimum-jerk move to `target` (rad, m); `duration_s` or, if `None`,
+    /// [`motion::goto_duration`] (peak velocity at half of each limit, at least 1 s).
+    Goto {
+        target: Vec<f64>,
+        duration_s: Option<f64>,
+    },
+    /// A table of absolute positions; the arm must be at its first row.
+    Table(SplineTable),
+}
+
+impl MotionRequest {
+    /// The motion from `q0` on `model`, checked against the records' position, velocity and
+    /// torque limits (and, for a table, that it starts at `q0`).
+    pub fn resolve(&self, model: &Model, q0: &[f64]) -> Result<Motion, MotionError> {
+        let m = match self {
+            MotionRequest::Paper => Motion::Paper(PaperTrajectory::new(model.dof())),
+            MotionRequest::Hold => Motion::Hold,
+            MotionRequest::Goto { target, duration_s } => {
+                if target.len() != model.dof() {
+                    return Err(MotionError::Joints {
+                        what: "--goto".into(),
+                        got: target.len(),
+                        expected: model.dof(),
+                    });
+                }
+                Motion::Goto {
+                    target: target.clone(),
+                    duration_s: duration_s
+                        .unwrap_or_else(|| motion::goto_duration(model, q0, target)),
+                }
+            }
+            MotionRequest::Table(t) => {
+                if t.dof() != model.dof() {
+                    return Err(MotionError::Joints {
+                        what: "the trajectory".into(),
+                        got: t.dof(),
+                        expected: model.dof(),
+                    });
+                }
+                motion::check_start(t, q0)?;
+                Motion::Table(t.clone())
+            }
+        };
+        motion::check_limits(model, &m, q0)?;
+        Ok(m)
     }
 }
 
@@ -162,7 +222,7 @@ pub struct ControlCycle {
     kind: ControllerKind,
     controller: Box<dyn Controller>,
     dynamics: ModelDynamics,
-    trajectory: PaperTrajectory,
+    motion: Motion,
     n: usize,
     qd: [f64; MAX_JOINTS],
     dqd: [f64; MAX_JOINTS],
@@ -199,7 +259,7 @@ impl ControlCycle {
             kind,
             controller,
             dynamics: ModelDynamics::new(Arc::new(model)),
-            trajectory: PaperTrajectory::new(n),
+            motion: Motion::Paper(PaperTrajectory::new(n)),
             n,
             qd: [0.0; MAX_JOINTS],
             dqd: [0.0; MAX_JOINTS],
@@ -218,6 +278,17 @@ impl ControlCycle {
     /// Degrees of freedom of the model.
     pub fn dof(&self) -> usize {
         self.n
+    }
+
+    /// The model the law runs on.
+    pub fn model(&self) -> &Model {
+        self.dynamics.model()
+    }
+
+    /// Commands `motion` from the next start (a running state after a non-running one). Check
+    /// it first ([`MotionRequest::resolve`]).
+    pub fn set_motion(&mut self, motion: Motion) {
+        self.motion = motion;
     }
 
     /// Whether the last state was a running one.
@@ -262,16 +333,14 @@ impl ControlCycle {
         let restart = !self.running;
         let t0 = if restart { state.t_ns } else { self.t0_ns };
         let t = state.t_ns.saturating_sub(t0) as f64 * 1e-9;
-        self.trajectory.sample(
+        let q0 = if restart { &state.q } else { &self.q0 };
+        self.motion.sample(
             t,
+            &q0[..n],
             &mut self.qd[..n],
             &mut self.dqd[..n],
             &mut self.ddqd[..n],
         );
-        let q0 = if restart { &state.q } else { &self.q0 };
-        for (qd, q0) in self.qd[..n].iter_mut().zip(q0) {
-            *qd += q0;
-        }
         if restart {
             self.controller.reset();
         }
@@ -351,6 +420,8 @@ pub struct ControlOptions {
     pub connect_timeout_ms: u64,
     /// The control law's gains.
     pub tuning: Tuning,
+    /// What to command.
+    pub motion: MotionRequest,
 }
 
 /// How the controller run ended.
@@ -613,6 +684,7 @@ pub fn run_controller(
     let mut last_state_ns = clock::now_ns();
     let mut enable_sent_ns = 0u64;
     let mut seen_running = false;
+    let mut motion_checked = false;
     let stall_ns = opts.stall_timeout_ms * 1_000_000;
     let pacing = if opts.busy_wait {
         Pacing::BusyWait
@@ -711,6 +783,19 @@ pub fn run_controller(
                 Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                 Err(e) => bail!("wake: {e:?}"),
             }
+        }
+        if !motion_checked {
+            let n = cycle.dof();
+            let m = opts
+                .motion
+                .resolve(cycle.model(), &st.q[..n])
+                .with_context(|| format!("arm {:?}: refusing the motion", opts.arm))?;
+            crate::errln!(
+                "control: motion checked against the records' limits ({:.3} s)",
+                m.duration_s()
+            );
+            cycle.set_motion(m);
+            motion_checked = true;
         }
         if st.state() == ArmState::Running {
             seen_running = true;

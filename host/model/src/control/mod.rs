@@ -30,6 +30,7 @@ mod gains;
 mod hold;
 mod inverse_dynamics;
 pub mod kalman;
+pub mod motion;
 mod passivity;
 mod pid;
 mod saturation;
@@ -42,6 +43,7 @@ pub use gains::{AdaptationGains, IdGains, PAPER_OMEGA_N, PAPER_PB_GAIN, PAPER_ZE
 pub use hold::GravityHold;
 pub use inverse_dynamics::InverseDynamics;
 pub use kalman::{KalmanTuning, KinematicKalmanFilter};
+pub use motion::{Motion, MotionError, SplineTable};
 pub use passivity::PassivityBased;
 pub use pid::{DecentralizedPid, PidAxisGains, PidTuning};
 pub use saturation::Saturation;

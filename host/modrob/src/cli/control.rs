@@ -14,9 +14,10 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use crate::cli::bus::{PlantArgs, RtArgs};
+use modrob_model::control::motion;
 use modrob_rt::bus_cycle;
 use modrob_rt::control_loop::{
-    self, ControlExit, ControlOptions, ControllerKind, ModelSource, Tuning,
+    self, ControlExit, ControlOptions, ControllerKind, ModelSource, MotionRequest, Tuning,
 };
 
 #[derive(Debug, clap::Args)]
@@ -59,11 +60,70 @@ pub struct ControlArgs {
     #[arg(long, default_value_t = 1000, value_parser = crate::cli::args::rate_hz::<u32>())]
     pub rate: u32,
     #[command(flatten)]
+    pub motion: MotionArgs,
+    #[command(flatten)]
+    pub move_time: MoveTimeArgs,
+    #[command(flatten)]
     pub tuning: TuningArgs,
     #[command(flatten)]
     pub plant: PlantArgs,
     #[command(flatten)]
     pub rt: RtArgs,
+}
+
+/// What to command (default: the paper's trajectory from where the arm is). Checked against the
+/// records' position, velocity and torque limits before the enable is requested.
+#[derive(Debug, clap::Args)]
+#[group(multiple = false)]
+pub struct MotionArgs {
+    /// Hold the position the arm has at enable.
+    #[arg(long)]
+    pub hold: bool,
+    /// Minimum-jerk move to these joint positions (rad, m for prismatic; comma-separated,
+    /// joints 1..N), then hold them.
+    #[arg(long, value_delimiter = ',', num_args = 1.., allow_negative_numbers = true,
+          value_parser = crate::cli::args::real(-1000.0, false, 1000.0, "Q", "rad"))]
+    pub goto: Option<Vec<f64>>,
+    /// `paper` (the default), or a CSV file of `t_s,q1,…,qN` rows (optional header line; rad,
+    /// m for prismatic joints; times from 0, increasing): a clamped cubic spline through the
+    /// rows, starting at rest where the arm is (within 0.01) and ending at rest on the last row.
+    #[arg(long, value_name = "paper|FILE.csv")]
+    pub trajectory: Option<String>,
+}
+
+/// Duration of a `--goto` move.
+#[derive(Debug, clap::Args)]
+pub struct MoveTimeArgs {
+    /// Duration of the --goto move, s (default: the minimum-jerk peak velocity at half of each
+    /// joint's velocity limit, at least 1 s).
+    #[arg(long, requires = "goto", value_parser = crate::cli::args::secs())]
+    pub move_time: Option<f64>,
+}
+
+impl MotionArgs {
+    pub fn request(&self, move_time: Option<f64>) -> anyhow::Result<MotionRequest> {
+        if self.hold {
+            return Ok(MotionRequest::Hold);
+        }
+        if let Some(target) = &self.goto {
+            return Ok(MotionRequest::Goto {
+                target: target.clone(),
+                duration_s: move_time,
+            });
+        }
+        match self.trajectory.as_deref() {
+            None | Some("paper") => Ok(MotionRequest::Paper),
+            Some(file) => {
+                let path = std::path::Path::new(file);
+                let text = modrob_records::input::read_text_limited(
+                    path,
+                    motion::MAX_TABLE_BYTES,
+                    "trajectory file",
+                )?;
+                Ok(MotionRequest::Table(motion::parse_table(file, &text)?))
+            }
+        }
+    }
 }
 
 /// The control law's gains (default: the paper's, for its 1 kHz loop).
@@ -122,11 +182,16 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
                 seed: 1,
                 rate_hz: a.rate,
                 duration_s: duration,
+                motion: a.motion.request(a.move_time.move_time)?,
             },
         )?;
         crate::outln!(
             "{}",
-            serde_json::json!({ "exit": "in-process", "tracking": summary })
+            serde_json::json!({
+                "exit": "in-process",
+                "tracking": summary.summary,
+                "final_q_rad": summary.final_q,
+            })
         );
         return Ok(ExitCode::SUCCESS);
     }
@@ -139,6 +204,7 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
         stall_timeout_ms: a.stall_timeout_ms,
         connect_timeout_ms: a.connect_timeout_ms,
         tuning: a.tuning.tuning(),
+        motion: a.motion.request(a.move_time.move_time)?,
     };
     bus_cycle::install_signal_handlers();
     a.rt.apply();
