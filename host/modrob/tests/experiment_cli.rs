@@ -28,10 +28,10 @@ const KEYS: [&str; 12] = [
     "rate_hz",
     "duration_s",
     "stable",
-    "rms_error",
-    "rms_error_final",
-    "max_error",
-    "max_torque",
+    "rms_error_mrad",
+    "rms_error_final_mrad",
+    "max_error_mrad",
+    "max_torque_nm",
     "saturation_s",
     "friction_estimate",
     "friction_true",
@@ -68,20 +68,28 @@ fn json_has_exactly_the_issue_keys_and_per_joint_lists() {
     assert_eq!(v["duration_s"], 0.5);
     assert_eq!(v["stable"], true);
     for k in [
-        "rms_error",
-        "rms_error_final",
-        "max_error",
-        "max_torque",
+        "rms_error_mrad",
+        "rms_error_final_mrad",
+        "max_error_mrad",
+        "max_torque_nm",
         "saturation_s",
     ] {
         assert_eq!(v[k].as_array().unwrap().len(), 4, "{k}");
     }
     let est = v["friction_estimate"].as_array().unwrap();
     assert_eq!(est.len(), 4);
-    assert_eq!(est[0].as_array().unwrap().len(), 2);
+    let mut fields: Vec<&str> = est[0]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    fields.sort_unstable();
+    assert_eq!(fields, ["beta_c_nm", "beta_v_nms_per_rad"]);
     // Zero init and a moving arm: the estimate has left zero.
-    assert!(est[0][0].as_f64().unwrap() != 0.0);
+    assert!(est[0]["beta_v_nms_per_rad"].as_f64().unwrap() != 0.0);
     assert_eq!(v["friction_true"].as_array().unwrap().len(), 4);
+    assert!(v["friction_true"][0]["beta_c_nm"].as_f64().unwrap() > 0.0);
 }
 
 #[test]
@@ -128,7 +136,13 @@ fn out_writes_svg_plots_and_csv() {
     let lines: Vec<&str> = csv.lines().collect();
     // 0.4 s at 500 Hz = 200 cycles, plus the header.
     assert_eq!(lines.len(), 201);
-    assert!(lines[0].starts_with("t,q_d0,q_d1,q_d2,q_d3,q0,"));
+    assert!(
+        lines[0].starts_with("t_s,q_d1_rad,q_d2_rad,q_d3_rad,q_d4_rad,q1_rad,"),
+        "{}",
+        lines[0]
+    );
+    assert!(lines[0].contains(",tau4_Nm,tau_model1_Nm,"), "{}", lines[0]);
+    assert!(lines[0].ends_with(",beta_c_hat4_Nm"), "{}", lines[0]);
     let cols = lines[0].split(',').count();
     assert_eq!(cols, 1 + 9 * 4);
     assert!(lines[1..].iter().all(|l| l.split(',').count() == cols));
@@ -206,14 +220,14 @@ fn full_stack_json_has_the_same_keys_and_matches_direct_with_one_period_of_delay
     assert_eq!(full["stable"], true);
     assert_eq!(full["duration_s"], 2.0);
     assert_eq!(full["friction_true"], direct1["friction_true"]);
-    for k in ["rms_error", "rms_error_final"] {
+    for k in ["rms_error_mrad", "rms_error_final_mrad"] {
         let f = full[k].as_array().unwrap();
         let d = direct1[k].as_array().unwrap();
         assert_eq!(f.len(), 4);
         for j in 0..4 {
             let (f, d) = (f[j].as_f64().unwrap(), d[j].as_f64().unwrap());
             assert!(
-                (f - d).abs() <= 0.02 * d + 5e-6,
+                (f - d).abs() <= 0.02 * d + 5e-3,
                 "{k} joint {j}: full {f} vs direct d=1 {d}"
             );
         }
@@ -246,7 +260,7 @@ fn figure_6_runs_over_the_full_stack_with_quantized_applied_torque() {
         let mut lines = csv.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
         let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
-        let cols: Vec<usize> = (0..6).map(|j| col(&format!("tau{j}"))).collect();
+        let cols: Vec<usize> = (0..6).map(|j| col(&format!("tau{}_Nm", j + 1))).collect();
         let mut worst = 0.0f64;
         for l in lines.skip(1) {
             let v: Vec<&str> = l.split(',').collect();
@@ -282,5 +296,38 @@ fn figure_6_runs_over_the_full_stack_with_quantized_applied_torque() {
             );
         }
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `--figure 8 --out DIR` writes the plots and CSV of each of its nine runs, one directory per
+/// assembly and law (it used to write nothing).
+#[test]
+fn figure_8_out_writes_every_run() {
+    let dir = std::env::temp_dir().join(format!("modrob-fig8-out-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let text = String::from_utf8(run_ok([
+        "experiment",
+        "--figure",
+        "8",
+        "--duration",
+        "0.2",
+        "--out",
+        dir.to_str().unwrap(),
+    ]))
+    .unwrap();
+    for asm in ["III", "II", "I"] {
+        for law in ["id", "pbafc", "pid"] {
+            let sub = dir.join(format!("fig8-{asm}-{law}"));
+            for f in ["tracking.svg", "error.svg", "torque.svg", "run.csv"] {
+                let p = sub.join(f);
+                let len = std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0);
+                assert!(len > 0, "{} missing or empty; output:\n{text}", p.display());
+            }
+            let csv = std::fs::read_to_string(sub.join("run.csv")).unwrap();
+            // 0.2 s at 500 Hz = 100 cycles, plus the header.
+            assert_eq!(csv.lines().count(), 101, "{asm}/{law}");
+        }
+    }
+    assert!(text.contains("wrote "), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -280,9 +280,13 @@ pub struct CharacterizationFile {
 }
 
 impl CharacterizationFile {
-    /// Read and parse the file at `path`.
+    /// Read and parse the file at `path`;
+    /// [`crate::BUNDLED_LWA4P_NAME`] stands for the bundled LWA-4P file compiled into the binary.
     pub fn load(path: &Path) -> Result<Self, CharacterizationError> {
         let origin = path.display().to_string();
+        if crate::is_bundled(path) {
+            return Self::parse(crate::BUNDLED_LWA4P_TOML, &origin);
+        }
         let bytes = crate::input::read_limited(
             path,
             crate::input::MAX_CHARACTERIZATION_BYTES,

@@ -228,3 +228,28 @@ fn encoded_sizes_and_upload_time() {
     }
     println!("MAX_ENCODED_LEN = {MAX_ENCODED_LEN}");
 }
+
+/// The bundled copy is the repository's file byte for byte, and the bundled name loads it
+/// without touching the disk (from a directory where no such file exists).
+#[test]
+fn bundled_file_is_the_repository_file() {
+    let on_disk = std::fs::read_to_string(data_path()).unwrap();
+    assert_eq!(modrob_records::BUNDLED_LWA4P_TOML, on_disk);
+    let bundled = modrob_records::default_modules();
+    assert_eq!(bundled.display().to_string(), "<bundled schunk-lwa4p.toml>");
+    assert!(!bundled.exists());
+    let from_disk = CharacterizationFile::load(&data_path()).unwrap();
+    let from_binary = CharacterizationFile::load(&bundled).unwrap();
+    assert_eq!(from_binary.origin(), "<bundled schunk-lwa4p.toml>");
+    let names = |f: &CharacterizationFile| -> Vec<String> {
+        f.modules().iter().map(|m| m.name.clone()).collect()
+    };
+    assert_eq!(names(&from_binary), names(&from_disk));
+    for asm in ["I", "II", "III"] {
+        assert_eq!(
+            from_binary.assembly(asm).unwrap(),
+            from_disk.assembly(asm).unwrap(),
+            "assembly {asm}"
+        );
+    }
+}

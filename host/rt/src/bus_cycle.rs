@@ -92,13 +92,17 @@ pub struct BusReport {
     pub safe_stops: u64,
     /// State publish → command sent, µs, over every command answering the last state (late
     /// ones included): p50, p99, p99.9, max.
+    #[serde(serialize_with = "super::histogram::named::p50_p99_p999_max")]
     pub round_trip_us: [f64; 4],
     /// |actual period − T|, µs: p50, p99, max.
+    #[serde(serialize_with = "super::histogram::named::p50_p99_max")]
     pub period_jitter_us: [f64; 3],
     /// Controller's compute time per command, ns: p50, p99.
+    #[serde(serialize_with = "super::histogram::named::p50_p99")]
     pub control_ns: [u64; 2],
     /// Time the arm side took per cycle (actuate, advance or SYNC + TPDO collection), µs:
     /// p50, p99, max.
+    #[serde(serialize_with = "super::histogram::named::p50_p99_max")]
     pub arm_us: [f64; 3],
     /// Final arm state.
     pub final_state: &'static str,

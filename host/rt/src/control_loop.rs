@@ -344,6 +344,7 @@ pub struct ControlReport {
     /// Tracking figures of the last running stretch.
     pub tracking: TrackingSummary,
     /// Control law time per cycle, ns: (p50, p99, max).
+    #[serde(serialize_with = "super::histogram::named::p50_p99_max")]
     pub control_ns: [u64; 3],
 }
 

@@ -63,8 +63,75 @@ impl Histogram {
     }
 }
 
+/// Serializers of quantile arrays as JSON objects with named fields (`{"p50":…,"p99":…}`), so the
+/// summaries on stdout say which figure is which; the Rust fields stay arrays.
+pub mod named {
+    use serde::Serializer;
+    use serde::ser::SerializeMap;
+
+    fn map<S: Serializer, T: serde::Serialize>(
+        s: S,
+        names: &[&str],
+        values: &[T],
+    ) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(names.len()))?;
+        for (n, v) in names.iter().zip(values) {
+            m.serialize_entry(n, v)?;
+        }
+        m.end()
+    }
+
+    /// `[p50, p99, p99.9, max]` → `{"p50","p99","p999","max"}`.
+    pub fn p50_p99_p999_max<S: Serializer, T: serde::Serialize>(
+        v: &[T; 4],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        map(s, &["p50", "p99", "p999", "max"], v)
+    }
+
+    /// `[p50, p99, max]` → `{"p50","p99","max"}`.
+    pub fn p50_p99_max<S: Serializer, T: serde::Serialize>(
+        v: &[T; 3],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        map(s, &["p50", "p99", "max"], v)
+    }
+
+    /// `[p50, p99]` → `{"p50","p99"}`.
+    pub fn p50_p99<S: Serializer, T: serde::Serialize>(
+        v: &[T; 2],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        map(s, &["p50", "p99"], v)
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[derive(serde::Serialize)]
+    struct Figures {
+        #[serde(serialize_with = "super::named::p50_p99_p999_max")]
+        a_us: [f64; 4],
+        #[serde(serialize_with = "super::named::p50_p99")]
+        b_ns: [u64; 2],
+    }
+
+    #[test]
+    fn quantiles_serialize_with_names() {
+        let j = serde_json::to_value(Figures {
+            a_us: [1.5, 2.5, 3.5, 4.5],
+            b_ns: [7, 9],
+        })
+        .unwrap();
+        assert_eq!(
+            j,
+            serde_json::json!({
+                "a_us": {"p50": 1.5, "p99": 2.5, "p999": 3.5, "max": 4.5},
+                "b_ns": {"p50": 7, "p99": 9}
+            })
+        );
+    }
+
     use super::*;
 
     #[test]

@@ -1,4 +1,5 @@
-//! `--bus` addresses: `sim:FILE.toml#ASSEMBLY`, `socketcan:IFACE`, `socketcand:HOST:PORT/CHANNEL`.
+//! `--bus` addresses: `sim:FILE.toml#ASSEMBLY` (`sim:#ASSEMBLY`: the bundled LWA-4P file), `socketcan:IFACE`,
+//! `socketcand:HOST:PORT/CHANNEL`.
 
 use std::fmt;
 use std::path::PathBuf;
@@ -58,14 +59,17 @@ impl FromStr for BusAddr {
                 let (file, assembly) = rest
                     .rsplit_once('#')
                     .ok_or_else(|| fail("missing '#ASSEMBLY' after the file".into()))?;
-                if file.is_empty() {
-                    return Err(fail("empty file name".into()));
-                }
                 if assembly.is_empty() {
                     return Err(fail("empty assembly name after '#'".into()));
                 }
+                // `sim:#ASSEMBLY`: an assembly of the bundled LWA-4P file.
+                let file = if file.is_empty() {
+                    modrob_records::default_modules()
+                } else {
+                    PathBuf::from(file)
+                };
                 Ok(BusAddr::Sim {
-                    file: PathBuf::from(file),
+                    file,
                     assembly: assembly.to_string(),
                 })
             }
@@ -192,6 +196,13 @@ mod tests {
             "missing '#ASSEMBLY' after the file"
         );
         assert_eq!(reason("sim:file.toml#"), "empty assembly name after '#'");
+        assert_eq!(
+            "sim:#II".parse::<BusAddr>().unwrap(),
+            BusAddr::Sim {
+                file: "<bundled schunk-lwa4p.toml>".into(),
+                assembly: "II".into()
+            }
+        );
         assert_eq!(reason("serial:/dev/tty"), "unknown scheme 'serial'");
         assert!(reason("socketcan:averyveryverylongname").contains("interface name"));
         assert_eq!(

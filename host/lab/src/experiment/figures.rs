@@ -97,6 +97,15 @@ pub fn fig7(
 
 /// Fig. 8: for each assembly of III, II, I (in that order) the runs of ID, PBAFC, PID.
 pub fn fig8(path: &Path, o: &FigureOptions) -> anyhow::Result<Vec<ExperimentResult>> {
+    fig8_traced(path, o, false)
+}
+
+/// [`fig8`], each run recording its trace (for plots and CSV) when `trace`.
+pub fn fig8_traced(
+    path: &Path,
+    o: &FigureOptions,
+    trace: bool,
+) -> anyhow::Result<Vec<ExperimentResult>> {
     let mut out = Vec::new();
     for a in ["III", "II", "I"] {
         for c in [
@@ -106,7 +115,7 @@ pub fn fig8(path: &Path, o: &FigureOptions) -> anyhow::Result<Vec<ExperimentResu
         ] {
             let mut s = base(path, a, c, o)?;
             s.gains = Gains::fig8();
-            s.record_trace = false;
+            s.record_trace = trace;
             out.push(go(&s, o)?);
         }
     }

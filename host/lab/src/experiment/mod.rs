@@ -143,20 +143,28 @@ pub struct ExperimentResult {
     pub duration_s: f64,
     /// Whether the run completed without tripping a stability limit.
     pub stable: bool,
-    /// RMS of the true tracking error per joint over the run, rad.
+    /// RMS of the true tracking error per joint over the run, rad (JSON: `rms_error_mrad`).
+    #[serde(rename = "rms_error_mrad", serialize_with = "json_units::mrad")]
     pub rms_error: Vec<f64>,
-    /// RMS per joint over the last quarter of the cycles run, rad.
+    /// RMS per joint over the last quarter of the cycles run, rad (JSON:
+    /// `rms_error_final_mrad`).
+    #[serde(rename = "rms_error_final_mrad", serialize_with = "json_units::mrad")]
     pub rms_error_final: Vec<f64>,
-    /// Max |q_d − q| per joint, rad.
+    /// Max |q_d − q| per joint, rad (JSON: `max_error_mrad`).
+    #[serde(rename = "max_error_mrad", serialize_with = "json_units::mrad")]
     pub max_error: Vec<f64>,
-    /// Max |applied torque| per joint, N·m.
+    /// Max |applied torque| per joint, N·m (JSON: `max_torque_nm`).
+    #[serde(rename = "max_torque_nm")]
     pub max_torque: Vec<f64>,
     /// Simulated time each joint's command was clamped (by the law's torque limit or the
     /// plant's actuator limit, whichever is lower), s.
     pub saturation_s: Vec<f64>,
-    /// PBAFC's final `[β̂_v, β̂_c]` per joint (N·m·s/rad, N·m); `null` for other laws.
+    /// PBAFC's final `[β̂_v, β̂_c]` per joint (N·m·s/rad, N·m); `null` for other laws. JSON:
+    /// per joint `{"beta_v_nms_per_rad", "beta_c_nm"}`.
+    #[serde(serialize_with = "json_units::friction_opt")]
     pub friction_estimate: Option<Vec<[f64; 2]>>,
-    /// The plant's true `[β_v, β_c]` per joint.
+    /// The plant's true `[β_v, β_c]` per joint (JSON as [`Self::friction_estimate`]).
+    #[serde(serialize_with = "json_units::friction")]
     pub friction_true: Vec<[f64; 2]>,
     /// Commissioning over the simulated bus, when [`ExperimentSpec::commission_over_sim_bus`].
     #[serde(skip)]
@@ -189,6 +197,46 @@ pub struct ExperimentResult {
     /// The per-cycle trace when [`ExperimentSpec::record_trace`].
     #[serde(skip)]
     pub trace: Option<Trace>,
+}
+
+/// Serializers of [`ExperimentResult`]'s JSON: the units of the tables (mrad), friction
+/// coefficients as named fields.
+mod json_units {
+    use serde::Serializer;
+    use serde::ser::{SerializeMap, SerializeSeq};
+
+    /// rad → mrad, per joint.
+    pub fn mrad<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter().map(|x| x * 1e3))
+    }
+
+    struct Coefficients<'a>(&'a [f64; 2]);
+
+    impl serde::Serialize for Coefficients<'_> {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            let mut m = s.serialize_map(Some(2))?;
+            m.serialize_entry("beta_v_nms_per_rad", &self.0[0])?;
+            m.serialize_entry("beta_c_nm", &self.0[1])?;
+            m.end()
+        }
+    }
+
+    /// `[β_v, β_c]` per joint → `{"beta_v_nms_per_rad", "beta_c_nm"}` per joint.
+    pub fn friction<S: Serializer>(v: &[[f64; 2]], s: S) -> Result<S::Ok, S::Error> {
+        let mut seq = s.serialize_seq(Some(v.len()))?;
+        for c in v {
+            seq.serialize_element(&Coefficients(c))?;
+        }
+        seq.end()
+    }
+
+    /// [`friction`], or `null`.
+    pub fn friction_opt<S: Serializer>(v: &Option<Vec<[f64; 2]>>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(v) => friction(v, s),
+            None => s.serialize_none(),
+        }
+    }
 }
 
 const WINDOWS: usize = 8;

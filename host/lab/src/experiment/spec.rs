@@ -64,8 +64,7 @@ pub enum Sensing {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PlantFriction {
     /// Assembly-dependent: the records' nominal β_v, β_c times factors in [0.7, 1.4) drawn from
-    /// the friction seed (`sim::plant::PlantConfig::assembly_dependent`). The default — a
-    /// reassembled arm's friction is not what the records say.
+    /// the friction seed. The default — a reassembled arm's friction is not what the records say.
     AssemblyDependent,
     /// Exactly the records' nominal values.
     Nominal,

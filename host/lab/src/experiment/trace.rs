@@ -25,16 +25,18 @@ pub enum Column {
     BetaC,
 }
 
-const GROUPS: [(Column, &str); 9] = [
-    (Column::DesiredQ, "q_d"),
-    (Column::Q, "q"),
-    (Column::DesiredDq, "dq_d"),
-    (Column::Dq, "dq"),
-    (Column::DqUsed, "dq_used"),
-    (Column::Torque, "tau"),
-    (Column::ModelTorque, "tau_model"),
-    (Column::BetaV, "beta_v_hat"),
-    (Column::BetaC, "beta_c_hat"),
+/// Column groups: the kind of [`Column`], its CSV name and the unit suffix of the CSV header
+/// (revolute joints; a prismatic joint's values are in m, m/s, N, N·s/m, N).
+const GROUPS: [(Column, &str, &str); 9] = [
+    (Column::DesiredQ, "q_d", "rad"),
+    (Column::Q, "q", "rad"),
+    (Column::DesiredDq, "dq_d", "rad_per_s"),
+    (Column::Dq, "dq", "rad_per_s"),
+    (Column::DqUsed, "dq_used", "rad_per_s"),
+    (Column::Torque, "tau", "Nm"),
+    (Column::ModelTorque, "tau_model", "Nm"),
+    (Column::BetaV, "beta_v_hat", "Nms_per_rad"),
+    (Column::BetaC, "beta_c_hat", "Nm"),
 ];
 
 /// Row-major samples `t, q_d[n], q[n], q̇_d[n], q̇[n], q̇_used[n], τ[n], τ_model[n], β̂_v[n], β̂_c[n]`,
@@ -108,18 +110,20 @@ impl Trace {
     pub fn value(&self, k: usize, column: Column, j: usize) -> f64 {
         let g = GROUPS
             .iter()
-            .position(|(c, _)| *c == column)
+            .position(|(c, _, _)| *c == column)
             .unwrap_or_default();
         self.data[k * Self::stride(self.dof) + 1 + g * self.dof + j]
     }
 
-    /// Writes the trace as CSV with a header `t,q_d0,…,q_d{n-1},q0,…` (SI units, see
-    /// [`Column`]); β̂ columns are empty for non-adaptive laws.
+    /// Writes the trace as CSV with a header naming quantity, joint (1…N, as in the tables and
+    /// plots) and unit: `t_s,q_d1_rad,…,q_dN_rad,q1_rad,…,dq1_rad_per_s,…,tau1_Nm,…,
+    /// tau_model1_Nm,…,beta_v_hat1_Nms_per_rad,…,beta_c_hat1_Nm,…` (SI units, see [`Column`];
+    /// the units are those of a revolute joint); β̂ columns are empty for non-adaptive laws.
     pub fn write_csv(&self, mut w: impl Write) -> io::Result<()> {
-        let mut header = String::from("t");
-        for (_, name) in GROUPS {
-            for j in 0..self.dof {
-                header.push_str(&format!(",{name}{j}"));
+        let mut header = String::from("t_s");
+        for (_, name, unit) in GROUPS {
+            for j in 1..=self.dof {
+                header.push_str(&format!(",{name}{j}_{unit}"));
             }
         }
         writeln!(w, "{header}")?;

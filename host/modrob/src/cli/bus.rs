@@ -164,8 +164,8 @@ pub struct CanArgs {
     /// Seed of the simulated bus (sim: only).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// When the arm changes while running (a module reset, gone, added — the watch of
-    /// `modrob_canopen::cyclic` stops the arm naming it), bring it to rest and commission it again
+    /// When the arm changes while running (a module reset, gone, added — the bus cycle's watch
+    /// stops the arm naming it), bring it to rest and commission it again
     /// instead of exiting: the new model is published on the model service, a running
     /// controller stops (`model-changed` / `bus-shutdown`), a new one takes the new model and
     /// must enable the arm again.

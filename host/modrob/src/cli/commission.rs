@@ -36,7 +36,7 @@ pub struct CommissionArgs {
     #[arg(long)]
     pub trace: Option<PathBuf>,
     /// Simulated bus only: seed of the simulation.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// After commissioning, watch for modules added, removed or swapped; stop the arm and
     /// re-commission on a change.
@@ -69,8 +69,8 @@ pub struct CommissionArgs {
 pub struct BoundArgs {
     /// Total time bound of every commissioning phase, ms (bus clock): reset, addressing (plus as
     /// much again per module addressed), each module's record upload, each module's
-    /// configuration, and (`modrob bus`) the drive configuration per joint. Default: see
-    /// `modrob_canopen::commission::PhaseTimeouts` (real bus: 2 s per phase and per module).
+    /// configuration, and (`modrob bus`) the drive configuration per joint. Default: the table of
+    /// the README's "Every wait ends" (real bus: 2 s per phase and per module).
     #[arg(long, value_parser = crate::cli::args::ms(1, 3_600_000))]
     pub phase_timeout_ms: Option<u64>,
     /// Longest wait of the SDO client for the module's next frame, ms (default: 100 on a real

@@ -22,8 +22,7 @@ pub struct ControlArgs {
     /// Arm name: the iceoryx2 services are modrob/<arm>/… (not needed with --in-process).
     #[arg(long, required_unless_present = "in_process")]
     pub arm: Option<String>,
-    /// Characterization file (TOML) with --assembly; default: the bundled
-    /// data/modules/schunk-lwa4p.toml.
+    /// Characterization file (TOML) with --assembly; default: the bundled LWA-4P file.
     #[arg(long, requires = "assembly")]
     pub modules: Option<PathBuf>,
     /// Assembly name in that file (must be the one the bus runs). Without it, the model is

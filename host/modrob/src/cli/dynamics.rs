@@ -1,6 +1,7 @@
 //! `modrob dynamics`: evaluate the model at the states of a JSON file.
 //!
-//! Input: a list of `{"q", "dq", "dq_ref", "ddq"}`. Output: one object per state with `tau`
+//! Input: a list of `{"q", "dq", "dq_ref", "ddq"}` (missing velocities and accelerations are
+//! zero), from a file or, with `--states -`, standard input. Output: one object per state with `tau`
 //! (modified RNEA, rigid body: `M q̈ + C(q,q̇) q̇_ref + g`), `rotor` (`k_r² I_m q̈`), `friction`
 //! (`β_v q̇ + β_c sign(q̇)`), `gravity`, `mass_matrix` (rigid + rotor) and `tool_pose` (world).
 
@@ -18,21 +19,64 @@ use modrob_model::{self as m, Workspace};
 pub struct DynamicsArgs {
     #[command(flatten)]
     pub asm: AssemblyArgs,
-    /// JSON list of states {"q", "dq", "dq_ref", "ddq"} (rad, rad/s, rad/s²; m for prismatic).
+    /// JSON list of states {"q", "dq", "dq_ref", "ddq"} (rad, rad/s, rad/s²; m for prismatic);
+    /// a missing "dq", "dq_ref" or "ddq" is zero (q-only states: gravity, mass matrix, pose).
+    /// `-` reads standard input.
     #[arg(long)]
     pub states: PathBuf,
 }
 
+/// One state as given: only `q` is required.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StateInput {
+    q: Vec<f64>,
+    dq: Option<Vec<f64>>,
+    dq_ref: Option<Vec<f64>>,
+    ddq: Option<Vec<f64>>,
+}
+
+/// The states text of `path` (`-`: standard input), at most [`MAX_JSON_BYTES`] bytes.
+///
+/// [`MAX_JSON_BYTES`]: modrob_records::input::MAX_JSON_BYTES
+fn states_text(path: &std::path::Path) -> anyhow::Result<String> {
+    let limit = modrob_records::input::MAX_JSON_BYTES;
+    if path != std::path::Path::new("-") {
+        return modrob_records::input::read_text_limited(path, limit, "JSON state files");
+    }
+    use std::io::Read;
+    let mut buf = Vec::new();
+    std::io::stdin()
+        .lock()
+        .take(limit + 1)
+        .read_to_end(&mut buf)
+        .context("reading states from standard input")?;
+    if buf.len() as u64 > limit {
+        bail!("standard input: longer than {limit} bytes, the limit for JSON state files; refused");
+    }
+    String::from_utf8(buf).map_err(|e| {
+        anyhow::anyhow!(
+            "standard input: not UTF-8 text: invalid byte at offset {}",
+            e.utf8_error().valid_up_to()
+        )
+    })
+}
+
 pub fn run(args: DynamicsArgs) -> anyhow::Result<ExitCode> {
     let (_, model) = args.asm.load()?;
-    let text = modrob_records::input::read_text_limited(
-        &args.states,
-        modrob_records::input::MAX_JSON_BYTES,
-        "JSON state files",
-    )?;
-    let states: Vec<StateJson> = serde_json::from_str(&text)
+    let text = states_text(&args.states)?;
+    let input: Vec<StateInput> = serde_json::from_str(&text)
         .with_context(|| format!("parsing {}", args.states.display()))?;
     let n = model.dof();
+    let states: Vec<StateJson> = input
+        .into_iter()
+        .map(|s| StateJson {
+            dq: s.dq.unwrap_or_else(|| vec![0.0; n]),
+            dq_ref: s.dq_ref.unwrap_or_else(|| vec![0.0; n]),
+            ddq: s.ddq.unwrap_or_else(|| vec![0.0; n]),
+            q: s.q,
+        })
+        .collect();
     for (k, s) in states.iter().enumerate() {
         for (field, v) in [
             ("q", &s.q),

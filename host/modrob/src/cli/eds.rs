@@ -12,8 +12,8 @@ use modrob_records::characterization::CharacterizationFile;
 
 #[derive(Debug, clap::Args)]
 pub struct EdsArgs {
-    /// Characterization file (TOML).
-    #[arg(long)]
+    /// Characterization file (TOML); default: the bundled LWA-4P file.
+    #[arg(long, default_value = modrob_records::BUNDLED_LWA4P_NAME)]
     pub modules: PathBuf,
     /// Module name, e.g. PB1.1.
     #[arg(long)]

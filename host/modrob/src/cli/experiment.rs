@@ -3,11 +3,12 @@
 //! [`modrob_lab::experiment::full::run_full`], commissioning + SYNC/PDO with the firmware in the
 //! loop) — or one of the paper's figures (`--figure 6|7|8`, each in either stack).
 //!
-//! `--json` prints `{"assembly", "controller", "rate_hz", "duration_s", "stable", "rms_error",
-//! "rms_error_final", "max_error", "max_torque", "saturation_s", "friction_estimate",
-//! "friction_true"}` (per-joint lists in rad / N·m / s; friction as `[β_v, β_c]` per joint);
-//! `--out DIR` writes SVG plots and `run.csv`. Exit status 0 for a stable run, 2 for an
-//! unstable one.
+//! `--json` prints `{"assembly", "controller", "rate_hz", "duration_s", "stable",
+//! "rms_error_mrad", "rms_error_final_mrad", "max_error_mrad", "max_torque_nm", "saturation_s",
+//! "friction_estimate", "friction_true"}` (per-joint lists, joint 1 first, in the unit their name
+//! ends with; friction per joint as `{"beta_v_nms_per_rad", "beta_c_nm"}`); `--out DIR` writes
+//! SVG plots and `run.csv` (`--figure 7|8`: one subdirectory per run). Exit status 0 for a
+//! stable run, 2 for an unstable one.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -41,10 +42,10 @@ pub enum FrictionVelocityArg {
 /// `--stack`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum StackArg {
-    /// Controller on the plant directly (`experiment::run`).
+    /// Controller on the plant directly (no bus).
     Direct,
     /// Commissioning over the simulated CAN bus, then SYNC/PDO control with every module's
-    /// firmware in the loop (`experiment::full::run_full`).
+    /// firmware in the loop.
     Full,
 }
 
@@ -64,7 +65,7 @@ pub enum FigureArg {
 
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
-    /// Characterization file (TOML); default: the bundled data/modules/schunk-lwa4p.toml.
+    /// Characterization file (TOML); default: the bundled LWA-4P file.
     #[arg(long)]
     pub modules: Option<PathBuf>,
     /// Assembly name in that file (required unless --figure).
@@ -188,6 +189,11 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
             let (pb, pbafc) = figures::fig7(path, &o)?;
             if a.json {
                 println!("{}", serde_json::to_string(&[&pb, &pbafc])?);
+                for (r, name) in [(&pb, "fig7-pb"), (&pbafc, "fig7-pbafc")] {
+                    if let Some(dir) = sub(name) {
+                        plot::write_outputs(&dir, r)?;
+                    }
+                }
             } else {
                 println!(
                     "Fig. 7 — PB vs PBAFC, friction initialised to zero, K_V = K = 30 I, K_Δβ = I"
@@ -198,7 +204,7 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
             }
         }
         FigureArg::Fig8 => {
-            let rs = figures::fig8(path, &o)?;
+            let rs = figures::fig8_traced(path, &o, a.out.is_some())?;
             if a.json {
                 println!("{}", serde_json::to_string(&rs)?);
             } else {
@@ -206,6 +212,17 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
                     "Fig. 8 — no retuning across assemblies (ω_n = 50, ζ = 0.65; PBAFC K = K_V = 50 I)"
                 );
                 print!("{}", figures::table(&rs));
+            }
+            // One directory per run: fig8-III-id, fig8-III-pbafc, …
+            for r in &rs {
+                let name = format!("fig8-{}-{}", r.assembly, r.controller);
+                if let Some(dir) = sub(&name) {
+                    for p in plot::write_outputs(&dir, r)? {
+                        if !a.json {
+                            println!("wrote {}", p.display());
+                        }
+                    }
+                }
             }
         }
     }

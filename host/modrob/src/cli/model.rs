@@ -13,7 +13,7 @@ use modrob_model::{Model, SynthesisOptions};
 /// Which assembly of which characterization file.
 #[derive(Debug, Clone, clap::Args)]
 pub struct AssemblyArgs {
-    /// Characterization file (TOML); default: the bundled data/modules/schunk-lwa4p.toml.
+    /// Characterization file (TOML); default: the bundled LWA-4P file.
     #[arg(long)]
     pub modules: Option<PathBuf>,
     /// Assembly name in that file, e.g. I.

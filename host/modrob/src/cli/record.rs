@@ -14,10 +14,20 @@ use modrob_records::characterization::{
 #[derive(Debug, Subcommand)]
 pub enum RecordCmd {
     /// Validate every module and assembly of a characterization file (one line per problem).
-    Check { file: PathBuf },
+    Check {
+        /// Characterization file (TOML); default: the bundled LWA-4P file.
+        file: Option<PathBuf>,
+        /// The same as FILE, spelled as on the other subcommands.
+        #[arg(long, conflicts_with = "file")]
+        modules: Option<PathBuf>,
+    },
     /// Write one module's record as it is stored in the module; prints its size.
     Encode {
-        file: PathBuf,
+        /// Characterization file (TOML); default: the bundled LWA-4P file.
+        file: Option<PathBuf>,
+        /// The same as FILE, spelled as on the other subcommands.
+        #[arg(long, conflicts_with = "file")]
+        modules: Option<PathBuf>,
         /// Module name, e.g. PB1.1.
         #[arg(long)]
         module: String,
@@ -38,15 +48,22 @@ pub enum RecordCmd {
 
 pub fn run(cmd: RecordCmd) -> anyhow::Result<ExitCode> {
     match cmd {
-        RecordCmd::Check { file } => check(&file),
+        RecordCmd::Check { file, modules } => check(&characterization(file, modules)),
         RecordCmd::Encode {
             file,
+            modules,
             module,
             output,
-        } => encode(&file, &module, &output),
+        } => encode(&characterization(file, modules), &module, &output),
         RecordCmd::Decode { file, json } => decode(&file, json),
         RecordCmd::Image(a) => super::record_image::run(a),
     }
+}
+
+/// The characterization file given positionally or by `--modules`; default: the bundled one.
+pub(crate) fn characterization(file: Option<PathBuf>, modules: Option<PathBuf>) -> PathBuf {
+    file.or(modules)
+        .unwrap_or_else(modrob_records::default_modules)
 }
 
 /// Upload time of `len` bytes by expedited-less segmented SDO at 1 Mbit/s, µs: initiate request +

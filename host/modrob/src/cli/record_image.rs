@@ -25,8 +25,12 @@ starts at 0x0807C000, so a flasher needs that base address:
 Flashing it erases both slots (any record saved over CAN before is gone) and leaves the program \
 untouched.")]
 pub struct ImageArgs {
-    /// Characterization file and module: FILE.toml#MODULE (or FILE.toml with --module NAME).
-    pub spec: String,
+    /// Characterization file and module: FILE.toml#MODULE (or FILE.toml with --module NAME;
+    /// without it, --modules FILE or the bundled LWA-4P file with --module NAME).
+    pub spec: Option<String>,
+    /// Characterization file (TOML), spelled as on the other subcommands (instead of SPEC).
+    #[arg(long, conflicts_with = "spec")]
+    pub modules: Option<PathBuf>,
     /// Module name, e.g. PB1.1 (instead of #MODULE).
     #[arg(long)]
     pub module: Option<String>,
@@ -67,8 +71,24 @@ pub fn parse_spec<'a>(
 }
 
 pub fn run(a: ImageArgs) -> anyhow::Result<ExitCode> {
-    let (file, module) = parse_spec(&a.spec, a.module.as_deref())?;
-    let path = Path::new(file);
+    let (path, module) = match &a.spec {
+        Some(spec) => {
+            let (file, module) = parse_spec(spec, a.module.as_deref())?;
+            (PathBuf::from(file), module)
+        }
+        None => {
+            let file = super::record::characterization(None, a.modules.clone());
+            match a.module.as_deref() {
+                Some(m) if !m.is_empty() => (file, m),
+                Some(_) => anyhow::bail!("--module: empty module name"),
+                None => anyhow::bail!(
+                    "which module? give FILE.toml#MODULE, or --module NAME (with --modules FILE or \
+                     the bundled LWA-4P file)"
+                ),
+            }
+        }
+    };
+    let path = path.as_path();
     let (rec, bytes) = match super::record::module_record(path, module)? {
         Ok(r) => r,
         Err(code) => return Ok(code),

@@ -34,8 +34,8 @@ pub enum NodeIdsArg {
 
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
-    /// Characterization file (TOML).
-    #[arg(long)]
+    /// Characterization file (TOML); default: the bundled LWA-4P file.
+    #[arg(long, default_value = modrob_records::BUNDLED_LWA4P_NAME)]
     pub modules: PathBuf,
     /// Assembly name in the file, e.g. I.
     #[arg(long)]

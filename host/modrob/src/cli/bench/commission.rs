@@ -22,7 +22,7 @@ use modrob_records::characterization::load_assembly;
 #[derive(Debug, clap::Args)]
 pub struct BenchCommissionArgs {
     /// Characterization file.
-    #[arg(long, default_value = "data/modules/schunk-lwa4p.toml")]
+    #[arg(long, default_value = modrob_records::BUNDLED_LWA4P_NAME)]
     pub modules: PathBuf,
     /// Assembly name.
     #[arg(long, default_value = "I")]

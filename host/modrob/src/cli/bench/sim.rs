@@ -29,7 +29,7 @@ use modrob_records::characterization::load_assembly;
 #[derive(Debug, clap::Args)]
 pub struct BenchSimArgs {
     /// Characterization file.
-    #[arg(long, default_value = "data/modules/schunk-lwa4p.toml")]
+    #[arg(long, default_value = modrob_records::BUNDLED_LWA4P_NAME)]
     pub modules: std::path::PathBuf,
     /// Assembly name.
     #[arg(long, default_value = "I")]

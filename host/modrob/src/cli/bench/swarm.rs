@@ -13,7 +13,7 @@ use modrob_records::characterization::CharacterizationFile;
 #[derive(Debug, clap::Args)]
 pub struct BenchSwarmArgs {
     /// Characterization file (modules and assemblies to draw from).
-    #[arg(long, default_value = "data/modules/schunk-lwa4p.toml")]
+    #[arg(long, default_value = modrob_records::BUNDLED_LWA4P_NAME)]
     pub modules: PathBuf,
     /// Number of seeds (1..=10000000).
     #[arg(long, default_value_t = 2000, value_parser = crate::cli::args::int::<u64>(1, 10_000_000, "N", "seeds"))]

@@ -22,7 +22,7 @@ use modrob_update::{SoftwareId, UpdateOptions, pack, update};
 #[derive(Debug, clap::Args)]
 pub struct BenchUpdateArgs {
     /// Characterization file.
-    #[arg(long, default_value = "data/modules/schunk-lwa4p.toml")]
+    #[arg(long, default_value = modrob_records::BUNDLED_LWA4P_NAME)]
     pub modules: std::path::PathBuf,
     /// Image bytes (header included), 513..=155648.
     #[arg(long, default_value_t = 110_000, value_parser = crate::cli::args::int::<u32>(513, 155_648, "BYTES", "bytes"))]

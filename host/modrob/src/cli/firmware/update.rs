@@ -36,7 +36,7 @@ pub struct UpdateArgs {
     #[arg(long, default_value_t = 300, value_parser = crate::cli::args::ms(1, 600_000))]
     pub sdo_timeout_ms: u64,
     /// Simulated bus only: seed of the simulation.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Simulated bus only: the new image crashes at boot before confirming (shows the rollback).
     #[arg(long)]
