@@ -92,6 +92,8 @@ pub struct Model {
     /// Gravity "acceleration" of the base in D-H frame 0: `R_Bᵀ (0, 0, 9.81)`, m/s².
     pub(crate) gravity0: Vector3<f64>,
     pub(crate) warnings: Vec<String>,
+    /// Module names per body, body 0 first ([`Model::body_modules`]).
+    pub(crate) body_modules: Vec<Vec<String>>,
 }
 
 impl Model {
@@ -122,6 +124,12 @@ impl Model {
     /// Per-joint actuator, friction and limit data.
     pub fn joints(&self) -> &[JointInfo] {
         &self.joints
+    }
+    /// The modules each body is made of, by name in chain order, body 0 first (N + 1 lists):
+    /// body 0 = leading links + joint 1's proximal part; body i = joint i's distal part, the
+    /// links after it and joint i+1's proximal part (so a joint module appears in two bodies).
+    pub fn body_modules(&self) -> &[Vec<String>] {
+        &self.body_modules
     }
     /// Warnings from synthesis (only with `SynthesisOptions::warn_on_inconsistency`).
     pub fn warnings(&self) -> &[String] {

@@ -365,6 +365,7 @@ impl Model {
             links,
             gravity0: base_rot.transpose() * Vector3::new(0.0, 0.0, 9.81),
             warnings: Vec::new(),
+            body_modules: body_modules(records),
         };
 
         check_bodies(&model, &leading, &joints, &opts.plausibility)?;
@@ -386,6 +387,23 @@ fn module_label(rec: &ModuleRecord, part: &str) -> String {
         printable(&rec.name),
         rec.identity.serial
     )
+}
+
+/// Names of the modules each body is made of, body 0 first: body 0 = the leading links and joint
+/// 1 (its proximal part); body i = joint i (distal part), the links after it and joint i+1
+/// (proximal part) if any.
+fn body_modules(records: &[&ModuleRecord]) -> Vec<Vec<String>> {
+    let mut bodies = vec![Vec::new()];
+    for rec in records {
+        let name = record::printable(&rec.name).to_string();
+        if let Some(b) = bodies.last_mut() {
+            b.push(name.clone());
+        }
+        if matches!(rec.body, ModuleBody::Joint(_)) {
+            bodies.push(vec![name]);
+        }
+    }
+    bodies
 }
 
 /// The whole-model check: every body (base body 0 and bodies 1..N) has a finite, non-negative mass
@@ -661,6 +679,24 @@ mod plausibility_tests {
             ModuleBody::Link(l) => l.a = a,
             _ => panic!("module 3 of assembly I is the link L1"),
         }
+    }
+
+    #[test]
+    fn bodies_are_named_by_their_modules() {
+        let m = Model::from_records(&lwa4p_i(), &SynthesisOptions::default()).unwrap();
+        let want: [&[&str]; 7] = [
+            &["PB1.1"],
+            &["PB1.1", "PB1.2"],
+            &["PB1.2", "L1", "PB2.1"],
+            &["PB2.1", "PB2.2"],
+            &["PB2.2", "L2", "PB3.1"],
+            &["PB3.1", "PB3.2"],
+            &["PB3.2", "EE"],
+        ];
+        assert_eq!(
+            m.body_modules(),
+            want.map(|b| b.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+        );
     }
 
     #[test]

@@ -114,13 +114,20 @@ pub fn run(args: ModelArgs) -> anyhow::Result<ExitCode> {
             r.n
         );
     }
-    println!("bodies (in D-H frame i; CoM m, inertia about the CoM kg m^2):");
+    println!(
+        "bodies i = 1..N, named by the modules they are made of (in D-H frame i; CoM m, inertia about the CoM kg m^2; rotor k_r^2 I_m of joint i):"
+    );
     for (i, (b, jt)) in j.bodies.iter().zip(model.joints()).enumerate() {
         let ic = &b.inertia_com;
+        let modules = model
+            .body_modules()
+            .get(i + 1)
+            .map(|m| m.join("+"))
+            .unwrap_or_default();
         println!(
-            "  {:>2} {:<8} m {:>8.4}  com [{:>9.5} {:>9.5} {:>9.5}]  I [{:.3e} {:.3e} {:.3e} | {:.3e} {:.3e} {:.3e}]  rotor {:.4}",
+            "  {:>2} {:<18} m {:>8.4}  com [{:>9.5} {:>9.5} {:>9.5}]  I [{:.3e} {:.3e} {:.3e} | {:.3e} {:.3e} {:.3e}]  rotor {:.4}",
             i + 1,
-            jt.name,
+            modules,
             b.mass,
             b.com[0],
             b.com[1],

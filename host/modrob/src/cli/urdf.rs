@@ -1,4 +1,6 @@
-//! `modrob urdf`: export the synthesized arm as URDF (stdout or `-o FILE`).
+//! `modrob urdf`: export the synthesized arm as URDF (stdout or `-o FILE`): links named by
+//! their modules, visual and collision primitives, the records' limits, a `<ros2_control>` block
+//! ([`modrob_model::urdf`]).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -6,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::model::AssemblyArgs;
-use modrob_model::urdf::to_urdf;
+use modrob_model::urdf::{UrdfOptions, to_urdf_with};
 
 #[derive(Debug, clap::Args)]
 pub struct UrdfArgs {
@@ -26,7 +28,15 @@ pub fn run(args: UrdfArgs) -> anyhow::Result<ExitCode> {
         .name
         .clone()
         .unwrap_or_else(|| format!("modrob_{}", args.asm.assembly));
-    let doc = to_urdf(&model, &name);
+    let doc = to_urdf_with(
+        &model,
+        &UrdfOptions {
+            name,
+            placeholder_velocity_limit: Some(
+                modrob_records::characterization::DEFAULT_VELOCITY_LIMIT,
+            ),
+        },
+    );
     match &args.output {
         Some(p) => std::fs::write(p, doc).with_context(|| format!("writing {}", p.display()))?,
         None => print!("{doc}"),
