@@ -1,6 +1,7 @@
-//! SVG figures of a run (plotters), like the paper's: desired vs actual per joint, tracking
-//! error, applied vs model-predicted torque (Fig. 6), and β̂ vs the true friction (Fig. 7); plus
-//! the CSV of the whole trace.
+//! SVG figures of a run (plotters), like the paper's: the tracking error per joint in mrad, all
+//! joints' errors together, applied vs model-predicted torque (Fig. 6), and β̂ vs the true
+//! friction (Fig. 7); plus the CSV of the whole trace. One size and style for all: [`WIDTH`] px
+//! wide, [`ROW_HEIGHT`] px per row of panels, legends beside the data area, units on every axis.
 
 use std::fs::File;
 use std::io::BufWriter;
@@ -49,65 +50,127 @@ fn color(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
-/// Panels in a grid of two columns, each with its own y range.
-fn draw_panels(
-    path: &Path,
-    title: &str,
-    y_desc: &str,
-    panels: &[(String, Vec<Series>)],
-) -> anyhow::Result<()> {
+/// Every figure is this wide (px as shown), its panels in one style: two columns (one for a
+/// single panel), each panel row [`ROW_HEIGHT`] tall with its legend beside the data area.
+const WIDTH: u32 = 1200;
+/// Height of one row of panels, px.
+const ROW_HEIGHT: u32 = 300;
+/// Height of the figure title, px.
+const TITLE_HEIGHT: u32 = 44;
+/// Width of the legend column right of each panel's data area, px.
+const LEGEND_WIDTH: u32 = 150;
+/// Figures are drawn at this multiple of their size and shown at 1× through the SVG viewBox:
+/// plotters places points on whole pixels, so lines land on 1/SCALE px instead of staircases.
+const SCALE: u32 = 4;
+/// Font sizes (px as shown): title, panel caption, axis labels and legend.
+const FONT_TITLE: u32 = 20;
+const FONT_CAPTION: u32 = 15;
+const FONT_LABEL: u32 = 13;
+
+/// One panel: caption, y-axis label with unit, curves, and an optional legend note.
+struct Panel {
+    caption: String,
+    y_desc: String,
+    curves: Vec<Series>,
+    note: Option<String>,
+}
+
+fn px(v: u32) -> u32 {
+    v * SCALE
+}
+
+fn font(size: u32) -> (&'static str, f64) {
+    ("sans-serif", f64::from(px(size)))
+}
+
+/// Panels in a grid (see [`WIDTH`]); x is time in s for all. Curves with an empty label are
+/// drawn but not listed in the legend.
+fn draw_panels(path: &Path, title: &str, panels: &[Panel]) -> anyhow::Result<()> {
     let cols = if panels.len() > 1 { 2 } else { 1 };
-    let rows = panels.len().div_ceil(cols);
-    let size = (560 * cols as u32, 60 + 260 * rows as u32);
-    let root = SVGBackend::new(path, size).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 22))?;
-    let areas = root.split_evenly((rows, cols));
-    for ((caption, curves), area) in panels.iter().zip(areas.iter()) {
-        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-        for s in curves {
-            for &(x, y) in &s.points {
-                x0 = x0.min(x);
-                x1 = x1.max(x);
-                y0 = y0.min(y);
-                y1 = y1.max(y);
+    let rows = panels.len().div_ceil(cols).max(1);
+    let size = (WIDTH, TITLE_HEIGHT + ROW_HEIGHT * rows as u32);
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (px(size.0), px(size.1))).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = root.titled(title, font(FONT_TITLE))?;
+        let areas = root.split_evenly((rows, cols));
+        for (panel, area) in panels.iter().zip(areas.iter()) {
+            let (w, _) = area.dim_in_pixel();
+            let (plot_area, legend_area) =
+                area.split_horizontally(w.saturating_sub(px(LEGEND_WIDTH)));
+            let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+            for c in &panel.curves {
+                for &(x, y) in &c.points {
+                    x0 = x0.min(x);
+                    x1 = x1.max(x);
+                    y0 = y0.min(y);
+                    y1 = y1.max(y);
+                }
+            }
+            if x0 > x1 {
+                continue;
+            }
+            if x1 - x0 < 1e-9 {
+                x1 = x0 + 1.0;
+            }
+            let pad = ((y1 - y0) * 0.05).max(1e-9);
+            let mut chart = ChartBuilder::on(&plot_area)
+                .caption(&panel.caption, font(FONT_CAPTION))
+                .margin(px(6))
+                .x_label_area_size(px(40))
+                .y_label_area_size(px(64))
+                .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))?;
+            chart
+                .configure_mesh()
+                .x_desc("t (s)")
+                .y_desc(panel.y_desc.as_str())
+                .label_style(font(FONT_LABEL))
+                .axis_desc_style(font(FONT_LABEL))
+                .light_line_style(RGBColor(235, 235, 235).stroke_width(px(1)))
+                .bold_line_style(RGBColor(215, 215, 215).stroke_width(px(1)))
+                .axis_style(BLACK.stroke_width(px(1)))
+                .draw()?;
+            for c in &panel.curves {
+                chart.draw_series(LineSeries::new(
+                    c.points.iter().copied(),
+                    c.color.stroke_width(px(1)),
+                ))?;
+            }
+            // The legend, beside the data area.
+            let line_h = i32::try_from(px(FONT_LABEL + 6)).unwrap_or(i32::MAX);
+            let mut y = i32::try_from(px(40)).unwrap_or(0);
+            let x = i32::try_from(px(6)).unwrap_or(0);
+            let dx = i32::try_from(px(22)).unwrap_or(0);
+            for c in panel.curves.iter().filter(|c| !c.label.is_empty()) {
+                let mid = y + line_h / 2;
+                legend_area.draw(&PathElement::new(
+                    vec![(x, mid), (x + dx, mid)],
+                    c.color.stroke_width(px(2)),
+                ))?;
+                legend_area.draw(&Text::new(
+                    c.label.clone(),
+                    (x + dx + x, y),
+                    font(FONT_LABEL),
+                ))?;
+                y += line_h;
+            }
+            if let Some(note) = &panel.note {
+                legend_area.draw(&Text::new(
+                    note.clone(),
+                    (x, y + line_h / 2),
+                    font(FONT_LABEL).into_font().color(&RGBColor(90, 90, 90)),
+                ))?;
             }
         }
-        if x0 > x1 {
-            continue;
-        }
-        if x1 - x0 < 1e-9 {
-            x1 = x0 + 1.0;
-        }
-        let pad = ((y1 - y0) * 0.05).max(1e-9);
-        let mut chart = ChartBuilder::on(area)
-            .caption(caption, ("sans-serif", 15))
-            .margin(8)
-            .x_label_area_size(32)
-            .y_label_area_size(62)
-            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))?;
-        chart
-            .configure_mesh()
-            .x_desc("t (s)")
-            .y_desc(y_desc)
-            .label_style(("sans-serif", 11))
-            .draw()?;
-        for s in curves {
-            let c = s.color;
-            chart
-                .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(1)))?
-                .label(s.label.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c));
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 11))
-            .draw()?;
+        root.present()
+            .with_context(|| format!("drawing {}", path.display()))?;
     }
-    root.present()
-        .with_context(|| format!("writing {}", path.display()))?;
+    // Shown at 1×: the drawing's coordinates stay, its displayed size shrinks by SCALE.
+    let header = format!("width=\"{}\" height=\"{}\"", px(size.0), px(size.1));
+    let shown = format!("width=\"{}\" height=\"{}\"", size.0, size.1);
+    let svg = svg.replacen(&header, &shown, 1);
+    std::fs::write(path, svg).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -133,62 +196,58 @@ pub fn write_outputs(dir: &Path, result: &ExperimentResult) -> anyhow::Result<Ve
         .with_context(|| format!("writing {}", csv.display()))?;
     written.push(csv);
 
-    let tracking: Vec<(String, Vec<Series>)> = (0..n)
+    let err_mrad =
+        |k: usize, j: usize| 1e3 * (tr.value(k, Column::DesiredQ, j) - tr.value(k, Column::Q, j));
+    let tracking: Vec<Panel> = (0..n)
         .map(|j| {
-            (
-                format!("joint {}", j + 1),
-                vec![
-                    series(tr, "q_d".into(), RGBColor(0, 0, 0), |k| {
-                        tr.value(k, Column::DesiredQ, j)
-                    }),
-                    series(tr, "q".into(), color(0), |k| tr.value(k, Column::Q, j)),
-                ],
-            )
+            let (lo, hi) = (0..tr.len())
+                .map(|k| tr.value(k, Column::DesiredQ, j))
+                .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+            Panel {
+                caption: format!("joint {}: tracking error e = q_d − q", j + 1),
+                y_desc: "e (mrad)".into(),
+                curves: vec![series(tr, format!("e{}", j + 1), color(j), |k| {
+                    err_mrad(k, j)
+                })],
+                note: Some(format!("q_d {lo:.2}…{hi:.2} rad")),
+            }
         })
         .collect();
     let p = dir.join("tracking.svg");
-    draw_panels(
-        &p,
-        &format!("Desired vs actual — {tag}"),
-        "q (rad)",
-        &tracking,
-    )?;
+    draw_panels(&p, &format!("Tracking error per joint — {tag}"), &tracking)?;
     written.push(p);
 
-    let error = vec![(
-        "e = q_d − q".to_string(),
-        (0..n)
-            .map(|j| {
-                series(tr, format!("joint {}", j + 1), color(j), |k| {
-                    1e3 * (tr.value(k, Column::DesiredQ, j) - tr.value(k, Column::Q, j))
-                })
-            })
+    let error = vec![Panel {
+        caption: "e = q_d − q, all joints".to_string(),
+        y_desc: "e (mrad)".into(),
+        curves: (0..n)
+            .map(|j| series(tr, format!("joint {}", j + 1), color(j), |k| err_mrad(k, j)))
             .collect(),
-    )];
+        note: None,
+    }];
     let p = dir.join("error.svg");
-    draw_panels(&p, &format!("Tracking error — {tag}"), "e (mrad)", &error)?;
+    draw_panels(&p, &format!("Tracking error — {tag}"), &error)?;
     written.push(p);
 
-    let torque: Vec<(String, Vec<Series>)> = (0..n)
-        .map(|j| {
-            (
-                format!("joint {}", j + 1),
-                vec![
-                    series(tr, "applied".into(), color(0), |k| {
-                        tr.value(k, Column::Torque, j)
-                    }),
-                    series(tr, "model (on-the-fly)".into(), color(3), |k| {
-                        tr.value(k, Column::ModelTorque, j)
-                    }),
-                ],
-            )
+    let torque: Vec<Panel> = (0..n)
+        .map(|j| Panel {
+            caption: format!("joint {}", j + 1),
+            y_desc: "τ (N·m)".into(),
+            curves: vec![
+                series(tr, "applied".into(), color(0), |k| {
+                    tr.value(k, Column::Torque, j)
+                }),
+                series(tr, "model (on-the-fly)".into(), color(3), |k| {
+                    tr.value(k, Column::ModelTorque, j)
+                }),
+            ],
+            note: None,
         })
         .collect();
     let p = dir.join("torque.svg");
     draw_panels(
         &p,
         &format!("Applied torque vs on-the-fly model prediction — {tag}"),
-        "τ (N·m)",
         &torque,
     )?;
     written.push(p);
@@ -201,27 +260,27 @@ pub fn write_outputs(dir: &Path, result: &ExperimentResult) -> anyhow::Result<Ve
         ] {
             let mut curves = Vec::new();
             for j in 0..n {
-                curves.push(series(
-                    tr,
-                    format!("{name} joint {}", j + 1),
-                    color(j),
-                    |k| tr.value(k, col, j),
-                ));
+                curves.push(series(tr, format!("joint {}", j + 1), color(j), |k| {
+                    tr.value(k, col, j)
+                }));
                 let truth = result.friction_true[j][c];
                 let (t0, t1) = (tr.time(0), tr.time(tr.len().saturating_sub(1)));
-                let mut s = series(tr, format!("true j{}", j + 1), color(j), |_| truth);
-                s.points = vec![(t0, truth), (t1, truth)];
-                s.color = RGBColor(
-                    s.color.0 / 2 + 110,
-                    s.color.1 / 2 + 110,
-                    s.color.2 / 2 + 110,
-                );
-                curves.push(s);
+                let base = color(j);
+                curves.push(Series {
+                    label: String::new(),
+                    color: RGBColor(base.0 / 2 + 110, base.1 / 2 + 110, base.2 / 2 + 110),
+                    points: vec![(t0, truth), (t1, truth)],
+                });
             }
-            panels.push((format!("{name} ({unit}); pale: plant's true value"), curves));
+            panels.push(Panel {
+                caption: format!("{name}: estimate vs the plant's true value"),
+                y_desc: format!("{name} ({unit})"),
+                curves,
+                note: Some("pale: true value".into()),
+            });
         }
         let p = dir.join("friction.svg");
-        draw_panels(&p, &format!("Friction estimate — {tag}"), "β", &panels)?;
+        draw_panels(&p, &format!("Friction estimate — {tag}"), &panels)?;
         written.push(p);
     }
     Ok(written)
