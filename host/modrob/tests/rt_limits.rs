@@ -16,7 +16,7 @@ use serde_json::Value;
 
 #[path = "support/procs.rs"]
 mod procs;
-use procs::{Proc, modules, observe_state, serial};
+use procs::{Proc, observe_state, serial};
 
 fn arm(name: &str) -> String {
     procs::arm_name("l", name)
@@ -28,7 +28,7 @@ const VEL: f64 = 0.01;
 /// The bundled file with every joint limited to ±`pos` rad and, if `vel`, `vel` rad/s; written
 /// to a fresh temp dir. Panics if the bundled file no longer has the lines it rewrites.
 fn tight_file(tag: &str, pos: f64, vel: Option<f64>) -> PathBuf {
-    let src = std::fs::read_to_string(modules()).unwrap();
+    let src = modrob_records::BUNDLED_LWA4P_TOML.to_string();
     let lower = "lower_limit = -3.141592653589793";
     let upper = "upper_limit = 3.141592653589793";
     assert_eq!(src.matches(lower).count(), 6, "bundled file changed");

@@ -270,6 +270,28 @@ pub struct AssemblyEntry {
     pub modules: Vec<String>,
 }
 
+/// Whether the inertia of `field` (`proximal.inertia`, `distal.inertia`, `link.inertia`), refused
+/// as not physical about the centre of mass, would be physical if it *were* about the centre of
+/// mass: the record with that part's centre of mass moved to its frame origin (where both are the
+/// same) passes that field's check. The usual mistake behind it: a CAD tool's inertia about the
+/// centre of mass written where the record wants it about the frame origin.
+fn looks_about_com(rec: &ModuleRecord, bounds: &Plausibility, field: &str) -> bool {
+    let mut moved = rec.clone();
+    let mass = match (&mut moved.body, field) {
+        (ModuleBody::Joint(j), "proximal.inertia") => &mut j.proximal.mass,
+        (ModuleBody::Joint(j), "distal.inertia") => &mut j.distal.mass,
+        (ModuleBody::Link(l) | ModuleBody::EndEffector(l), "link.inertia") => &mut l.mass,
+        _ => return false,
+    };
+    if mass.com == [0.0; 3] {
+        return false;
+    }
+    mass.com = [0.0; 3];
+    let mut still_refused = false;
+    record::validate_each_within(&moved, bounds, |v| still_refused |= v.field == field);
+    !still_refused
+}
+
 /// A validated characterization file: every record passed [`protocol::record::validate`].
 #[derive(Debug, Clone)]
 pub struct CharacterizationFile {
@@ -342,10 +364,18 @@ impl CharacterizationFile {
             };
             if let Some(record) = to_record(&m, &mut problems) {
                 record::validate_each_within(&record, &plausibility, |v| {
+                    let mut message = v.reason.to_string();
+                    if looks_about_com(&record, &plausibility, v.field) {
+                        message.push_str(
+                            "; the file gives inertia about the part's frame origin, and these \
+                             values are a physical inertia about the centre of mass: if that is \
+                             what they are, add m (|c|² E − c cᵀ) (Steiner)",
+                        );
+                    }
                     problems.push(Problem {
                         module: Some(format!("{} (serial {})", printable(&v.name), v.serial)),
                         field: v.field.to_string(),
-                        message: v.reason.to_string(),
+                        message,
                     })
                 });
                 modules.push(ModuleEntry {

@@ -253,3 +253,38 @@ fn bundled_file_is_the_repository_file() {
         );
     }
 }
+
+/// An inertia given about the centre of mass where the file wants it about the frame origin is
+/// refused with a hint saying so; a matrix that is not physical either way gets no such hint.
+/// EE: m = 1.4 kg, c = (0, 0, 0.04) m, so m (|c|² E − c cᵀ) = diag(0.00224, 0.00224, 0) and the
+/// file's I_o = diag(0.004, 0.0039, 0.0006) is I_c = diag(0.00176, 0.00166, 0.0006) about the CoM.
+#[test]
+fn inertia_about_the_centre_of_mass_gets_a_hint() {
+    let text = std::fs::read_to_string(data_path()).unwrap();
+    let file_i = "inertia = [[0.004, 0.0, 0.0], [0.0, 0.0039, 0.0], [0.0, 0.0, 0.0006]]";
+    assert_eq!(text.matches(file_i).count(), 1, "the EE line is unique");
+    let problems = |replacement: &str| -> Vec<String> {
+        match CharacterizationFile::parse(&text.replace(file_i, replacement), "test.toml") {
+            Ok(_) => panic!("{replacement}: accepted"),
+            Err(e) => e.problems(),
+        }
+    };
+    let about_com =
+        problems("inertia = [[0.00176, 0.0, 0.0], [0.0, 0.00166, 0.0], [0.0, 0.0, 0.0006]]");
+    assert_eq!(about_com.len(), 1, "{about_com:?}");
+    assert!(
+        about_com[0].contains("module EE (serial 1009): link.inertia"),
+        "{about_com:?}"
+    );
+    assert!(
+        about_com[0].contains("about the centre of mass: if that is"),
+        "{about_com:?}"
+    );
+    let neither = problems("inertia = [[0.004, 0.0, 0.0], [0.0, 0.0039, 0.0], [0.0, 0.0, 0.009]]");
+    assert_eq!(neither.len(), 1, "{neither:?}");
+    assert!(
+        neither[0].contains("link.inertia: not physically consistent"),
+        "{neither:?}"
+    );
+    assert!(!neither[0].contains("Steiner"), "{neither:?}");
+}
