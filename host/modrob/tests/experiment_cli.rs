@@ -328,6 +328,17 @@ fn figure_8_out_writes_every_run() {
             assert_eq!(csv.lines().count(), 101, "{asm}/{law}");
         }
     }
+    // The composite: one panel per assembly, one curve per law.
+    let fig8 = std::fs::read_to_string(dir.join("fig8.svg")).unwrap();
+    for caption in [
+        "assembly III:",
+        "assembly II:",
+        "assembly I:",
+        "PBAFC",
+        "PID",
+    ] {
+        assert!(fig8.contains(caption), "fig8.svg lacks {caption:?}");
+    }
     assert!(text.contains("wrote "), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -170,6 +170,9 @@ fn draw_panels(path: &Path, title: &str, panels: &[Panel]) -> anyhow::Result<()>
     let header = format!("width=\"{}\" height=\"{}\"", px(size.0), px(size.1));
     let shown = format!("width=\"{}\" height=\"{}\"", size.0, size.1);
     let svg = svg.replacen(&header, &shown, 1);
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     std::fs::write(path, svg).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
@@ -284,4 +287,113 @@ pub fn write_outputs(dir: &Path, result: &ExperimentResult) -> anyhow::Result<Ve
         written.push(p);
     }
     Ok(written)
+}
+
+/// The tracking error of `r`'s joint `j`, mrad, against time.
+fn error_series(r: &ExperimentResult, j: usize, label: String, c: RGBColor) -> Option<Series> {
+    let tr = r.trace.as_ref()?;
+    Some(series(tr, label, c, |k| {
+        1e3 * (tr.value(k, Column::DesiredQ, j) - tr.value(k, Column::Q, j))
+    }))
+}
+
+/// The composite of the paper's Fig. 7: per joint the tracking error of PB and of PBAFC (both
+/// from zero friction), then PBAFC's β̂_v and β̂_c against the plant's true values. Written to
+/// `path` (SVG); needs both runs' traces.
+pub fn write_fig7(
+    path: &Path,
+    pb: &ExperimentResult,
+    pbafc: &ExperimentResult,
+) -> anyhow::Result<()> {
+    let (Some(_), Some(tr)) = (pb.trace.as_ref(), pbafc.trace.as_ref()) else {
+        bail!("Fig. 7 composite: the runs have no trace");
+    };
+    let n = tr.dof();
+    let mut panels: Vec<Panel> = (0..n)
+        .map(|j| Panel {
+            caption: format!("joint {}: tracking error", j + 1),
+            y_desc: "e (mrad)".into(),
+            curves: [
+                error_series(pb, j, "PB".into(), RGBColor(120, 120, 120)),
+                error_series(pbafc, j, "PBAFC".into(), color(0)),
+            ]
+            .into_iter()
+            .flatten()
+            .collect(),
+            note: None,
+        })
+        .collect();
+    for (c, col, name, unit) in [
+        (0, Column::BetaV, "β̂_v", "N·m·s/rad"),
+        (1, Column::BetaC, "β̂_c", "N·m"),
+    ] {
+        let mut curves = Vec::new();
+        for j in 0..n {
+            curves.push(series(tr, format!("joint {}", j + 1), color(j), |k| {
+                tr.value(k, col, j)
+            }));
+            let truth = pbafc.friction_true[j][c];
+            let base = color(j);
+            curves.push(Series {
+                label: String::new(),
+                color: RGBColor(base.0 / 2 + 110, base.1 / 2 + 110, base.2 / 2 + 110),
+                points: vec![
+                    (tr.time(0), truth),
+                    (tr.time(tr.len().saturating_sub(1)), truth),
+                ],
+            });
+        }
+        panels.push(Panel {
+            caption: format!("PBAFC {name} from zero vs the plant's true value"),
+            y_desc: format!("{name} ({unit})"),
+            curves,
+            note: Some("pale: true value".into()),
+        });
+    }
+    draw_panels(
+        path,
+        &format!(
+            "Fig. 7 — PB vs PBAFC from zero friction, assembly {}",
+            pbafc.assembly
+        ),
+        &panels,
+    )
+}
+
+/// The composite of the paper's Fig. 8: one panel per assembly (in the order of `runs`), the
+/// norm of the tracking error over the joints, ‖q_d − q‖ in mrad, of each controller. Written to
+/// `path` (SVG); needs the runs' traces.
+pub fn write_fig8(path: &Path, runs: &[ExperimentResult]) -> anyhow::Result<()> {
+    let mut assemblies: Vec<&str> = Vec::new();
+    for r in runs {
+        if !assemblies.contains(&r.assembly.as_str()) {
+            assemblies.push(&r.assembly);
+        }
+    }
+    let mut panels = Vec::new();
+    for a in assemblies {
+        let mut curves = Vec::new();
+        for (i, r) in runs.iter().filter(|r| r.assembly == a).enumerate() {
+            let Some(tr) = r.trace.as_ref() else {
+                bail!("Fig. 8 composite: run {a}/{} has no trace", r.controller);
+            };
+            curves.push(series(tr, r.controller.to_uppercase(), color(i), |k| {
+                let s: f64 = (0..tr.dof())
+                    .map(|j| (tr.value(k, Column::DesiredQ, j) - tr.value(k, Column::Q, j)).powi(2))
+                    .sum();
+                1e3 * s.sqrt()
+            }));
+        }
+        panels.push(Panel {
+            caption: format!("assembly {a}: error norm over the joints"),
+            y_desc: "‖e‖ (mrad)".into(),
+            curves,
+            note: None,
+        });
+    }
+    draw_panels(
+        path,
+        "Fig. 8 — the same gains on every assembly (no retuning)",
+        &panels,
+    )
 }

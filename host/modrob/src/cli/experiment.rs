@@ -202,6 +202,12 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
                 report(&pb, sub("fig7-pb").as_deref())?;
                 report(&pbafc, sub("fig7-pbafc").as_deref())?;
             }
+            if let Some(p) = sub("fig7.svg") {
+                plot::write_fig7(&p, &pb, &pbafc)?;
+                if !a.json {
+                    println!("wrote {}", p.display());
+                }
+            }
         }
         FigureArg::Fig8 => {
             let rs = figures::fig8_traced(path, &o, a.out.is_some())?;
@@ -212,6 +218,12 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
                     "Fig. 8 — no retuning across assemblies (ω_n = 50, ζ = 0.65; PBAFC K = K_V = 50 I)"
                 );
                 print!("{}", figures::table(&rs));
+            }
+            if let Some(p) = sub("fig8.svg") {
+                plot::write_fig8(&p, &rs)?;
+                if !a.json {
+                    println!("wrote {}", p.display());
+                }
             }
             // One directory per run: fig8-III-id, fig8-III-pbafc, …
             for r in &rs {
