@@ -228,3 +228,63 @@ fn encoded_sizes_and_upload_time() {
     }
     println!("MAX_ENCODED_LEN = {MAX_ENCODED_LEN}");
 }
+
+/// The bundled copy is the repository's file byte for byte, and the bundled name loads it
+/// without touching the disk (from a directory where no such file exists).
+#[test]
+fn bundled_file_is_the_repository_file() {
+    let on_disk = std::fs::read_to_string(data_path()).unwrap();
+    assert_eq!(modrob_records::BUNDLED_LWA4P_TOML, on_disk);
+    let bundled = modrob_records::default_modules();
+    assert_eq!(bundled.display().to_string(), "<bundled schunk-lwa4p.toml>");
+    assert!(!bundled.exists());
+    let from_disk = CharacterizationFile::load(&data_path()).unwrap();
+    let from_binary = CharacterizationFile::load(&bundled).unwrap();
+    assert_eq!(from_binary.origin(), "<bundled schunk-lwa4p.toml>");
+    let names = |f: &CharacterizationFile| -> Vec<String> {
+        f.modules().iter().map(|m| m.name.clone()).collect()
+    };
+    assert_eq!(names(&from_binary), names(&from_disk));
+    for asm in ["I", "II", "III"] {
+        assert_eq!(
+            from_binary.assembly(asm).unwrap(),
+            from_disk.assembly(asm).unwrap(),
+            "assembly {asm}"
+        );
+    }
+}
+
+/// An inertia given about the centre of mass where the file wants it about the frame origin is
+/// refused with a hint saying so; a matrix that is not physical either way gets no such hint.
+/// EE: m = 1.4 kg, c = (0, 0, 0.04) m, so m (|c|² E − c cᵀ) = diag(0.00224, 0.00224, 0) and the
+/// file's I_o = diag(0.004, 0.0039, 0.0006) is I_c = diag(0.00176, 0.00166, 0.0006) about the CoM.
+#[test]
+fn inertia_about_the_centre_of_mass_gets_a_hint() {
+    let text = std::fs::read_to_string(data_path()).unwrap();
+    let file_i = "inertia = [[0.004, 0.0, 0.0], [0.0, 0.0039, 0.0], [0.0, 0.0, 0.0006]]";
+    assert_eq!(text.matches(file_i).count(), 1, "the EE line is unique");
+    let problems = |replacement: &str| -> Vec<String> {
+        match CharacterizationFile::parse(&text.replace(file_i, replacement), "test.toml") {
+            Ok(_) => panic!("{replacement}: accepted"),
+            Err(e) => e.problems(),
+        }
+    };
+    let about_com =
+        problems("inertia = [[0.00176, 0.0, 0.0], [0.0, 0.00166, 0.0], [0.0, 0.0, 0.0006]]");
+    assert_eq!(about_com.len(), 1, "{about_com:?}");
+    assert!(
+        about_com[0].contains("module EE (serial 1009): link.inertia"),
+        "{about_com:?}"
+    );
+    assert!(
+        about_com[0].contains("about the centre of mass: if that is"),
+        "{about_com:?}"
+    );
+    let neither = problems("inertia = [[0.004, 0.0, 0.0], [0.0, 0.0039, 0.0], [0.0, 0.0, 0.009]]");
+    assert_eq!(neither.len(), 1, "{neither:?}");
+    assert!(
+        neither[0].contains("link.inertia: not physically consistent"),
+        "{neither:?}"
+    );
+    assert!(!neither[0].contains("Steiner"), "{neither:?}");
+}
