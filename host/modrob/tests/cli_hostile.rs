@@ -48,6 +48,9 @@ fn stderr(out: &std::process::Output) -> String {
 /// Flags whose range is their whole integer type (any seed, any serial).
 const WHOLE_TYPE: &[&str] = &["seed", "plant_seed", "order"];
 
+/// Flags that take negative values (joint positions), bounded on both sides.
+const SIGNED: &[&str] = &["goto"];
+
 /// Every (subcommand path, arg) of the command tree that takes a value.
 fn leaf_args(cmd: &clap::Command, path: Vec<String>, out: &mut Vec<(Vec<String>, clap::Arg)>) {
     let subs: Vec<&clap::Command> = cmd.get_subcommands().collect();
@@ -114,8 +117,12 @@ fn every_numeric_flag_refuses_nan_infinity_and_out_of_range_values() {
         let whole_type = WHOLE_TYPE.contains(&id.as_str());
         let mut bad = vec!["nan", "NaN", "inf", "-inf", "1e300", "-1e300"];
         if !whole_type {
-            // An upper bound exists below u64::MAX and no flag takes a negative value.
-            bad.extend(["18446744073709551615", "-1"]);
+            // An upper bound exists below u64::MAX, and no flag but the signed ones takes a
+            // negative value (those have a lower bound above -1e300).
+            bad.push("18446744073709551615");
+            if !SIGNED.contains(&id.as_str()) {
+                bad.push("-1");
+            }
         }
         for v in bad {
             match parse_value(path, arg, v) {
@@ -146,6 +153,8 @@ fn every_numeric_flag_refuses_nan_infinity_and_out_of_range_values() {
         "experiment --duration",
         "demo --duration",
         "bench loop --rate",
+        "control --goto",
+        "control --omega-n",
     ] {
         assert!(
             numeric.iter().any(|n| n == must),
