@@ -27,11 +27,15 @@ pub struct Run {
 impl Run {
     /// The final event (`Commissioned` or `Failed`), if any.
     pub fn outcome(&self) -> Option<&Event> {
-        self.events
-            .iter()
-            .map(|(_, e)| e)
-            .rfind(|e| matches!(e, Event::Commissioned { .. } | Event::Failed(_)))
+        self.events.iter().map(|(_, e)| e).rfind(|e| is_final(e))
     }
+}
+
+fn is_final(e: &Event) -> bool {
+    matches!(
+        e,
+        Event::Commissioned { .. } | Event::Configured { .. } | Event::Failed(_)
+    )
 }
 
 /// Runs `master.commission(now, cfg)` on `asm` until the final event or `limit` of virtual time.
@@ -41,15 +45,34 @@ pub fn commission<const N: usize>(
     cfg: Config,
     limit: Duration,
 ) -> Run {
+    run(
+        asm,
+        master,
+        limit,
+        |m, now| m.commission(now, cfg),
+        |_, _| {},
+    )
+}
+
+/// Runs `start(master, now)` on `asm` until the final event (`Commissioned`, `Configured`,
+/// `Failed`) or `limit` of virtual time; `hook` sees every event as it is polled (to inject a
+/// fault at a given point of the sequence).
+pub fn run<const N: usize>(
+    asm: &mut SimAssembly,
+    master: &mut Master<N>,
+    limit: Duration,
+    start: impl FnOnce(&mut Master<N>, Instant),
+    mut hook: impl FnMut(&mut SimAssembly, &Event),
+) -> Run {
     let mut run = Run {
         start: asm.now(),
         ..Run::default()
     };
     let stop = run.start + limit;
-    master.commission(run.start, cfg);
-    let client = asm.client();
+    start(master, run.start);
     let mut backlog: Option<CanFrame> = None;
     loop {
+        let client = asm.client();
         let now = client.now();
         // Hand out frames; a full send queue keeps the rest for the next turn.
         while let Some(f) = backlog.take().or_else(|| master.poll_transmit(now)) {
@@ -59,14 +82,22 @@ pub fn commission<const N: usize>(
             }
             run.sent += 1;
         }
+        let mut hooked = false;
         while let Some(e) = master.poll_event() {
-            let last = matches!(e, Event::Commissioned { .. } | Event::Failed(_));
+            let last = is_final(&e);
+            hook(asm, &e);
+            hooked = true;
             run.events.push((now, e));
             if last {
                 run.end = now;
                 return run;
             }
         }
+        if hooked {
+            // The hook may have changed the assembly: hand out what the master has first.
+            continue;
+        }
+        let client = asm.client();
         if now >= stop {
             run.end = now;
             run.hung = true;

@@ -209,3 +209,231 @@ fn more_modules_than_capacity_is_an_error_naming_it() {
         Some(&Event::Failed(Error::TooManyModules { capacity: 4 }))
     );
 }
+
+fn lss_frame(r: protocol::wire::lss::LssRequest) -> protocol::wire::CanFrame {
+    let mut b = [0u8; 8];
+    r.emit(&mut b);
+    protocol::wire::CanFrame::new_standard(protocol::cob::LSS_MASTER_TO_SLAVE, &b).unwrap()
+}
+
+/// Sends `frames` from the host and lets the bus run `ms` of virtual time.
+fn send_and_run(a: &mut SimAssembly, frames: &[protocol::wire::CanFrame], ms: u64) {
+    for f in frames {
+        a.client().send(f).unwrap();
+    }
+    let t = a.now() + Duration::from_millis(ms);
+    a.client().advance_until(t);
+}
+
+/// Gives the module at chain index `k` of a commissioned assembly node-ID `id` (LSS switch
+/// selective by its identity, configure node-ID, NMT reset communication of that node).
+fn renumber(a: &mut SimAssembly, rec: &ModuleRecord, node: u8, id: u8) {
+    use protocol::wire::lss::LssRequest;
+    let i = rec.identity;
+    let mut frames: Vec<_> = [i.vendor_id, i.product_code, i.revision, i.serial]
+        .into_iter()
+        .enumerate()
+        .map(|(part, value)| {
+            lss_frame(LssRequest::SwitchSelective {
+                part: part as u8,
+                value,
+            })
+        })
+        .collect();
+    frames.push(lss_frame(LssRequest::ConfigureNodeId { node_id: id }));
+    frames.push(lss_frame(LssRequest::SwitchGlobal {
+        configuration: false,
+    }));
+    send_and_run(a, &frames, 2);
+    // Apart: the host's controller sends the NMT frame (0x000) before queued LSS frames.
+    let reset = protocol::wire::CanFrame::new_standard(0x000, &[0x82, node]).unwrap();
+    send_and_run(a, &[reset], 2);
+}
+
+fn power_cycle(a: &mut SimAssembly, k: usize) {
+    a.set_power(k, false);
+    let t = a.now() + Duration::from_millis(1);
+    a.client().advance_until(t);
+    a.set_power(k, true);
+    let t = a.now() + Duration::from_millis(5);
+    a.client().advance_until(t);
+}
+
+#[test]
+fn modules_that_kept_a_node_id_behind_an_unconfigured_one_are_reached() {
+    // Assembly I commissioned; module 5 then has node-ID 20 (e.g. set by another tool) and
+    // module 3 power-cycles (it comes back unconfigured). The reset's un-configure reaches
+    // modules 1 and 2 only: 4, 20, 6, 7, 8, 9 sit behind the unconfigured module 3, their
+    // inputs low. Without the un-configure rounds the chain ended after 4 modules as if that
+    // were the arm (node 4 answers the probe of position 4 by chance, nobody that of 5).
+    let recs = lwa4p("I");
+    let mut a = asm(&recs, 10);
+    let mut m = Master::<127>::new();
+    let run = commission(&mut a, &mut m, Config::default(), LIMIT);
+    assert_commissioned(&run, &m, &recs);
+    renumber(&mut a, &recs[4], 5, 20);
+    assert_eq!(a.module(4).snapshot().node_id, Some(20));
+    power_cycle(&mut a, 2);
+    assert_eq!(a.module(2).snapshot().node_id, None);
+    assert_eq!(a.module(5).snapshot().node_id, Some(6));
+    let mut m = Master::<127>::new();
+    let run = commission(&mut a, &mut m, Config::default(), LIMIT);
+    assert_commissioned(&run, &m, &recs);
+    assert!(
+        run.events
+            .iter()
+            .any(|(_, e)| matches!(e, Event::StaleRound { .. })),
+        "{:?}",
+        run.events
+    );
+    for k in 0..recs.len() {
+        assert_eq!(
+            a.module(k).snapshot().node_id,
+            Some(k as u8 + 1),
+            "module {k}"
+        );
+    }
+}
+
+#[test]
+fn modules_that_kept_a_node_id_behind_a_stuck_low_line_are_named() {
+    // Assembly I commissioned, then chain line 4 (into module 5) sticks low: modules 5..9 keep
+    // node-IDs 5..9 that no un-configure reaches. Refused, naming position 5 — not a chain
+    // of 4, and not 9 modules whose positions nobody checked.
+    let recs = lwa4p("I");
+    let mut a = asm(&recs, 11);
+    let mut m = Master::<127>::new();
+    let run = commission(&mut a, &mut m, Config::default(), LIMIT);
+    assert_commissioned(&run, &m, &recs);
+    a.chain_lines()[4].set_stuck(Some(Stuck::Low));
+    let mut m = Master::<127>::new();
+    let run = commission(&mut a, &mut m, Config::default(), LIMIT);
+    assert!(!run.hung);
+    assert_eq!(
+        run.outcome(),
+        Some(&Event::Failed(Error::Unreachable {
+            position: node(5),
+            first: node(5),
+            count: 5
+        })),
+        "{:?}",
+        run.events
+    );
+}
+
+#[test]
+fn a_node_that_reboots_during_commissioning_is_named() {
+    // Node-IDs stored in flash: a module that power-cycles comes back with its node-ID and
+    // boots up a second time. Module 6 does so once node 8 is addressed.
+    let recs = lwa4p("I");
+    let mut a = SimAssembly::new(
+        &recs,
+        AssemblyOptions {
+            seed: 12,
+            node_ids: sim::assembly::NodeIds::Stored,
+            ..AssemblyOptions::default()
+        },
+    )
+    .unwrap();
+    let mut m = Master::<127>::new();
+    let mut done = false;
+    let run = tests::master_pump::run(
+        &mut a,
+        &mut m,
+        LIMIT,
+        |m, now| m.commission(now, Config::default()),
+        |a, e| {
+            if !done && matches!(e, Event::Assigned { node } if node.get() == 8) {
+                done = true;
+                a.set_power(5, false);
+                let t = a.now() + Duration::from_millis(1);
+                a.schedule(vec![(
+                    t,
+                    sim::assembly::ScheduledFault::Power {
+                        module: 5,
+                        on: true,
+                    },
+                )]);
+            }
+        },
+    );
+    assert!(done, "{:?}", run.events);
+    assert_eq!(
+        run.outcome(),
+        Some(&Event::Failed(Error::NodeReset {
+            node: node(6),
+            serial: Some(recs[5].identity.serial)
+        })),
+        "{:?}",
+        run.events
+    );
+}
+
+#[test]
+fn configure_writes_the_heartbeat_objects_of_every_node() {
+    use protocol::master::Heartbeats;
+    let recs = lwa4p("I");
+    let mut a = asm(&recs, 13);
+    let mut m = Master::<127>::new();
+    let run = commission(&mut a, &mut m, Config::default(), LIMIT);
+    assert_commissioned(&run, &m, &recs);
+    a.client().world().bus().borrow_mut().enable_trace();
+    let hb = Heartbeats {
+        producer_ms: Some(50),
+        consumer: Some((0x7F, 3000)),
+    };
+    let run = tests::master_pump::run(
+        &mut a,
+        &mut m,
+        LIMIT,
+        |m, now| m.configure(now, hb),
+        |_, _| {},
+    );
+    assert_eq!(
+        run.outcome(),
+        Some(&Event::Configured { count: 9 }),
+        "{:?}",
+        run.events
+    );
+    // Every node confirmed both downloads: 0x1017:0 = 50 ms, 0x1016:1 = host 0x7F, 3000 ms.
+    let trace = a.client().world().bus().borrow_mut().take_trace();
+    for n in 1..=9u16 {
+        let req = |data: &[u8]| {
+            trace.iter().any(|t| {
+                t.frame.cob_id() == Some(0x600 + n) && t.frame.payload()[..data.len()] == *data
+            })
+        };
+        assert!(req(&[0x2B, 0x17, 0x10, 0, 50, 0]), "node {n} 0x1017");
+        assert!(
+            req(&[0x23, 0x16, 0x10, 1, 0xB8, 0x0B, 0x7F, 0]),
+            "node {n} 0x1016:1"
+        );
+        let confirmations = trace
+            .iter()
+            .filter(|t| t.frame.cob_id() == Some(0x580 + n) && t.frame.payload()[0] == 0x60)
+            .count();
+        assert_eq!(confirmations, 2, "node {n}");
+    }
+    // …and the producers run: within 120 ms every node sends at least two heartbeats.
+    let t = a.now() + Duration::from_millis(120);
+    a.client().advance_until(t);
+    let trace = a.client().world().bus().borrow_mut().take_trace();
+    for n in 1..=9u16 {
+        let beats = trace
+            .iter()
+            .filter(|t| t.frame.cob_id() == Some(0x700 + n))
+            .count();
+        assert!(beats >= 2, "node {n}: {beats} heartbeats");
+    }
+}
+
+#[test]
+fn configure_before_commissioning_is_an_error() {
+    let mut m = Master::<4>::new();
+    m.configure(
+        protocol::time::Instant::ZERO,
+        protocol::master::Heartbeats::default(),
+    );
+    assert_eq!(m.poll_event(), Some(Event::Failed(Error::NotCommissioned)));
+    assert!(!m.is_busy());
+}

@@ -67,7 +67,12 @@ fn drain(m: &mut Master<NODES>, now: Instant, c: &mut Check) {
                 }
             }
             Event::Failed(_) => c.finals += 1,
-            Event::Assigned { .. } | Event::Record { .. } => {}
+            Event::Configured { .. } => panic!("configured without being asked"),
+            Event::Assigned { .. }
+            | Event::Record { .. }
+            | Event::Retrying { .. }
+            | Event::FellBack { .. }
+            | Event::StaleRound { .. } => {}
         }
         assert!(c.finals <= 1, "a second final event");
     }

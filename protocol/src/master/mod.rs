@@ -44,6 +44,40 @@
 //! 5. [`Event::Commissioned`] once every record is in; [`Event::Failed`] with a typed [`Error`]
 //!    at the first problem (nothing half-applied: the records are only a result after
 //!    `Commissioned`).
+//! 6. **Configuration** ([`Master::configure`], called by the host after it accepted the
+//!    records, e.g. after synthesis): the heartbeat producer time 0x1017 and, if asked, the
+//!    consumer entry 0x1016:1 of every node ([`Heartbeats`], expedited SDO downloads, all
+//!    nodes at once), then [`Event::Configured`].
+//!
+//! # Boot-ups: resets and modules that kept a node-ID
+//!
+//! Every module sends its boot-up when it takes its node-ID; it wins arbitration against the
+//! confirmation (0x700 + k < 0x7E4), so it usually arrives first. A second boot-up of an
+//! addressed node means it reset ([`Error::NodeReset`]; the host may restart).
+//!
+//! A boot-up of a node-ID nobody was given yet comes from the reset: that module had a
+//! node-ID. The un-configure reaches only modules whose chain input is asserted (the firmware
+//! keeps a module in LSS configuration state reachable until it leaves it, so a chain of
+//! configured modules from the base is un-configured whole), so a module behind an
+//! unconfigured one keeps its node-ID. Such a module ignores *configure node-ID* and may
+//! answer the probe of a position that is not its own; addressing around it would end the
+//! chain early or place it wrongly. So the master starts an **un-configure round**:
+//!
+//! 1. the global un-configure (it reaches every module the chain enables now), then — once no
+//!    boot-up arrived for [`Config::boot_window`] — an NMT *reset communication*: who still has
+//!    a node-ID boots up within the window ([`Event::StaleRound`] counts them);
+//! 2. none: addressing starts again from the base as above;
+//! 3. some: an LSS-only **walk** — *configure node-ID* 1, 2, … with confirmations and arming
+//!    frames, no SDO (stale node-IDs may collide) — until a position nobody confirms: the
+//!    first module that kept its node-ID sits there, its input now asserted, and the next
+//!    round's un-configure reaches it.
+//!
+//! Every round must leave fewer configured modules than the one before; otherwise they are
+//! out of reach (a chain line stuck low in front of modules configured earlier) and the master
+//! fails with [`Error::Unreachable`] naming the position where the walk stopped. A reset
+//! boot-up of node-ID 1 is indistinguishable from the base module's addressing boot-up: a
+//! module that kept node-ID 1 behind an unconfigured one (and no other) is found only when it
+//! answers the serial read of node 1 too ([`Error::SeveralEnabled`] at position 1).
 //!
 //! # Stuck-high chain line
 //!
@@ -76,7 +110,9 @@ use crate::wire::lss::LssRequest;
 use crate::wire::sdo::{Initiate, SdoResponse};
 
 /// The objects the master reads, from the device profile (0x1018:4 serial, 0x2000 record).
-pub use crate::profile::{IDENTITY, IDENTITY_SERIAL, RECORD};
+pub use crate::profile::{
+    CONSUMER_HEARTBEAT, IDENTITY, IDENTITY_SERIAL, PRODUCER_HEARTBEAT, RECORD,
+};
 
 /// Capacity of the transmit queue of NMT and LSS frames (SDO frames come from the clients).
 pub const TX_QUEUE: usize = 8;
@@ -96,8 +132,13 @@ pub struct Config {
     pub sdo: ClientConfig,
     /// Record uploads running at once (≥ 1).
     pub concurrent_uploads: u8,
-    /// Total bound of the whole commissioning, from [`Master::commission`].
+    /// Total bound of the whole commissioning, from [`Master::commission`] (and of the
+    /// configuration, from [`Master::configure`]).
     pub total_timeout: Duration,
+    /// How long a stale-node check (see the module docs, "Modules that kept a node-ID") waits
+    /// for boot-ups after its NMT *reset communication* is handed out, extended by this much
+    /// after every boot-up.
+    pub boot_window: Duration,
 }
 
 impl Default for Config {
@@ -111,6 +152,7 @@ impl Default for Config {
             },
             concurrent_uploads: 127,
             total_timeout: Duration::from_secs(10),
+            boot_window: Duration::from_millis(20),
         }
     }
 }
@@ -184,6 +226,30 @@ pub enum Error {
         /// First node whose upload had not finished.
         node: Option<NodeId>,
     },
+    /// A node that had booted with its node-ID sent a second boot-up: it reset during
+    /// commissioning (power cycle, watchdog, NMT reset from another master).
+    NodeReset {
+        /// Node.
+        node: NodeId,
+        /// Its serial, if it was read before.
+        serial: Option<u32>,
+    },
+    /// Modules kept a node-ID from before (they booted at the reset but the LSS un-configure
+    /// did not reach them: their chain input is low) and a further un-configure round did not
+    /// reach them either: the chain stops at `position` (no module there took a node-ID), and
+    /// beyond it sit `count` configured modules, the lowest with node-ID `first`. Typically a
+    /// chain line stuck low or broken in front of modules configured by an earlier
+    /// commissioning; they cannot be placed in the chain.
+    Unreachable {
+        /// First chain position no module took.
+        position: NodeId,
+        /// Lowest node-ID still configured.
+        first: NodeId,
+        /// Number of node-IDs still configured.
+        count: u8,
+    },
+    /// [`Master::configure`] was called while no commissioned assembly was there.
+    NotCommissioned,
     /// [`Master::abort`] was called.
     Aborted,
 }
@@ -211,8 +277,45 @@ pub enum Event {
         /// Number of modules.
         count: u8,
     },
-    /// Commissioning ended with an error.
+    /// An SDO transfer of node `node` is restarted after a timeout or CRC error (`attempt`
+    /// counts from 1).
+    Retrying {
+        /// Node.
+        node: NodeId,
+        /// Object index.
+        index: u16,
+        /// Retry number.
+        attempt: u8,
+    },
+    /// Node `node` refused a block upload; a segmented upload is used.
+    FellBack {
+        /// Node.
+        node: NodeId,
+        /// Object index.
+        index: u16,
+    },
+    /// Modules kept a node-ID although the un-configure was sent (see the module docs,
+    /// "Modules that kept a node-ID"): `count` of them; an un-configure round starts.
+    StaleRound {
+        /// Configured nodes found by the check.
+        count: u8,
+    },
+    /// [`Master::configure`] finished: the heartbeat objects of `count` nodes are written.
+    Configured {
+        /// Number of modules.
+        count: u8,
+    },
+    /// Commissioning (or the configuration) ended with an error.
     Failed(Error),
+}
+
+/// What [`Master::configure`] writes to every node (expedited SDO downloads, in this order).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Heartbeats {
+    /// Producer heartbeat time 0x1017, ms (`None`: left as is).
+    pub producer_ms: Option<u16>,
+    /// Consumer entry 0x1016:1: (node-ID of the host's heartbeat, timeout ms).
+    pub consumer: Option<(u8, u16)>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -225,6 +328,10 @@ enum Step {
     Record,
     /// Record in.
     Done,
+    /// Writing 0x1017.
+    Producer,
+    /// Writing 0x1016:1.
+    Consumer,
 }
 
 #[derive(Clone, Debug)]
@@ -236,6 +343,8 @@ struct Slot {
     serial: Option<u32>,
     len: usize,
     buf: [u8; MAX_ENCODED_LEN],
+    /// Data of the running download.
+    tx: [u8; 4],
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -257,6 +366,17 @@ enum State {
     Finishing {
         count: u8,
     },
+    /// Stale-node check: the un-configure sent, waiting until the bus was free of boot-ups for
+    /// [`Config::boot_window`] (`collecting` false), then the NMT reset communication sent,
+    /// collecting boot-ups until `deadline` (each set once the frames are handed out).
+    StaleCheck {
+        deadline: Option<Instant>,
+        collecting: bool,
+    },
+    /// Writing the heartbeat objects of `count` nodes.
+    Configuring {
+        count: u8,
+    },
     Done,
     Failed,
 }
@@ -268,17 +388,37 @@ pub struct Master<const N: usize> {
     state: State,
     slots: heapless::Vec<Slot, N>,
     out: heapless::Deque<CanFrame, TX_QUEUE>,
-    /// A *configure node-ID* is queued: its deadline starts when it is handed out.
-    configure_queued: bool,
+    /// A *configure node-ID* or the stale check's reset is queued: its deadline starts when
+    /// the transmit queue has been handed out.
+    window_queued: bool,
     events: heapless::Deque<Event, EVENT_QUEUE>,
     rr: usize,
     deadline: Option<Instant>,
+    /// LSS-only chain walk of an un-configure round (no SDO: stale node-IDs may collide).
+    walk: bool,
+    /// Node-IDs (bit n − 1) whose boot-up the stale check saw.
+    stale: u128,
+    /// The previous round's `stale`, to require progress.
+    prev_stale: Option<u128>,
+    /// Stale-node checks started.
+    rounds: u8,
+    /// Addressed nodes (bit n − 1) whose boot-up was seen.
+    booted: u128,
+    /// A boot-up of the position being addressed arrived before its confirmation.
+    early_boot: Option<u8>,
+    /// Where the last walk stopped (the first position no module took).
+    walk_end: u8,
+    heartbeats: Heartbeats,
 }
 
 impl<const N: usize> Default for Master<N> {
     fn default() -> Self {
         Self::new()
     }
+}
+
+fn bit(n: u8) -> u128 {
+    1u128 << (n.saturating_sub(1) & 127)
 }
 
 impl<const N: usize> Master<N> {
@@ -289,10 +429,18 @@ impl<const N: usize> Master<N> {
             state: State::Idle,
             slots: heapless::Vec::new(),
             out: heapless::Deque::new(),
-            configure_queued: false,
+            window_queued: false,
             events: heapless::Deque::new(),
             rr: 0,
             deadline: None,
+            walk: false,
+            stale: 0,
+            prev_stale: None,
+            rounds: 0,
+            booted: 0,
+            early_boot: None,
+            walk_end: 0,
+            heartbeats: Heartbeats::default(),
         }
     }
 
@@ -306,25 +454,79 @@ impl<const N: usize> Master<N> {
         self.out.clear();
         self.events.clear();
         self.rr = 0;
+        self.walk = false;
+        self.stale = 0;
+        self.prev_stale = None;
+        self.rounds = 0;
+        self.booted = 0;
+        self.early_boot = None;
         self.deadline = Some(now + cfg.total_timeout);
-        if let Some(f) = (NmtRequest {
-            command: NmtCommand::ResetCommunication,
-            target: 0,
-        })
-        .to_frame()
-        {
-            self.push(f);
+        self.reset_communication();
+        self.unconfigure();
+        self.configure_node_id(1, 0);
+    }
+
+    /// Write the heartbeat objects ([`Heartbeats`]) of every commissioned node; ends with
+    /// [`Event::Configured`] or [`Event::Failed`] (a boot-up of a node is [`Error::NodeReset`]
+    /// here too). Only after [`Event::Commissioned`]; otherwise [`Error::NotCommissioned`].
+    pub fn configure(&mut self, now: Instant, heartbeats: Heartbeats) {
+        let count = match u8::try_from(self.slots.len()) {
+            Ok(c) if self.state == State::Done && c > 0 => c,
+            _ => {
+                self.state = State::Configuring { count: 0 };
+                return self.fail(Error::NotCommissioned);
+            }
+        };
+        self.heartbeats = heartbeats;
+        self.deadline = Some(now + self.cfg.total_timeout);
+        self.state = State::Configuring { count };
+        for i in 0..self.slots.len() {
+            self.next_download(now, i, Step::Done);
         }
-        self.lss(LssRequest::SwitchGlobal {
-            configuration: true,
-        });
-        self.lss(LssRequest::ConfigureNodeId {
-            node_id: UNCONFIGURED,
-        });
-        self.lss(LssRequest::SwitchGlobal {
-            configuration: false,
-        });
-        self.configure(1, 0);
+        self.after(now);
+    }
+
+    /// Starts the download after `from` for slot `i` (or marks it done).
+    fn next_download(&mut self, now: Instant, i: usize, from: Step) {
+        let hb = self.heartbeats;
+        let Some(s) = self.slots.get_mut(i) else {
+            return;
+        };
+        let mut step = from;
+        loop {
+            step = match step {
+                Step::Done => Step::Producer,
+                Step::Producer => Step::Consumer,
+                _ => {
+                    s.step = Step::Done;
+                    return;
+                }
+            };
+            let (index, sub, len) = match step {
+                Step::Producer => match hb.producer_ms {
+                    Some(ms) => {
+                        s.tx[..2].copy_from_slice(&ms.to_le_bytes());
+                        (PRODUCER_HEARTBEAT, 0, 2)
+                    }
+                    None => continue,
+                },
+                _ => match hb.consumer {
+                    Some((host, ms)) => {
+                        let v = (u32::from(host) << 16) | u32::from(ms);
+                        s.tx = v.to_le_bytes();
+                        (CONSUMER_HEARTBEAT, 1, 4)
+                    }
+                    None => continue,
+                },
+            };
+            s.step = step;
+            let data = s.tx;
+            // The client is idle here (its last transfer ended): starting cannot fail.
+            let _ = s
+                .client
+                .download(now, index, sub, &data[..len], Mode::Segmented);
+            return;
+        }
     }
 
     /// Stop: SDO transfers are aborted (their abort frames still come out of
@@ -336,7 +538,7 @@ impl<const N: usize> Master<N> {
         self.fail(Error::Aborted);
     }
 
-    /// Is commissioning running?
+    /// Is commissioning (or the configuration) running?
     pub fn is_busy(&self) -> bool {
         !matches!(self.state, State::Idle | State::Done | State::Failed)
     }
@@ -344,7 +546,8 @@ impl<const N: usize> Master<N> {
     /// Node `node`'s encoded record, once uploaded and valid.
     pub fn record(&self, node: NodeId) -> Option<&[u8]> {
         let s = self.slots.get(usize::from(node.get()) - 1)?;
-        (s.step == Step::Done).then(|| &s.buf[..s.len])
+        (s.len > 0 && matches!(s.step, Step::Done | Step::Producer | Step::Consumer))
+            .then(|| &s.buf[..s.len])
     }
 
     /// Node `node`'s serial number (0x1018:4), once read.
@@ -353,7 +556,7 @@ impl<const N: usize> Master<N> {
     }
 
     fn push(&mut self, f: CanFrame) {
-        // The queue holds at most the reset's 4 frames + one configure node-ID.
+        // The queue holds at most the reset's 5 frames + one configure node-ID.
         let _ = self.out.push_back(f);
     }
 
@@ -365,18 +568,95 @@ impl<const N: usize> Master<N> {
         }
     }
 
+    fn reset_communication(&mut self) {
+        if let Some(f) = (NmtRequest {
+            command: NmtCommand::ResetCommunication,
+            target: 0,
+        })
+        .to_frame()
+        {
+            self.push(f);
+        }
+    }
+
+    /// The global LSS un-configure: switch state global configuration, configure node-ID
+    /// 0xFF, switch state global waiting.
+    fn unconfigure(&mut self) {
+        self.lss(LssRequest::SwitchGlobal {
+            configuration: true,
+        });
+        self.lss(LssRequest::ConfigureNodeId {
+            node_id: UNCONFIGURED,
+        });
+        self.lss(LssRequest::SwitchGlobal {
+            configuration: false,
+        });
+    }
+
     fn event(&mut self, e: Event) {
         let _ = self.events.push_back(e);
     }
 
-    fn configure(&mut self, k: u8, attempt: u8) {
+    fn configure_node_id(&mut self, k: u8, attempt: u8) {
         self.lss(LssRequest::ConfigureNodeId { node_id: k });
-        self.configure_queued = true;
+        self.window_queued = true;
         self.state = State::Configure {
             k,
             attempt,
             deadline: None,
         };
+    }
+
+    /// Starts an un-configure round (module docs, "Modules that kept a node-ID"): the SDO
+    /// transfers are dropped (the NMT reset resets the servers), every module the chain now
+    /// enables is un-configured, and an NMT *reset communication* shows who still has a
+    /// node-ID.
+    fn stale_round(&mut self) {
+        if usize::from(self.rounds) > N + 1 {
+            let position = match self.state {
+                State::Configure { k, .. } | State::Probe { k, .. } => k,
+                _ => 1,
+            };
+            return self.fail(Error::Unreachable {
+                position: NodeId::new(position).unwrap_or(NODE_1),
+                first: NodeId::new(lowest(self.stale)).unwrap_or(NODE_1),
+                count: count(self.stale),
+            });
+        }
+        self.rounds += 1;
+        self.slots.clear();
+        self.out.clear();
+        self.booted = 0;
+        self.early_boot = None;
+        self.stale = 0;
+        self.unconfigure();
+        self.window_queued = true;
+        self.state = State::StaleCheck {
+            deadline: None,
+            collecting: false,
+        };
+    }
+
+    /// The stale check's window passed.
+    fn stale_checked(&mut self) {
+        let walk_end = self.walk_end;
+        if self.stale != 0 {
+            if let Some(prev) = self.prev_stale
+                && (self.stale & !prev != 0 || self.stale == prev)
+            {
+                return self.fail(Error::Unreachable {
+                    position: NodeId::new(walk_end).unwrap_or(NODE_1),
+                    first: NodeId::new(lowest(self.stale)).unwrap_or(NODE_1),
+                    count: count(self.stale),
+                });
+            }
+            self.event(Event::StaleRound {
+                count: count(self.stale),
+            });
+        }
+        self.prev_stale = Some(self.stale);
+        self.walk = self.stale != 0;
+        self.configure_node_id(1, 0);
     }
 
     fn fail(&mut self, e: Error) {
@@ -387,7 +667,7 @@ impl<const N: usize> Master<N> {
         }
         self.state = State::Failed;
         self.deadline = None;
-        self.configure_queued = false;
+        self.window_queued = false;
         self.event(Event::Failed(e));
     }
 
@@ -409,6 +689,7 @@ impl<const N: usize> Master<N> {
             serial: None,
             len: 0,
             buf: [0; MAX_ENCODED_LEN],
+            tx: [0; 4],
         };
         if self.slots.push(slot).is_err() {
             self.fail(Error::TooManyModules { capacity: N });
@@ -419,8 +700,17 @@ impl<const N: usize> Master<N> {
 
     fn assigned(&mut self, now: Instant, k: u8) {
         let Some(node) = NodeId::new(k) else { return };
+        if self.walk {
+            // Un-configure round: LSS only.
+            return self.next_position(node);
+        }
         if !self.open_slot(now, k, true) {
             return;
+        }
+        // The module sends its confirmation and its boot-up at once; the boot-up (0x700 + k)
+        // wins arbitration against the confirmation (0x7E4), so it usually came first.
+        if self.early_boot.take() == Some(k) {
+            self.booted |= bit(k);
         }
         if let Some(s) = self.slots.get_mut(usize::from(k) - 1) {
             s.assigned = true;
@@ -431,13 +721,19 @@ impl<const N: usize> Master<N> {
     /// Position `node` has its node-ID: report it, then address the next position (or, after
     /// node-ID 127, finish).
     fn next_position(&mut self, node: NodeId) {
-        self.event(Event::Assigned { node });
+        if !self.walk {
+            self.event(Event::Assigned { node });
+        }
         let k = node.get();
         if k >= 127 {
+            if self.walk {
+                self.walk_end = 127;
+                return self.stale_round();
+            }
             self.state = State::Finishing { count: k };
         } else {
             self.arm();
-            self.configure(k + 1, 0);
+            self.configure_node_id(k + 1, 0);
         }
     }
 
@@ -457,6 +753,63 @@ impl<const N: usize> Master<N> {
         self.state = State::Finishing { count };
     }
 
+    /// An NMT boot-up of node `n`.
+    fn boot_up(&mut self, now: Instant, n: u8) {
+        match self.state {
+            State::StaleCheck {
+                deadline,
+                collecting,
+            } => {
+                // Boot-ups before the check's reset was handed out are the earlier reset's.
+                if deadline.is_some() {
+                    if collecting {
+                        self.stale |= bit(n);
+                    }
+                    self.state = State::StaleCheck {
+                        deadline: Some(now + self.cfg.boot_window),
+                        collecting,
+                    };
+                }
+                return;
+            }
+            // The walk's own boot-ups.
+            _ if self.walk => return,
+            _ => {}
+        }
+        let i = usize::from(n) - 1;
+        if let Some(s) = self.slots.get(i)
+            && s.assigned
+        {
+            if self.booted & bit(n) != 0 {
+                let (node, serial) = (s.client.node(), s.serial);
+                return self.fail(Error::NodeReset { node, serial });
+            }
+            self.booted |= bit(n);
+            return;
+        }
+        match self.state {
+            // The boot-up of the module being addressed: it wins arbitration against its
+            // confirmation, so it comes first (or the confirmation was lost: the probe
+            // settles it). A reset boot-up of a module that kept node-ID k would look the
+            // same; see the module docs.
+            State::Configure { k, .. } | State::Probe { k, .. } if k == n => {
+                self.early_boot = Some(n);
+            }
+            // A node nobody addressed booted: it had a node-ID at the reset. Whether the
+            // un-configure reached it only a check can tell.
+            State::Configure { .. } | State::Probe { .. } | State::Finishing { .. } => {
+                self.stale_round();
+            }
+            // After the records are in, a boot-up of an unknown node-ID is a module that was
+            // not part of the chain: reported like a reset.
+            _ => {
+                if let Some(node) = NodeId::new(n) {
+                    self.fail(Error::NodeReset { node, serial: None });
+                }
+            }
+        }
+    }
+
     /// Process a frame from the bus.
     pub fn handle_frame(&mut self, now: Instant, frame: &CanFrame) {
         if !self.is_busy() {
@@ -467,8 +820,12 @@ impl<const N: usize> Master<N> {
             if let State::Configure { k, .. } = self.state
                 && frame.payload() == chain_confirmation(k)
             {
-                self.configure_queued = false;
+                self.window_queued = false;
                 self.assigned(now, k);
+            }
+        } else if (0x701..=0x77F).contains(&id) && frame.payload() == [0] {
+            if let Ok(n) = u8::try_from(id - 0x700) {
+                self.boot_up(now, n);
             }
         } else if (0x581..=0x5FF).contains(&id) {
             let i = usize::from(id - 0x581);
@@ -503,10 +860,10 @@ impl<const N: usize> Master<N> {
             }
         }
         s.client.handle_frame(now, frame, &mut s.buf);
-        self.client_events(i);
+        self.client_events(now, i);
     }
 
-    fn client_events(&mut self, i: usize) {
+    fn client_events(&mut self, now: Instant, i: usize) {
         let Some(s) = self.slots.get_mut(i) else {
             return;
         };
@@ -531,7 +888,11 @@ impl<const N: usize> Master<N> {
                     && let State::Probe { k, .. } = self.state
                     && k == node.get()
                 {
-                    // The probe answered: the module took the node-ID, its confirmation was lost.
+                    // The probe answered: the module took the node-ID, its confirmation was
+                    // lost (and its boot-up, if one came first, was the addressing's).
+                    if self.early_boot.take() == Some(k) {
+                        self.booted |= bit(k);
+                    }
                     self.next_position(node);
                 }
             }
@@ -563,6 +924,10 @@ impl<const N: usize> Master<N> {
                 s.step = Step::Done;
                 self.event(Event::Record { node, serial, len });
             }
+            ClientEvent::Downloaded { .. } if matches!(s.step, Step::Producer | Step::Consumer) => {
+                let from = s.step;
+                self.next_download(now, i, from);
+            }
             ClientEvent::Failed { index, sub, error } => {
                 if let State::Probe { k, attempt } = self.state
                     && k == node.get()
@@ -572,7 +937,7 @@ impl<const N: usize> Master<N> {
                     // Nobody has node-ID k: configure it again, or the chain ends.
                     self.slots.truncate(usize::from(k) - 1);
                     if attempt < self.cfg.lss_retries {
-                        self.configure(k, attempt + 1);
+                        self.configure_node_id(k, attempt + 1);
                     } else {
                         self.chain_ended(k - 1);
                     }
@@ -585,7 +950,17 @@ impl<const N: usize> Master<N> {
                     error,
                 });
             }
-            // Retrying, fallback to segmented, or a stale event: nothing to do.
+            ClientEvent::Retrying { index, attempt, .. } => {
+                self.event(Event::Retrying {
+                    node,
+                    index,
+                    attempt,
+                });
+            }
+            ClientEvent::FellBackToSegmented { index, .. } => {
+                self.event(Event::FellBack { node, index });
+            }
+            // A stale event: nothing to do.
             _ => {}
         }
     }
@@ -593,6 +968,14 @@ impl<const N: usize> Master<N> {
     /// Starts queued record uploads within the concurrency limit; finishes when all are in.
     fn after(&mut self, now: Instant) {
         if !self.is_busy() {
+            return;
+        }
+        if let State::Configuring { count } = self.state {
+            if self.slots.iter().all(|s| s.step == Step::Done) {
+                self.state = State::Done;
+                self.deadline = None;
+                self.event(Event::Configured { count });
+            }
             return;
         }
         let running = self.slots.iter().filter(|s| s.step == Step::Record).count();
@@ -633,6 +1016,24 @@ impl<const N: usize> Master<N> {
                 .map(|s| s.client.node());
             return self.fail(Error::Timeout { position, node });
         }
+        if let State::StaleCheck {
+            deadline: Some(d),
+            collecting,
+        } = self.state
+            && now >= d
+        {
+            if collecting {
+                return self.stale_checked();
+            }
+            // The bus is quiet: who still has a node-ID boots up at the reset.
+            self.reset_communication();
+            self.window_queued = true;
+            self.state = State::StaleCheck {
+                deadline: None,
+                collecting: true,
+            };
+            return;
+        }
         if let State::Configure {
             k,
             attempt,
@@ -640,6 +1041,12 @@ impl<const N: usize> Master<N> {
         } = self.state
             && now >= d
         {
+            if self.walk {
+                // The walk of an un-configure round ends here: the next round's un-configure
+                // reaches the module at position k (its input is asserted now).
+                self.walk_end = k;
+                return self.stale_round();
+            }
             // Probe node k: it may have taken the node-ID with its confirmation lost.
             self.state = State::Probe { k, attempt };
             if !self.open_slot(now, k, false) {
@@ -650,7 +1057,7 @@ impl<const N: usize> Master<N> {
             if let Some(s) = self.slots.get_mut(i) {
                 s.client.handle_timeout(now);
             }
-            self.client_events(i);
+            self.client_events(now, i);
             if !self.is_busy() {
                 return;
             }
@@ -662,31 +1069,45 @@ impl<const N: usize> Master<N> {
     #[must_use]
     pub fn poll_transmit(&mut self, now: Instant) -> Option<CanFrame> {
         if let Some(f) = self.out.pop_front() {
-            if self.configure_queued
-                && self.out.is_empty()
-                && let State::Configure {
-                    k,
-                    attempt,
-                    deadline: None,
-                } = self.state
-            {
-                self.configure_queued = false;
-                self.state = State::Configure {
-                    k,
-                    attempt,
-                    deadline: Some(now + self.cfg.lss_timeout),
-                };
+            if self.window_queued && self.out.is_empty() {
+                self.window_queued = false;
+                match self.state {
+                    State::Configure {
+                        k,
+                        attempt,
+                        deadline: None,
+                    } => {
+                        self.state = State::Configure {
+                            k,
+                            attempt,
+                            deadline: Some(now + self.cfg.lss_timeout),
+                        };
+                    }
+                    State::StaleCheck {
+                        deadline: None,
+                        collecting,
+                    } => {
+                        self.state = State::StaleCheck {
+                            deadline: Some(now + self.cfg.boot_window),
+                            collecting,
+                        };
+                    }
+                    _ => {}
+                }
             }
             return Some(f);
         }
         let n = self.slots.len();
         for j in 0..n {
             let i = (self.rr + j) % n;
-            if let Some(f) = self
-                .slots
-                .get_mut(i)
-                .and_then(|s| s.client.poll_transmit(&[]))
-            {
+            if let Some(f) = self.slots.get_mut(i).and_then(|s| {
+                let len = match s.step {
+                    Step::Producer => 2,
+                    Step::Consumer => 4,
+                    _ => 0,
+                };
+                s.client.poll_transmit(&s.tx[..len])
+            }) {
                 self.rr = (i + 1) % n;
                 return Some(f);
             }
@@ -706,8 +1127,11 @@ impl<const N: usize> Master<N> {
                 t = Some(t.map_or(x, |t: Instant| t.min(x)));
             }
         };
-        if let State::Configure { deadline, .. } = self.state {
-            take(deadline);
+        match self.state {
+            State::Configure { deadline, .. } | State::StaleCheck { deadline, .. } => {
+                take(deadline)
+            }
+            _ => {}
         }
         for s in &self.slots {
             take(s.client.poll_timeout());
@@ -721,6 +1145,26 @@ impl<const N: usize> Master<N> {
         self.events.pop_front()
     }
 }
+
+/// The lowest node-ID of a set (bit n − 1), 0 if empty.
+fn lowest(set: u128) -> u8 {
+    if set == 0 {
+        0
+    } else {
+        u8::try_from(set.trailing_zeros() + 1).unwrap_or(0)
+    }
+}
+
+/// The number of node-IDs in a set.
+fn count(set: u128) -> u8 {
+    u8::try_from(set.count_ones()).unwrap_or(u8::MAX)
+}
+
+/// Node-ID 1, where a set of node-IDs is unexpectedly empty.
+const NODE_1: NodeId = match NodeId::new(1) {
+    Some(n) => n,
+    None => panic!("1 is a node-ID"),
+};
 
 #[cfg(test)]
 mod tests {
