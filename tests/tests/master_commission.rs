@@ -437,3 +437,102 @@ fn configure_before_commissioning_is_an_error() {
     assert_eq!(m.poll_event(), Some(Event::Failed(Error::NotCommissioned)));
     assert!(!m.is_busy());
 }
+
+/// Assembly I without chain lines (every enable input reads active).
+fn without_chain_lines(seed: u64) -> (SimAssembly, Vec<ModuleRecord>, Vec<u32>) {
+    let recs = lwa4p("I");
+    let a = asm(&recs, seed);
+    for l in a.chain_lines() {
+        l.set_stuck(Some(Stuck::High));
+    }
+    let order = recs.iter().map(|r| r.identity.serial).collect();
+    (a, recs, order)
+}
+
+fn ordered_cfg() -> Config {
+    Config {
+        // One Fastscan probe window: the probe, a slave's latency, its answer.
+        lss_timeout: Duration::from_millis(5),
+        ..Config::default()
+    }
+}
+
+#[test]
+fn without_chain_lines_the_given_order_assigns_the_node_ids() {
+    let (mut a, recs, order) = without_chain_lines(14);
+    let mut m = Master::<127>::new();
+    let run = tests::master_pump::run(
+        &mut a,
+        &mut m,
+        LIMIT,
+        |m, now| m.commission_ordered(now, ordered_cfg(), &order),
+        |_, _| {},
+    );
+    assert_commissioned(&run, &m, &recs);
+    for k in 0..recs.len() {
+        assert_eq!(
+            a.module(k).snapshot().node_id,
+            Some(k as u8 + 1),
+            "module {k}"
+        );
+    }
+    // Reversed order: node-ID k for the k-th serial of the list, whatever the chain.
+    let (mut a, recs, mut order) = without_chain_lines(15);
+    order.reverse();
+    let mut m = Master::<127>::new();
+    let run = tests::master_pump::run(
+        &mut a,
+        &mut m,
+        LIMIT,
+        |m, now| m.commission_ordered(now, ordered_cfg(), &order),
+        |_, _| {},
+    );
+    let mut rev = recs.clone();
+    rev.reverse();
+    assert_commissioned(&run, &m, &rev);
+    assert_eq!(a.module(0).snapshot().node_id, Some(9));
+}
+
+#[test]
+fn without_chain_lines_a_module_of_the_order_missing_is_named() {
+    let (mut a, _, mut order) = without_chain_lines(16);
+    order.insert(3, 4242);
+    let mut m = Master::<127>::new();
+    let run = tests::master_pump::run(
+        &mut a,
+        &mut m,
+        LIMIT,
+        |m, now| m.commission_ordered(now, ordered_cfg(), &order),
+        |_, _| {},
+    );
+    assert_eq!(
+        run.outcome(),
+        Some(&Event::Failed(Error::MissingSerial {
+            serial: 4242,
+            position: node(4)
+        })),
+        "{:?}",
+        run.events
+    );
+}
+
+#[test]
+fn without_chain_lines_a_module_not_in_the_order_is_named() {
+    let (mut a, recs, order) = without_chain_lines(17);
+    let mut m = Master::<127>::new();
+    let run = tests::master_pump::run(
+        &mut a,
+        &mut m,
+        LIMIT,
+        |m, now| m.commission_ordered(now, ordered_cfg(), &order[..8]),
+        |_, _| {},
+    );
+    assert_eq!(
+        run.outcome(),
+        Some(&Event::Failed(Error::NotInOrder {
+            serial: recs[8].identity.serial
+        })),
+        "{:?}",
+        run.events
+    );
+}

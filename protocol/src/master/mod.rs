@@ -99,7 +99,7 @@ pub mod bound;
 pub mod fuzz;
 
 use crate::cob::{self, NodeId};
-use crate::lss::{UNCONFIGURED, chain_confirmation};
+use crate::lss::{FastscanMaster, FastscanResult, UNCONFIGURED, chain_confirmation};
 use crate::nmt::{NmtCommand, NmtRequest};
 use crate::record::{self, DecodeError, MAX_ENCODED_LEN, ValidationError};
 use crate::sdo::AbortCode;
@@ -250,6 +250,30 @@ pub enum Error {
     },
     /// [`Master::configure`] was called while no commissioned assembly was there.
     NotCommissioned,
+    /// Ordered mode: a module not in the given order answered Fastscan (it is left
+    /// unconfigured).
+    NotInOrder {
+        /// Its serial (from its LSS address).
+        serial: u32,
+    },
+    /// Ordered mode: a serial of the given order was not found on the bus.
+    MissingSerial {
+        /// The serial.
+        serial: u32,
+        /// Its position in the order (node-ID it would have taken).
+        position: NodeId,
+    },
+    /// Ordered mode: a second module with a serial already configured answered Fastscan.
+    DuplicateSerial {
+        /// The serial.
+        serial: u32,
+    },
+    /// Ordered mode: the Fastscan of the module for `position` lost its answers (the module
+    /// went away mid-scan) at every attempt.
+    FastscanLost {
+        /// Modules configured so far + 1.
+        position: u8,
+    },
     /// [`Master::abort`] was called.
     Aborted,
 }
@@ -373,6 +397,16 @@ enum State {
         deadline: Option<Instant>,
         collecting: bool,
     },
+    /// Ordered mode: Fastscan running (`started` once the queued frames are handed out).
+    Scan {
+        started: bool,
+        attempt: u8,
+    },
+    /// Ordered mode: *configure node-ID* `node` sent to the module Fastscan selected.
+    OrderedConfigure {
+        node: u8,
+        deadline: Option<Instant>,
+    },
     /// Writing the heartbeat objects of `count` nodes.
     Configuring {
         count: u8,
@@ -409,6 +443,11 @@ pub struct Master<const N: usize> {
     /// Where the last walk stopped (the first position no module took).
     walk_end: u8,
     heartbeats: Heartbeats,
+    /// Ordered mode: the serials, base first (node-ID k for the k-th).
+    order: heapless::Vec<u32, N>,
+    /// Ordered mode: node-IDs configured (bit n − 1).
+    taken: u128,
+    fastscan: FastscanMaster,
 }
 
 impl<const N: usize> Default for Master<N> {
@@ -441,6 +480,9 @@ impl<const N: usize> Master<N> {
             early_boot: None,
             walk_end: 0,
             heartbeats: Heartbeats::default(),
+            order: heapless::Vec::new(),
+            taken: 0,
+            fastscan: FastscanMaster::new(Duration::from_millis(20)),
         }
     }
 
@@ -460,10 +502,109 @@ impl<const N: usize> Master<N> {
         self.rounds = 0;
         self.booted = 0;
         self.early_boot = None;
+        self.order.clear();
+        self.taken = 0;
         self.deadline = Some(now + cfg.total_timeout);
         self.reset_communication();
         self.unconfigure();
         self.configure_node_id(1, 0);
+    }
+
+    /// Start commissioning **without chain lines** (every module enabled): node-ID k goes to
+    /// the module whose serial is `order[k − 1]` (base first). After the reset and the
+    /// un-configure, Fastscan ([`FastscanMaster`], one probe window = [`Config::lss_timeout`])
+    /// finds one unconfigured module at a time and puts it into LSS configuration state; it is
+    /// given the node-ID of its serial's place in `order` and switched to waiting (it boots up;
+    /// the other modules were left alone by `protocol::lss` rule 6). When Fastscan finds
+    /// nobody, every serial of `order` must have been found ([`Error::MissingSerial`] names the
+    /// first that was not); a module not in the order is [`Error::NotInOrder`]. Then serial
+    /// reads and record uploads of nodes 1..=len as in chain mode. More serials than `N` is
+    /// [`Error::TooManyModules`].
+    pub fn commission_ordered(&mut self, now: Instant, cfg: Config, order: &[u32]) {
+        self.commission(now, cfg);
+        self.out.clear();
+        self.window_queued = false;
+        self.reset_communication();
+        self.unconfigure();
+        if order.len() > N.min(127) || self.order.extend_from_slice(order).is_err() {
+            self.state = State::Scan {
+                started: true,
+                attempt: 0,
+            };
+            return self.fail(Error::TooManyModules { capacity: N });
+        }
+        self.fastscan = FastscanMaster::new(cfg.lss_timeout);
+        self.state = State::Scan {
+            started: false,
+            attempt: 0,
+        };
+    }
+
+    /// Ordered mode: Fastscan's result.
+    fn scanned(&mut self, now: Instant, r: FastscanResult, attempt: u8) {
+        match r {
+            FastscanResult::NoSlave => {
+                let missing = self
+                    .order
+                    .iter()
+                    .enumerate()
+                    .find(|(i, _)| self.taken & (1u128 << i) == 0);
+                if let Some((i, &serial)) = missing {
+                    let position = u8::try_from(i + 1).ok().and_then(NodeId::new);
+                    return self.fail(Error::MissingSerial {
+                        serial,
+                        position: position.unwrap_or(NODE_1),
+                    });
+                }
+                let count = u8::try_from(self.order.len()).unwrap_or(0);
+                if count == 0 {
+                    return self.fail(Error::NoModules);
+                }
+                for k in 1..=count {
+                    if !self.open_slot(now, k, true) {
+                        return;
+                    }
+                }
+                self.state = State::Finishing { count };
+            }
+            FastscanResult::Found(address) => {
+                let Some(i) = self.order.iter().position(|s| *s == address.serial) else {
+                    // Leave it unconfigured and out of configuration state.
+                    self.lss(LssRequest::SwitchGlobal {
+                        configuration: false,
+                    });
+                    return self.fail(Error::NotInOrder {
+                        serial: address.serial,
+                    });
+                };
+                if self.taken & (1u128 << i) != 0 {
+                    self.lss(LssRequest::SwitchGlobal {
+                        configuration: false,
+                    });
+                    return self.fail(Error::DuplicateSerial {
+                        serial: address.serial,
+                    });
+                }
+                let node = u8::try_from(i + 1).unwrap_or(UNCONFIGURED);
+                self.lss(LssRequest::ConfigureNodeId { node_id: node });
+                self.window_queued = true;
+                self.state = State::OrderedConfigure {
+                    node,
+                    deadline: None,
+                };
+            }
+            FastscanResult::Lost => {
+                if attempt < self.cfg.lss_retries {
+                    self.state = State::Scan {
+                        started: false,
+                        attempt: attempt + 1,
+                    };
+                } else {
+                    let position = u8::try_from(self.taken.count_ones() + 1).unwrap_or(0);
+                    self.fail(Error::FastscanLost { position });
+                }
+            }
+        }
     }
 
     /// Write the heartbeat objects ([`Heartbeats`]) of every commissioned node; ends with
@@ -774,6 +915,20 @@ impl<const N: usize> Master<N> {
             }
             // The walk's own boot-ups.
             _ if self.walk => return,
+            // Ordered mode, addressing: the boot-ups of configured modules (others come from
+            // the reset).
+            State::Scan { .. } | State::OrderedConfigure { .. } => {
+                if self.taken & bit(n) != 0 {
+                    if self.booted & bit(n) != 0 {
+                        if let Some(node) = NodeId::new(n) {
+                            self.fail(Error::NodeReset { node, serial: None });
+                        }
+                        return;
+                    }
+                    self.booted |= bit(n);
+                }
+                return;
+            }
             _ => {}
         }
         let i = usize::from(n) - 1;
@@ -817,11 +972,31 @@ impl<const N: usize> Master<N> {
         }
         let Some(id) = frame.cob_id() else { return };
         if id == cob::LSS_SLAVE_TO_MASTER {
-            if let State::Configure { k, .. } = self.state
-                && frame.payload() == chain_confirmation(k)
-            {
-                self.window_queued = false;
-                self.assigned(now, k);
+            match self.state {
+                State::Configure { k, .. } if frame.payload() == chain_confirmation(k) => {
+                    self.window_queued = false;
+                    self.assigned(now, k);
+                }
+                State::Scan { started: true, .. } => self.fastscan.handle_frame(now, frame),
+                State::OrderedConfigure {
+                    node,
+                    deadline: Some(_),
+                } if frame.payload().get(..2) == Some(&[0x11, 0][..]) => {
+                    // Configured: back to waiting (it activates the node-ID, boots up), then
+                    // the next Fastscan.
+                    self.taken |= bit(node);
+                    self.lss(LssRequest::SwitchGlobal {
+                        configuration: false,
+                    });
+                    if let Some(n) = NodeId::new(node) {
+                        self.event(Event::Assigned { node: n });
+                    }
+                    self.state = State::Scan {
+                        started: false,
+                        attempt: 0,
+                    };
+                }
+                _ => {}
             }
         } else if (0x701..=0x77F).contains(&id) && frame.payload() == [0] {
             if let Ok(n) = u8::try_from(id - 0x700) {
@@ -1016,6 +1191,28 @@ impl<const N: usize> Master<N> {
                 .map(|s| s.client.node());
             return self.fail(Error::Timeout { position, node });
         }
+        if let State::Scan {
+            started: true,
+            attempt,
+        } = self.state
+        {
+            self.fastscan.handle_timeout(now);
+            if let Some(r) = self.fastscan.poll_result() {
+                self.scanned(now, r, attempt);
+            }
+            return;
+        }
+        if let State::OrderedConfigure {
+            node,
+            deadline: Some(d),
+        } = self.state
+            && now >= d
+        {
+            return self.fail(Error::Timeout {
+                position: NodeId::new(node),
+                node: None,
+            });
+        }
         if let State::StaleCheck {
             deadline: Some(d),
             collecting,
@@ -1083,6 +1280,15 @@ impl<const N: usize> Master<N> {
                             deadline: Some(now + self.cfg.lss_timeout),
                         };
                     }
+                    State::OrderedConfigure {
+                        node,
+                        deadline: None,
+                    } => {
+                        self.state = State::OrderedConfigure {
+                            node,
+                            deadline: Some(now + self.cfg.lss_timeout),
+                        };
+                    }
                     State::StaleCheck {
                         deadline: None,
                         collecting,
@@ -1096,6 +1302,17 @@ impl<const N: usize> Master<N> {
                 }
             }
             return Some(f);
+        }
+        if let State::Scan { started, attempt } = self.state {
+            if !started {
+                // The probe window counts from now: the frames before it are out.
+                self.fastscan.start(now);
+                self.state = State::Scan {
+                    started: true,
+                    attempt,
+                };
+            }
+            return self.fastscan.poll_transmit();
         }
         let n = self.slots.len();
         for j in 0..n {
@@ -1128,9 +1345,10 @@ impl<const N: usize> Master<N> {
             }
         };
         match self.state {
-            State::Configure { deadline, .. } | State::StaleCheck { deadline, .. } => {
-                take(deadline)
-            }
+            State::Configure { deadline, .. }
+            | State::StaleCheck { deadline, .. }
+            | State::OrderedConfigure { deadline, .. } => take(deadline),
+            State::Scan { started: true, .. } => take(self.fastscan.poll_timeout()),
             _ => {}
         }
         for s in &self.slots {
