@@ -1,7 +1,11 @@
 #!/usr/bin/env python3
 """The real peer: python `canopen` (2.4.1) against the simulated modules of `modrob sim`.
 
-Usage: test_canopen_interop.py MODROB_BINARY MODULES_TOML ASSEMBLY WORKDIR
+Usage: test_canopen_interop.py MODROB_BINARY MODULES_TOML ASSEMBLY WORKDIR [--socketcan IFACE]
+
+With `--socketcan IFACE` the modules are put on the kernel CAN interface instead
+(`modrob sim --socketcan IFACE`) and python-can's `socketcan` interface is used: the same checks
+over the kernel, exactly as against a real bus.
 
 Starts `modrob sim --socketcand 127.0.0.1:0 --node-ids stored` in the background (the bound
 address is read from its first output line), then for every module of the assembly, in chain
@@ -30,6 +34,9 @@ def run(cmd):
 
 def main():
     modrob, toml_path, assembly, workdir = sys.argv[1:5]
+    iface = None
+    if sys.argv[5:6] == ["--socketcan"]:
+        iface = sys.argv[6]
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     spec = tomllib.loads(Path(toml_path).read_text())
@@ -44,19 +51,23 @@ def main():
         ident = json.loads(run([modrob, "record", "decode", str(rec), "--json"]))
         expected.append((name, rec.read_bytes(), eds, ident))
 
+    serve = ["--socketcan", iface] if iface else ["--socketcand", "127.0.0.1:0"]
     sim = subprocess.Popen(
         [modrob, "sim", "--modules", toml_path, "--assembly", assembly,
-         "--socketcand", "127.0.0.1:0", "--node-ids", "stored", "--duration", "120"],
+         *serve, "--node-ids", "stored", "--duration", "120"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = sim.stdout.readline()
-        if "socketcand" not in line:
+        if ("socketcan " + iface if iface else "socketcand") not in line:
             raise RuntimeError(f"modrob sim did not start: {line!r} {sim.stderr.read()}")
-        addr = line.split("socketcand ")[1].split()[0]
-        host, port = addr.rsplit(":", 1)
         net = canopen.Network()
-        net.connect(interface="socketcand", channel="can0", host=host, port=int(port),
-                    tcp_tune=True)
+        if iface:
+            net.connect(interface="socketcan", channel=iface)
+        else:
+            addr = line.split("socketcand ")[1].split()[0]
+            host, port = addr.rsplit(":", 1)
+            net.connect(interface="socketcand", channel="can0", host=host, port=int(port),
+                        tcp_tune=True)
         time.sleep(0.2)
         try:
             for k, (name, want, eds, ident) in enumerate(expected, start=1):

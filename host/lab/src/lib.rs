@@ -8,6 +8,7 @@
 //! * [`script`]: a simulated assembly with scripted physical changes (`--script`);
 //! * [`plant_arm`]: the physics plant as the real-time loop's arm side (`--bus sim-plant:`);
 //!   [`inprocess`]: the in-process reference run of the real-time loop;
+//! * [`realtime`]: the simulated modules bridged onto a kernel CAN bus in real time;
 //! * [`swarm`]: the seeded swarm campaign;
 //! * [`image`]: record-region and program images for a flasher.
 
@@ -15,6 +16,7 @@ pub mod experiment;
 pub mod image;
 pub mod inprocess;
 pub mod plant_arm;
+pub mod realtime;
 pub mod script;
 pub mod sim_bus;
 pub mod swarm;

@@ -50,6 +50,24 @@ pub enum BusError {
     /// The backend cannot queue more frames right now.
     #[error("transmit queue full")]
     TxFull,
+    /// The CAN controller reported an error condition (a kernel `CAN_ERR` frame other than
+    /// bus-off: error-passive, no ACK, a protocol violation, a lost arbitration, …).
+    #[error("{what}: CAN error frame: {detail}")]
+    ErrorFrame {
+        /// The endpoint, e.g. `socketcan can0`.
+        what: String,
+        /// The decoded causes, e.g. `transmission timeout; no ACK`.
+        detail: String,
+    },
+    /// The interface is down (administratively, or it went down during the run): `iface` names
+    /// it. Frames are neither sent nor received until it is brought up again.
+    #[error(
+        "socketcan {iface}: interface is down (bring it up: `ip link set {iface} up`, for a real adapter `ip link set {iface} up type can bitrate 1000000`)"
+    )]
+    InterfaceDown {
+        /// The interface, e.g. `can0`.
+        iface: String,
+    },
     /// A wait was ended by a stop request (SIGINT/SIGTERM) — not a failure of the bus.
     #[error("interrupted by SIGINT/SIGTERM")]
     Interrupted,

@@ -1,12 +1,18 @@
 //! `modrob sim --modules FILE.toml --assembly NAME [--duration S] [--trace FILE]
-//! [--socketcand 127.0.0.1:PORT] [--node-ids stored] [--seed N] [--no-plant]`.
+//! [--socketcand 127.0.0.1:PORT | --socketcan IFACE] [--bitrate BIT/S] [--node-ids stored] [--seed N]
+//! [--no-plant]`.
 //!
 //! Runs the simulated modules of an assembly ([`sim::assembly::SimAssembly`]: the unchanged
 //! firmware per module, the daisy chain, the plant). Without `--socketcand` it runs in virtual
 //! time as fast as possible for `--duration` simulated seconds (default 1). With `--socketcand`
 //! the bus is served over the socketcand TCP protocol (channel `can0`) in real time, for
 //! `--duration` seconds or until killed; a line `modrob sim: serving … on socketcand ADDR` on
-//! standard output says when clients may connect. `--trace FILE` writes every frame on the bus in
+//! standard output says when clients may connect. With `--socketcan IFACE` the modules are on a
+//! kernel CAN interface (`vcan0`, or a real bus through an adapter) in real time
+//! ([`modrob_lab::realtime`]): their frames are paced by the simulated bus at `--bitrate`, in
+//! arbitration order, and every frame other programs send on the interface reaches them; a line
+//! `modrob sim: serving … on socketcan IFACE` says when, and falling behind real time is reported on
+//! standard error. `--trace FILE` writes every frame on the bus in
 //! candump log format (`(seconds.micros) can0 ID#DATA`, virtual time).
 
 use std::fs::File;
@@ -47,8 +53,14 @@ pub struct SimArgs {
     #[arg(long)]
     pub trace: Option<PathBuf>,
     /// Serve the bus over socketcand at this address (real time), e.g. 127.0.0.1:29536.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "socketcan")]
     pub socketcand: Option<String>,
+    /// Put the modules on this kernel CAN interface (real time), e.g. vcan0 or can0.
+    #[arg(long, value_name = "IFACE")]
+    pub socketcan: Option<String>,
+    /// Bit rate of the simulated bus, bit/s: frames take the time they take at this rate.
+    #[arg(long, default_value_t = 1_000_000, value_parser = crate::cli::args::int::<u32>(10_000, 1_000_000, "BIT/S", "bit/s"))]
+    pub bitrate: u32,
     /// Node-IDs at power-on.
     #[arg(long, value_enum, default_value = "unconfigured")]
     pub node_ids: NodeIdsArg,
@@ -104,6 +116,9 @@ pub fn build(args: &SimArgs) -> anyhow::Result<SimAssembly> {
         },
         plant,
         command_deadline: Duration::from_millis(args.command_deadline_ms),
+        bus: sim::bus::BusConfig {
+            bit_rate: args.bitrate,
+        },
         ..AssemblyOptions::default()
     };
     let mut asm = SimAssembly::new(&records, opts).with_context(|| {
@@ -163,7 +178,9 @@ pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
     // Trace chunks: bound the memory of a long run.
     let chunk = Duration::from_millis(100);
     let wall = std::time::Instant::now();
-    if let Some(addr) = &args.socketcand {
+    if let Some(iface) = &args.socketcan {
+        serve_socketcan(&args, &mut asm, iface, duration, trace.as_mut())?;
+    } else if let Some(addr) = &args.socketcand {
         let server = SocketcandServer::bind(addr.as_str(), "can0")
             .with_context(|| format!("socketcand: binding {addr}"))?;
         crate::outln!(
@@ -228,4 +245,62 @@ pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--socketcan IFACE`: the modules on a kernel CAN interface in real time, for `duration` or
+/// until SIGINT/SIGTERM.
+fn serve_socketcan(
+    args: &SimArgs,
+    asm: &mut SimAssembly,
+    iface: &str,
+    duration: Option<Duration>,
+    mut trace: Option<&mut Trace>,
+) -> anyhow::Result<()> {
+    use modrob_canopen::bus::socketcan::SocketCanBus;
+    use modrob_lab::realtime::Bridge;
+    let mut bus = SocketCanBus::open(iface)?;
+    modrob_rt::bus_cycle::install_signal_handlers();
+    let stop = &modrob_rt::bus_cycle::SIGNALLED;
+    crate::outln!(
+        "modrob sim: serving assembly {} ({} modules, seed {}, {} bit/s) on socketcan {iface}",
+        args.assembly,
+        asm.len(),
+        args.seed,
+        args.bitrate
+    );
+    std::io::stdout().flush().ok();
+    let chunk = Duration::from_millis(100);
+    let end = duration.map(|d| asm.now() + d);
+    let wall = std::time::Instant::now();
+    let v0 = asm.now();
+    let mut bridge = Bridge::start(asm.client_ref());
+    let mut report = |line: &str| crate::errln!("modrob sim: {line}");
+    loop {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        let until = match end {
+            Some(e) if e <= asm.now() => break,
+            Some(e) => e.min(asm.now() + chunk),
+            None => asm.now() + chunk,
+        };
+        bridge
+            .run(asm.client(), &mut bus, Some(until), Some(stop), &mut report)
+            .with_context(|| format!("socketcan {iface}"))?;
+        if let Some(t) = trace.as_mut() {
+            t.drain(asm)?;
+        }
+    }
+    crate::outln!(
+        "modrob sim: socketcan {iface}: {:.3} s in {:.3} s wall, {} frames out, {} in, {} late by > 1 ms (worst {:.1} ms), {} dropped out, {} dropped in",
+        (asm.now() - v0).as_secs_f64(),
+        wall.elapsed().as_secs_f64(),
+        bridge.stats.frames_out,
+        bridge.stats.frames_in,
+        bridge.stats.late_frames,
+        bridge.stats.max_late_us as f64 / 1000.0,
+        bridge.stats.dropped_out,
+        bridge.stats.dropped_in
+    );
+    Ok(())
 }
