@@ -51,7 +51,9 @@ def main():
         ident = json.loads(run([modrob, "record", "decode", str(rec), "--json"]))
         expected.append((name, rec.read_bytes(), eds, ident))
 
-    serve = ["--socketcan", iface] if iface else ["--socketcand", "127.0.0.1:0"]
+    # No plant over the kernel bus: SDO needs no physics, and it would not keep up with real time
+    # in an emulated guest.
+    serve = ["--socketcan", iface, "--no-plant"] if iface else ["--socketcand", "127.0.0.1:0"]
     sim = subprocess.Popen(
         [modrob, "sim", "--modules", toml_path, "--assembly", assembly,
          *serve, "--node-ids", "stored", "--duration", "120"],

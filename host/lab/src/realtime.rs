@@ -157,11 +157,9 @@ impl Bridge {
                 self.stats.max_lag_us = self.stats.max_lag_us.max(lag);
                 self.behind("the simulation lags the wall clock by", lag, report);
             }
-            if end.is_some_and(|e| sim.now() >= e) {
-                return Ok(());
-            }
             // Wait for a frame from the kernel bus until the next simulated event is due (at
-            // most 1 ms, to notice a stop request).
+            // most 1 ms, to notice a stop request; at least a look at what is there, also when
+            // the simulation is behind).
             let next = sim.world_mut().next_event_time();
             let wait_us = next.map_or(1000, |t| t.as_micros().saturating_sub(target.as_micros()));
             let deadline = bus.now() + Duration::from_micros(wait_us.clamp(20, 1000));
@@ -191,6 +189,9 @@ impl Bridge {
                     std::thread::sleep(std::time::Duration::from_millis(1));
                 }
                 Err(e) => return Err(e.into()),
+            }
+            if end.is_some_and(|e| sim.now() >= e) {
+                return Ok(());
             }
         }
     }

@@ -77,6 +77,11 @@ pub struct BoundArgs {
     /// bus, 5 on the simulated one); a transfer fails after 3 such timeouts.
     #[arg(long, value_parser = crate::cli::args::ms(1, 600_000))]
     pub sdo_timeout_ms: Option<u64>,
+    /// How long the master listens for LSS answers after each probe, ms (default: 10 on a real
+    /// bus). Raise it when answers arrive late: a USB adapter with long latency, or a simulated
+    /// arm in an emulated guest.
+    #[arg(long, value_parser = crate::cli::args::ms(1, 10_000))]
+    pub lss_window_ms: Option<u64>,
 }
 
 impl BoundArgs {
@@ -87,6 +92,9 @@ impl BoundArgs {
         }
         if let Some(ms) = self.sdo_timeout_ms {
             o.sdo.timeout = Duration::from_millis(ms);
+        }
+        if let Some(ms) = self.lss_window_ms {
+            o.lss.window = Duration::from_millis(ms);
         }
         o.stop = Some(StopFlag(&modrob_rt::bus_cycle::SIGNALLED));
     }

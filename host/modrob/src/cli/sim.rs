@@ -40,9 +40,9 @@ pub enum NodeIdsArg {
 
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
-    /// Characterization file (TOML).
+    /// Characterization file (TOML); default: the bundled data/modules/schunk-lwa4p.toml.
     #[arg(long)]
-    pub modules: PathBuf,
+    pub modules: Option<PathBuf>,
     /// Assembly name in the file, e.g. I.
     #[arg(long)]
     pub assembly: String,
@@ -100,7 +100,11 @@ fn duration_arg(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
 
 /// Builds the assembly of `args`.
 pub fn build(args: &SimArgs) -> anyhow::Result<SimAssembly> {
-    let records = load_assembly(&args.modules, &args.assembly)?;
+    let modules = args
+        .modules
+        .clone()
+        .unwrap_or_else(modrob_records::default_modules);
+    let records = load_assembly(&modules, &args.assembly)?;
     let plant = (!args.no_plant).then(|| match args.plant_seed {
         Some(seed) => PlantConfig::assembly_dependent(&records, seed),
         None => PlantConfig::nominal(&records),
@@ -125,7 +129,7 @@ pub fn build(args: &SimArgs) -> anyhow::Result<SimAssembly> {
         format!(
             "building assembly {} of {}",
             args.assembly,
-            args.modules.display()
+            modules.display()
         )
     })?;
     if let Some(node) = args.jam_sdo {
