@@ -113,6 +113,28 @@ impl<const N: usize> HeartbeatConsumer<N> {
             .map_err(|w| w.node)
     }
 
+    /// As [`Self::watch`], but the timer starts at `now`: a node that never sends a heartbeat is
+    /// reported [`HeartbeatEvent::Timeout`] at `now + timeout` (a master watching modules it
+    /// knows are there, e.g. the running arm).
+    pub fn watch_from(
+        &mut self,
+        node: NodeId,
+        timeout: Duration,
+        now: Instant,
+    ) -> Result<(), NodeId> {
+        self.watch(node, timeout)?;
+        if let Some(w) = self.watches.iter_mut().find(|w| w.node == node) {
+            w.deadline = Some(now + timeout);
+        }
+        Ok(())
+    }
+
+    /// Stops watching every node and drops queued events.
+    pub fn clear(&mut self) {
+        self.watches.clear();
+        self.events.clear();
+    }
+
     /// Last state heard from `node`.
     pub fn state(&self, node: NodeId) -> Option<NmtState> {
         self.watches
@@ -226,5 +248,20 @@ mod tests {
         assert_eq!(c.poll_event(), None);
         assert_eq!(c.state(a), Some(NmtState::PreOperational));
         assert_eq!(c.state(b), None);
+    }
+
+    #[test]
+    fn watch_from_reports_a_node_never_heard() {
+        let a = NodeId::new(1).unwrap();
+        let mut c = HeartbeatConsumer::<1>::new();
+        c.watch_from(a, Duration::from_millis(300), Instant::from_millis(1_000))
+            .unwrap();
+        assert_eq!(c.poll_timeout(), Some(Instant::from_millis(1_300)));
+        c.handle_timeout(Instant::from_millis(1_299));
+        assert_eq!(c.poll_event(), None);
+        c.handle_timeout(Instant::from_millis(1_300));
+        assert_eq!(c.poll_event(), Some(HeartbeatEvent::Timeout(a)));
+        c.clear();
+        assert_eq!(c.poll_timeout(), None);
     }
 }

@@ -36,6 +36,15 @@ impl SyncProducer {
     pub fn poll_timeout(&self) -> Option<Instant> {
         Some(self.next)
     }
+    /// Moves the next SYNC to `at` (a master that places each SYNC itself, e.g. after the
+    /// torque frames of its cycle); the period then runs on from there.
+    pub fn reschedule(&mut self, at: Instant) {
+        self.next = at;
+    }
+    /// The communication cycle period.
+    pub fn period(&self) -> Duration {
+        self.period
+    }
     /// Queue a SYNC if due. Missed periods are skipped, not sent in a burst.
     pub fn handle_timeout(&mut self, now: Instant) {
         if now < self.next {
@@ -92,5 +101,17 @@ mod tests {
         assert_eq!(z.poll_transmit().unwrap().payload(), &[] as &[u8]);
         z.handle_timeout(Instant::from_micros(500));
         assert!(z.poll_transmit().is_none());
+    }
+
+    #[test]
+    fn reschedule_moves_the_next_sync() {
+        let mut s = SyncProducer::new(Instant::ZERO, Duration::from_millis(2), 0);
+        s.reschedule(Instant::from_micros(2_700));
+        assert_eq!(s.poll_timeout(), Some(Instant::from_micros(2_700)));
+        s.handle_timeout(Instant::from_micros(2_000));
+        assert!(s.poll_transmit().is_none(), "not due before the new time");
+        s.handle_timeout(Instant::from_micros(2_700));
+        assert!(s.poll_transmit().is_some());
+        assert_eq!(s.poll_timeout(), Some(Instant::from_micros(4_700)));
     }
 }

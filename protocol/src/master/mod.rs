@@ -61,6 +61,7 @@
 //! are not a second module.
 
 pub mod bound;
+pub mod cyclic;
 #[doc(hidden)]
 pub mod fuzz;
 

@@ -10,24 +10,7 @@ use protocol::pdo::TorqueGroup;
 use protocol::wire::CanFrame;
 use protocol::wire::bit_time::frame_bits;
 
-/// TPDO content.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TpdoLayout {
-    /// 0x6064 position (i32) + 0x606C velocity (i32): 8 bytes.
-    PositionVelocity,
-    /// 0x6064 position only: 4 bytes (velocity then comes from the host's Kalman filter).
-    PositionOnly,
-}
-
-impl TpdoLayout {
-    /// Payload bytes.
-    pub const fn bytes(self) -> usize {
-        match self {
-            TpdoLayout::PositionVelocity => 8,
-            TpdoLayout::PositionOnly => 4,
-        }
-    }
-}
+pub use protocol::master::cyclic::TpdoLayout;
 
 /// Frames and worst-case bits of one control period.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,8 +1,10 @@
 //! [`CyclicError`]: why configuring or running the cyclic torque master failed. Every variant
 //! that concerns one module names its node-ID and serial, and the object where one is involved.
 
+use protocol::master::cyclic::{CommandError, Error};
+use protocol::sdo::client::ClientError;
+
 use crate::bus::BusError;
-use crate::commission::sdo::SdoFailure;
 
 /// A failure of [`super::configure`], [`super::CyclicMaster::cycle`] or
 /// [`super::CyclicMaster::stop`].
@@ -81,7 +83,10 @@ pub enum CyclicError {
         limit: f64,
     },
     /// An SDO transfer with a module failed.
-    #[error("node {node} (serial {serial}): {action} 0x{index:04X}:{sub}: {source}")]
+    #[error(
+        "node {node} (serial {serial}): {action} 0x{index:04X}:{sub}: {}",
+        sdo_detail(error)
+    )]
     Sdo {
         /// Node-ID.
         node: u8,
@@ -94,7 +99,7 @@ pub enum CyclicError {
         /// Sub-index.
         sub: u8,
         /// The failure.
-        source: SdoFailure,
+        error: ClientError,
     },
     /// A read-back value has the wrong size.
     #[error(
@@ -205,6 +210,114 @@ pub enum CyclicError {
         /// Manufacturer-specific bytes (a limit EMCY names the limit and the value in them).
         vendor: [u8; 5],
     },
+}
+
+fn sdo_detail(e: &ClientError) -> String {
+    match *e {
+        ClientError::ServerAbort(c) => {
+            format!("module aborted with abort {:#010x} ({c:?})", c.code())
+        }
+        ClientError::LocalAbort(c) => format!("gave up with abort {:#010x} ({c:?})", c.code()),
+    }
+}
+
+impl CyclicError {
+    /// The error of a failed command of the machine.
+    pub(super) fn from_machine(e: Error) -> Self {
+        match e {
+            Error::Sdo {
+                node,
+                serial,
+                write,
+                index,
+                sub,
+                error,
+            } => CyclicError::Sdo {
+                node: node.get(),
+                serial,
+                action: if write { "write" } else { "read" },
+                index,
+                sub,
+                error,
+            },
+            Error::Length {
+                node,
+                serial,
+                index,
+                sub,
+                expected,
+                got,
+            } => CyclicError::Length {
+                node: node.get(),
+                serial,
+                index,
+                sub,
+                expected,
+                got,
+            },
+            Error::RecordRefused {
+                node,
+                serial,
+                status,
+                reason,
+            } => CyclicError::RecordRefused {
+                node: node.get(),
+                serial,
+                status,
+                reason,
+            },
+            Error::SerialMismatch {
+                node,
+                expected,
+                found,
+            } => CyclicError::SerialMismatch {
+                node: node.get(),
+                expected,
+                found,
+            },
+            Error::NotEnabled {
+                node,
+                serial,
+                statusword,
+            } => CyclicError::NotEnabled {
+                node: node.get(),
+                serial,
+                statusword,
+            },
+            Error::Timeout {
+                action,
+                node,
+                serial,
+                limit,
+            } => CyclicError::Bus(BusError::Bound {
+                what: format!(
+                    "{} (node {}, serial {serial})",
+                    action.describe(),
+                    node.get()
+                ),
+                limit_ms: u64::try_from(limit.as_millis()).unwrap_or(u64::MAX),
+            }),
+            Error::Aborted => CyclicError::Bus(BusError::Interrupted),
+        }
+    }
+
+    /// The error of a refused cycle command.
+    pub(super) fn from_command(e: CommandError) -> Self {
+        match e {
+            CommandError::TorqueLength { expected, got } => {
+                CyclicError::TorqueLength { expected, got }
+            }
+            CommandError::NonFinite { joint, node, value } => CyclicError::NonFiniteTorque {
+                joint,
+                node: node.get(),
+                value,
+            },
+            CommandError::NotReady => CyclicError::Bus(BusError::Protocol {
+                what: "cyclic master".into(),
+                detail: "cycle refused: the master is not running (stopped or failed)".into(),
+            }),
+        }
+    }
 }
 
 /// What a limit EMCY's manufacturer bytes say (`protocol::emcy::JointLimit::to_vendor`), or

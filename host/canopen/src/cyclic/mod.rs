@@ -83,13 +83,11 @@ pub mod budget;
 mod configure;
 mod error;
 mod master;
-mod sdo;
 
 use protocol::cob::NodeId;
-use protocol::record::JointType;
+use protocol::master::cyclic::Cyclic;
 use protocol::sdo::client::ClientConfig;
 use protocol::time::{Duration, Instant};
-use protocol::wire::CanFrame;
 
 pub use budget::{CycleBudget, TpdoLayout, choose_layout, cycle_budget};
 pub use configure::configure;
@@ -98,6 +96,10 @@ pub use master::STOP_BOUND;
 
 #[cfg(doc)]
 use crate::commission::Commissioned;
+
+/// The sans-IO machine the master pumps: up to 127 joints (and 127 watched modules), one
+/// CANopen bus.
+pub type Machine = Cyclic<127>;
 
 /// Options of [`configure`].
 #[derive(Clone, Debug, PartialEq)]
@@ -245,51 +247,17 @@ pub struct CycleStats {
     pub overruns: u64,
 }
 
-#[derive(Clone, Debug)]
-struct Joint {
-    node: NodeId,
-    serial: u32,
-    joint_type: JointType,
-    counts_per_rev: u32,
-    rated_nm: f64,
-    max_permille: i16,
-    misses: u32,
-}
-
-#[derive(Clone, Copy, Debug)]
-struct Group {
-    cob_id: u16,
-    first: usize,
-    len: usize,
-}
-
-/// The configured cyclic master. Built by [`configure`].
+/// The configured cyclic master: a thin pump of [`protocol::master::cyclic::Cyclic`] over any
+/// [`crate::bus::CanBus`]. Built by [`configure`].
 #[derive(Debug)]
 pub struct CyclicMaster {
-    joints: Vec<Joint>,
-    groups: Vec<Group>,
-    /// Node-ID → joint index + 1 (0 = not a joint).
-    node_joint: [u8; 128],
+    machine: Box<Machine>,
     layout: TpdoLayout,
     budget: CycleBudget,
     period: Duration,
-    next_sync: Instant,
-    heartbeat_period: Duration,
-    next_heartbeat: Instant,
-    heartbeat: CanFrame,
-    sync: CanFrame,
-    received: Vec<bool>,
     stats: CycleStats,
     opts: CyclicOptions,
-    hb_watch: Option<Box<HeartbeatWatch>>,
-}
-
-/// The modules' heartbeats as the running master watches them ([`CyclicMaster::watch_heartbeats`]).
-#[derive(Debug)]
-struct HeartbeatWatch {
-    timeout: Duration,
-    /// Node-ID → watched-module index + 1 (0 = not watched).
-    index: [u8; 128],
-    /// (node, serial, last heartbeat or watch start).
-    nodes: Vec<(NodeId, u32, Instant)>,
+    /// A watch fault (heartbeat lost, reset) seen while a drive-state change ran: reported by
+    /// the next cycle.
+    pending: Option<CyclicError>,
 }
