@@ -129,7 +129,11 @@ fn run(
 }
 
 fn configured() -> (Cyclic<8>, Slaves, Instant) {
-    let mut m = Cyclic::<8>::new(&joints(), cfg()).unwrap();
+    configured_with(cfg())
+}
+
+fn configured_with(cfg: Config) -> (Cyclic<8>, Slaves, Instant) {
+    let mut m = Cyclic::<8>::new(&joints(), cfg).unwrap();
     let mut s = Slaves::new();
     let t0 = Instant::from_millis(1);
     m.configure(t0);
@@ -482,7 +486,12 @@ fn a_drive_that_refuses_to_enable_fails_configuration_and_every_joint_is_disable
 
 #[test]
 fn stop_with_silent_modules_ends_within_its_bound_and_still_sends_pre_operational() {
-    let (mut m, mut s, now) = configured();
+    // Real-bus SDO timeouts: 3 attempts × 100 ms per write, 3 writes per joint — far beyond
+    // the 600 ms bound without it.
+    let mut c = cfg();
+    c.sdo.timeout = Duration::from_millis(100);
+    c.sdo.retries = 2;
+    let (mut m, mut s, now) = configured_with(c);
     s.alive = false;
     s.sent.clear();
     m.stop(now);
@@ -495,6 +504,10 @@ fn stop_with_silent_modules_ends_within_its_bound_and_still_sends_pre_operationa
         false
     });
     assert!(end - now <= Duration::from_millis(600), "{:?}", end - now);
+    assert!(
+        end - now >= Duration::from_millis(300),
+        "node 1's first write alone takes 300 ms"
+    );
     let Some((Action::Stop, Some(Error::Sdo { node, .. }))) = done else {
         panic!("{done:?}");
     };
