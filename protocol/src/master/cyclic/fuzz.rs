@@ -161,7 +161,10 @@ impl Harness {
             }
         }
         if self.m.is_busy() || self.m.cycle_open() {
-            assert!(self.m.poll_timeout().is_some(), "running without a deadline");
+            assert!(
+                self.m.poll_timeout().is_some(),
+                "running without a deadline"
+            );
         }
     }
 
@@ -249,7 +252,8 @@ pub fn drive(data: &[u8]) {
             5 => {
                 let [lo, hi, len] = input.bytes();
                 let b: [u8; 8] = input.bytes();
-                if let Some(f) = std_frame(u16::from_le_bytes([lo, hi]), &b[..usize::from(len % 9)]) {
+                if let Some(f) = std_frame(u16::from_le_bytes([lo, hi]), &b[..usize::from(len % 9)])
+                {
                     h.frame(&f);
                 }
             }
@@ -297,7 +301,11 @@ pub fn drive(data: &[u8]) {
         h.drain();
         steps += 1;
         assert!(steps < 100_000, "no progress");
-        assert!(h.now - start <= limit, "still running after {:?}", h.now - start);
+        assert!(
+            h.now - start <= limit,
+            "still running after {:?}",
+            h.now - start
+        );
     }
     let _ = Action::Configure;
 }
