@@ -8,26 +8,42 @@
 //! `modrob_rt::canopen_arm::CanopenArm` is the master as the arm side of the iceoryx2 bus-cycle
 //! process (`modrob_rt::arm::ArmSide`). Modules: [`budget`] (frames and bits per cycle), `error`.
 //!
+//! ## The machine and its pump
+//! Every state of the cyclic exchange — configuration, CiA 402 enable, the running cycle, quick
+//! stop, re-enable, stop — is a state of one sans-IO machine,
+//! [`protocol::master::cyclic::Cyclic`] (frames and time in, frames, deadlines and typed events
+//! out; no clock, no allocation after construction). [`CyclicMaster`] is its pump over any
+//! [`crate::bus::CanBus`]: it sends what the machine hands out, waits in `recv` until the
+//! machine's next deadline, feeds back what arrived, and turns the machine's events into
+//! [`CyclicError`]s. Virtual time (the simulated bus advances while `recv` waits) and real time
+//! differ only in the bus's `recv` and `now`. While an SDO transfer runs, the machine's timers
+//! keep firing: the host heartbeat and, once the nodes are started, zero torques + SYNC every
+//! period (an enabled drive faults without commands) — nothing is interleaved by hand.
+//!
 //! ## Configuration (per joint node, pre-operational, SDO)
 //! 1. **refusal check first** — 0x2004 module status: a module whose record is missing,
 //!    unreadable, undecodable or invalid, or that refuses torque, stops `configure` before any
 //!    object is written ([`CyclicError::RecordRefused`], naming node and serial); 0x1018:4 must
-//!    still be the commissioned serial ([`CyclicError::SerialMismatch`]).
-//! 2. NMT *enter pre-operational* (the joint nodes), then per joint: 0x2006 encoder counts/rev;
-//!    RPDO1 (0x1400:1 COB-ID, 0x1400:2 = 1, 0x1600 mapping); TPDO1 (0x1800:2 = 1, 0x1A00
-//!    mapping); 0x6060 = 10 (CST).
-//! 3. 0x1016:1 = `host << 16 | consumer ms` on every joint, the host heartbeat starts
-//!    ([`CyclicOptions::host_heartbeat_period`]; it is also sent between all later SDO transfers),
-//!    NMT *start* the joint nodes.
-//! 4. CiA 402 enable: controlword 0x06 (shutdown) → 0x07 (switch on) → 0x0F (enable operation),
-//!    statusword 0x6041 read back must be *Operation enabled* (`sw & 0x6F == 0x27`) for every
-//!    joint; otherwise every joint gets controlword 0 (disable voltage), NMT pre-operational,
-//!    and [`CyclicError::NotEnabled`] names the node. While drives are being enabled, zero-torque
-//!    RPDOs + SYNC go out every period so the joints enabled first do not trip their command
-//!    deadline (the firmware counts the enable as the last command).
+//!    still be the commissioned serial ([`CyclicError::SerialMismatch`]). All joints at once.
+//! 2. NMT *enter pre-operational* (the joint nodes), then per joint (all at once): 0x2006
+//!    encoder counts/rev; RPDO1 (0x1400:1 COB-ID, 0x1400:2 = 1, 0x1600 mapping); TPDO1
+//!    (0x1800:2 = 1, 0x1A00 mapping); 0x6060 = 10 (CST); 0x1016:1 = `host << 16 | consumer ms`.
+//!    The host heartbeat runs from the start of `configure`
+//!    ([`CyclicOptions::host_heartbeat_period`]).
+//! 3. NMT *start* the joint nodes.
+//! 4. CiA 402 enable, joint by joint in chain order (the bus now carries every started node's
+//!    TPDOs each period): controlword 0x06 (shutdown) → 0x07 (switch on) → 0x0F (enable
+//!    operation), statusword 0x6041 read back must be *Operation enabled* (`sw & 0x6F == 0x27`);
+//!    otherwise every joint gets controlword 0 (disable voltage), NMT pre-operational, and
+//!    [`CyclicError::NotEnabled`] names the node. Zero-torque RPDOs + SYNC go out every period
+//!    from NMT start on, so the joints enabled first do not trip their command deadline (the
+//!    firmware counts the enable as the last command).
 //!
-//! A failure in steps 2–3 leaves the PDO objects of the nodes configured so far changed but
-//! no drive enabled and every node pre-operational or as it was; no [`CyclicMaster`] exists.
+//! The whole configuration is bounded by `configure_per_joint` × joints (bus clock; past it
+//! [`CyclicError::Bus`] with the bound names the first unfinished joint); the stop flag
+//! ([`CyclicOptions::stop`]) is checked every 20 ms of waiting. A failure in steps 1–2 leaves
+//! the PDO objects of the nodes configured so far changed but no drive enabled and every node
+//! pre-operational or as it was; no [`CyclicMaster`] exists.
 //!
 //! ## Torque RPDO: joints packed densely
 //! Joint j (0-based, in chain order, link modules skipped) is at group `j / 4`, slot `j % 4`
@@ -52,11 +68,13 @@
 //! full; 109.5 % full / 85.5 % compact at 1 kHz → compact.
 //!
 //! ## One period ([`CyclicMaster::cycle`])
-//! `t_k = t_0 + k T`. The call (1) sends the torque group RPDOs at once (the modules hold them
-//! until SYNC; sending them before the wait keeps them ahead of SYNC, which would win the
-//! arbitration if both were queued together), (2) receives until `t_k` (late TPDOs are
-//! counted, an EMCY of a joint is an error), (3) sends the host heartbeat when due and SYNC,
-//! (4) collects every joint's TPDO until all arrived or `t_k + T`, and returns. The TPDO
+//! `t_k = t_0 + k T` (`t_0` the first whole multiple of the period after configuration). The
+//! call (1) sends the torque group RPDOs at once (the modules hold them until SYNC; sending them
+//! before the wait keeps them ahead of SYNC, which would win the arbitration if both were
+//! queued together), (2) receives until `t_k` (late TPDOs are counted), (3) sends the host
+//! heartbeat when due and SYNC, (4) collects every joint's TPDO until all arrived or `t_k + T`,
+//! and returns; an EMCY of a joint (error code ≠ 0) or a heartbeat fault seen during the call
+//! is returned as its error once the period is complete. The TPDO
 //! answers SYNC k with the position at SYNC k; the caller computes the torque from it and
 //! passes it to the next call, which sends it right away; it is applied from SYNC k+1 on:
 //! **one period of actuation latency**, as in the direct mode's `actuation_delay_cycles = 1`.
@@ -73,7 +91,9 @@
 //!
 //! ## Heartbeat watch ([`CyclicMaster::watch_heartbeats`])
 //! Every module's heartbeat (producer time set at commissioning; link modules too — they send
-//! no TPDO) is checked in each period: a boot-up is [`CyclicError::NodeReset`], a joint whose
+//! no TPDO) is watched by the machine's heartbeat consumers (`protocol::heartbeat`), the timer
+//! of each starting at the call, also while quick stop / enable run (a fault seen then is
+//! returned by the next cycle): a boot-up is [`CyclicError::NodeReset`], a joint whose
 //! heartbeat is not *operational* is [`CyclicError::NodeState`], a module silent for longer
 //! than the timeout is [`CyclicError::HeartbeatLost`] — the arm changed or broke; the caller
 //! stops it and re-commissions. Nothing is allocated per cycle: buffers are sized in
