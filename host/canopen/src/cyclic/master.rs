@@ -346,11 +346,11 @@ impl CyclicMaster {
             Action::Stop => self.machine.stop(now),
             Action::Configure => self.machine.configure(now),
         }
-        if !self.machine.is_busy() {
+        if self.machine.running() != Some(action) {
             return Err(CyclicError::Bus(BusError::Protocol {
                 what: "cyclic master".into(),
                 detail: format!(
-                    "{} refused: the master is not running (stopped or failed)",
+                    "{} refused: the master is not running (stopped, failed, or another command was interrupted)",
                     action.describe()
                 ),
             }));

@@ -24,8 +24,8 @@
 //! 1. **refusal check first** — 0x2004 module status: a module whose record is missing,
 //!    unreadable, undecodable or invalid, or that refuses torque, stops `configure` before any
 //!    object is written ([`CyclicError::RecordRefused`], naming node and serial); 0x1018:4 must
-//!    still be the commissioned serial ([`CyclicError::SerialMismatch`]). All joints at once.
-//! 2. NMT *enter pre-operational* (the joint nodes), then per joint (all at once): 0x2006
+//!    still be the commissioned serial ([`CyclicError::SerialMismatch`]). Joint by joint.
+//! 2. NMT *enter pre-operational* (the joint nodes), then per joint: 0x2006
 //!    encoder counts/rev; RPDO1 (0x1400:1 COB-ID, 0x1400:2 = 1, 0x1600 mapping); TPDO1
 //!    (0x1800:2 = 1, 0x1A00 mapping); 0x6060 = 10 (CST); 0x1016:1 = `host << 16 | consumer ms`.
 //!    The host heartbeat runs from the start of `configure`

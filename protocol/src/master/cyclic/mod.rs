@@ -9,7 +9,7 @@
 //! Built from what commissioning produced ([`JointSpec`]: node-ID, serial, joint type, rated
 //! torque and torque limit of every joint in chain order). It runs
 //!
-//! * **configuration** ([`Cyclic::configure`]), every joint concurrently on its own SDO client
+//! * **configuration** ([`Cyclic::configure`]), joint by joint on each joint's own SDO client
 //!   ([`program`]): the refusal check first (0x2004 module status, 0x1018:4 serial — no object
 //!   is written before every joint passed), NMT *enter pre-operational*, the PDO configuration
 //!   (0x2006 counts/rev; RPDO1 0x1400/0x1600 for the joint's torque group slot, TPDO1
@@ -606,6 +606,14 @@ impl<const N: usize> Cyclic<N> {
         matches!(self.phase, Phase::Program { .. })
     }
 
+    /// The command running, if any.
+    pub fn running(&self) -> Option<Action> {
+        match self.phase {
+            Phase::Program { action, .. } => Some(action),
+            _ => None,
+        }
+    }
+
     /// A cycle was commanded and its [`Event::Sampled`] has not come yet.
     pub fn cycle_open(&self) -> bool {
         self.cycle != CycleState::Idle
@@ -1066,9 +1074,8 @@ impl<const N: usize> Cyclic<N> {
         self.after(now);
     }
 
-    /// Starts the joints' programs: all at once before NMT start, one joint at a time (chain
-    /// order) once the nodes are started — the bus then carries every started node's TPDOs
-    /// each period, and several SDO exchanges at once on top of that would delay the feed.
+    /// Starts the joints' programs: all at once if the program runs concurrently, else one
+    /// joint at a time in chain order ([`Program::concurrent`]).
     fn schedule(&mut self, now: Instant) {
         let Some(program) = self.program() else {
             return;

@@ -30,10 +30,12 @@ pub enum Program {
 }
 
 impl Program {
-    /// Runs on every joint at once (the nodes are not started yet, the bus is free); the others
-    /// run joint by joint in chain order.
+    /// Runs on every joint at once. No program does: the modules share one receive path for
+    /// every frame on the bus, and a burst of concurrent SDO exchanges to several nodes (plus
+    /// the started nodes' TPDOs) costs them requests — each one a client timeout and a retry.
+    /// Joint by joint in chain order, as a module sees only its own exchange at a time.
     pub const fn concurrent(self) -> bool {
-        matches!(self, Program::Check | Program::Setup)
+        false
     }
 
     /// A failed transfer ends the whole program (`false`: the joint's next step runs anyway —
