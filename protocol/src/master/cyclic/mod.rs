@@ -453,6 +453,11 @@ pub struct Cyclic<const N: usize> {
     grid: Instant,
     /// The last SYNC was a cycle's (not a feed's): TPDOs outside a window are late.
     cycle_sync: bool,
+    /// Time of the last SYNC handed out.
+    last_sync: Instant,
+    /// No cycle's SYNC before this: one period after the last feed SYNC, so that the TPDOs
+    /// answering it are not taken for the cycle's.
+    quiet_until: Instant,
     first_error: Option<Error>,
     counters: Counters,
     rr: usize,
@@ -525,6 +530,8 @@ impl<const N: usize> Cyclic<N> {
             cycle: CycleState::Idle,
             grid: Instant::ZERO,
             cycle_sync: false,
+            last_sync: Instant::ZERO,
+            quiet_until: Instant::ZERO,
             first_error: None,
             counters: Counters::default(),
             rr: 0,
@@ -738,6 +745,7 @@ impl<const N: usize> Cyclic<N> {
             }
             Pace::Now { collect } => (earliest, collect),
         };
+        let at = at.max(self.quiet_until);
         self.sync.reschedule(at);
         self.cycle = CycleState::Pending { at, collect };
         Ok(())
@@ -954,6 +962,7 @@ impl<const N: usize> Cyclic<N> {
         self.sync.handle_timeout(now);
         if let Some(f) = self.sync.poll_transmit() {
             self.push(f);
+            self.last_sync = now;
         }
     }
 
@@ -1318,6 +1327,9 @@ impl<const N: usize> Cyclic<N> {
     /// The command ends: next state, [`Event::Done`].
     fn finish(&mut self, now: Instant, action: Action, program: Program) {
         let error = self.first_error.take();
+        if self.feed {
+            self.quiet_until = self.last_sync + self.cfg.period;
+        }
         self.feed = false;
         match (action, error.is_some()) {
             (Action::Configure, false) => {
