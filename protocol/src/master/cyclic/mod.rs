@@ -743,9 +743,8 @@ impl<const N: usize> Cyclic<N> {
                 }
                 (self.grid.max(earliest), self.cfg.period)
             }
-            Pace::Now { collect } => (earliest, collect),
+            Pace::Now { collect } => (earliest.max(self.quiet_until), collect),
         };
-        let at = at.max(self.quiet_until);
         self.sync.reschedule(at);
         self.cycle = CycleState::Pending { at, collect };
         Ok(())
@@ -1334,8 +1333,10 @@ impl<const N: usize> Cyclic<N> {
         match (action, error.is_some()) {
             (Action::Configure, false) => {
                 // SYNC on whole multiples of the period of the bus clock (deterministic phase).
+                // Not before the feed's TPDOs are in (`quiet_until`).
                 let per = self.cfg.period.as_micros().max(1) as u64;
-                self.grid = Instant::from_micros(now.as_micros().div_ceil(per) * per);
+                let base = now.max(self.quiet_until).as_micros();
+                self.grid = Instant::from_micros(base.div_ceil(per) * per);
                 self.phase = Phase::Ready;
             }
             (Action::Configure, true) => {
@@ -1353,6 +1354,12 @@ impl<const N: usize> Cyclic<N> {
                 self.consumer.clear();
             }
             (Action::Enable, _) | (Action::QuickStop, _) => {
+                // The grid keeps its phase; its next point is not before the feed's TPDOs.
+                if self.grid < self.quiet_until {
+                    let per = self.cfg.period.as_micros().max(1) as u64;
+                    let k = (self.quiet_until - self.grid).as_micros() as u64;
+                    self.grid += Duration::from_micros(k.div_ceil(per) * per);
+                }
                 self.phase = Phase::Ready;
                 if action == Action::Enable {
                     self.slots.iter_mut().for_each(|s| s.misses = 0);
