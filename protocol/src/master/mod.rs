@@ -95,6 +95,7 @@
 //! are not a second module.
 
 pub mod bound;
+pub mod cyclic;
 #[doc(hidden)]
 pub mod fuzz;
 
