@@ -64,7 +64,11 @@ pub fn track(records: &[ModuleRecord], name: &str, run: TrackRun) -> anyhow::Res
     let mut cycle = ControlCycle::new(kind, tuning, records)?;
     let n = cycle.dof();
     let start = vec![0.0; n];
-    cycle.set_motion(motion.resolve(cycle.model(), &start)?);
+    cycle.set_motion(
+        motion
+            .resolve(cycle.model(), &start, Some(duration_s))?
+            .motion,
+    );
     let mut st = JointState::ZERO;
     let mut cmd = TorqueCommand::ZERO;
     let mut k = 0u64;

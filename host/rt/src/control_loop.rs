@@ -104,8 +104,19 @@ pub enum MotionRequest {
 
 impl MotionRequest {
     /// The motion from `q0` on `model`, checked against the records' position, velocity and
-    /// torque limits (and, for a table, that it starts at `q0`).
-    pub fn resolve(&self, model: &Model, q0: &[f64]) -> Result<Motion, MotionError> {
+    /// torque limits over the first `horizon_s` (the controller's run time, if it has one; else
+    /// the whole motion; only the endless paper trajectory is cut there) — and, for a table,
+    /// that it starts at `q0`.
+    ///
+    /// The paper's trajectory (the default, the experiment as the paper runs it) is not refused:
+    /// a limit it would pass comes back as [`Resolved::warning`], and the firmware's and the bus
+    /// process's limit reactions stay its net, as before these checks existed.
+    pub fn resolve(
+        &self,
+        model: &Model,
+        q0: &[f64],
+        horizon_s: Option<f64>,
+    ) -> Result<Resolved, MotionError> {
         let m = match self {
             MotionRequest::Paper => Motion::Paper(PaperTrajectory::new(model.dof())),
             MotionRequest::Hold => Motion::Hold,
@@ -135,9 +146,27 @@ impl MotionRequest {
                 Motion::Table(t.clone())
             }
         };
-        motion::check_limits(model, &m, q0)?;
-        Ok(m)
+        match motion::check_limits(model, &m, q0, horizon_s) {
+            Ok(()) => Ok(Resolved {
+                motion: m,
+                warning: None,
+            }),
+            Err(e) if *self == MotionRequest::Paper => Ok(Resolved {
+                motion: m,
+                warning: Some(e),
+            }),
+            Err(e) => Err(e),
+        }
     }
+}
+
+/// A motion ready to command, and what the limit check said of the paper's trajectory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Resolved {
+    /// The motion.
+    pub motion: Motion,
+    /// The limit the paper's trajectory would pass (only for [`MotionRequest::Paper`]).
+    pub warning: Option<MotionError>,
 }
 
 /// Builds the control law for joints `joints` with the gains of `tuning`.
@@ -789,8 +818,14 @@ pub fn run_controller(
             let n = cycle.dof();
             let m = opts
                 .motion
-                .resolve(cycle.model(), &st.q[..n])
+                .resolve(cycle.model(), &st.q[..n], opts.duration_s)
                 .with_context(|| format!("arm {:?}: refusing the motion", opts.arm))?;
+            if let Some(w) = &m.warning {
+                crate::errln!(
+                    "control: warning: {w}; running it as the paper does, the drives' limits stop the arm there"
+                );
+            }
+            let m = m.motion;
             crate::errln!(
                 "control: motion checked against the records' limits ({:.3} s)",
                 m.duration_s()

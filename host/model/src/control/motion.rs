@@ -383,12 +383,19 @@ pub fn check_start(table: &SplineTable, q: &[f64]) -> Result<(), MotionError> {
     Ok(())
 }
 
-/// Walks `motion` from `q0` every [`CHECK_STEP_S`] up to its duration (the paper's trajectory:
-/// one 20 s period) and refuses the first sample beyond a record limit: position outside
+/// Walks `motion` from `q0` every [`CHECK_STEP_S`] up to its duration and refuses the first
+/// sample beyond a record limit. The paper's trajectory has no end: it is walked for one 20 s
+/// period, or up to `horizon_s` if that is shorter (the controller stops then); a move or a
+/// table is always walked whole (its end is what was asked for). The limits: position outside
 /// `[lower, upper]`, `|q̇_d|` above the velocity limit, or the torque the model needs
 /// (`M q̈_d + C q̇_d + g` plus the nominal friction `β_v q̇_d + β_c sign q̇_d`) above the torque
 /// limit. Joints numbered from 1. Allocates (not a real-time path).
-pub fn check_limits(model: &Model, motion: &Motion, q0: &[f64]) -> Result<(), MotionError> {
+pub fn check_limits(
+    model: &Model,
+    motion: &Motion,
+    q0: &[f64],
+    horizon_s: Option<f64>,
+) -> Result<(), MotionError> {
     let n = model.dof();
     let what = match motion {
         Motion::Paper(_) => "the paper's trajectory",
@@ -415,9 +422,13 @@ pub fn check_limits(model: &Model, motion: &Motion, q0: &[f64]) -> Result<(), Mo
     let mut ws = Workspace::new(model);
     let (mut q, mut dq, mut ddq, mut tau) =
         (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    let steps = (motion.duration_s() / CHECK_STEP_S).ceil() as usize;
+    let end = match (motion, horizon_s) {
+        (Motion::Paper(_), Some(h)) => h.min(motion.duration_s()),
+        _ => motion.duration_s(),
+    };
+    let steps = (end / CHECK_STEP_S).ceil() as usize;
     for k in 0..=steps {
-        let t = (k as f64 * CHECK_STEP_S).min(motion.duration_s());
+        let t = (k as f64 * CHECK_STEP_S).min(end);
         motion.sample(t, q0, &mut q, &mut dq, &mut ddq);
         crate::rnea::rnea(model, &mut ws, &q, &dq, &ddq, &mut tau);
         let at = || match motion {
