@@ -297,7 +297,12 @@ fn python_canopen_over_socketcan_reads_identity_and_record_of_every_node() {
         .args([
             script,
             bin(),
-            &modules(),
+            // The script reads the module names from the file itself: the repo's copy of the
+            // bundled file (equal to it, `modrob-records` tests), not the bundled name.
+            concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../data/modules/schunk-lwa4p.toml"
+            ),
             "I",
             dir.0.to_str().unwrap(),
             "--socketcan",
