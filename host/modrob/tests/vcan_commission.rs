@@ -26,23 +26,7 @@ use serde_json::Value;
 
 #[path = "support/procs.rs"]
 mod procs;
-use procs::{Proc, modules, serial};
-
-/// The interface to use, or `None` (test skipped, said on stderr) without `MODROB_VCAN`.
-/// Panics when the variable names an interface that does not exist.
-fn vcan(test: &str) -> Option<String> {
-    let Ok(iface) = std::env::var("MODROB_VCAN") else {
-        eprintln!(
-            "SKIPPED {test}: no kernel CAN interface (set MODROB_VCAN=vcan0, or run through scripts/vcan-guest)"
-        );
-        return None;
-    };
-    assert!(
-        std::path::Path::new("/sys/class/net").join(&iface).exists(),
-        "MODROB_VCAN={iface}, but there is no such interface"
-    );
-    Some(iface)
-}
+use procs::{Proc, modules, serial, vcan};
 
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_modrob")

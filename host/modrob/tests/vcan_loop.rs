@@ -12,21 +12,7 @@ use std::time::Duration;
 
 #[path = "support/procs.rs"]
 mod procs;
-use procs::{Proc, modules, serial};
-
-fn vcan(test: &str) -> Option<String> {
-    let Ok(iface) = std::env::var("MODROB_VCAN") else {
-        eprintln!(
-            "SKIPPED {test}: no kernel CAN interface (set MODROB_VCAN=vcan0, or run through scripts/vcan-guest)"
-        );
-        return None;
-    };
-    assert!(
-        std::path::Path::new("/sys/class/net").join(&iface).exists(),
-        "MODROB_VCAN={iface}, but there is no such interface"
-    );
-    Some(iface)
-}
+use procs::{Proc, modules, serial, vcan};
 
 /// `modrob bus` limits that ride out stalls of a loaded machine (as in `rt_can.rs`).
 const TOLERANT: [&str; 6] = [

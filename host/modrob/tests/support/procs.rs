@@ -171,3 +171,19 @@ pub fn observe_state(arm: &str, timeout: Duration) -> modrob_rt::payload::JointS
         std::thread::sleep(Duration::from_millis(2));
     }
 }
+
+/// The interface to use, or `None` (test skipped, said on stderr) without `MODROB_VCAN`.
+/// Panics when the variable names an interface that does not exist.
+pub fn vcan(test: &str) -> Option<String> {
+    let Ok(iface) = std::env::var("MODROB_VCAN") else {
+        eprintln!(
+            "SKIPPED {test}: no kernel CAN interface (set MODROB_VCAN=vcan0, or run through scripts/vcan-guest)"
+        );
+        return None;
+    };
+    assert!(
+        std::path::Path::new("/sys/class/net").join(&iface).exists(),
+        "MODROB_VCAN={iface}, but there is no such interface"
+    );
+    Some(iface)
+}
