@@ -9,9 +9,9 @@
 //! | record fails validation | refused: `Invalid`, names node, serial, field |
 //! | duplicate serial | refused: `DuplicateSerial`, names both nodes |
 //! | chain line stuck high (behind the base, or further out) | refused: `SeveralEnabled`, names the position |
-//! | a second module enabled while one is in configuration, answering late (its answer waits behind the record upload) | refused: `SeveralEnabled`, names the position (decided by arbitration order, or by waiting) |
+//! | a second module taking the same node-ID, answering the serial read late (150 µs, 3 ms: during the record upload), also with an EMCY at every block end | refused: `SeveralEnabled`, names the position and both serials |
 //! | chain line stuck low, `expected_modules` set | refused: `Missing` (chain ends at the last node before the line) |
-//! | node power-cycles during the upload | restart of the whole sequence, commissioned on attempt 2 |
+//! | node power-cycles during the upload | restart of the whole sequence (the modules behind it kept their node-IDs: un-configure rounds), commissioned on attempt 2 |
 //! | host bus-off | refused: `Bus { BusOff }` in the phase it happened |
 //!
 //! In every refusal there is no model (the function returns only the error).
@@ -20,7 +20,6 @@ mod sim_common;
 
 use embedded_can::nb::Can as _;
 use modrob_canopen::bus::{BusError, CanBus};
-use modrob_canopen::commission::addressing::AddressingError;
 use modrob_canopen::commission::{CommissionError, CommissionOptions, Phase, commission};
 use modrob_lab::sim_bus::SimBus;
 use protocol::cob::{self, NodeId};
@@ -275,10 +274,7 @@ fn chain_line_stuck_high_is_refused() {
     asm.chain_lines()[5].set_stuck(Some(Stuck::High));
     let e = commission(&mut asm, &opts()).unwrap_err();
     assert!(
-        matches!(
-            e,
-            CommissionError::Addressing(AddressingError::SeveralEnabled { position: 1, .. })
-        ),
+        matches!(e, CommissionError::SeveralEnabled { position: 1, .. }),
         "{e}"
     );
     assert!(e.to_string().contains("stuck high"), "{e}");
@@ -293,10 +289,7 @@ fn chain_line_stuck_high_behind_the_base_is_refused() {
     asm.chain_lines()[1].set_stuck(Some(Stuck::High));
     let e = commission(&mut asm, &opts()).unwrap_err();
     assert!(
-        matches!(
-            e,
-            CommissionError::Addressing(AddressingError::SeveralEnabled { position: 1, .. })
-        ),
+        matches!(e, CommissionError::SeveralEnabled { position: 1, .. }),
         "{e}"
     );
 }
@@ -394,14 +387,16 @@ fn host_bus_off_is_reported_with_the_phase() {
     );
 }
 
-/// An unconfigured module that becomes enabled the moment node-ID `arm_on` is configured (its
-/// chain input shorted high then) and answers every Fastscan reset probe `delay` after it — a
-/// slow slave, but within the LSS window as the protocol requires. With `emcy_at_end` it also
-/// sends a high-priority frame (an EMCY, COB-ID 0x08F) the moment a module ends a block upload,
-/// so that the master's end response loses arbitration to it.
+/// A second module enabled with module `arm_on` (its chain input shorted high the moment
+/// node-ID `arm_on` is configured): it takes node-ID `arm_on` too and answers the serial read
+/// of that node (0x1018:4) with its own serial, `delay` after the request — a slow slave,
+/// whose answer arrives after the real module's, while node `arm_on`'s record upload runs.
+/// With `emcy_at_end` it also sends a high-priority frame (an EMCY, COB-ID 0x08F) the moment a
+/// module ends a block upload, so that the master's end response loses arbitration to it.
 struct LateAnswerer {
     port: SimCanPort,
     arm_on: u8,
+    serial: u32,
     delay: Duration,
     emcy_at_end: bool,
     armed: bool,
@@ -410,6 +405,7 @@ struct LateAnswerer {
 
 impl Device for LateAnswerer {
     fn poll(&mut self, now: Instant, _ctx: &mut DeviceCtx<'_>) -> Option<Instant> {
+        let rx = 0x600 + u16::from(self.arm_on);
         while let Ok(f) = self.port.receive() {
             let block_end = f.cob_id().is_some_and(|id| (0x581..=0x5FF).contains(&id))
                 && f.payload()[0] & 0xE3 == 0xC1;
@@ -417,19 +413,24 @@ impl Device for LateAnswerer {
                 let e = CanFrame::new_standard(0x08F, &[0x00, 0x50, 0x01, 0, 0, 0, 0, 0]).unwrap();
                 let _ = self.port.transmit(&e);
             }
-            if f.cob_id() != Some(cob::LSS_MASTER_TO_SLAVE) {
-                continue;
-            }
             let p = f.payload();
-            if p[0] == 0x11 && p[1] == self.arm_on {
+            if f.cob_id() == Some(cob::LSS_MASTER_TO_SLAVE)
+                && p.len() == 8
+                && p[0] == 0x11
+                && p[1] == self.arm_on
+            {
                 self.armed = true;
-            } else if self.armed && p[0] == 0x51 && p[5] == 0x80 {
+            } else if self.armed && f.cob_id() == Some(rx) && p[..4] == [0x40, 0x18, 0x10, 0x04] {
                 self.due.push(now + self.delay);
             }
         }
         while self.due.first().is_some_and(|t| *t <= now) {
-            let f = CanFrame::new_standard(cob::LSS_SLAVE_TO_MASTER, &[0x4F, 0, 0, 0, 0, 0, 0, 0])
-                .unwrap();
+            let s = self.serial.to_le_bytes();
+            let f = CanFrame::new_standard(
+                0x580 + u16::from(self.arm_on),
+                &[0x43, 0x18, 0x10, 0x04, s[0], s[1], s[2], s[3]],
+            )
+            .unwrap();
             if self.port.transmit(&f).is_err() {
                 break;
             }
@@ -440,10 +441,10 @@ impl Device for LateAnswerer {
 }
 
 #[test]
-fn a_late_answer_to_the_stuck_high_probe_behind_an_upload_is_found() {
-    for (by_arbitration, emcy_at_end) in [(true, false), (false, false), (true, true)] {
+fn a_late_second_module_at_one_position_is_found() {
+    for (delay_us, emcy_at_end) in [(150, false), (3000, false), (150, true)] {
         let mut asm = asm_with(AssemblyOptions::default());
-        let port = {
+        {
             let world = asm.client().world_mut();
             let port = world.attach_port(NodeConfig::named("late"));
             let node = port.node();
@@ -451,68 +452,31 @@ fn a_late_answer_to_the_stuck_high_probe_behind_an_upload_is_found() {
                 Box::new(LateAnswerer {
                     port: port.clone(),
                     arm_on: 3,
-                    delay: Duration::from_micros(150),
+                    serial: 4242,
+                    delay: Duration::from_micros(delay_us),
                     emcy_at_end,
                     armed: false,
                     due: Vec::new(),
                 }),
                 Some(node),
             );
-            port
-        };
-        asm.client().world().bus().borrow_mut().enable_trace();
-        let mut o = opts();
-        o.lss.decide_by_arbitration = by_arbitration;
-        assert!(o.lss.window > Duration::from_micros(150));
-        let e = commission(&mut asm, &o).unwrap_err();
-        assert!(
-            matches!(
-                e,
-                CommissionError::Addressing(AddressingError::SeveralEnabled {
-                    position: 3,
-                    serial: 1007
-                })
-            ),
-            "by arbitration {by_arbitration}, EMCY {emcy_at_end}: {e}"
-        );
-        // Let whatever the master had queued go out.
-        let later = asm.now() + Duration::from_millis(1);
-        asm.client().advance_until(later);
-        // The late answer really waited behind the upload of node 3's record: it followed the
-        // block upload's end response (0x603 0xA1).
-        let trace = asm.client().world().bus().borrow_mut().take_trace();
-        let k = trace
-            .iter()
-            .position(|t| {
-                t.from == port.node() && t.frame.cob_id() == Some(cob::LSS_SLAVE_TO_MASTER)
-            })
-            .expect("the late module answered");
-        if emcy_at_end {
-            // The EMCY went first, the end response after it.
-            assert_eq!(
-                trace[k - 2].frame.cob_id(),
-                Some(0x08F),
-                "{:?}",
-                trace[k - 2]
-            );
         }
-        assert_eq!(
-            trace[k - 1].frame.cob_id(),
-            Some(0x603),
-            "{:?}",
-            trace[k - 1]
-        );
-        assert_eq!(trace[k - 1].frame.payload()[0], 0xA1);
-        let gap = trace[k].time - trace[k - 1].time;
-        assert!(gap < Duration::from_micros(140), "{gap:?}");
-        // By arbitration, the master had queued the next reset probe right after the end
-        // response (no idle wait; the late answer won arbitration against it and decided the
-        // check); waiting, it had queued nothing.
-        let next = trace.get(k + 1).map(|t| &t.frame);
-        let probe = next.is_some_and(|f| {
-            f.cob_id() == Some(cob::LSS_MASTER_TO_SLAVE)
-                && f.payload()[..6] == [0x51, 0, 0, 0, 0, 0x80]
-        });
-        assert_eq!(probe, by_arbitration, "{next:?}");
+        let e = commission(&mut asm, &opts()).unwrap_err();
+        match &e {
+            CommissionError::SeveralEnabled {
+                position: 3,
+                serials,
+            } => {
+                let mut s = *serials;
+                s.sort_unstable();
+                assert_eq!(
+                    s,
+                    [1007, 4242],
+                    "delay {delay_us} µs, EMCY {emcy_at_end}: {e}"
+                );
+            }
+            _ => panic!("delay {delay_us} µs, EMCY {emcy_at_end}: {e}"),
+        }
+        assert!(e.to_string().contains("stuck high"), "{e}");
     }
 }

@@ -192,6 +192,8 @@ pub enum Error {
         node: NodeId,
         /// Serial from 0x1018:4.
         serial: u32,
+        /// Bytes received.
+        len: usize,
         /// Why.
         error: DecodeError,
     },
@@ -679,6 +681,24 @@ impl<const N: usize> Master<N> {
         self.fail(Error::Aborted);
     }
 
+    /// Is the master assigning node-IDs (reset, chain walk, un-configure rounds, Fastscan)?
+    /// After that only uploads (or, in [`Master::configure`], downloads) are running.
+    pub fn is_addressing(&self) -> bool {
+        matches!(
+            self.state,
+            State::Configure { .. }
+                | State::Probe { .. }
+                | State::StaleCheck { .. }
+                | State::Scan { .. }
+                | State::OrderedConfigure { .. }
+        )
+    }
+
+    /// Is [`Master::configure`] running?
+    pub fn is_configuring(&self) -> bool {
+        matches!(self.state, State::Configuring { .. })
+    }
+
     /// Is commissioning (or the configuration) running?
     pub fn is_busy(&self) -> bool {
         !matches!(self.state, State::Idle | State::Done | State::Failed)
@@ -1081,6 +1101,7 @@ impl<const N: usize> Master<N> {
                         return self.fail(Error::RecordDecode {
                             node,
                             serial,
+                            len,
                             error,
                         });
                     }

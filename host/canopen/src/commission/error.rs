@@ -5,7 +5,6 @@ use std::fmt;
 use protocol::record::{DecodeError, ValidationError};
 use protocol::sdo::AbortCode;
 
-use super::addressing::{AddressingError, Assigned};
 use super::sdo::SdoFailure;
 use crate::bus::BusError;
 use modrob_model::SynthesisError;
@@ -52,9 +51,61 @@ pub enum CommissionError {
         /// Cause.
         source: BusError,
     },
-    /// LSS addressing failed.
-    #[error("addressing: {0}")]
-    Addressing(AddressingError),
+    /// Two modules took node-ID `position` at once: their serials differ (0x1018:4 answered
+    /// twice). A chain line is stuck high, or two modules share one enable line.
+    #[error(
+        "addressing: two modules took node-ID {position} at once (serials {} and {}): the chain line into one of them is stuck high, or two modules share an enable line",
+        serials[0], serials[1]
+    )]
+    SeveralEnabled {
+        /// The chain position both took.
+        position: u8,
+        /// The two serials.
+        serials: [u32; 2],
+    },
+    /// Modules kept node-IDs from before behind position `position` and no un-configure
+    /// reaches them.
+    #[error(
+        "addressing: the chain stops at position {position}, but {count} module(s) behind it kept node-IDs from before (lowest {first}) that no LSS un-configure reaches: the chain line into position {position} is stuck low or broken"
+    )]
+    Unreachable {
+        /// First chain position no module took.
+        position: u8,
+        /// Lowest node-ID still configured.
+        first: u8,
+        /// Number of node-IDs still configured.
+        count: u8,
+    },
+    /// Ordered mode: a module not in the given order answered.
+    #[error(
+        "addressing: a module with serial {serial} answered Fastscan but is not in the given order (left unconfigured)"
+    )]
+    NotInOrder {
+        /// Its serial.
+        serial: u32,
+    },
+    /// Ordered mode: Fastscan lost its module at every attempt.
+    #[error(
+        "addressing: Fastscan for position {position} lost its module's answers at every attempt (module unplugged, or the bus is disturbed)"
+    )]
+    FastscanLost {
+        /// Modules configured so far + 1.
+        position: u8,
+    },
+    /// More modules answered than the host handles.
+    #[error("addressing: more than {capacity} modules answered")]
+    TooMany {
+        /// The limit.
+        capacity: usize,
+    },
+    /// The serial 0x1018:4 was not a 4-byte value.
+    #[error("addressing: node {node}: the serial 0x1018:4 has {len} byte(s), not 4")]
+    BadSerial {
+        /// Node.
+        node: u8,
+        /// Bytes received.
+        len: usize,
+    },
     /// Nobody answered LSS.
     #[error(
         "addressing: no unconfigured module answered LSS (nothing connected, no power, or the chain line into the first module is stuck low)"
@@ -104,14 +155,6 @@ pub enum CommissionError {
         /// The two nodes.
         nodes: (u8, u8),
     },
-    /// An addressed node sent no boot-up.
-    #[error("boot-up: node {node} (serial {serial}) got its node-ID but sent no boot-up")]
-    NoBootUp {
-        /// Node.
-        node: u8,
-        /// Serial.
-        serial: u32,
-    },
     /// An SDO transfer failed.
     #[error("{phase}: node {node} (serial {serial}), object {index:#06x}:{sub}: {failure}")]
     Sdo {
@@ -152,17 +195,17 @@ pub enum CommissionError {
         /// Cause (module, field, reason).
         error: ValidationError,
     },
-    /// The record's identity differs from the module's LSS address.
+    /// The record's identity differs from the module's 0x1018 identity.
     #[error(
-        "record upload: node {node}: record identity {record} differs from the module's LSS address {lss} (vendor/product/revision/serial)"
+        "record upload: node {node}: the record's serial {record_serial} differs from the module's 0x1018:4 serial {object_serial}"
     )]
     IdentityMismatch {
         /// Node.
         node: u8,
-        /// LSS address.
-        lss: String,
-        /// Record identity.
-        record: String,
+        /// Serial from 0x1018:4.
+        object_serial: u32,
+        /// Serial in the record.
+        record_serial: u32,
     },
     /// A node reset (boot-up) after it was addressed.
     #[error(
@@ -189,38 +232,13 @@ fn bus_message(e: &BusError) -> String {
 }
 
 impl CommissionError {
-    pub(crate) fn from_addressing(e: AddressingError) -> Self {
-        match e {
-            AddressingError::Bus(source) => CommissionError::Bus {
-                phase: Phase::Addressing,
-                source,
-            },
-            e => CommissionError::Addressing(e),
-        }
-    }
-
-    pub(crate) fn sdo(phase: Phase, a: &Assigned, index: u16, sub: u8, e: SdoFailure) -> Self {
-        match e {
-            SdoFailure::Bus(source) => CommissionError::Bus { phase, source },
-            failure => CommissionError::Sdo {
-                phase,
-                node: a.node.get(),
-                serial: a.address.serial,
-                index,
-                sub,
-                failure,
-            },
-        }
-    }
-
     /// Whether restarting the whole sequence can cure it: a node that reset, a module lost
-    /// during Fastscan, a missing boot-up, an SDO timeout (a module that rebooted unconfigured).
+    /// during Fastscan, an SDO timeout (a module that rebooted unconfigured).
     pub fn is_retryable(&self) -> bool {
         matches!(
             self,
             CommissionError::NodeReset { .. }
-                | CommissionError::NoBootUp { .. }
-                | CommissionError::Addressing(AddressingError::Lost { .. })
+                | CommissionError::FastscanLost { .. }
                 | CommissionError::Sdo {
                     failure: SdoFailure::Local {
                         code: AbortCode::Timeout,
@@ -234,7 +252,7 @@ impl CommissionError {
     /// The node the error is about, if one.
     pub fn node(&self) -> Option<u8> {
         match self {
-            CommissionError::NoBootUp { node, .. }
+            CommissionError::BadSerial { node, .. }
             | CommissionError::Sdo { node, .. }
             | CommissionError::Record { node, .. }
             | CommissionError::Invalid { node, .. }

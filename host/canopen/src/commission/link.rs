@@ -1,5 +1,9 @@
-//! The commissioning master's view of the bus: a [`CanBus`] plus frame counting, host-CPU
-//! accounting and the bookkeeping of frames no exchange asked for (boot-ups, heartbeats).
+//! A blocking view of the bus: a [`CanBus`] plus frame counting, host-CPU accounting and the
+//! bookkeeping of frames no exchange asked for (boot-ups, heartbeats).
+//!
+//! Commissioning no longer uses it (it is a pump over `protocol::master`, see [`super::pump`]);
+//! used by `cyclic/` (configuration, SDO), `watch`, `modrob-update`, the swarm and `modrob bus`
+//! until those are moved onto the sans-IO master as well (issue 15).
 //!
 //! **Every wait is bounded and interruptible.** [`Link::recv`] waits in slices of at most
 //! [`STOP_SLICE`] (bus clock) and between slices checks the stop flag ([`Link::set_stop`]: a
@@ -90,9 +94,6 @@ pub struct Link<'a, B: CanBus + ?Sized> {
     pub sent: u64,
     /// Frames received by the host.
     pub received: u64,
-    /// LSS *identify slave* answers (0x7E4, 0x4F) received so far — lets an exchange that ran
-    /// while an LSS probe was outstanding see whether the probe was answered.
-    pub identify_answers: u64,
     /// Frames received that were not LSS answers (0x7E4): what else the bus carried — a busy
     /// bus or a flooding node explains LSS answers that never came.
     pub foreign: u64,
@@ -119,7 +120,6 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
             bus,
             sent: 0,
             received: 0,
-            identify_answers: 0,
             foreign: 0,
             foreign_ids: Vec::with_capacity(FOREIGN_IDS),
             io_cpu: StdDuration::ZERO,
@@ -261,9 +261,6 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
             }
         }
         let Some(id) = f.cob_id() else { return };
-        if id == cob::LSS_SLAVE_TO_MASTER && f.payload().first() == Some(&0x4F) {
-            self.identify_answers += 1;
-        }
         if let Cob::Heartbeat(node) = Cob::classify(id)
             && let [state] = f.payload()
         {

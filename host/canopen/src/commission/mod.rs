@@ -1,55 +1,41 @@
 //! The host's commissioning service: from power-up to a validated model, over any [`CanBus`].
 //!
-//! [`commission`] runs the CANopen master sequence:
+//! [`commission`] is a thin [`pump`] over the one sans-IO CANopen master,
+//! `protocol::master::Master` (read its module docs for the protocol: reset, chain-order
+//! addressing by LSS rule 5 without an identity scan, the un-configure rounds for modules that
+//! kept a node-ID, the stuck-high check, the concurrent serial reads and record uploads, the
+//! ordered mode without chain lines). What this module adds is about the host:
 //!
-//! 1. **reset** — NMT *reset communication* to all nodes, the global LSS un-configure queued
-//!    right behind it (switch state global, node-ID 0xFF, switch to waiting: the firmware keeps
-//!    a module in LSS configuration state reachable until it leaves it, so the un-configure is
-//!    not lost to the enable lines dropping on the same frame); nodes that had a node-ID boot up;
-//!    if any did, a second reset communication shows who still has one — a module behind an
-//!    unconfigured one, unreachable for LSS until the scan has enabled it: the round is repeated
-//!    after the scan (a repeated round un-configures the remaining ones one by one by LSS
-//!    address read from 0x1018, most distal first, for firmware without the latch), with the
-//!    addresses found as first guesses;
-//! 2. **addressing** — chain-order addressing
-//!    ([`addressing::chain_scan`]: node-ID k = k-th module from the base; the base module's
-//!    address read with the LSS inquire services — only its serial when known modules are
-//!    given — every further one by Fastscan with guesses, ordered by what the host knows:
-//!    [`LssTiming::known`], [`LssTiming::expected`]) or,
-//!    without chain lines, Fastscan with the order given by the user as a list of serials
-//!    ([`addressing::ordered_scan`]); the LSS address *is* the module's 0x1018 identity (CiA 305),
-//!    so identities need no extra SDO reads;
-//! 3. **boot-up** — every addressed node must send its NMT boot-up (a second one means it reset);
-//! 4. **upload** — block upload of every record (0x2000; the SDO client falls back to segmented
-//!    when a module refuses block transfer), then decode (version, CRC-32), validate, and check
-//!    the record's identity against the LSS address. In chain mode each record is uploaded
-//!    during the scan, right after its module booted, while the stuck-high probe of that
-//!    position is outstanding — the probe's window would otherwise be idle bus time (the
-//!    `Timing` phases report that time as upload time);
-//! 5. **synthesis** — [`Model::from_validated`] (paper §III);
-//! 6. **configure** — heartbeat producer time (0x1017) and, if asked, the consumer time of the
-//!    host's heartbeat (0x1016:1) on every module. The PDO mappings are left at the firmware
-//!    defaults, which already are the mapping the real-time loop uses (RPDO1 = the torque group
-//!    frame of `protocol::pdo`, TPDO1 = position + velocity).
+//! 1. **options → master settings** ([`CommissionOptions`]: [`LssTiming`], SDO settings, the
+//!    order of [`Addressing::Ordered`]);
+//! 2. **total time bounds** per phase ([`PhaseTimeouts`], bus clock, enforced by the pump's
+//!    `check` whatever the bus carries): the addressing (reset included) and every node's
+//!    record upload (counted from its assignment) and the configuration; exceeding one is
+//!    [`CommissionError::Bus`] with [`BusError::Bound`] naming the phase and the node; with
+//!    [`CommissionOptions::stop`] set (the CLI passes its SIGINT/SIGTERM flag) every wait ends
+//!    within [`link::STOP_SLICE`] of a signal;
+//! 3. **the host's checks** of what the master found: the number of modules expected, serials
+//!    unique;
+//! 4. **synthesis** — [`Model::from_validated`] (paper §III) — and only then
+//! 5. **configure** — [`protocol::master::Master::configure`]: heartbeat producer time
+//!    (0x1017) and, if asked, the consumer time of the host's heartbeat (0x1016:1) on every
+//!    module. The PDO mappings are left at the firmware defaults, which already are the mapping
+//!    the real-time loop uses (RPDO1 = the torque group frame of `protocol::pdo`, TPDO1 =
+//!    position + velocity);
+//! 6. **restarts** ([`CommissionOptions::attempts`]) for the faults a restart can cure: a node
+//!    that reset, an SDO timeout (a module that rebooted unconfigured), a Fastscan that lost its
+//!    module.
 //!
-//! Every wait has a timeout and every exchange bounded retries (LSS: [`LssTiming`], SDO:
-//! `protocol::sdo::client::ClientConfig`, the whole sequence: [`CommissionOptions::attempts`] for
-//! the faults a restart can cure — a node that reset, a module lost during Fastscan, a missing
-//! boot-up). On top of that **every phase has a total time bound** ([`PhaseTimeouts`], bus
-//! clock; scaled to the number of modules), enforced by the [`Link`] whatever the bus carries —
-//! a flood of frames cannot keep a phase alive — and exceeding it is an error naming the phase
-//! and the node ([`link::Bound`]); with [`CommissionOptions::stop`] set (the CLI passes its
-//! SIGINT/SIGTERM flag) every wait ends within [`link::STOP_SLICE`] of a signal. Errors ([`CommissionError`]) name the node, the serial when known, and the phase.
+//! Errors ([`CommissionError`]) name the node, the serial when known, and the phase.
 //! **Nothing half-applied:** a [`Commissioned`] (with its model) exists only if every record
-//! decoded, validated and synthesized.
+//! decoded, validated and synthesized; the heartbeat objects are written after synthesis.
 //!
 //! [`watch`] then supervises the assembly (heartbeats, boot-ups, a periodic "anybody new?" LSS
 //! probe) and re-commissions after a module was added, removed or swapped.
 
-pub mod addressing;
-pub mod bound;
 mod error;
 pub mod link;
+pub mod pump;
 pub mod report;
 pub mod sdo;
 pub mod watch;
@@ -57,18 +43,22 @@ pub mod watch;
 use std::time::Instant as WallInstant;
 
 use protocol::cob::NodeId;
-use protocol::profile;
-use protocol::record::{self, MAX_ENCODED_LEN, ModuleKind, ModuleRecord, ValidatedRecord};
-use protocol::sdo::client::{ClientConfig, Mode};
-use protocol::time::Duration;
+use protocol::master::{self, Config, Event, Heartbeats, Master};
+use protocol::record::{self, ModuleKind, ModuleRecord, ValidatedRecord};
+use protocol::sdo::client::ClientConfig;
+use protocol::time::{Duration, Instant};
+use protocol::wire::lss::LssAddress;
 
-pub use addressing::{Assigned, LssTiming};
 pub use error::{CommissionError, Phase};
 pub use link::{Link, StopFlag};
 pub use watch::{Change, WatchOptions, WatchOutcome, watch};
 
-use crate::bus::CanBus;
+use crate::bus::{BusError, CanBus};
 use modrob_model::{Model, SynthesisOptions};
+use pump::{Pump, PumpError};
+
+/// Modules one commissioning handles at most (a CANopen bus has 127 node-IDs).
+pub const MAX_MODULES: usize = 127;
 
 /// How node-IDs are assigned.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -77,6 +67,27 @@ pub enum Addressing {
     Chain,
     /// No chain lines: Fastscan, node-ID k for the k-th serial of this list (base first).
     Ordered(Vec<u32>),
+}
+
+/// LSS settings of the master.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LssTiming {
+    /// One Fastscan probe window in ordered mode, and the window of the watch's "anybody new?"
+    /// probe. Must cover the probe's and the answer's frame time and the slave's latency.
+    pub window: Duration,
+    /// Longest wait for the confirmation of *configure node-ID* (the master's
+    /// `Config::lss_timeout`; it must cover the queueing behind record uploads: an LSS frame
+    /// loses arbitration to every SDO frame), and the boot-up window of an un-configure round.
+    pub confirm_timeout: Duration,
+    /// *Configure node-ID* repeats for a position whose probe failed, and Fastscan repeats.
+    pub retries: u8,
+    /// Addresses of known modules (e.g. every module of a characterization file). The master
+    /// needs no knowledge to find the chain; this is kept for reports (which known module sits
+    /// where).
+    pub known: Vec<LssAddress>,
+    /// The address each position had before or is intended to have (index 0 = node 1); for
+    /// reports only, like `known`.
+    pub expected: Vec<LssAddress>,
 }
 
 /// Options of [`commission`].
@@ -90,8 +101,8 @@ pub struct CommissionOptions {
     pub lss: LssTiming,
     /// SDO client settings (timeout per frame, retries, block size).
     pub sdo: ClientConfig,
-    /// Wait for boot-ups after addressing.
-    pub boot_up_timeout: Duration,
+    /// Record uploads running at once (≥ 1).
+    pub concurrent_uploads: u8,
     /// Heartbeat producer period written to every module's 0x1017 (`None`: left as is).
     pub heartbeat_period: Option<Duration>,
     /// The host's heartbeat as every module's consumer entry 0x1016:1 (host node-ID, timeout).
@@ -167,7 +178,8 @@ impl PhaseTimeouts {
 }
 
 impl CommissionOptions {
-    /// For a real bus (SocketCAN, socketcand): LSS windows of 10 ms, SDO timeout 100 ms.
+    /// For a real bus (SocketCAN, socketcand): confirmation timeout 50 ms, Fastscan/probe
+    /// window 10 ms, SDO timeout 100 ms, heartbeats every 100 ms.
     pub fn real_bus() -> Self {
         CommissionOptions {
             addressing: Addressing::Chain,
@@ -175,14 +187,9 @@ impl CommissionOptions {
             lss: LssTiming {
                 window: Duration::from_millis(10),
                 confirm_timeout: Duration::from_millis(50),
-                settle: Duration::from_millis(2),
-                retries: 2,
-                verify_single_enabled: true,
+                retries: 1,
                 known: Vec::new(),
-                fast: true,
-                inquire_first: true,
                 expected: Vec::new(),
-                decide_by_arbitration: false,
             },
             sdo: ClientConfig {
                 timeout: Duration::from_millis(100),
@@ -190,7 +197,7 @@ impl CommissionOptions {
                 blksize: 127,
                 crc: true,
             },
-            boot_up_timeout: Duration::from_millis(200),
+            concurrent_uploads: 127,
             heartbeat_period: Some(Duration::from_millis(100)),
             host_heartbeat: None,
             attempts: 2,
@@ -201,23 +208,17 @@ impl CommissionOptions {
     }
 
     /// For the in-process simulated bus at 1 Mbit/s (virtual time; the simulated firmware
-    /// answers an LSS request the moment it has received it): LSS window 200 µs after the probe
-    /// is estimated to be sent (one worst-case 8-byte answer = 135 µs + 65 µs for a slave's
-    /// latency; a frame that takes the bus first extends the window), stuck-high probes decided
-    /// by arbitration order, SDO timeout 5 ms.
+    /// answers the moment it has received a frame): confirmation timeout 20 ms (a *configure
+    /// node-ID* may wait behind a whole block of another module's record upload, 127 segments
+    /// ≈ 14 ms), Fastscan/probe window 5 ms, SDO timeout 5 ms.
     pub fn virtual_time() -> Self {
         CommissionOptions {
             lss: LssTiming {
-                window: Duration::from_micros(200),
-                confirm_timeout: Duration::from_millis(2),
-                settle: Duration::ZERO,
-                retries: 2,
-                verify_single_enabled: true,
+                window: Duration::from_millis(5),
+                confirm_timeout: Duration::from_millis(20),
+                retries: 1,
                 known: Vec::new(),
-                fast: true,
-                inquire_first: true,
                 expected: Vec::new(),
-                decide_by_arbitration: true,
             },
             sdo: ClientConfig {
                 timeout: Duration::from_millis(5),
@@ -225,9 +226,29 @@ impl CommissionOptions {
                 blksize: 127,
                 crc: true,
             },
-            boot_up_timeout: Duration::from_millis(5),
             timeouts: PhaseTimeouts::virtual_time(),
             ..Self::real_bus()
+        }
+    }
+
+    /// The master's settings.
+    fn master_config(&self, total: Duration) -> Config {
+        Config {
+            lss_timeout: match self.addressing {
+                Addressing::Chain => self.lss.confirm_timeout,
+                Addressing::Ordered(_) => self.lss.window,
+            },
+            lss_retries: self.lss.retries,
+            sdo: self.sdo,
+            // Ordered mode starts every upload at once when the addressing ended; with all of
+            // them competing, the highest node-IDs starve behind the lower COB-IDs longer than
+            // an SDO timeout of the simulated bus. Two at a time keeps the bus full.
+            concurrent_uploads: match self.addressing {
+                Addressing::Chain => self.concurrent_uploads.max(1),
+                Addressing::Ordered(_) => self.concurrent_uploads.clamp(1, 2),
+            },
+            total_timeout: total,
+            boot_window: self.lss.confirm_timeout,
         }
     }
 }
@@ -251,11 +272,11 @@ pub struct ModuleInfo {
     pub kind: ModuleKind,
     /// Version byte of the served record.
     pub record_version: u8,
-    /// Vendor id (0x1018:1).
+    /// Vendor id (0x1018:1, from the record's identity).
     pub vendor_id: u32,
-    /// Product code (0x1018:2).
+    /// Product code (0x1018:2, from the record's identity).
     pub product_code: u32,
-    /// Revision (0x1018:3).
+    /// Revision (0x1018:3, from the record's identity).
     pub revision: u32,
     /// Encoded record length, bytes.
     pub record_len: usize,
@@ -267,6 +288,8 @@ pub struct Timing {
     /// Bus time from the first frame of the successful attempt to the end, ms (virtual time on the
     /// simulated bus).
     pub bus_ms: f64,
+    /// Bus time from the NMT reset of the successful attempt to the last record in, ms.
+    pub last_record_ms: f64,
     /// Frames sent and received by the host in the successful attempt.
     pub frames: u64,
     /// Wall-clock time of the whole call, ms.
@@ -274,7 +297,9 @@ pub struct Timing {
     /// Host CPU time of the successful attempt, ms, excluding time inside the bus backend (which,
     /// for the simulated bus, runs the simulated modules). Synthesis included.
     pub cpu_ms: f64,
-    /// Bus time per phase, ms, in order: reset, addressing, boot-up, upload, synthesis, configure.
+    /// Bus time per phase, ms, in order: reset (until the first assignment), addressing (until
+    /// the last assignment), upload (until the last record; the uploads run during the
+    /// addressing too), synthesis, configure.
     pub phases: Vec<(String, f64)>,
     /// Attempts made (1 = no restart).
     pub attempts: u8,
@@ -291,8 +316,13 @@ pub struct Commissioned {
     pub model: Model,
     /// Timing.
     pub timing: Timing,
-    /// Retries and fallbacks that happened on the way (each names node and serial).
+    /// Retries, fallbacks and un-configure rounds that happened on the way (each names node
+    /// and serial where there is one).
     pub notes: Vec<String>,
+}
+
+fn ms_u64(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
 }
 
 fn ms(d: Duration) -> f64 {
@@ -307,10 +337,11 @@ pub fn commission<B: CanBus + ?Sized>(
     let wall = WallInstant::now();
     let mut notes = Vec::new();
     let attempts = opts.attempts.max(1);
+    let mut master: Box<Master<MAX_MODULES>> = Box::default();
     let mut attempt = 0u8;
     loop {
         attempt += 1;
-        match attempt_once(bus, opts, &mut notes) {
+        match attempt_once(bus, opts, &mut master, &mut notes) {
             Ok(mut c) => {
                 c.timing.wall_ms = wall.elapsed().as_secs_f64() * 1e3;
                 c.timing.attempts = attempt;
@@ -330,160 +361,239 @@ pub fn commission<B: CanBus + ?Sized>(
     }
 }
 
+/// What the pump's `check` and `on_event` of one commissioning run track.
+struct Progress {
+    t0: Instant,
+    /// (node, bus time of its assignment), in the order assigned.
+    assigned: Vec<(NodeId, Instant)>,
+    /// Nodes whose record is in.
+    records: Vec<NodeId>,
+    last_record: Option<Instant>,
+    /// SDO retries per node (index = node − 1).
+    retries: Vec<u8>,
+    notes: Vec<String>,
+    /// Ordered mode: the uploads start when the addressing ended (their bound counts from
+    /// then); chain mode: each right after its assignment.
+    uploads_after_addressing: bool,
+    /// When the check first saw the addressing ended.
+    addressing_end: std::cell::Cell<Option<Instant>>,
+}
+
+impl Progress {
+    fn new(t0: Instant) -> Self {
+        Progress {
+            t0,
+            assigned: Vec::with_capacity(16),
+            records: Vec::with_capacity(16),
+            last_record: None,
+            retries: vec![0; MAX_MODULES],
+            notes: Vec::new(),
+            uploads_after_addressing: false,
+            addressing_end: std::cell::Cell::new(None),
+        }
+    }
+
+    fn on_event(&mut self, m: &Master<MAX_MODULES>, now: Instant, e: &Event) {
+        let serial = |n: NodeId| {
+            m.serial(n)
+                .map_or(String::new(), |s| format!(" (serial {s})"))
+        };
+        match e {
+            Event::Assigned { node } => self.assigned.push((*node, now)),
+            Event::Record { node, .. } => {
+                self.records.push(*node);
+                self.last_record = Some(now);
+            }
+            Event::Retrying { node, index, .. } => {
+                if let Some(r) = self.retries.get_mut(usize::from(node.get()) - 1) {
+                    *r = r.saturating_add(1);
+                }
+                let what = if *index == master::RECORD {
+                    "record upload".to_string()
+                } else {
+                    format!("SDO transfer of {index:#06x}")
+                };
+                self.notes.push(format!(
+                    "node {}{}: {what} retried",
+                    node.get(),
+                    serial(*node)
+                ));
+            }
+            Event::FellBack { node, .. } => self.notes.push(format!(
+                "node {}{}: block upload refused, segmented upload used",
+                node.get(),
+                serial(*node)
+            )),
+            Event::StaleRound { count } => self.notes.push(format!(
+                "{count} module(s) kept a node-ID behind an unconfigured module; un-configure round repeated"
+            )),
+            _ => {}
+        }
+    }
+
+    /// The total time bounds of the commissioning phases.
+    fn check(
+        &self,
+        m: &Master<MAX_MODULES>,
+        now: Instant,
+        tmo: &PhaseTimeouts,
+    ) -> Result<(), CommissionError> {
+        let bound = |phase: Phase, what: String, limit: Duration| CommissionError::Bus {
+            phase,
+            source: BusError::Bound {
+                what,
+                limit_ms: ms_u64(limit),
+            },
+        };
+        if m.is_addressing() {
+            let n = u32::try_from(self.assigned.len()).unwrap_or(u32::MAX);
+            let limit = tmo.reset + tmo.addressing + tmo.addressing_per_module * n;
+            if now - self.t0 > limit {
+                let phase = if self.assigned.is_empty() {
+                    Phase::Reset
+                } else {
+                    Phase::Addressing
+                };
+                return Err(bound(phase, "addressing".into(), limit));
+            }
+        }
+        if !m.is_addressing() && self.addressing_end.get().is_none() {
+            self.addressing_end.set(Some(now));
+        }
+        for (node, at) in &self.assigned {
+            let from = if self.uploads_after_addressing {
+                match self.addressing_end.get() {
+                    Some(t) => t,
+                    None => continue,
+                }
+            } else {
+                *at
+            };
+            if !self.records.contains(node) && now - from > tmo.upload_per_module {
+                let serial = m
+                    .serial(*node)
+                    .map_or(String::new(), |s| format!(" (serial {s})"));
+                return Err(bound(
+                    Phase::Upload,
+                    format!("record upload of node {}{serial}", node.get()),
+                    tmo.upload_per_module,
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn phase(&self, m: &Master<MAX_MODULES>) -> Phase {
+        if m.is_configuring() {
+            Phase::Configure
+        } else if !m.is_addressing() {
+            Phase::Upload
+        } else if self.assigned.is_empty() {
+            Phase::Reset
+        } else {
+            Phase::Addressing
+        }
+    }
+}
+
 fn attempt_once<B: CanBus + ?Sized>(
     bus: &mut B,
     opts: &CommissionOptions,
+    m: &mut Master<MAX_MODULES>,
     notes: &mut Vec<String>,
 ) -> Result<Commissioned, CommissionError> {
     let cpu0 = link::thread_cpu();
-    let mut link = Link::new(bus);
-    link.set_stop(opts.stop);
-    let t0 = link.now();
-    let mut phases: Vec<(String, f64)> = Vec::with_capacity(6);
-    let mut mark = t0;
-    // Ends phase `name` now; `shift` moves bus time from this phase to a later one (+) or from
-    // an earlier one into this (−), for the uploads interleaved with the scan.
-    let mut phase_done =
-        |name: &str, link: &Link<'_, B>, phases: &mut Vec<(String, f64)>, shift: f64| {
-            let now = link.now();
-            phases.push((name.to_string(), ms(now - mark) - shift));
-            mark = now;
-        };
-    let bus_err = |phase: Phase| move |source| CommissionError::Bus { phase, source };
-
-    // 1. + 2. NMT reset communication: nodes that still have a node-ID (an earlier
-    // commissioning, stored IDs) boot up. They are un-configured globally — the firmware keeps a
-    // module in LSS configuration state reachable until it leaves it, so the switch to waiting
-    // reaches every module although the enable lines drop from the base outwards on that very
-    // frame — and a second reset communication shows who still has a node-ID: a module behind
-    // an unconfigured one (enable input low, LSS cannot reach it) or, on a repeated round, one
-    // whose firmware lacks that latch; on a repeated round those are un-configured one by one by
-    // LSS address (read from 0x1018), most distal first. Then scan. A node that kept its node-ID
-    // sat behind an unconfigured module; after the scan its input is high: repeat (≤ 3 times).
-    let mut stale_rounds = 0u8;
-    let mut lss = opts.lss.clone();
-    let mut up;
-    let mut scan_time;
     let tmo = opts.timeouts;
-    link.bound("reset".into(), tmo.reset);
-    let assigned = loop {
-        // The global un-configure is queued right behind the reset (every node acts on the
-        // frames in order), so the wait for boot-ups overlaps it.
-        let stale = reset_communication(&mut link, opts, true)?;
-        if stale_rounds == 0 {
-            phase_done("reset", &link, &mut phases, 0.0);
-            let limit = match &opts.addressing {
-                Addressing::Chain => tmo.addressing,
-                Addressing::Ordered(order) => {
-                    tmo.addressing + tmo.addressing_per_module * order.len().max(1) as u32
-                }
-            };
-            link.bound("addressing".into(), limit);
-        }
-        let mut still: Vec<NodeId> = Vec::new();
-        if !stale.is_empty() {
-            still = reset_communication(&mut link, opts, false)?;
-            if stale_rounds > 0 && !still.is_empty() {
-                for n in still.iter().rev() {
-                    match read_identity(&mut link, *n, opts.sdo) {
-                        Ok(Some(a)) => {
-                            addressing::unconfigure_one(&mut link, &lss, &a)
-                                .map_err(bus_err(Phase::Addressing))?;
-                        }
-                        Ok(None) => {}
-                        Err(source) => {
-                            return Err(CommissionError::Bus {
-                                phase: Phase::Addressing,
-                                source,
-                            });
-                        }
-                    }
-                }
-                addressing::unconfigure_all(&mut link, &lss, true)
-                    .map_err(bus_err(Phase::Addressing))?;
-            }
-        }
-        // With nodes left configured the round will probably be repeated: upload after the scan
-        // then, not during it (the records would be uploaded twice).
-        let interleave = still.is_empty();
-        // The records are uploaded during the scan, each right after its module booted, while
-        // the stuck-high probe of that position is outstanding (see `addressing::chain_scan`).
-        up = Uploader::new(opts);
-        let scan_t0 = link.now();
-        let assigned = match &opts.addressing {
-            Addressing::Chain => addressing::chain_scan(&mut link, &lss, &mut |l, a| {
-                l.extend_bound(tmo.addressing_per_module);
-                if interleave {
-                    up.catch_up(l, a)
-                } else {
-                    Ok(())
-                }
-            })
-            .map_err(|e| match e {
-                addressing::ScanError::Addressing(e) => CommissionError::from_addressing(e),
-                addressing::ScanError::Work(e) => e,
-            }),
-            Addressing::Ordered(order) => addressing::ordered_scan(&mut link, &lss, order)
-                .map_err(CommissionError::from_addressing),
-        };
-        // Nobody answered before the bound while other traffic was seen: say what was seen.
-        let assigned = match assigned {
-            Err(CommissionError::Bus {
-                source: crate::bus::BusError::Bound { .. },
-                ..
-            }) if link.identify_answers == 0 && link.foreign > 0 => {
-                return Err(CommissionError::NoAnswerBusBusy {
-                    frames: link.foreign,
-                    ids: link.foreign_ids.clone(),
-                });
-            }
-            r => r?,
-        };
-        scan_time = link.now() - scan_t0;
-        // Still-configured nodes that were not reached?
-        let reached = |n: &NodeId| assigned.iter().any(|a| a.node == *n);
-        if still.iter().all(reached)
-            || stale_rounds >= 3
-            || !matches!(opts.addressing, Addressing::Chain)
-        {
-            break assigned;
-        }
-        stale_rounds += 1;
-        // The repeated scan confirms what this one found first.
-        lss.expected = assigned
-            .iter()
-            .map(|a| a.address)
-            .chain(opts.lss.expected.iter().skip(assigned.len()).copied())
-            .collect();
-        notes.push(format!(
-            "nodes {:?} kept node-IDs behind an unconfigured module; addressing repeated",
-            still.iter().map(|n| n.get()).collect::<Vec<_>>()
-        ));
+    let mut pump = Pump::new(bus, opts.stop);
+    let t0 = pump.now();
+    // The master's own total bound is a backstop behind the phase bounds.
+    let modules = match &opts.addressing {
+        Addressing::Chain => MAX_MODULES,
+        Addressing::Ordered(order) => order.len().max(1),
     };
-    if assigned.is_empty() && link.foreign > 0 {
-        return Err(CommissionError::NoAnswerBusBusy {
-            frames: link.foreign,
-            ids: link.foreign_ids.clone(),
-        });
+    let per = u32::try_from(modules).unwrap_or(u32::MAX);
+    let total = tmo.reset
+        + tmo.addressing
+        + (tmo.addressing_per_module + tmo.upload_per_module) * per
+        + Duration::from_secs(1);
+    let cfg = opts.master_config(total);
+    match &opts.addressing {
+        Addressing::Chain => m.commission(t0, cfg),
+        Addressing::Ordered(order) => m.commission_ordered(t0, cfg, order),
     }
-    check_assigned(&assigned, opts)?;
-    // Bus time of the uploads interleaved with the last scan is reported as upload time.
-    let interleaved = ms(up.bus_time.min(scan_time));
-    phase_done("addressing", &link, &mut phases, interleaved);
-    let chain_end = assigned.len();
-    link.clear_bound();
+    let mut progress = Progress::new(t0);
+    progress.uploads_after_addressing = matches!(opts.addressing, Addressing::Ordered(_));
+    let progress = std::cell::RefCell::new(progress);
+    let r = pump.drive(
+        m,
+        |m, now| progress.borrow().check(m, now, &tmo),
+        |m, now, e| progress.borrow_mut().on_event(m, now, e),
+    );
+    let mut p = progress.into_inner();
+    notes.append(&mut p.notes);
+    let count = match r {
+        Ok(Event::Commissioned { count }) => count,
+        Ok(Event::Failed(e)) => {
+            return Err(map_error(e, m, &p, &pump.stats, ms_u64(total)));
+        }
+        Ok(_) => return Err(CommissionError::NoModules),
+        Err(PumpError::Check(e)) => return Err(e),
+        Err(PumpError::Bus(source)) => {
+            // Addressing and uploads overlap: a bus failure belongs to the exchange of the last
+            // frame sent.
+            let sdo = pump
+                .stats
+                .last_sent
+                .as_ref()
+                .and_then(|f| f.cob_id())
+                .is_some_and(|id| (0x601..=0x67F).contains(&id));
+            let phase = if sdo { Phase::Upload } else { p.phase(m) };
+            return Err(CommissionError::Bus { phase, source });
+        }
+    };
+    let end_records = pump.now();
+    let first_assigned = p.assigned.first().map_or(t0, |a| a.1);
+    let last_assigned = p.assigned.last().map_or(t0, |a| a.1);
+    let mut phases: Vec<(String, f64)> = vec![
+        ("reset".into(), ms(first_assigned - t0)),
+        ("addressing".into(), ms(last_assigned - first_assigned)),
+        ("upload".into(), ms(end_records - last_assigned)),
+    ];
 
-    // 3. boot-ups
-    wait_boot_ups(&mut link, &assigned, opts, &mut up.booted)?;
-    phase_done("boot-up", &link, &mut phases, 0.0);
-
-    // 4. records (those not uploaded during the scan), and no node may have reset since.
-    up.catch_up(&mut link, &assigned)?;
-    up.absorb_boot_ups(&mut link, &assigned, Phase::Upload)?;
-    notes.append(&mut up.notes);
-    let (modules, records): (Vec<ModuleInfo>, Vec<ValidatedRecord>) = up.done.drain(..).unzip();
-    phase_done("upload", &link, &mut phases, -interleaved);
-
+    // The records, checked by the host.
+    let mut modules = Vec::with_capacity(usize::from(count));
+    let mut records = Vec::with_capacity(usize::from(count));
+    for k in 1..=count {
+        let Some(node) = NodeId::new(k) else { break };
+        let serial = m.serial(node).unwrap_or(0);
+        let bytes = m.record(node).unwrap_or(&[]);
+        let rec = record::decode(bytes).map_err(|reason| CommissionError::Record {
+            node: k,
+            serial,
+            len: bytes.len(),
+            reason,
+        })?;
+        let rec = ValidatedRecord::new(rec).map_err(|error| CommissionError::Invalid {
+            node: k,
+            serial,
+            error,
+        })?;
+        let id = rec.identity;
+        modules.push(ModuleInfo {
+            node_id: k,
+            serial,
+            name: rec.name.to_string(),
+            kind: rec.kind(),
+            record_version: bytes.first().copied().unwrap_or(0),
+            vendor_id: id.vendor_id,
+            product_code: id.product_code,
+            revision: id.revision,
+            record_len: bytes.len(),
+        });
+        records.push(rec);
+    }
+    check_modules(&modules, opts)?;
+    let chain_end = modules.len();
     if opts.addressing == Addressing::Chain
         && opts.expected_modules.is_none()
         && records
@@ -495,65 +605,71 @@ fn attempt_once<B: CanBus + ?Sized>(
         ));
     }
 
-    // 5. synthesis
+    // Synthesis: the bus waits.
+    let t_syn = pump.now();
     let model = Model::from_validated(&records, &opts.synthesis)?;
     let records: Vec<ModuleRecord> = records
         .into_iter()
         .map(ValidatedRecord::into_record)
         .collect();
-    phase_done("synthesis", &link, &mut phases, 0.0);
+    phases.push(("synthesis".into(), ms(pump.now() - t_syn)));
 
-    // 6. configuration
-    link.bound(
-        "configuration".into(),
-        tmo.configure_per_module * assigned.len() as u32,
-    );
-    for a in &assigned {
-        if let Some(p) = opts.heartbeat_period {
-            let v = u16::try_from(p.as_millis()).unwrap_or(u16::MAX);
-            sdo::download(
-                &mut link,
-                a.node,
-                opts.sdo,
-                profile::PRODUCER_HEARTBEAT,
-                0,
-                &v.to_le_bytes(),
-            )
-            .map_err(|e| {
-                CommissionError::sdo(Phase::Configure, a, profile::PRODUCER_HEARTBEAT, 0, e)
-            })?;
-        }
-        if let Some((host, t)) = opts.host_heartbeat {
-            let v = (u32::from(host) << 16)
-                | u32::try_from(t.as_millis()).unwrap_or(0xFFFF).min(0xFFFF);
-            sdo::download(
-                &mut link,
-                a.node,
-                opts.sdo,
-                profile::CONSUMER_HEARTBEAT,
-                1,
-                &v.to_le_bytes(),
-            )
-            .map_err(|e| {
-                CommissionError::sdo(Phase::Configure, a, profile::CONSUMER_HEARTBEAT, 1, e)
-            })?;
+    // Configuration: the heartbeat objects, only for an accepted model.
+    let hb = Heartbeats {
+        producer_ms: opts
+            .heartbeat_period
+            .map(|p| u16::try_from(p.as_millis()).unwrap_or(u16::MAX)),
+        consumer: opts
+            .host_heartbeat
+            .map(|(host, t)| (host, u16::try_from(t.as_millis()).unwrap_or(u16::MAX))),
+    };
+    let t_cfg = pump.now();
+    if hb != Heartbeats::default() {
+        m.configure(t_cfg, hb);
+        let limit = tmo.configure_per_module * u32::from(count);
+        let r = pump.drive(
+            m,
+            |_, now| {
+                if now - t_cfg > limit {
+                    return Err(CommissionError::Bus {
+                        phase: Phase::Configure,
+                        source: BusError::Bound {
+                            what: "configuration".into(),
+                            limit_ms: ms_u64(limit),
+                        },
+                    });
+                }
+                Ok(())
+            },
+            |_, _, _| {},
+        );
+        match r {
+            Ok(Event::Configured { .. }) => {}
+            Ok(Event::Failed(e)) => return Err(map_error(e, m, &p, &pump.stats, ms_u64(total))),
+            Ok(_) => {}
+            Err(PumpError::Check(e)) => return Err(e),
+            Err(PumpError::Bus(source)) => {
+                return Err(CommissionError::Bus {
+                    phase: Phase::Configure,
+                    source,
+                });
+            }
         }
     }
-    check_resets(&mut link, &assigned, Phase::Configure)?;
-    link.clear_bound();
-    phase_done("configure", &link, &mut phases, 0.0);
+    phases.push(("configure".into(), ms(pump.now() - t_cfg)));
 
-    let frames = link.sent + link.received;
-    let bus_ms = ms(link.now() - t0);
+    let frames = pump.stats.sent + pump.stats.received;
+    let bus_ms = ms(pump.now() - t0);
     let cpu = link::thread_cpu()
         .saturating_sub(cpu0)
-        .saturating_sub(link.io_cpu());
+        .saturating_sub(pump.stats.io_cpu);
     Ok(Commissioned {
         modules,
         records,
         model,
         timing: Timing {
             bus_ms,
+            last_record_ms: ms(p.last_record.unwrap_or(end_records) - t0),
             frames,
             wall_ms: 0.0,
             cpu_ms: cpu.as_secs_f64() * 1e3,
@@ -564,108 +680,22 @@ fn attempt_once<B: CanBus + ?Sized>(
     })
 }
 
-/// NMT *reset communication* to all nodes, with `unconfigure` followed at once by the global
-/// LSS un-configure; returns the nodes that booted (had a node-ID), sorted. Waits one LSS window
-/// after the reset and after every boot-up (a boot-up is due within the window; several queue
-/// up), and, if any node booted, until the bus was quiet for a window.
-fn reset_communication<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
-    opts: &CommissionOptions,
-    unconfigure: bool,
-) -> Result<Vec<NodeId>, CommissionError> {
-    let bus_err = |source| CommissionError::Bus {
-        phase: Phase::Reset,
-        source,
-    };
-    link.take_unsolicited();
-    link.nmt(0x82, None).map_err(bus_err)?;
-    let w = opts.lss.window;
-    let mut deadline = link.tx_done() + w;
-    if unconfigure {
-        addressing::send_unconfigure_all(link).map_err(bus_err)?;
-    }
-    for _ in 0..4096 {
-        let Some(f) = link.recv(deadline).map_err(bus_err)? else {
-            break;
-        };
-        if f.payload() == [0] && f.cob_id().is_some_and(|id| (0x701..=0x77F).contains(&id)) {
-            deadline = deadline.max(link.now() + w);
-        }
-    }
-    if link.boot_ups().next().is_some() {
-        addressing::drain_quiet(link, w).map_err(bus_err)?;
-    } else if unconfigure && opts.lss.settle > Duration::ZERO {
-        let until = link.tx_done() + opts.lss.settle;
-        link.drain_until(until).map_err(bus_err)?;
-    }
-    let mut booted: Vec<NodeId> = link.boot_ups().collect();
-    link.take_unsolicited();
-    booted.sort();
-    booted.dedup();
-    Ok(booted)
-}
-
-/// The LSS address of a configured node from its 0x1018 (`None` if it does not answer).
-fn read_identity<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
-    node: NodeId,
-    cfg: ClientConfig,
-) -> Result<Option<protocol::wire::lss::LssAddress>, crate::bus::BusError> {
-    let mut parts = [0u32; 4];
-    for (i, p) in parts.iter_mut().enumerate() {
-        let mut b = [0u8; 4];
-        match sdo::upload(
-            link,
-            node,
-            cfg,
-            profile::IDENTITY,
-            i as u8 + 1,
-            Mode::Segmented,
-            &mut b,
-        ) {
-            Ok((4, _)) => *p = u32::from_le_bytes(b),
-            Ok(_) => return Ok(None),
-            Err(sdo::SdoFailure::Bus(e)) => return Err(e),
-            Err(_) => return Ok(None),
-        }
-    }
-    Ok(Some(protocol::wire::lss::LssAddress::from_parts(parts)))
-}
-
-fn check_assigned(assigned: &[Assigned], opts: &CommissionOptions) -> Result<(), CommissionError> {
-    if assigned.is_empty() {
-        return Err(CommissionError::NoModules);
-    }
-    for (i, a) in assigned.iter().enumerate() {
-        if let Some(b) = assigned[..i]
-            .iter()
-            .find(|b| b.address.serial == a.address.serial)
-        {
+/// The host's checks of the modules found: serials unique, the expected count.
+fn check_modules(modules: &[ModuleInfo], opts: &CommissionOptions) -> Result<(), CommissionError> {
+    for (i, a) in modules.iter().enumerate() {
+        if let Some(b) = modules[..i].iter().find(|b| b.serial == a.serial) {
             return Err(CommissionError::DuplicateSerial {
-                serial: a.address.serial,
-                nodes: (b.node.get(), a.node.get()),
-            });
-        }
-    }
-    if let Addressing::Ordered(order) = &opts.addressing {
-        let missing: Vec<u32> = order
-            .iter()
-            .filter(|s| !assigned.iter().any(|a| a.address.serial == **s))
-            .copied()
-            .collect();
-        if !missing.is_empty() {
-            return Err(CommissionError::MissingSerials {
-                missing,
-                found: assigned.len(),
+                serial: a.serial,
+                nodes: (b.node_id, a.node_id),
             });
         }
     }
     if let Some(n) = opts.expected_modules
-        && assigned.len() != n
+        && modules.len() != n
     {
-        let last = assigned.last().map(|a| (a.node.get(), a.address.serial));
+        let last = modules.last().map(|a| (a.node_id, a.serial));
         return Err(CommissionError::Missing {
-            found: assigned.len(),
+            found: modules.len(),
             expected: n,
             last,
         });
@@ -673,214 +703,132 @@ fn check_assigned(assigned: &[Assigned], opts: &CommissionOptions) -> Result<(),
     Ok(())
 }
 
-fn wait_boot_ups<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
-    assigned: &[Assigned],
-    opts: &CommissionOptions,
-    booted: &mut Vec<NodeId>,
-) -> Result<(), CommissionError> {
-    let deadline = link.now() + opts.boot_up_timeout;
-    loop {
-        absorb_boot_ups(link, assigned, booted, Phase::BootUp)?;
-        if assigned.iter().all(|a| booted.contains(&a.node)) {
-            return Ok(());
-        }
-        if link.now() >= deadline {
-            break;
-        }
-        link.recv(deadline).map_err(|source| CommissionError::Bus {
-            phase: Phase::BootUp,
-            source,
-        })?;
-    }
-    absorb_boot_ups(link, assigned, booted, Phase::BootUp)?;
-    match assigned.iter().find(|a| !booted.contains(&a.node)) {
-        None => Ok(()),
-        Some(a) => Err(CommissionError::NoBootUp {
-            node: a.node.get(),
-            serial: a.address.serial,
-        }),
-    }
-}
-
-/// Takes the boot-ups noted so far: the first of an addressed node is the one its addressing
-/// causes (noted in `booted`); a second means the node reset.
-fn absorb_boot_ups<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
-    assigned: &[Assigned],
-    booted: &mut Vec<NodeId>,
-    phase: Phase,
-) -> Result<(), CommissionError> {
-    for u in link.take_unsolicited() {
-        if let link::Unsolicited::BootUp(n, _) = u
-            && let Some(a) = assigned.iter().find(|a| a.node == n)
-        {
-            if booted.contains(&n) {
-                return Err(CommissionError::NodeReset {
-                    node: n.get(),
-                    serial: a.address.serial,
-                    phase,
-                });
+/// The master's typed error as a [`CommissionError`] (node, serial, phase).
+fn map_error(
+    e: master::Error,
+    m: &Master<MAX_MODULES>,
+    p: &Progress,
+    stats: &pump::PumpStats,
+    total_ms: u64,
+) -> CommissionError {
+    use master::Error as E;
+    let serial = |n: NodeId| m.serial(n).unwrap_or(0);
+    match e {
+        E::SeveralEnabled { position, serials } => CommissionError::SeveralEnabled {
+            position: position.get(),
+            serials,
+        },
+        E::Sdo {
+            node,
+            index,
+            sub,
+            error,
+        } => {
+            use protocol::sdo::client::ClientError;
+            let failure = match error {
+                ClientError::ServerAbort(code) => sdo::SdoFailure::Server { code },
+                ClientError::LocalAbort(code) => sdo::SdoFailure::Local {
+                    code,
+                    attempts: p
+                        .retries
+                        .get(usize::from(node.get()) - 1)
+                        .copied()
+                        .unwrap_or(0)
+                        .saturating_add(1),
+                },
+            };
+            let phase = match index {
+                master::PRODUCER_HEARTBEAT | master::CONSUMER_HEARTBEAT => Phase::Configure,
+                master::RECORD => Phase::Upload,
+                _ if m.is_addressing() => Phase::Addressing,
+                _ => Phase::Upload,
+            };
+            CommissionError::Sdo {
+                phase,
+                node: node.get(),
+                serial: serial(node),
+                index,
+                sub,
+                failure,
             }
-            booted.push(n);
         }
-    }
-    Ok(())
-}
-
-/// The record uploads of one scan, in chain order — each record uploaded (block transfer,
-/// segmented fallback), decoded (version, CRC-32), validated and checked against the module's
-/// LSS address — and the boot-ups seen.
-struct Uploader<'o> {
-    opts: &'o CommissionOptions,
-    buf: Vec<u8>,
-    /// Modules done, chain order.
-    done: Vec<(ModuleInfo, ValidatedRecord)>,
-    /// Addressed nodes whose boot-up was seen.
-    booted: Vec<NodeId>,
-    /// Retries and fallbacks.
-    notes: Vec<String>,
-    /// Bus time spent uploading.
-    bus_time: Duration,
-}
-
-impl<'o> Uploader<'o> {
-    fn new(opts: &'o CommissionOptions) -> Self {
-        Uploader {
-            opts,
-            buf: vec![0u8; MAX_ENCODED_LEN],
-            done: Vec::with_capacity(16),
-            booted: Vec::with_capacity(16),
-            notes: Vec::new(),
-            bus_time: Duration::ZERO,
-        }
-    }
-
-    fn absorb_boot_ups<B: CanBus + ?Sized>(
-        &mut self,
-        link: &mut Link<'_, B>,
-        assigned: &[Assigned],
-        phase: Phase,
-    ) -> Result<(), CommissionError> {
-        absorb_boot_ups(link, assigned, &mut self.booted, phase)
-    }
-
-    /// Uploads the records of the modules in `assigned` not done yet (chain order).
-    fn catch_up<B: CanBus + ?Sized>(
-        &mut self,
-        link: &mut Link<'_, B>,
-        assigned: &[Assigned],
-    ) -> Result<(), CommissionError> {
-        self.absorb_boot_ups(link, assigned, Phase::Upload)?;
-        while let Some(a) = assigned.get(self.done.len()) {
-            let t = link.now();
-            let r = self.upload_one(link, a);
-            self.bus_time += link.now() - t;
-            self.done.push(r?);
-            self.absorb_boot_ups(link, assigned, Phase::Upload)?;
-        }
-        Ok(())
-    }
-
-    fn upload_one<B: CanBus + ?Sized>(
-        &mut self,
-        link: &mut Link<'_, B>,
-        a: &Assigned,
-    ) -> Result<(ModuleInfo, ValidatedRecord), CommissionError> {
-        let serial = a.address.serial;
-        // Its own bound; time spent here does not count against the addressing bound.
-        let t0 = link.now();
-        let outer = link.bound(
-            format!("record upload of node {} (serial {serial})", a.node.get()),
-            self.opts.timeouts.upload_per_module,
-        );
-        let r = sdo::upload(
-            link,
-            a.node,
-            self.opts.sdo,
-            profile::RECORD,
-            0,
-            Mode::Block,
-            &mut self.buf,
-        );
-        let pause = link.now() - t0;
-        link.restore_bound(outer, pause);
-        let (len, n) =
-            r.map_err(|e| CommissionError::sdo(Phase::Upload, a, profile::RECORD, 0, e))?;
-        if n.retries > 0 {
-            self.notes.push(format!(
-                "node {} (serial {serial}): record upload retried {} time(s)",
-                a.node.get(),
-                n.retries
-            ));
-        }
-        if n.fell_back {
-            self.notes.push(format!(
-                "node {} (serial {serial}): block upload refused, segmented upload used",
-                a.node.get()
-            ));
-        }
-        let bytes = &self.buf[..len];
-        let rec = record::decode(bytes).map_err(|reason| CommissionError::Record {
-            node: a.node.get(),
+        E::BadSerial { node, len } => CommissionError::BadSerial {
+            node: node.get(),
+            len,
+        },
+        E::RecordDecode {
+            node,
             serial,
             len,
-            reason,
-        })?;
-        let rec = ValidatedRecord::new(rec).map_err(|error| CommissionError::Invalid {
-            node: a.node.get(),
-            serial,
             error,
-        })?;
-        let id = rec.identity;
-        let lss = a.address;
-        if (id.vendor_id, id.product_code, id.revision, id.serial)
-            != (lss.vendor, lss.product, lss.revision, lss.serial)
-        {
-            return Err(CommissionError::IdentityMismatch {
-                node: a.node.get(),
-                lss: format!(
-                    "{:#x}/{:#x}/{:#x}/{}",
-                    lss.vendor, lss.product, lss.revision, lss.serial
-                ),
-                record: format!(
-                    "{:#x}/{:#x}/{:#x}/{}",
-                    id.vendor_id, id.product_code, id.revision, id.serial
-                ),
-            });
-        }
-        let info = ModuleInfo {
-            node_id: a.node.get(),
+        } => CommissionError::Record {
+            node: node.get(),
             serial,
-            name: rec.name.to_string(),
-            kind: rec.kind(),
-            record_version: bytes.first().copied().unwrap_or(0),
-            vendor_id: id.vendor_id,
-            product_code: id.product_code,
-            revision: id.revision,
-            record_len: len,
-        };
-        Ok((info, rec))
+            len,
+            reason: error,
+        },
+        E::RecordInvalid { node, error } => CommissionError::Invalid {
+            node: node.get(),
+            serial: serial(node),
+            error,
+        },
+        E::IdentityMismatch {
+            node,
+            object_serial,
+            record_serial,
+        } => CommissionError::IdentityMismatch {
+            node: node.get(),
+            object_serial,
+            record_serial,
+        },
+        E::NoModules if stats.foreign > 0 => CommissionError::NoAnswerBusBusy {
+            frames: stats.foreign,
+            ids: stats.foreign_ids.clone(),
+        },
+        E::NoModules | E::NotCommissioned => CommissionError::NoModules,
+        E::TooManyModules { capacity } => CommissionError::TooMany { capacity },
+        E::Timeout { position, node } => CommissionError::Bus {
+            phase: if node.is_some() && position.is_none() {
+                Phase::Upload
+            } else {
+                Phase::Addressing
+            },
+            source: BusError::Bound {
+                what: match (position, node) {
+                    (Some(k), _) => format!("commissioning (addressing position {})", k.get()),
+                    (None, Some(n)) => format!("commissioning (upload of node {})", n.get()),
+                    (None, None) => "commissioning".into(),
+                },
+                limit_ms: total_ms,
+            },
+        },
+        E::NodeReset { node, serial } => CommissionError::NodeReset {
+            node: node.get(),
+            serial: serial.unwrap_or(0),
+            phase: p.phase(m),
+        },
+        E::Unreachable {
+            position,
+            first,
+            count,
+        } => CommissionError::Unreachable {
+            position: position.get(),
+            first: first.get(),
+            count,
+        },
+        E::NotInOrder { serial } => CommissionError::NotInOrder { serial },
+        E::MissingSerial { serial, .. } => CommissionError::MissingSerials {
+            missing: vec![serial],
+            found: p.assigned.len(),
+        },
+        E::DuplicateSerial { serial } => CommissionError::DuplicateSerial {
+            serial,
+            nodes: (0, 0),
+        },
+        E::FastscanLost { position } => CommissionError::FastscanLost { position },
+        E::Aborted => CommissionError::Bus {
+            phase: p.phase(m),
+            source: BusError::Interrupted,
+        },
     }
-}
-
-/// A boot-up from an addressed node after its addressing means it reset (lost its node-ID
-/// assignment or restarted its communication).
-fn check_resets<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
-    assigned: &[Assigned],
-    phase: Phase,
-) -> Result<(), CommissionError> {
-    for u in link.take_unsolicited() {
-        if let link::Unsolicited::BootUp(n, _) = u
-            && let Some(a) = assigned.iter().find(|a| a.node == n)
-        {
-            return Err(CommissionError::NodeReset {
-                node: n.get(),
-                serial: a.address.serial,
-                phase,
-            });
-        }
-    }
-    Ok(())
 }

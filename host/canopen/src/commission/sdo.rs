@@ -1,5 +1,9 @@
 //! Blocking SDO transfers over a [`Link`], one at a time, with the bounded retries of
 //! `protocol::sdo::client` (timeout → abort, restart, up to `retries` times).
+//!
+//! Commissioning no longer uses it (the master runs its SDO clients itself); used by `cyclic/`,
+//! `modrob-update` and the swarm until those are moved onto the sans-IO master (issue 15).
+//! [`SdoFailure`] is also the failure type of [`super::CommissionError::Sdo`].
 
 use protocol::cob::NodeId;
 use protocol::sdo::AbortCode;

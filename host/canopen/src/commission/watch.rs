@@ -5,26 +5,27 @@
 //! * heartbeats of every commissioned node (producer time set by commissioning): none within
 //!   [`WatchOptions::heartbeat_timeout`] → [`Change::Lost`] (module removed or unpowered);
 //! * boot-ups: of a commissioned node → [`Change::Reset`]; of any other node → [`Change::Unknown`];
-//! * every [`WatchOptions::probe_period`], one LSS Fastscan reset probe: an answer means an
-//!   unconfigured module is enabled on the chain → [`Change::NewModule`] (a module was plugged in
-//!   or swapped; a fresh module has no node-ID and is otherwise silent).
+//! * every [`WatchOptions::probe_period`], one LSS *identify non-configured remote slave*
+//!   request (0x4C, the cheap CiA 305 probe): an answer means an unconfigured module is enabled
+//!   on the chain → [`Change::NewModule`] (a module was plugged in or swapped; a fresh module has
+//!   no node-ID and is otherwise silent).
 //!
 //! On a change the arm is stopped — NMT *stop* to all nodes (CiA 402 drives leave operational,
 //! which the firmware treats as a fault: zero current, brake) — and [`commission`] runs again.
 //! The new module list is compared with the old one ([`WatchEvent::diff`]). Re-commissioning
-//! tries the addresses of the assembly as it was first at each position
-//! ([`super::LssTiming::expected`]), so an unchanged position costs no search.
+//! is the master's commissioning again (`protocol::master`): it needs no knowledge of the
+//! assembly before ([`super::LssTiming::expected`] is passed on for reports only).
 //!
 //! A module *swapped* for another (same or other type) within the heartbeat timeout boots
 //! without node-ID: the LSS probe sees it within one probe period → [`Change::NewModule`]; the
 //! modules behind it keep their node-IDs but cannot be reached by LSS until it is addressed, so
-//! re-commissioning repeats its scan once (noted) and ends with the new serial at that position
-//! and a model from the new record (`tests/tests/commission_watch.rs`).
+//! re-commissioning runs the master's un-configure rounds (noted) and ends with the new serial
+//! at that position and a model from the new record (`tests/tests/commission_watch.rs`).
 
 use protocol::time::{Duration, Instant};
-use protocol::wire::lss::LssAddress;
+use protocol::wire::CanFrame;
+use protocol::wire::lss::{LssAddress, LssRequest, LssResponse};
 
-use super::addressing;
 use super::link::{Link, Unsolicited};
 use super::{CommissionError, CommissionOptions, Commissioned, commission};
 use crate::bus::{BusError, CanBus};
@@ -207,7 +208,7 @@ fn observe<B: CanBus + ?Sized>(
                 "watch: the LSS probe for a new module".into(),
                 w.probe_window * PROBE_BOUND_WINDOWS,
             );
-            let answered = addressing::any_unconfigured(&mut link, w.probe_window)?;
+            let answered = any_unconfigured(&mut link, w.probe_window)?;
             link.clear_bound();
             if answered {
                 return Ok(Some((link.now(), Change::NewModule)));
@@ -215,6 +216,39 @@ fn observe<B: CanBus + ?Sized>(
             next_probe = link.now() + w.probe_period;
         }
     }
+}
+
+/// "Is an unconfigured module enabled?": the CiA 305 *identify non-configured remote slave*
+/// request (0x4C), true at the first answer (0x50) within `window` after the request is on the
+/// bus. Only an unconfigured module whose chain input is asserted answers — one plugged in
+/// after the last commissioned module, or swapped in (its input is driven by its configured
+/// neighbour). The window is extended (at most 16 times) by frames that may have delayed the
+/// request or the answer.
+fn any_unconfigured<B: CanBus + ?Sized>(
+    link: &mut Link<'_, B>,
+    window: Duration,
+) -> Result<bool, BusError> {
+    let mut b = [0u8; 8];
+    LssRequest::IdentifyNonConfigured.emit(&mut b);
+    if let Some(f) = CanFrame::new_standard(protocol::cob::LSS_MASTER_TO_SLAVE, &b) {
+        link.send(&f)?;
+    }
+    let mut deadline = link.tx_done() + window;
+    let mut extensions = 0;
+    while let Some(f) = link.recv(deadline)? {
+        if f.cob_id() == Some(protocol::cob::LSS_SLAVE_TO_MASTER)
+            && LssResponse::parse(f.payload()) == LssResponse::IdentifyNonConfigured
+        {
+            return Ok(true);
+        }
+        if extensions < 16 {
+            extensions += 1;
+            deadline = deadline
+                .max(link.now() + window)
+                .max(link.tx_done() + window);
+        }
+    }
+    Ok(false)
 }
 
 /// Stops every node: NMT stop (0x02) to all.

@@ -566,13 +566,18 @@ fn commission_label(e: &CommissionError) -> Outcome {
             ));
         }
         CommissionError::Bus { phase, .. } => format!("{phase} (bus)"),
-        CommissionError::Addressing(_) | CommissionError::NoModules => "addressing".into(),
+        CommissionError::SeveralEnabled { .. }
+        | CommissionError::Unreachable { .. }
+        | CommissionError::NotInOrder { .. }
+        | CommissionError::FastscanLost { .. }
+        | CommissionError::TooMany { .. }
+        | CommissionError::BadSerial { .. }
+        | CommissionError::NoModules => "addressing".into(),
         CommissionError::NoAnswerBusBusy { .. } => "addressing (bus busy)".into(),
         CommissionError::Missing { .. } | CommissionError::MissingSerials { .. } => {
             "addressing (missing module)".into()
         }
         CommissionError::DuplicateSerial { .. } => "addressing (duplicate serial)".into(),
-        CommissionError::NoBootUp { .. } => "boot-up".into(),
         CommissionError::Sdo { phase, .. } => format!("{phase} (SDO)"),
         CommissionError::NodeReset { phase, .. } => format!("{phase} (node reset)"),
     };

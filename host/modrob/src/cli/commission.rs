@@ -54,10 +54,9 @@ pub struct CommissionArgs {
     /// Number of modules expected (fewer found is an error naming the gap).
     #[arg(long, value_parser = crate::cli::args::modules())]
     pub expect: Option<usize>,
-    /// `FILE.toml[#ASSEMBLY]`: modules that may be on the bus. Their identities are tried
-    /// first during addressing (types, then serials of a type); with `#ASSEMBLY`, that
-    /// assembly's order is tried first at every position (a different arm is still found, only
-    /// slower, and reported as a difference). Speeds up Fastscan; never required.
+    /// `FILE.toml[#ASSEMBLY]`: modules that may be on the bus; with `#ASSEMBLY`, the order you
+    /// built. The master needs no knowledge (chain addressing without an identity scan): what
+    /// is found never depends on it; a different arm is reported as a difference.
     #[arg(long)]
     pub known: Option<String>,
     #[command(flatten)]
@@ -92,7 +91,7 @@ impl BoundArgs {
     }
 }
 
-/// What `--known FILE[#ASSEMBLY]` tells the addressing.
+/// What `--known FILE[#ASSEMBLY]` says (for the report).
 #[derive(Clone, Debug, Default)]
 pub struct Known {
     /// Every module of the file (LSS address = its identity).
