@@ -37,7 +37,13 @@ proptest! {
                 f.tx_duplicate_probability = duplicate;
             }
         }
-        let cfg = Config::default();
+        // Half the cases with the short confirmation window after the bus fell quiet
+        // (`Config::lss_quiet`, as the host uses on the simulated bus).
+        let cfg = if seed % 2 == 0 {
+            Config::default()
+        } else {
+            Config { lss_quiet: Duration::from_millis(1), ..Config::default() }
+        };
         let mut m = Master::<127>::new();
         let run = commission(&mut asm, &mut m, cfg, Duration::from_secs(60));
         prop_assert!(!run.hung, "hung: {:?}", run.events);

@@ -89,6 +89,7 @@ pub fn drive(data: &[u8]) {
     let mut input = Input(data);
     let cfg = Config {
         lss_timeout: Duration::from_millis(2),
+        lss_quiet: Duration::from_micros(500),
         total_timeout: Duration::from_secs(2),
         ..Config::default()
     };

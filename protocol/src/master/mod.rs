@@ -35,7 +35,8 @@
 //!    validated and checked against the serial. Up to [`Config::concurrent_uploads`] record
 //!    uploads run at once (different COB-IDs, so the bus interleaves them and one module's
 //!    latency is another's transfer time); the serial reads always start at once.
-//! 4. **End of the chain**: a *configure node-ID* nobody confirms within [`Config::lss_timeout`].
+//! 4. **End of the chain**: a *configure node-ID* nobody confirms within its window
+//!    ([`Config::lss_quiet`] after the bus fell quiet, at most [`Config::lss_timeout`]).
 //!    Because a lost confirmation looks the same — and re-sending *configure node-ID* k would
 //!    then give k to module k+1, already enabled by module k — the master first asks node k
 //!    for its serial: an answer means module k took the node-ID (addressing continues); only
@@ -126,6 +127,12 @@ pub struct Config {
     /// handed out by [`Master::poll_transmit`]. Must cover the queueing behind record uploads
     /// (an LSS frame, 0x7E5, loses arbitration to every SDO frame).
     pub lss_timeout: Duration,
+    /// The confirmation window after the bus fell quiet: the wait for a confirmation ends
+    /// this long after the *configure node-ID* was handed out or after the last frame received
+    /// since (a busy bus may still hold the LSS frame back), whichever is later, and at most
+    /// [`Config::lss_timeout`] after it was handed out. Must cover one frame time and a slave's
+    /// latency. Equal to `lss_timeout`: a fixed window.
+    pub lss_quiet: Duration,
     /// *Configure node-ID* repeats for one position after the probe of node k failed.
     pub lss_retries: u8,
     /// SDO client settings of every node (timeout per frame, retries, block size).
@@ -145,6 +152,7 @@ impl Default for Config {
     fn default() -> Self {
         Config {
             lss_timeout: Duration::from_millis(20),
+            lss_quiet: Duration::from_millis(20),
             lss_retries: 1,
             sdo: ClientConfig {
                 timeout: Duration::from_millis(20),
@@ -444,6 +452,8 @@ pub struct Master<const N: usize> {
     early_boot: Option<u8>,
     /// Where the last walk stopped (the first position no module took).
     walk_end: u8,
+    /// Latest end of the running confirmation window (handed out + `lss_timeout`).
+    configure_cap: Option<Instant>,
     heartbeats: Heartbeats,
     /// Ordered mode: the serials, base first (node-ID k for the k-th).
     order: heapless::Vec<u32, N>,
@@ -481,6 +491,7 @@ impl<const N: usize> Master<N> {
             booted: 0,
             early_boot: None,
             walk_end: 0,
+            configure_cap: None,
             heartbeats: Heartbeats::default(),
             order: heapless::Vec::new(),
             taken: 0,
@@ -991,6 +1002,23 @@ impl<const N: usize> Master<N> {
             return;
         }
         let Some(id) = frame.cob_id() else { return };
+        // The bus is busy: a queued configure node-ID may still be held back.
+        if let State::Configure {
+            k,
+            attempt,
+            deadline: Some(d),
+        } = self.state
+            && let Some(cap) = self.configure_cap
+        {
+            let later = (now + self.cfg.lss_quiet).min(cap);
+            if later > d {
+                self.state = State::Configure {
+                    k,
+                    attempt,
+                    deadline: Some(later),
+                };
+            }
+        }
         if id == cob::LSS_SLAVE_TO_MASTER {
             match self.state {
                 State::Configure { k, .. } if frame.payload() == chain_confirmation(k) => {
@@ -1295,10 +1323,11 @@ impl<const N: usize> Master<N> {
                         attempt,
                         deadline: None,
                     } => {
+                        self.configure_cap = Some(now + self.cfg.lss_timeout);
                         self.state = State::Configure {
                             k,
                             attempt,
-                            deadline: Some(now + self.cfg.lss_timeout),
+                            deadline: Some(now + self.cfg.lss_quiet.min(self.cfg.lss_timeout)),
                         };
                     }
                     State::OrderedConfigure {
@@ -1464,6 +1493,29 @@ mod tests {
         assert_eq!(&ids[..], &[(0x7E5, 0), (0x7E5, 8), (0x601, 8)]);
         assert_eq!(&tx[1].payload()[..2], &[0x11, 2]);
         assert_eq!(&tx[2].payload()[..4], &[0x40, 0x18, 0x10, 0x04]);
+    }
+
+    #[test]
+    fn the_confirmation_window_follows_bus_traffic_up_to_the_timeout() {
+        let cfg = Config {
+            lss_quiet: Duration::from_millis(1),
+            lss_timeout: Duration::from_millis(5),
+            ..Config::default()
+        };
+        let mut m = Master::<4>::new();
+        let t0 = Instant::from_millis(1);
+        m.commission(t0, cfg);
+        let _ = drain_tx(&mut m, t0);
+        // 1 ms after configure node-ID 1 was handed out …
+        assert_eq!(m.poll_timeout(), Some(t0 + Duration::from_millis(1)));
+        // … moved on by every frame received (the bus is busy) …
+        let other = CanFrame::new_standard(0x123, &[1, 2]).unwrap();
+        for ms in 1..=6 {
+            let t = t0 + Duration::from_micros(ms * 800);
+            m.handle_frame(t, &other);
+            let want = (t + Duration::from_millis(1)).min(t0 + Duration::from_millis(5));
+            assert_eq!(m.poll_timeout(), Some(want), "after {ms} frames");
+        }
     }
 
     #[test]

@@ -79,6 +79,9 @@ pub struct LssTiming {
     /// `Config::lss_timeout`; it must cover the queueing behind record uploads: an LSS frame
     /// loses arbitration to every SDO frame), and the boot-up window of an un-configure round.
     pub confirm_timeout: Duration,
+    /// The confirmation window after the bus fell quiet (the master's `Config::lss_quiet`;
+    /// chain mode): one frame time and a slave's latency.
+    pub quiet: Duration,
     /// *Configure node-ID* repeats for a position whose probe failed, and Fastscan repeats.
     pub retries: u8,
     /// Addresses of known modules (e.g. every module of a characterization file). The master
@@ -178,8 +181,8 @@ impl PhaseTimeouts {
 }
 
 impl CommissionOptions {
-    /// For a real bus (SocketCAN, socketcand): confirmation timeout 50 ms, Fastscan/probe
-    /// window 10 ms, SDO timeout 100 ms, heartbeats every 100 ms.
+    /// For a real bus (SocketCAN, socketcand): confirmation timeout 50 ms (10 ms after the bus
+    /// fell quiet), Fastscan/probe window 10 ms, SDO timeout 100 ms, heartbeats every 100 ms.
     pub fn real_bus() -> Self {
         CommissionOptions {
             addressing: Addressing::Chain,
@@ -187,6 +190,7 @@ impl CommissionOptions {
             lss: LssTiming {
                 window: Duration::from_millis(10),
                 confirm_timeout: Duration::from_millis(50),
+                quiet: Duration::from_millis(10),
                 retries: 1,
                 known: Vec::new(),
                 expected: Vec::new(),
@@ -210,12 +214,13 @@ impl CommissionOptions {
     /// For the in-process simulated bus at 1 Mbit/s (virtual time; the simulated firmware
     /// answers the moment it has received a frame): confirmation timeout 20 ms (a *configure
     /// node-ID* may wait behind a whole block of another module's record upload, 127 segments
-    /// ≈ 14 ms), Fastscan/probe window 5 ms, SDO timeout 5 ms.
+    /// ≈ 14 ms; 1 ms after the bus fell quiet), Fastscan/probe window 5 ms, SDO timeout 5 ms.
     pub fn virtual_time() -> Self {
         CommissionOptions {
             lss: LssTiming {
                 window: Duration::from_millis(5),
                 confirm_timeout: Duration::from_millis(20),
+                quiet: Duration::from_millis(1),
                 retries: 1,
                 known: Vec::new(),
                 expected: Vec::new(),
@@ -238,6 +243,7 @@ impl CommissionOptions {
                 Addressing::Chain => self.lss.confirm_timeout,
                 Addressing::Ordered(_) => self.lss.window,
             },
+            lss_quiet: self.lss.quiet,
             lss_retries: self.lss.retries,
             sdo: self.sdo,
             // Ordered mode starts every upload at once when the addressing ended; with all of
