@@ -35,7 +35,8 @@
 //!    validated and checked against the serial. Up to [`Config::concurrent_uploads`] record
 //!    uploads run at once (different COB-IDs, so the bus interleaves them and one module's
 //!    latency is another's transfer time); the serial reads always start at once.
-//! 4. **End of the chain**: a *configure node-ID* nobody confirms within [`Config::lss_timeout`].
+//! 4. **End of the chain**: a *configure node-ID* nobody confirms within its window
+//!    ([`Config::lss_quiet`] after the bus fell quiet, at most [`Config::lss_timeout`]).
 //!    Because a lost confirmation looks the same — and re-sending *configure node-ID* k would
 //!    then give k to module k+1, already enabled by module k — the master first asks node k
 //!    for its serial: an answer means module k took the node-ID (addressing continues); only
@@ -127,6 +128,12 @@ pub struct Config {
     /// handed out by [`Master::poll_transmit`]. Must cover the queueing behind record uploads
     /// (an LSS frame, 0x7E5, loses arbitration to every SDO frame).
     pub lss_timeout: Duration,
+    /// The confirmation window after the bus fell quiet: the wait for a confirmation ends
+    /// this long after the *configure node-ID* was handed out or after the last frame received
+    /// since (a busy bus may still hold the LSS frame back), whichever is later, and at most
+    /// [`Config::lss_timeout`] after it was handed out. Must cover one frame time and a slave's
+    /// latency. Equal to `lss_timeout`: a fixed window.
+    pub lss_quiet: Duration,
     /// *Configure node-ID* repeats for one position after the probe of node k failed.
     pub lss_retries: u8,
     /// SDO client settings of every node (timeout per frame, retries, block size).
@@ -146,6 +153,7 @@ impl Default for Config {
     fn default() -> Self {
         Config {
             lss_timeout: Duration::from_millis(20),
+            lss_quiet: Duration::from_millis(20),
             lss_retries: 1,
             sdo: ClientConfig {
                 timeout: Duration::from_millis(20),
@@ -193,6 +201,8 @@ pub enum Error {
         node: NodeId,
         /// Serial from 0x1018:4.
         serial: u32,
+        /// Bytes received.
+        len: usize,
         /// Why.
         error: DecodeError,
     },
@@ -370,6 +380,9 @@ struct Slot {
     buf: [u8; MAX_ENCODED_LEN],
     /// Data of the running download.
     tx: [u8; 4],
+    /// The serial read is the probe of an unconfirmed position ([`Master::probe_sdo`]: one
+    /// attempt, bounded by the LSS timeout), not a transfer with retries.
+    probe: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -443,6 +456,8 @@ pub struct Master<const N: usize> {
     early_boot: Option<u8>,
     /// Where the last walk stopped (the first position no module took).
     walk_end: u8,
+    /// Latest end of the running confirmation window (handed out + `lss_timeout`).
+    configure_cap: Option<Instant>,
     heartbeats: Heartbeats,
     /// Ordered mode: the serials, base first (node-ID k for the k-th).
     order: heapless::Vec<u32, N>,
@@ -480,6 +495,7 @@ impl<const N: usize> Master<N> {
             booted: 0,
             early_boot: None,
             walk_end: 0,
+            configure_cap: None,
             heartbeats: Heartbeats::default(),
             order: heapless::Vec::new(),
             taken: 0,
@@ -680,6 +696,24 @@ impl<const N: usize> Master<N> {
         self.fail(Error::Aborted);
     }
 
+    /// Is the master assigning node-IDs (reset, chain walk, un-configure rounds, Fastscan)?
+    /// After that only uploads (or, in [`Master::configure`], downloads) are running.
+    pub fn is_addressing(&self) -> bool {
+        matches!(
+            self.state,
+            State::Configure { .. }
+                | State::Probe { .. }
+                | State::StaleCheck { .. }
+                | State::Scan { .. }
+                | State::OrderedConfigure { .. }
+        )
+    }
+
+    /// Is [`Master::configure`] running?
+    pub fn is_configuring(&self) -> bool {
+        matches!(self.state, State::Configuring { .. })
+    }
+
     /// Is commissioning (or the configuration) running?
     pub fn is_busy(&self) -> bool {
         !matches!(self.state, State::Idle | State::Done | State::Failed)
@@ -813,6 +847,20 @@ impl<const N: usize> Master<N> {
         self.event(Event::Failed(e));
     }
 
+    /// The SDO settings of a probe (end of the chain, or a lost confirmation): one attempt,
+    /// waiting no longer than an LSS confirmation ([`Config::lss_timeout`]) or an SDO answer.
+    /// A probe that nobody answers is the common case — the end of every chain — so it must be
+    /// cheap; a lost answer is caught by what follows: *configure node-ID* k is sent again, and
+    /// if module k did have node-ID k, module k + 1 takes it too and the two serial answers on
+    /// 0x580 + k fail the run with [`Error::SeveralEnabled`] (never a silent misplacement).
+    fn probe_sdo(&self) -> ClientConfig {
+        ClientConfig {
+            timeout: self.cfg.sdo.timeout.min(self.cfg.lss_timeout),
+            retries: 0,
+            ..self.cfg.sdo
+        }
+    }
+
     /// Creates the slot of node `k` (= slots.len() + 1) and starts its serial read.
     fn open_slot(&mut self, now: Instant, k: u8, assigned: bool) -> bool {
         let Some(node) = NodeId::new(k) else {
@@ -821,10 +869,17 @@ impl<const N: usize> Master<N> {
         if usize::from(k) != self.slots.len() + 1 {
             return usize::from(k) <= self.slots.len();
         }
-        let mut client = SdoClient::new(node, self.cfg.sdo);
+        let probe = !assigned;
+        let sdo = if probe {
+            self.probe_sdo()
+        } else {
+            self.cfg.sdo
+        };
+        let mut client = SdoClient::new(node, sdo);
         // A fresh client is idle: starting cannot fail.
         let _ = client.upload(now, IDENTITY, IDENTITY_SERIAL, Mode::Segmented);
         let slot = Slot {
+            probe,
             client,
             step: Step::Serial,
             assigned,
@@ -941,8 +996,10 @@ impl<const N: usize> Master<N> {
                 return self.fail(Error::NodeReset { node, serial });
             }
             self.booted |= bit(n);
+            self.resend_serial_read(now, i);
             return;
         }
+        self.resend_serial_read(now, i);
         match self.state {
             // The boot-up of the module being addressed: it wins arbitration against its
             // confirmation, so it comes first (or the confirmation was lost: the probe
@@ -966,16 +1023,60 @@ impl<const N: usize> Master<N> {
         }
     }
 
+    /// The first boot-up of the node of slot `i` came after its serial read was sent (a late
+    /// answer: the confirmation window ran out and the probe went out, or the module was slow
+    /// to boot). A module's SDO server starts with its boot-up, so a request that reached it
+    /// before was dropped: send it again now instead of waiting out the SDO timeout. (Its
+    /// answer cannot be on the way already: the module answers only after its boot-up, and the
+    /// answer, 0x580 + k, wins arbitration against the boot-up, 0x700 + k.)
+    fn resend_serial_read(&mut self, now: Instant, i: usize) {
+        let sdo = self.cfg.sdo;
+        if let Some(s) = self.slots.get_mut(i)
+            && s.step == Step::Serial
+            && s.serial.is_none()
+        {
+            let node = s.client.node();
+            s.client = SdoClient::new(node, sdo);
+            s.probe = false;
+            // A fresh client is idle: starting cannot fail.
+            let _ = s
+                .client
+                .upload(now, IDENTITY, IDENTITY_SERIAL, Mode::Segmented);
+        }
+    }
+
     /// Process a frame from the bus.
     pub fn handle_frame(&mut self, now: Instant, frame: &CanFrame) {
         if !self.is_busy() {
             return;
         }
         let Some(id) = frame.cob_id() else { return };
+        // The bus is busy: a queued configure node-ID may still be held back.
+        if let State::Configure {
+            k,
+            attempt,
+            deadline: Some(d),
+        } = self.state
+            && let Some(cap) = self.configure_cap
+        {
+            let later = (now + self.cfg.lss_quiet).min(cap);
+            if later > d {
+                self.state = State::Configure {
+                    k,
+                    attempt,
+                    deadline: Some(later),
+                };
+            }
+        }
         if id == cob::LSS_SLAVE_TO_MASTER {
             match self.state {
                 State::Configure { k, .. } if frame.payload() == chain_confirmation(k) => {
                     self.window_queued = false;
+                    self.assigned(now, k);
+                }
+                // The confirmation came after its window, while node k is being probed: it is
+                // the assignment all the same (the probe's serial read goes on as node k's).
+                State::Probe { k, .. } if frame.payload() == chain_confirmation(k) => {
                     self.assigned(now, k);
                 }
                 State::Scan { started: true, .. } => self.fastscan.handle_frame(now, frame),
@@ -1059,6 +1160,10 @@ impl<const N: usize> Master<N> {
                 let serial = u32::from_le_bytes([s.buf[0], s.buf[1], s.buf[2], s.buf[3]]);
                 s.serial = Some(serial);
                 s.step = Step::Queued;
+                if core::mem::replace(&mut s.probe, false) {
+                    // The record upload gets the transfer settings (the client is idle now).
+                    s.client = SdoClient::new(node, self.cfg.sdo);
+                }
                 let was_assigned = core::mem::replace(&mut s.assigned, true);
                 if !was_assigned
                     && let State::Probe { k, .. } = self.state
@@ -1082,6 +1187,7 @@ impl<const N: usize> Master<N> {
                         return self.fail(Error::RecordDecode {
                             node,
                             serial,
+                            len,
                             error,
                         });
                     }
@@ -1118,6 +1224,11 @@ impl<const N: usize> Master<N> {
                         self.chain_ended(k - 1);
                     }
                     return;
+                }
+                if s.probe && s.step == Step::Serial && s.assigned {
+                    // The probe of a position whose confirmation came late: node k is there,
+                    // read its serial as a transfer (with retries).
+                    return self.resend_serial_read(now, i);
                 }
                 self.fail(Error::Sdo {
                     node,
@@ -1275,10 +1386,11 @@ impl<const N: usize> Master<N> {
                         attempt,
                         deadline: None,
                     } => {
+                        self.configure_cap = Some(now + self.cfg.lss_timeout);
                         self.state = State::Configure {
                             k,
                             attempt,
-                            deadline: Some(now + self.cfg.lss_timeout),
+                            deadline: Some(now + self.cfg.lss_quiet.min(self.cfg.lss_timeout)),
                         };
                     }
                     State::OrderedConfigure {
@@ -1447,6 +1559,29 @@ mod tests {
     }
 
     #[test]
+    fn the_confirmation_window_follows_bus_traffic_up_to_the_timeout() {
+        let cfg = Config {
+            lss_quiet: Duration::from_millis(1),
+            lss_timeout: Duration::from_millis(5),
+            ..Config::default()
+        };
+        let mut m = Master::<4>::new();
+        let t0 = Instant::from_millis(1);
+        m.commission(t0, cfg);
+        let _ = drain_tx(&mut m, t0);
+        // 1 ms after configure node-ID 1 was handed out …
+        assert_eq!(m.poll_timeout(), Some(t0 + Duration::from_millis(1)));
+        // … moved on by every frame received (the bus is busy) …
+        let other = CanFrame::new_standard(0x123, &[1, 2]).unwrap();
+        for ms in 1..=6 {
+            let t = t0 + Duration::from_micros(ms * 800);
+            m.handle_frame(t, &other);
+            let want = (t + Duration::from_millis(1)).min(t0 + Duration::from_millis(5));
+            assert_eq!(m.poll_timeout(), Some(want), "after {ms} frames");
+        }
+    }
+
+    #[test]
     fn abort_ends_with_one_failed_event() {
         let mut m = Master::<4>::new();
         m.commission(Instant::ZERO, Config::default());
@@ -1457,6 +1592,76 @@ mod tests {
         assert!(!m.is_busy());
         assert_eq!(m.poll_timeout(), None);
         m.abort();
+        assert_eq!(m.poll_event(), None);
+    }
+
+    /// A confirmation and a boot-up that came after the confirmation window (a loaded host, a
+    /// slow bus bridge): the probe of node 1 went out before module 1 booted and was dropped
+    /// by it. The late confirmation is the assignment, and the boot-up re-sends the serial read
+    /// at once instead of waiting out the SDO timeout.
+    #[test]
+    fn a_late_confirmation_and_boot_up_during_the_probe_are_taken() {
+        let cfg = Config {
+            lss_quiet: Duration::from_millis(10),
+            lss_timeout: Duration::from_millis(50),
+            ..Config::default()
+        };
+        let serial_read = [0x40, 0x18, 0x10, 0x04, 0, 0, 0, 0];
+        let mut m = Master::<4>::new();
+        let t0 = Instant::from_millis(1);
+        m.commission(t0, cfg);
+        let _ = drain_tx(&mut m, t0);
+        // Nothing for 10 ms: the probe of node 1 (its serial read).
+        let t1 = t0 + Duration::from_millis(10);
+        m.handle_timeout(t1);
+        let tx = drain_tx(&mut m, t1);
+        assert_eq!(tx.len(), 1);
+        assert_eq!(
+            (tx[0].cob_id(), tx[0].payload()),
+            (Some(0x601), &serial_read[..])
+        );
+        // Then, late, module 1's boot-up (its SDO server starts now) and its confirmation.
+        let t2 = t1 + Duration::from_micros(300);
+        m.handle_frame(t2, &CanFrame::new_standard(0x701, &[0]).unwrap());
+        let tx = drain_tx(&mut m, t2);
+        assert_eq!(
+            tx.len(),
+            1,
+            "the serial read is sent again after the boot-up"
+        );
+        assert_eq!(
+            (tx[0].cob_id(), tx[0].payload()),
+            (Some(0x601), &serial_read[..])
+        );
+        let t3 = t2 + Duration::from_micros(200);
+        m.handle_frame(
+            t3,
+            &CanFrame::new_standard(0x7E4, &crate::lss::chain_confirmation(1)).unwrap(),
+        );
+        assert_eq!(
+            m.poll_event(),
+            Some(Event::Assigned {
+                node: NodeId::new(1).unwrap()
+            })
+        );
+        // Addressing goes on with node-ID 2 (arming frame, configure node-ID 2).
+        let tx = drain_tx(&mut m, t3);
+        let ids: heapless::Vec<(u16, usize), 16> = tx
+            .iter()
+            .map(|f| (f.cob_id().unwrap_or(0xFFFF), f.payload().len()))
+            .collect();
+        assert_eq!(&ids[..], &[(0x7E5, 0), (0x7E5, 8)]);
+        assert_eq!(&tx[1].payload()[..2], &[0x11, 2]);
+        // Node 1's serial answer starts its record upload; no second boot-up, no failure.
+        m.handle_frame(
+            t3,
+            &CanFrame::new_standard(0x581, &[0x43, 0x18, 0x10, 0x04, 0xE9, 3, 0, 0]).unwrap(),
+        );
+        let tx = drain_tx(&mut m, t3);
+        assert_eq!(tx.len(), 1);
+        assert_eq!(tx[0].cob_id(), Some(0x601));
+        assert_eq!(tx[0].payload()[0] & 0xE0, 0xA0, "block upload initiate");
+        assert_eq!(m.serial(NodeId::new(1).unwrap()), Some(1001));
         assert_eq!(m.poll_event(), None);
     }
 }

@@ -54,10 +54,9 @@ pub struct CommissionArgs {
     /// Number of modules expected (fewer found is an error naming the gap).
     #[arg(long, value_parser = crate::cli::args::modules())]
     pub expect: Option<usize>,
-    /// `FILE.toml[#ASSEMBLY]`: modules that may be on the bus. Their identities are tried
-    /// first during addressing (types, then serials of a type); with `#ASSEMBLY`, that
-    /// assembly's order is tried first at every position (a different arm is still found, only
-    /// slower, and reported as a difference). Speeds up Fastscan; never required.
+    /// `FILE.toml[#ASSEMBLY]`: modules that may be on the bus; with `#ASSEMBLY`, the order you
+    /// built. The master needs no knowledge (chain addressing without an identity scan): what
+    /// is found never depends on it; a different arm is reported as a difference.
     #[arg(long)]
     pub known: Option<String>,
     #[command(flatten)]
@@ -77,9 +76,10 @@ pub struct BoundArgs {
     /// bus, 5 on the simulated one); a transfer fails after 3 such timeouts.
     #[arg(long, value_parser = crate::cli::args::ms(1, 600_000))]
     pub sdo_timeout_ms: Option<u64>,
-    /// How long the master listens for LSS answers after each probe, ms (default: 10 on a real
-    /// bus). Raise it when answers arrive late: a USB adapter with long latency, or a simulated
-    /// arm in an emulated guest.
+    /// How long the master listens for LSS answers after each probe and after the bus fell
+    /// quiet, ms (default: 10 on a real bus); the wait for a *configure node-ID* confirmation
+    /// becomes at least twice this. Raise it when answers arrive late: a USB adapter with long
+    /// latency, or a simulated arm in an emulated guest.
     #[arg(long, value_parser = crate::cli::args::ms(1, 10_000))]
     pub lss_window_ms: Option<u64>,
 }
@@ -94,13 +94,16 @@ impl BoundArgs {
             o.sdo.timeout = Duration::from_millis(ms);
         }
         if let Some(ms) = self.lss_window_ms {
-            o.lss.window = Duration::from_millis(ms);
+            let w = Duration::from_millis(ms);
+            o.lss.window = w;
+            o.lss.quiet = w;
+            o.lss.confirm_timeout = o.lss.confirm_timeout.max(2 * w);
         }
         o.stop = Some(StopFlag(&modrob_rt::bus_cycle::SIGNALLED));
     }
 }
 
-/// What `--known FILE[#ASSEMBLY]` tells the addressing.
+/// What `--known FILE[#ASSEMBLY]` says (for the report).
 #[derive(Clone, Debug, Default)]
 pub struct Known {
     /// Every module of the file (LSS address = its identity).
