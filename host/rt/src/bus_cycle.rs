@@ -152,6 +152,23 @@ fn print_event(to_stderr: bool, arm: &str, cycle: u64, event: ArmEvent, extra: &
         "{{\"arm\":\"{arm}\",\"event\":\"{}\",\"cycle\":{cycle}{reason}{extra}}}",
         event.name()
     );
+    match event {
+        ArmEvent::SafeStopAbsent
+        | ArmEvent::SafeStopStale
+        | ArmEvent::SafeStopLate
+        | ArmEvent::SafeStopLimit
+        | ArmEvent::ControllerDead
+        | ArmEvent::ArmFault => {
+            tracing::warn!(
+                arm,
+                cycle,
+                event = event.name(),
+                reason = event.reason(),
+                "arm event"
+            )
+        }
+        _ => tracing::info!(arm, cycle, event = event.name(), "arm event"),
+    }
     if to_stderr {
         crate::errln!("{line}");
     } else {

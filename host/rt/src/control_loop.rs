@@ -819,6 +819,7 @@ pub fn run_controller(
             let m = opts
                 .motion
                 .resolve(cycle.model(), &st.q[..n], opts.duration_s)
+                .inspect_err(|e| tracing::warn!(arm = %opts.arm, error = %e, "motion refused"))
                 .with_context(|| format!("arm {:?}: refusing the motion", opts.arm))?;
             if let Some(w) = &m.warning {
                 crate::errln!(

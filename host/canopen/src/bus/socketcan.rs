@@ -167,6 +167,7 @@ impl SocketCanBus {
         // Bounds a blocking write (the socket's send buffer full) — reported as TxFull.
         sock.set_write_timeout(std::time::Duration::from_millis(100))
             .map_err(|e| io("setting SO_SNDTIMEO", e))?;
+        tracing::info!(bus = %what, rcvbuf_bytes = rcvbuf, "bus opened");
         Ok(SocketCanBus {
             sock,
             iface: iface.to_owned(),

@@ -103,6 +103,7 @@ impl SocketcandBus {
                 None => bus.ignore(msg.as_bytes()),
             }
         }
+        tracing::info!(bus = %bus.what, "bus connected (raw mode)");
         Ok(bus)
     }
 

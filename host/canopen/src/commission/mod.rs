@@ -307,6 +307,7 @@ pub fn commission<B: CanBus + ?Sized>(
     let wall = WallInstant::now();
     let mut notes = Vec::new();
     let attempts = opts.attempts.max(1);
+    tracing::info!(addressing = ?opts.addressing, "commissioning: start");
     let mut attempt = 0u8;
     loop {
         attempt += 1;
@@ -314,6 +315,14 @@ pub fn commission<B: CanBus + ?Sized>(
             Ok(mut c) => {
                 c.timing.wall_ms = wall.elapsed().as_secs_f64() * 1e3;
                 c.timing.attempts = attempt;
+                tracing::info!(
+                    modules = c.modules.len(),
+                    bus_ms = c.timing.bus_ms,
+                    wall_ms = c.timing.wall_ms,
+                    frames = c.timing.frames,
+                    attempts = attempt,
+                    "commissioning: done"
+                );
                 c.notes = notes;
                 return Ok(c);
             }
@@ -322,10 +331,13 @@ pub fn commission<B: CanBus + ?Sized>(
                     && attempt < attempts
                     && !opts.stop.is_some_and(StopFlag::is_set) =>
             {
-                log::warn!("commissioning attempt {attempt} failed, restarting: {e}");
+                tracing::warn!(attempt, error = %e, "commissioning: attempt failed, restarting");
                 notes.push(format!("attempt {attempt} restarted: {e}"));
             }
-            Err(e) => return Err(e),
+            Err(e) => {
+                tracing::warn!(attempt, error = %e, "commissioning: failed");
+                return Err(e);
+            }
         }
     }
 }
@@ -346,7 +358,9 @@ fn attempt_once<B: CanBus + ?Sized>(
     let mut phase_done =
         |name: &str, link: &Link<'_, B>, phases: &mut Vec<(String, f64)>, shift: f64| {
             let now = link.now();
-            phases.push((name.to_string(), ms(now - mark) - shift));
+            let bus_ms = ms(now - mark) - shift;
+            tracing::info!(phase = name, bus_ms, "commissioning: phase done");
+            phases.push((name.to_string(), bus_ms));
             mark = now;
         };
     let bus_err = |phase: Phase| move |source| CommissionError::Bus { phase, source };
@@ -807,6 +821,15 @@ impl<'o> Uploader<'o> {
         link.restore_bound(outer, pause);
         let (len, n) =
             r.map_err(|e| CommissionError::sdo(Phase::Upload, a, profile::RECORD, 0, e))?;
+        tracing::debug!(
+            node = a.node.get(),
+            serial,
+            bytes = len,
+            bus_ms = ms(pause),
+            retries = n.retries,
+            segmented = n.fell_back,
+            "commissioning: record uploaded"
+        );
         if n.retries > 0 {
             self.notes.push(format!(
                 "node {} (serial {serial}): record upload retried {} time(s)",

@@ -74,10 +74,17 @@ fn pump<B: CanBus + ?Sized>(
                 });
             }
             Some(ClientEvent::Retrying { attempt, .. }) => {
+                tracing::debug!(
+                    attempt,
+                    "SDO transfer timed out or failed its CRC: restarted"
+                );
                 notes.retries = attempt;
                 frames = 0;
             }
-            Some(ClientEvent::FellBackToSegmented { .. }) => notes.fell_back = true,
+            Some(ClientEvent::FellBackToSegmented { .. }) => {
+                tracing::debug!("SDO block transfer refused: repeated segmented");
+                notes.fell_back = true;
+            }
             None => {}
         }
         if !c.is_busy() {

@@ -240,6 +240,8 @@ impl CyclicMaster {
                     }
                     (_, e) => {
                         if let Some(err) = self.fault(&e) {
+                            // A fault ends the run: once per fault, never per healthy cycle.
+                            tracing::warn!(error = %err, "cyclic: fault");
                             if in_cycle {
                                 fault.get_or_insert(err);
                             } else if matches!(

@@ -25,7 +25,7 @@ use super::{ExperimentResult, run};
 use modrob_model::control::FrictionInit;
 
 /// What the figure runs share.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct FigureOptions {
     /// Simulated duration of each run, s (paper: 20).
     pub duration_s: f64,
@@ -35,6 +35,8 @@ pub struct FigureOptions {
     pub actuation_delay_cycles: u32,
     /// Fig. 6, 7 and 8 over the full stack ([`super::full::run_full`]) instead of the direct mode.
     pub full_stack: bool,
+    /// Counter of the simulated time run, shared by all runs of the figure (progress display).
+    pub progress: Option<super::Progress>,
 }
 
 fn go(s: &ExperimentSpec, o: &FigureOptions) -> Result<ExperimentResult, super::ExperimentError> {
@@ -53,6 +55,7 @@ impl Default for FigureOptions {
             seed: 1,
             actuation_delay_cycles: 0,
             full_stack: false,
+            progress: None,
         }
     }
 }
@@ -68,6 +71,7 @@ fn base(
     s.seed = o.seed;
     s.actuation_delay_cycles = o.actuation_delay_cycles;
     s.record_trace = true;
+    s.progress = o.progress.clone();
     Ok(s)
 }
 

@@ -37,6 +37,7 @@
 pub mod figures;
 pub mod full;
 pub mod plot;
+pub mod progress;
 pub mod spec;
 pub mod step;
 pub mod trace;
@@ -53,6 +54,7 @@ use sim::plant::{Plant, PlantConfig, PlantError};
 use modrob_model::control::ControlError;
 use modrob_model::{Model, SynthesisError, SynthesisOptions};
 
+pub use progress::Progress;
 pub use spec::{
     ControllerChoice, ExperimentSpec, Gains, PlantFriction, Sensing, StabilityLimits,
     VelocitySource,
@@ -537,6 +539,9 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
             break;
         }
         done = k + 1;
+        if let Some(p) = &spec.progress {
+            p.add_ns(period.as_nanos() as u64);
+        }
         if done.is_multiple_of(window_len) || done == cycles {
             let len = done - windows.len() * window_len;
             windows.push(Window {

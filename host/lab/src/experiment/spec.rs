@@ -6,9 +6,12 @@ use std::path::Path;
 use protocol::record::ModuleRecord;
 use serde::Serialize;
 
+use modrob_model::control::motion::Motion;
 use modrob_model::control::{
     FrictionInit, FrictionVelocity, PAPER_OMEGA_N, PAPER_PB_GAIN, PAPER_ZETA,
 };
+
+use super::progress::Progress;
 
 /// The control law of a run (`--controller`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -184,6 +187,13 @@ pub struct ExperimentSpec {
     pub limits: StabilityLimits,
     /// Keep the per-cycle trace (for CSV and plots).
     pub record_trace: bool,
+    /// What the arm tracks: `None` = the paper's test trajectory from q = 0 (also with
+    /// [`Self::initial_q`], which then starts the run with an error); `Some` = that motion
+    /// ([`Motion::Hold`], [`Motion::Goto`], [`Motion::Table`]) from `initial_q` (or 0). The
+    /// caller checks it against the limits first (`modrob_rt::control_loop::MotionRequest::resolve`).
+    pub motion: Option<Motion>,
+    /// Counter of the simulated time run, for a progress display (`None`: nobody watches).
+    pub progress: Option<Progress>,
 }
 
 /// Default control rate, Hz (paper §V).
@@ -224,6 +234,8 @@ impl ExperimentSpec {
             initial_q: None,
             limits: StabilityLimits::default(),
             record_trace: false,
+            motion: None,
+            progress: None,
         }
     }
 

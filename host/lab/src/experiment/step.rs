@@ -16,7 +16,7 @@ use modrob_model::control::{
     AdaptationGains, ArmDynamics, ControlError, Controller, DecentralizedPid, FrictionConfig,
     FrictionInit, FrictionVelocity, IdGains, InverseDynamics, JointParams, JointState,
     KalmanTuning, KinematicKalmanFilter, PaperTrajectory, PassivityBased, PbGains, PidTuning,
-    Reference,
+    Reference, motion::Motion,
 };
 use modrob_model::{Model, ModelDynamics};
 
@@ -25,7 +25,9 @@ pub struct ControlStep {
     controller: Box<dyn Controller>,
     dynamics: ModelDynamics,
     joints: Vec<JointParams>,
-    trajectory: PaperTrajectory,
+    motion: Motion,
+    /// The start position the motion is relative to, rad (m).
+    q0: Vec<f64>,
     kalman: Option<KinematicKalmanFilter>,
     dt: f64,
     q_d: Vec<f64>,
@@ -107,7 +109,14 @@ impl ControlStep {
         Ok(ControlStep {
             controller,
             dynamics: ModelDynamics::new(model),
-            trajectory: PaperTrajectory::new(n),
+            motion: spec
+                .motion
+                .clone()
+                .unwrap_or_else(|| Motion::Paper(PaperTrajectory::new(n))),
+            q0: match (&spec.motion, &spec.initial_q) {
+                (Some(_), Some(q0)) if q0.len() == n => q0.clone(),
+                _ => vec![0.0; n],
+            },
             joints,
             kalman,
             dt,
@@ -147,8 +156,8 @@ impl ControlStep {
         dq_meas: Option<&[f64]>,
         tau_out: &mut [f64],
     ) -> Result<(), ControlError> {
-        self.trajectory
-            .sample(t, &mut self.q_d, &mut self.dq_d, &mut self.ddq_d);
+        self.motion
+            .sample(t, &self.q0, &mut self.q_d, &mut self.dq_d, &mut self.ddq_d);
         let n = self.dof();
         if q_meas.len() != n {
             return Err(ControlError::Dimension {
@@ -192,6 +201,12 @@ impl ControlStep {
         };
         self.controller
             .update(&mut self.dynamics, &state, &reference, self.dt, tau_out)
+    }
+
+    /// The reference at `t` (s since the start) into `q`, `dq`, `ddq` (rad, rad/s, rad/s²), as
+    /// [`Self::step`] tracks it; allocates nothing.
+    pub fn sample_reference(&self, t: f64, q: &mut [f64], dq: &mut [f64], ddq: &mut [f64]) {
+        self.motion.sample(t, &self.q0, q, dq, ddq);
     }
 
     /// Fig. 6: the torque the on-the-fly model predicts along the reference of the last

@@ -153,8 +153,8 @@ pub fn run_tracking_with(
     let mut tau = vec![0.0; n];
     let mut sent = vec![0.0; n];
     let (mut qd, mut dqd, mut ddqd) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    let traj = modrob_model::control::PaperTrajectory::new(n);
     let cycles = (spec.duration_s * opts.rate_hz).round() as u64;
+    let period_ns = (1e9 / opts.rate_hz).round() as u64;
     let final_from = cycles - cycles / 4;
     let mut sum = vec![0.0; n];
     let mut sum_final = vec![0.0; n];
@@ -194,7 +194,7 @@ pub fn run_tracking_with(
         {
             let p = plant.borrow();
             let tp = p.time().as_secs_f64() - t_start;
-            traj.sample(tp, &mut qd, &mut dqd, &mut ddqd);
+            step.sample_reference(tp, &mut qd, &mut dqd, &mut ddqd);
             for j in 0..n {
                 let e = qd[j] - p.q()[j];
                 sum[j] += e * e;
@@ -271,6 +271,9 @@ pub fn run_tracking_with(
             });
         }
         k += 1;
+        if let Some(p) = &spec.progress {
+            p.add_ns(period_ns);
+        }
         let done = k as usize;
         if done.is_multiple_of(window_len) || k == cycles {
             let len = done - windows.len() * window_len;

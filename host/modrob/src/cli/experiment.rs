@@ -3,11 +3,17 @@
 //! [`modrob_lab::experiment::full::run_full`], commissioning + SYNC/PDO with the firmware in the
 //! loop) — or one of the paper's figures (`--figure 6|7|8`, each in either stack).
 //!
+//! What the arm tracks: the paper's trajectory (default, `--trajectory paper`), `--hold`,
+//! `--goto Q1,…,QN [--move-time S]` or `--trajectory FILE.csv` — the flags of `modrob control`,
+//! checked the same way ([`MotionRequest::resolve`]: position, velocity and torque limits of the
+//! records over `--duration`, a table's start) before the run starts; a refusal names the row
+//! or time, the joint, the module and its serial, and nothing runs.
+//!
 //! `--json` prints `{"assembly", "controller", "rate_hz", "duration_s", "stable",
 //! "rms_error_mrad", "rms_error_final_mrad", "max_error_mrad", "max_torque_nm", "saturation_s",
 //! "friction_estimate", "friction_true"}` (per-joint lists, joint 1 first, in the unit their name
 //! ends with; friction per joint as `{"beta_v_nms_per_rad", "beta_c_nm"}`); `--out DIR` writes
-//! SVG plots and `run.csv` (`--figure 7|8`: one subdirectory per run). Exit status 0 for a
+//! SVG and PNG plots and `run.csv` (`--figure 7|8`: one subdirectory per run). Exit status 0 for a
 //! stable run, 2 for an unstable one.
 
 use std::path::{Path, PathBuf};
@@ -20,6 +26,9 @@ use modrob_lab::experiment::{
     VelocitySource, figures, plot,
 };
 use modrob_model::control::{FrictionInit, FrictionVelocity};
+use modrob_rt::control_loop::MotionRequest;
+
+use crate::cli::control::{MotionArgs, MoveTimeArgs};
 
 /// `--friction-init`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -125,12 +134,16 @@ pub struct ExperimentArgs {
     /// Reproduce one of the paper's figures instead of a single run (prints its table).
     #[arg(long, value_enum)]
     pub figure: Option<FigureArg>,
-    /// Write SVG plots and run.csv into this directory.
+    /// Write the plots (SVG and PNG) and run.csv into this directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub motion: MotionArgs,
+    #[command(flatten)]
+    pub move_time: MoveTimeArgs,
 }
 
 /// Prints the summary of one run, and writes its plots into `out` if given.
@@ -158,11 +171,23 @@ pub fn report(r: &ExperimentResult, out: Option<&Path>) -> anyhow::Result<()> {
 
 fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result<ExitCode> {
     let sub = |name: &str| a.out.as_ref().map(|d| d.join(name));
+    let runs = match fig {
+        FigureArg::Fig6 => 1.0,
+        FigureArg::Fig7 => 2.0,
+        FigureArg::Fig8 => 9.0,
+    };
+    let what = match fig {
+        FigureArg::Fig6 => "Fig. 6",
+        FigureArg::Fig7 => "Fig. 7",
+        FigureArg::Fig8 => "Fig. 8",
+    };
+    let bar = crate::cli::progress::start(what, runs * a.duration);
     let o = figures::FigureOptions {
         duration_s: a.duration,
         seed: a.seed,
         actuation_delay_cycles: a.delay_cycles,
         full_stack: a.stack == StackArg::Full,
+        progress: bar.as_ref().map(|b| b.counter()),
     };
     if o.full_stack && !a.json {
         println!(
@@ -175,6 +200,7 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
     match fig {
         FigureArg::Fig6 => {
             let r = figures::fig6(path, &o)?;
+            drop(bar);
             if a.json {
                 println!("{}", serde_json::to_string(&r)?);
                 if let Some(dir) = sub("fig6") {
@@ -187,6 +213,7 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
         }
         FigureArg::Fig7 => {
             let (pb, pbafc) = figures::fig7(path, &o)?;
+            drop(bar);
             if a.json {
                 println!("{}", serde_json::to_string(&[&pb, &pbafc])?);
                 for (r, name) in [(&pb, "fig7-pb"), (&pbafc, "fig7-pbafc")] {
@@ -203,14 +230,16 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
                 report(&pbafc, sub("fig7-pbafc").as_deref())?;
             }
             if let Some(p) = sub("fig7.svg") {
-                plot::write_fig7(&p, &pb, &pbafc)?;
-                if !a.json {
-                    println!("wrote {}", p.display());
+                for p in plot::write_fig7(&p, &pb, &pbafc)? {
+                    if !a.json {
+                        println!("wrote {}", p.display());
+                    }
                 }
             }
         }
         FigureArg::Fig8 => {
             let rs = figures::fig8_traced(path, &o, a.out.is_some())?;
+            drop(bar);
             if a.json {
                 println!("{}", serde_json::to_string(&rs)?);
             } else {
@@ -220,9 +249,10 @@ fn run_figure(a: &ExperimentArgs, path: &Path, fig: FigureArg) -> anyhow::Result
                 print!("{}", figures::table(&rs));
             }
             if let Some(p) = sub("fig8.svg") {
-                plot::write_fig8(&p, &rs)?;
-                if !a.json {
-                    println!("wrote {}", p.display());
+                for p in plot::write_fig8(&p, &rs)? {
+                    if !a.json {
+                        println!("wrote {}", p.display());
+                    }
                 }
             }
             // One directory per run: fig8-III-id, fig8-III-pbafc, …
@@ -246,7 +276,11 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
         .modules
         .clone()
         .unwrap_or_else(crate::cli::model::default_modules);
+    let request = a.motion.request(a.move_time.move_time)?;
     if let Some(fig) = a.figure {
+        if request != MotionRequest::Paper {
+            bail!("--figure runs the paper's trajectory: drop --hold, --goto and --trajectory");
+        }
         return run_figure(&a, &path, fig);
     }
     let (Some(assembly), Some(controller)) = (a.assembly.as_deref(), a.controller) else {
@@ -286,10 +320,14 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
         spec.gains.k_delta_beta = k;
     }
     spec.record_trace = a.out.is_some();
+    spec.motion = checked_motion(&spec, &request)?;
+    let bar = crate::cli::progress::start(&format!("assembly {assembly}"), a.duration);
+    spec.progress = bar.as_ref().map(|b| b.counter());
     let r = match a.stack {
         StackArg::Direct => experiment::run(&spec)?,
         StackArg::Full => experiment::full::run_full(&spec)?,
     };
+    drop(bar);
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
         if let Some(dir) = &a.out {
@@ -302,5 +340,33 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(2)
+    })
+}
+
+/// The motion `request` of `modrob control --hold | --goto | --trajectory` for the run of `spec`
+/// (`None`: the paper's trajectory, as before these flags), checked as `modrob control` checks it
+/// — against the limits of the records' model from where the simulated arm starts (q = 0) over
+/// `spec.duration_s` — before anything runs.
+fn checked_motion(
+    spec: &ExperimentSpec,
+    request: &MotionRequest,
+) -> anyhow::Result<Option<modrob_model::control::motion::Motion>> {
+    let served = experiment::served_records(&spec.records)?;
+    let model =
+        modrob_model::Model::from_records(&served, &modrob_model::SynthesisOptions::default())?;
+    let q0 = vec![0.0; model.dof()];
+    let resolved = request
+        .resolve(&model, &q0, Some(spec.duration_s))
+        .map_err(|e| {
+            tracing::warn!(assembly = %spec.assembly, error = %e, "motion refused");
+            e
+        })
+        .with_context(|| format!("assembly {}: refusing the motion", spec.assembly))?;
+    if let Some(w) = &resolved.warning {
+        tracing::warn!(assembly = %spec.assembly, "the paper's trajectory passes a record limit: {w}");
+    }
+    Ok(match request {
+        MotionRequest::Paper => None,
+        _ => Some(resolved.motion),
     })
 }

@@ -13,8 +13,10 @@ pub mod dynamics;
 pub mod eds;
 pub mod experiment;
 pub mod firmware;
+pub mod logging;
 pub mod mjcf;
 pub mod model;
+pub mod progress;
 pub mod record;
 pub mod record_image;
 pub mod sim;
@@ -24,6 +26,12 @@ pub mod urdf;
 #[derive(Debug, Parser)]
 #[command(name = "modrob", version, about, long_about = None)]
 pub struct Cli {
+    /// Log to stderr: -v info, -vv debug, -vvv trace (RUST_LOG, if set, wins).
+    #[arg(short = 'v', long = "verbose", action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// No logging and no progress bars.
+    #[arg(short = 'q', long = "quiet", global = true, conflicts_with = "verbose")]
+    pub quiet: bool,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -84,6 +92,8 @@ fn default_sigpipe() {}
 /// Parse the command line, run, and map errors to a non-zero exit with a message on stderr.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    logging::init(cli.verbose, cli.quiet);
+    progress::set_quiet(cli.quiet);
     if !matches!(
         cli.command,
         Command::Bus(_) | Command::Control(_) | Command::Sim(_)

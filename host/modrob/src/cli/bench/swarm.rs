@@ -26,7 +26,7 @@ pub struct BenchSwarmArgs {
     pub jobs: Option<u64>,
     /// Print every seed: fault mix, outcome, the message that ended it.
     #[arg(long)]
-    pub verbose: bool,
+    pub each_seed: bool,
 }
 
 pub fn run(a: BenchSwarmArgs) -> anyhow::Result<ExitCode> {
@@ -48,7 +48,7 @@ pub fn run(a: BenchSwarmArgs) -> anyhow::Result<ExitCode> {
         a.first + a.seeds,
         wall_s * 1e3 * jobs as f64 / a.seeds as f64
     );
-    if a.verbose {
+    if a.each_seed {
         for r in &runs {
             println!(
                 "{}\n    -> {} | {}",
