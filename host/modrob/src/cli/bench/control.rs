@@ -49,8 +49,9 @@ pub struct BenchControlResult {
     pub kalman_ns: f64,
     /// Median ns per full host cycle of the experiments (`ControlStep::step`, PBAFC + Kalman).
     pub control_step_ns: f64,
-    /// Fastest batch of id, pb, pbafc, pid, kalman, control_step, ns.
-    pub best_batch_ns: Vec<f64>,
+    /// Fastest batch per item, ns, by name: `{"id", "pb", "pbafc", "pid", "kalman",
+    /// "control_step"}`.
+    pub best_batch_ns: std::collections::BTreeMap<&'static str, f64>,
     /// Direct plant mode: simulated seconds per wall second (20 s PBAFC run).
     pub direct_sim_s_per_wall_s: f64,
     /// Its RK4 steps per wall second.
@@ -175,7 +176,10 @@ pub fn run(a: BenchControlArgs) -> anyhow::Result<ExitCode> {
         pid_ns: figures[3].0,
         kalman_ns: figures[4].0,
         control_step_ns: figures[5].0,
-        best_batch_ns: figures.iter().map(|f| f.1).collect(),
+        best_batch_ns: ["id", "pb", "pbafc", "pid", "kalman", "control_step"]
+            .into_iter()
+            .zip(figures.iter().map(|f| f.1))
+            .collect(),
         direct_sim_s_per_wall_s: r.duration_s / r.wall_s.max(1e-12),
         direct_plant_steps_per_s: r.plant_steps as f64 / r.wall_s.max(1e-12),
         full_stack_sim_s_per_wall_s: full.duration_s / full.wall_s.max(1e-12),
