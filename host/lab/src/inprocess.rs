@@ -49,6 +49,16 @@ pub struct TrackOutcome {
 
 /// Runs `run.kind` on the plant of `records` for `run.duration_s` of arm time at `run.rate_hz`.
 pub fn track(records: &[ModuleRecord], name: &str, run: TrackRun) -> anyhow::Result<TrackOutcome> {
+    track_with_progress(records, name, run, None)
+}
+
+/// [`track`], adding each period's arm time to `progress` (for a progress display).
+pub fn track_with_progress(
+    records: &[ModuleRecord],
+    name: &str,
+    run: TrackRun,
+    progress: Option<&crate::experiment::Progress>,
+) -> anyhow::Result<TrackOutcome> {
     let TrackRun {
         kind,
         tuning,
@@ -88,6 +98,9 @@ pub fn track(records: &[ModuleRecord], name: &str, run: TrackRun) -> anyhow::Res
             .map_err(|e| anyhow::anyhow!("control cycle: {e}"))?;
         if cycle.elapsed_s() >= duration_s {
             break;
+        }
+        if let Some(p) = progress {
+            p.add_ns(period_ns);
         }
         k += 1;
     }

@@ -173,12 +173,12 @@ fn a_terminal_gets_progress_and_q_silences_it() {
     let tty = run("");
     let text = String::from_utf8_lossy(&tty);
     assert!(
-        text.contains("of the simulated time") && has_progress_bytes(&tty),
+        text.contains("of simulated time") && has_progress_bytes(&tty),
         "no progress bar on the terminal: {text:?}"
     );
     let quiet = run("-q");
     assert!(
-        !String::from_utf8_lossy(&quiet).contains("of the simulated time"),
+        !String::from_utf8_lossy(&quiet).contains("of simulated time"),
         "-q drew a bar: {:?}",
         String::from_utf8_lossy(&quiet)
     );

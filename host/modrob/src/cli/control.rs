@@ -171,7 +171,9 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
             anyhow::bail!("--in-process needs --assembly");
         };
         let duration = a.duration.unwrap_or(20.0);
-        let summary = modrob_lab::inprocess::track(
+        let bar = crate::cli::progress::start("control --in-process", duration);
+        let counter = bar.as_ref().map(|b| b.counter());
+        let summary = modrob_lab::inprocess::track_with_progress(
             records,
             assembly,
             modrob_lab::inprocess::TrackRun {
@@ -183,7 +185,9 @@ pub fn run(a: ControlArgs) -> anyhow::Result<ExitCode> {
                 duration_s: duration,
                 motion: a.motion.request(a.move_time.move_time)?,
             },
+            counter.as_ref(),
         )?;
+        drop(bar);
         crate::outln!(
             "{}",
             serde_json::json!({

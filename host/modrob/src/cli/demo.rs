@@ -43,10 +43,13 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
             StackArg::Direct => "direct plant mode",
         }
     );
+    let bar = crate::cli::progress::start("demo", spec.duration_s);
+    spec.progress = bar.as_ref().map(|b| b.counter());
     let r = match a.stack {
         StackArg::Full => experiment::full::run_full(&spec)?,
         StackArg::Direct => experiment::run(&spec)?,
     };
+    drop(bar);
     if let Some(c) = &r.commissioning {
         let names: Vec<String> = c
             .modules

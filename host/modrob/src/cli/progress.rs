@@ -1,5 +1,5 @@
-//! Progress bars on stderr (indicatif) for work over ~2 s — `experiment` (a figure, the full
-//! stack), `control --in-process` — drawn **only when stderr is a terminal** and `-q` is not
+//! Progress bars on stderr (indicatif) for work over ~2 s — `experiment` (a run, a figure, the
+//! full stack), `demo`, `bench control`, `control --in-process` — drawn **only when stderr is a terminal** and `-q` is not
 //! given: piped or redirected, stderr gets no progress bytes at all.
 //!
 //! The work adds simulated time to a [`Progress`] counter (an atomic: nothing else in its loop);
@@ -42,7 +42,7 @@ pub fn start(what: &str, total_s: f64) -> Option<Bar> {
     let total_ms = (total_s * 1e3).round().max(1.0) as u64;
     let bar = ProgressBar::with_draw_target(Some(total_ms), ProgressDrawTarget::stderr());
     let style = ProgressStyle::with_template(
-        "{msg} [{bar:32}] {percent:>3}% of the simulated time, {elapsed} (eta {eta})",
+        "{msg} [{wide_bar}] {percent:>3}% of simulated time, eta {eta}",
     )
     .map(|s| s.progress_chars("=> "))
     .unwrap_or_else(|_| ProgressStyle::default_bar());

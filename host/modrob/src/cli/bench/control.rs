@@ -165,8 +165,11 @@ pub fn run(a: BenchControlArgs) -> anyhow::Result<ExitCode> {
 
     let mut s = spec.clone();
     s.duration_s = 20.0;
+    let bar = crate::cli::progress::start("bench control: direct, full stack", 2.0 * s.duration_s);
+    s.progress = bar.as_ref().map(|b| b.counter());
     let r = experiment::run(&s)?;
     let full = experiment::full::run_full(&s)?;
+    drop(bar);
     let result = BenchControlResult {
         assembly: a.assembly.clone(),
         joints: n,
