@@ -8,7 +8,8 @@
 //! kinematic Kalman filter (or the true velocity, a switch), friction feed-forward from the
 //! desired velocity (paper §V), and true friction that differs from the records' nominal values
 //! (assembly-dependent, seeded). The tracked reference is the paper's test trajectory
-//! ([`modrob_model::control::PaperTrajectory`]).
+//! ([`modrob_model::control::PaperTrajectory`]) or [`ExperimentSpec::motion`] (`modrob experiment
+//! --hold | --goto | --trajectory FILE.csv`, checked against the limits by the caller).
 //!
 //! Timing of cycle k (t_k = k·T): read the encoders at t_k → [`ControlStep::step`] → torque held
 //! by the plant over [t_k, t_k + T). The tracking error in every figure is the *true* error

@@ -1,7 +1,8 @@
 //! [`ControlStep`]: one control cycle as a function of (measured state, time) → torque.
 //!
 //! It owns everything the host side of a run needs — the synthesized model, the control law, the
-//! paper's reference trajectory and the velocity estimate — all sized at construction, so
+//! reference (the paper's trajectory, or the spec's [`Motion`]: hold, minimum-jerk move, spline
+//! table) and the velocity estimate — all sized at construction, so
 //! [`ControlStep::step`] allocates nothing. The direct plant mode ([`super::run`]) calls it once
 //! per control period with the plant's encoder reading; a full-stack mode (commissioning over the
 //! simulated CAN bus, SYNC → TPDO positions → `step` → RPDO torques with the firmware in the
