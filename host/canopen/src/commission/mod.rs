@@ -344,6 +344,7 @@ pub fn commission<B: CanBus + ?Sized>(
     let mut notes = Vec::new();
     let attempts = opts.attempts.max(1);
     let mut master: Box<Master<MAX_MODULES>> = Box::default();
+    tracing::info!(addressing = ?opts.addressing, "commissioning: start");
     let mut attempt = 0u8;
     loop {
         attempt += 1;
@@ -351,6 +352,14 @@ pub fn commission<B: CanBus + ?Sized>(
             Ok(mut c) => {
                 c.timing.wall_ms = wall.elapsed().as_secs_f64() * 1e3;
                 c.timing.attempts = attempt;
+                tracing::info!(
+                    modules = c.modules.len(),
+                    bus_ms = c.timing.bus_ms,
+                    wall_ms = c.timing.wall_ms,
+                    frames = c.timing.frames,
+                    attempts = attempt,
+                    "commissioning: done"
+                );
                 c.notes = notes;
                 return Ok(c);
             }
@@ -359,10 +368,13 @@ pub fn commission<B: CanBus + ?Sized>(
                     && attempt < attempts
                     && !opts.stop.is_some_and(StopFlag::is_set) =>
             {
-                log::warn!("commissioning attempt {attempt} failed, restarting: {e}");
+                tracing::warn!(attempt, error = %e, "commissioning: attempt failed, restarting");
                 notes.push(format!("attempt {attempt} restarted: {e}"));
             }
-            Err(e) => return Err(e),
+            Err(e) => {
+                tracing::warn!(attempt, error = %e, "commissioning: failed");
+                return Err(e);
+            }
         }
     }
 }
@@ -406,7 +418,14 @@ impl Progress {
         };
         match e {
             Event::Assigned { node } => self.assigned.push((*node, now)),
-            Event::Record { node, .. } => {
+            Event::Record { node, serial, len } => {
+                tracing::debug!(
+                    node = node.get(),
+                    serial,
+                    bytes = len,
+                    bus_ms = ms(now - self.t0),
+                    "commissioning: record uploaded"
+                );
                 self.records.push(*node);
                 self.last_record = Some(now);
             }
@@ -663,6 +682,9 @@ fn attempt_once<B: CanBus + ?Sized>(
         }
     }
     phases.push(("configure".into(), ms(pump.now() - t_cfg)));
+    for (phase, bus_ms) in &phases {
+        tracing::info!(phase = phase.as_str(), bus_ms, "commissioning: phase done");
+    }
 
     let frames = pump.stats.sent + pump.stats.received;
     let bus_ms = ms(pump.now() - t0);

@@ -8,7 +8,8 @@
 //! kinematic Kalman filter (or the true velocity, a switch), friction feed-forward from the
 //! desired velocity (paper §V), and true friction that differs from the records' nominal values
 //! (assembly-dependent, seeded). The tracked reference is the paper's test trajectory
-//! ([`modrob_model::control::PaperTrajectory`]).
+//! ([`modrob_model::control::PaperTrajectory`]) or [`ExperimentSpec::motion`] (`modrob experiment
+//! --hold | --goto | --trajectory FILE.csv`, checked against the limits by the caller).
 //!
 //! Timing of cycle k (t_k = k·T): read the encoders at t_k → [`ControlStep::step`] → torque held
 //! by the plant over [t_k, t_k + T). The tracking error in every figure is the *true* error
@@ -37,6 +38,7 @@
 pub mod figures;
 pub mod full;
 pub mod plot;
+pub mod progress;
 pub mod spec;
 pub mod step;
 pub mod trace;
@@ -53,6 +55,7 @@ use sim::plant::{Plant, PlantConfig, PlantError};
 use modrob_model::control::ControlError;
 use modrob_model::{Model, SynthesisError, SynthesisOptions};
 
+pub use progress::Progress;
 pub use spec::{
     ControllerChoice, ExperimentSpec, Gains, PlantFriction, Sensing, StabilityLimits,
     VelocitySource,
@@ -537,6 +540,9 @@ pub fn run(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
             break;
         }
         done = k + 1;
+        if let Some(p) = &spec.progress {
+            p.add_ns(period.as_nanos() as u64);
+        }
         if done.is_multiple_of(window_len) || done == cycles {
             let len = done - windows.len() * window_len;
             windows.push(Window {
