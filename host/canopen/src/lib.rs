@@ -5,7 +5,8 @@
 //! * [`commission`]: power-up to validated model (LSS chain addressing, record upload,
 //!   synthesis), the watch for module changes;
 //! * [`cyclic`]: the cyclic synchronous torque master over SYNC/PDO;
-//! * [`eds`]: EDS (CiA 306) text from a device's object description.
+//! * [`eds`]: EDS (CiA 306) text from a device's object description;
+//! * [`records`]: module records over the bus — scan, read, atomic write (characterization state).
 //!
 //! Depends on `protocol`, `modrob-model` and `modrob-records` only — never on `sim` or `firmware`
 //! (`modrob/tests/layers.rs` checks it).
@@ -14,3 +15,4 @@ pub mod bus;
 pub mod commission;
 pub mod cyclic;
 pub mod eds;
+pub mod records;

@@ -926,3 +926,23 @@ fn shortest_f32(v: &mut serde_json::Value) {
         _ => {}
     }
 }
+
+/// Records as a characterization file (TOML): a comment block `header` (each line prefixed with
+/// `# `), then one `[[module]]` per record with every field given explicitly (no defaults), the
+/// stored f32 values in their shortest form. [`CharacterizationFile::parse`] reads it back to the
+/// same records (`modrob record read` writes this; `modrob record check` accepts it).
+pub fn records_to_toml(recs: &[ModuleRecord], header: &str) -> Result<String, toml::ser::Error> {
+    let modules: Vec<serde_json::Value> = recs.iter().map(record_to_toml_json).collect();
+    let body = toml::to_string(&json!({ "module": modules }))?;
+    let mut out = String::new();
+    for line in header.lines() {
+        out.push_str("# ");
+        out.push_str(line);
+        out.push('\n');
+    }
+    if !header.is_empty() {
+        out.push('\n');
+    }
+    out.push_str(&body);
+    Ok(out)
+}
