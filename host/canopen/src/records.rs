@@ -164,7 +164,8 @@ pub enum RecordBusError {
     },
     /// The record is for another module.
     #[error(
-        "node {node} (serial {serial}): the record is for {record} but the module's 0x1018 says {module} ({fields} differ); refused, nothing was written (force it explicitly to write it anyway)",
+        "node {node} (serial {serial}): the record is for {record} but the module's 0x1018 says {module} ({fields} differ{s}); refused, nothing was written (`modrob record write --force-identity` writes it anyway)",
+        s = if differing(record, module).len() == 1 { "s" } else { "" },
         serial = module.serial,
         record = ident(record),
         module = ident(module),
@@ -232,9 +233,9 @@ pub enum RecordBusError {
     },
     /// What the module serves after the save differs from what was sent.
     #[error(
-        "node {node} (serial {serial}): {}: the module serves {served_len} bytes (CRC 0x2001 = {served_crc:#010x}), {sent_len} were sent (CRC {sent_crc:#010x}); {}",
+        "node {node} (serial {serial}): {}: the module serves {served_len} bytes (CRC 0x2001 = {served_crc:#010x}), {sent_len} were sent (CRC {sent_crc:#010x}); {}; {after}",
         Step::ReadBack,
-        first_difference(*offset)
+        first_difference(*offset, *after)
     )]
     Mismatch {
         /// The node.
@@ -251,6 +252,9 @@ pub enum RecordBusError {
         served_crc: u32,
         /// CRC-32 trailer of the bytes sent.
         sent_crc: u32,
+        /// [`After::OldActive`] when the module still serves its old record (it lost the staged
+        /// one before the save: a reset or power cut), else [`After::NewActive`].
+        after: After,
     },
     /// The bus failed.
     #[error("node {node}: {step}: {cause}; {after}")]
@@ -266,10 +270,16 @@ pub enum RecordBusError {
     },
 }
 
-fn first_difference(offset: Option<usize>) -> String {
+fn first_difference(offset: Option<usize>, after: After) -> String {
+    let what = match after {
+        After::OldActive => {
+            "the save was acknowledged but the module still serves its old record: it lost the staged record before the save (a reset or power cut)"
+        }
+        _ => "the save was acknowledged",
+    };
     match offset {
-        Some(o) => format!("first difference at byte offset {o}; the save was acknowledged"),
-        None => "the bytes agree but the CRC object does not".into(),
+        Some(o) => format!("first difference at byte offset {o}; {what}"),
+        None => format!("the bytes agree but the CRC object does not; {what}"),
     }
 }
 
@@ -335,7 +345,7 @@ impl RecordBusError {
         match self {
             RecordBusError::Sdo { after, .. } | RecordBusError::Bus { after, .. } => *after,
             RecordBusError::NotStaged { .. } => After::OldActive,
-            RecordBusError::Mismatch { .. } => After::NewActive,
+            RecordBusError::Mismatch { after, .. } => *after,
             RecordBusError::Refused { .. }
             | RecordBusError::Identity { .. }
             | RecordBusError::Decode { .. }
@@ -664,6 +674,11 @@ pub fn write_record<B: CanBus + ?Sized>(
             sent_len: bytes.len(),
             served_crc,
             sent_crc,
+            after: if served_crc == old_crc && old_crc != sent_crc {
+                After::OldActive
+            } else {
+                After::NewActive
+            },
         });
     }
 

@@ -16,6 +16,7 @@ pub mod experiment;
 pub mod image;
 pub mod inprocess;
 pub mod plant_arm;
+pub mod power_cut;
 pub mod realtime;
 pub mod script;
 pub mod sim_bus;

@@ -16,6 +16,7 @@ pub mod firmware;
 pub mod mjcf;
 pub mod model;
 pub mod record;
+pub mod record_bus;
 pub mod record_image;
 pub mod sim;
 pub mod urdf;
@@ -30,7 +31,7 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Check, encode and decode module records.
+    /// Module records: check, encode, decode, image; read, write, backup, restore over the bus.
     #[command(subcommand)]
     Record(record::RecordCmd),
     /// Synthesize the model of an assembly and print it.

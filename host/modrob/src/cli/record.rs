@@ -1,4 +1,5 @@
-//! `modrob record check|encode|decode|image`: characterization files and encoded module records.
+//! `modrob record check|encode|decode|image`: characterization files and encoded module records;
+//! `modrob record read|write|backup|restore`: records over the bus (`super::record_bus`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -44,6 +45,14 @@ pub enum RecordCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Read module records over the bus and print them (or write them) as a characterization file.
+    Read(super::record_bus::ReadArgs),
+    /// Write one module's record over the bus: validate, unlock, download, save, read back, lock.
+    Write(super::record_bus::WriteArgs),
+    /// Read every module's record over the bus into DIR, one file per module named by serial.
+    Backup(super::record_bus::BackupArgs),
+    /// Write the records of DIR (`record backup`) back to the modules with their serials.
+    Restore(super::record_bus::RestoreArgs),
 }
 
 pub fn run(cmd: RecordCmd) -> anyhow::Result<ExitCode> {
@@ -57,6 +66,10 @@ pub fn run(cmd: RecordCmd) -> anyhow::Result<ExitCode> {
         } => encode(&characterization(file, modules), &module, &output),
         RecordCmd::Decode { file, json } => decode(&file, json),
         RecordCmd::Image(a) => super::record_image::run(a),
+        RecordCmd::Read(a) => super::record_bus::read(a),
+        RecordCmd::Write(a) => super::record_bus::write(a),
+        RecordCmd::Backup(a) => super::record_bus::backup(a),
+        RecordCmd::Restore(a) => super::record_bus::restore(a),
     }
 }
 
