@@ -125,6 +125,8 @@ impl fmt::Display for Step {
 /// What the module serves after a failed write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum After {
+    /// A read: the module is unchanged.
+    Read,
     /// Nothing was written: the old record is active.
     Unchanged,
     /// The old record is active (the write failed before the save, or the save failed in flash).
@@ -139,6 +141,7 @@ pub enum After {
 impl fmt::Display for After {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
+            After::Read => "the module is unchanged",
             After::Unchanged => "nothing was written, the old record is active",
             After::OldActive => "the old record is active",
             After::OldOrNew => {
@@ -417,7 +420,16 @@ pub fn scan<B: CanBus + ?Sized>(
     settle(&mut link)?;
     let mut found: Vec<Answer> = Vec::new();
     let [ilo, ihi] = IDENTITY.to_le_bytes();
-    let req = [0x40, ilo, ihi, protocol::profile::IDENTITY_SERIAL, 0, 0, 0, 0];
+    let req = [
+        0x40,
+        ilo,
+        ihi,
+        protocol::profile::IDENTITY_SERIAL,
+        0,
+        0,
+        0,
+        0,
+    ];
     let note = |f: &CanFrame, found: &mut Vec<Answer>| {
         let Some(id) = f.cob_id() else { return };
         if !(0x581..=0x5FF).contains(&id) {
@@ -511,7 +523,7 @@ pub fn read_record<B: CanBus + ?Sized>(
             node: n,
             step,
             cause,
-            after: After::Unchanged,
+            after: After::Read,
         }
     };
     settle(&mut link).map_err(bus_err(Step::Identity))?;
@@ -521,10 +533,11 @@ pub fn read_record<B: CanBus + ?Sized>(
             serial,
             step,
             cause,
-            after: After::Unchanged,
+            after: After::Read,
         }
     };
-    let identity = read_identity(&mut link, node, opts.sdo).map_err(sdo_err(Step::Identity, None))?;
+    let identity =
+        read_identity(&mut link, node, opts.sdo).map_err(sdo_err(Step::Identity, None))?;
     let serial = Some(identity.serial);
     let bytes = upload_record(&mut link, node, opts.sdo).map_err(sdo_err(Step::Upload, serial))?;
     let record = record::decode(&bytes).map_err(|error| RecordBusError::Decode {
@@ -645,8 +658,14 @@ pub fn write_record<B: CanBus + ?Sized>(
 
     // Step 7: the save. A server abort means the store failed and the old record stays; no
     // answer means the module may have lost power during the commit: old or new, never a mix.
-    if let Err(cause) = sdo::download(&mut link, node, cfg, STORE, 1, &SAVE_SIGNATURE.to_le_bytes())
-    {
+    if let Err(cause) = sdo::download(
+        &mut link,
+        node,
+        cfg,
+        STORE,
+        1,
+        &SAVE_SIGNATURE.to_le_bytes(),
+    ) {
         let after = match cause {
             SdoFailure::Server { .. } => After::OldActive,
             _ => After::OldOrNew,
@@ -656,7 +675,8 @@ pub fn write_record<B: CanBus + ?Sized>(
     }
 
     // Step 8: read back and compare.
-    let served = upload_record(&mut link, node, cfg).map_err(sdo_err(Step::ReadBack, After::NewActive))?;
+    let served =
+        upload_record(&mut link, node, cfg).map_err(sdo_err(Step::ReadBack, After::NewActive))?;
     let served_crc = read_u32(&mut link, node, cfg, RECORD_CRC, 0)
         .map_err(sdo_err(Step::ReadBack, After::NewActive))?;
     if served != bytes || served_crc != sent_crc {

@@ -18,7 +18,10 @@ fn bundled() -> Vec<ModuleRecord> {
 
 fn round_trip(recs: &[ModuleRecord]) {
     let text = records_to_toml(recs, "read from the bus\nline two").unwrap();
-    assert!(text.starts_with("# read from the bus\n# line two\n"), "{text}");
+    assert!(
+        text.starts_with("# read from the bus\n# line two\n"),
+        "{text}"
+    );
     let back = CharacterizationFile::parse(&text, "written").unwrap_or_else(|e| {
         panic!("{}\n{text}", e.problems().join("\n"));
     });

@@ -155,7 +155,11 @@ fn node_id(n: u8) -> anyhow::Result<NodeId> {
 }
 
 /// The modules that answer, or an error saying how to give them node-IDs.
-fn answering(bus: &mut dyn CanBus, opts: &RecordOptions, addr: &str) -> anyhow::Result<Vec<Answer>> {
+fn answering(
+    bus: &mut dyn CanBus,
+    opts: &RecordOptions,
+    addr: &str,
+) -> anyhow::Result<Vec<Answer>> {
     let found = scan(bus, opts).with_context(|| format!("scanning {addr}"))?;
     if found.is_empty() {
         anyhow::bail!(
@@ -313,9 +317,18 @@ pub fn write(a: WriteArgs) -> anyhow::Result<ExitCode> {
         (Opened::Sim(asm), Some(cut)) => {
             let k = usize::from(a.node) - 1;
             if k >= asm.len() {
-                anyhow::bail!("--node {}: the simulated arm has nodes 1..={}", a.node, asm.len());
+                anyhow::bail!(
+                    "--node {}: the simulated arm has nodes 1..={}",
+                    a.node,
+                    asm.len()
+                );
             }
-            let r = write_record(&mut PowerCutBus::new(asm, k, a.node, cut), node, &rec, &opts);
+            let r = write_record(
+                &mut PowerCutBus::new(asm, k, a.node, cut),
+                node,
+                &rec,
+                &opts,
+            );
             // Let the module come back, then say what it serves.
             let t = asm.now() + Duration::from_millis(20);
             asm.client().advance_until(t);
@@ -326,10 +339,15 @@ pub fn write(a: WriteArgs) -> anyhow::Result<ExitCode> {
                 Ok(_) => "a record that is neither the old nor the new one".to_string(),
                 Err(e) => format!("no record ({e})"),
             };
-            crate::errln!("simulated power cut ({cut:?}): after power-up node {} serves {what}", a.node);
+            crate::errln!(
+                "simulated power cut ({cut:?}): after power-up node {} serves {what}",
+                a.node
+            );
             r
         }
-        (_, Some(_)) => anyhow::bail!("--sim-cut needs the simulated bus (--bus sim:FILE.toml#ASSEMBLY)"),
+        (_, Some(_)) => {
+            anyhow::bail!("--sim-cut needs the simulated bus (--bus sim:FILE.toml#ASSEMBLY)")
+        }
         (bus, None) => bus.with(|b| write_record(b, node, &rec, &opts)),
     };
     let r = r.with_context(|| format!("writing {} to node {}", a.record, a.node))?;
@@ -467,8 +485,16 @@ pub fn restore(a: RestoreArgs) -> anyhow::Result<ExitCode> {
                     anyhow::bail!(
                         "{}: {e}\n  restored before the failure: {}\n  not attempted: {}",
                         path.display(),
-                        if done.is_empty() { "none".into() } else { done.join(", ") },
-                        if left.is_empty() { "none".into() } else { left.join(", ") }
+                        if done.is_empty() {
+                            "none".into()
+                        } else {
+                            done.join(", ")
+                        },
+                        if left.is_empty() {
+                            "none".into()
+                        } else {
+                            left.join(", ")
+                        }
                     );
                 }
             }
