@@ -3,7 +3,8 @@
 //! to it over socketcand, and python-canopen (the foreign peer, `tests/py/requirements.txt`)
 //! reads back the record written. On the in-process simulated bus, `--sim-cut` cuts the module's
 //! power during the write: the command fails naming node, serial and step, and the module serves
-//! its old record after power-up.
+//! its old record after power-up. `modrob commission --trace` over socketcand writes the frames
+//! the host saw.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -310,6 +311,41 @@ fn read_write_backup_restore_over_socketcand_and_python_canopen_reads_the_write(
     let out = ok(&["record", "restore", "--bus", &bus, s(&bk)]);
     assert_eq!(out.matches("read back identical").count(), 9, "{out}");
     assert_eq!(python_upload(port, 4), new);
+
+    // `commission --trace` over socketcand: the frames the host saw, host time stamps, in the
+    // simulator's candump format — as many as the report counts, sent and received.
+    let trace = d.join("commission.log");
+    let t0 = std::time::Instant::now();
+    let out = ok(&["commission", "--bus", &bus, "--trace", s(&trace)]);
+    let wall = t0.elapsed().as_secs_f64();
+    let frames: usize = out
+        .split(" frames,")
+        .next()
+        .and_then(|h| h.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no frame count in {out}"));
+    let log = sim::trace::parse_log(&std::fs::read_to_string(&trace).unwrap()).unwrap();
+    assert_eq!(log.len(), frames, "{out}");
+    assert!(log.windows(2).all(|w| w[0].time <= w[1].time));
+    let last_s = log.last().unwrap().time.as_micros() as f64 / 1e6;
+    assert!(
+        last_s > 0.0 && last_s < wall,
+        "last frame at {last_s} s, command took {wall} s"
+    );
+    let ids = |lo: u16, hi: u16| {
+        log.iter()
+            .filter(|e| e.frame.cob_id().is_some_and(|c| (lo..=hi).contains(&c)))
+            .count()
+    };
+    assert!(
+        ids(0x7E5, 0x7E5) > 0 && ids(0x7E4, 0x7E4) > 0,
+        "LSS both ways"
+    );
+    assert!(
+        ids(0x601, 0x67F) > 0 && ids(0x581, 0x5FF) > 0,
+        "SDO both ways"
+    );
+    assert!(log.iter().all(|e| e.channel == "can0"));
 
     sim.sigterm();
     sim.finish(std::time::Duration::from_secs(20));

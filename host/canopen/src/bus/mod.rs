@@ -12,6 +12,7 @@
 pub mod addr;
 pub mod socketcan;
 pub mod socketcand;
+pub mod trace;
 
 use protocol::time::Instant;
 use protocol::wire::CanFrame;

@@ -12,6 +12,7 @@ use sim::assembly::{AssemblyOptions, SimAssembly};
 use sim::trace::CandumpWriter;
 
 use modrob_canopen::bus::socketcand::SocketcandBus;
+use modrob_canopen::bus::trace::TraceBus;
 use modrob_canopen::bus::{BusAddr, CanBus};
 use modrob_canopen::commission::report::{CommissionJson, text};
 use modrob_canopen::commission::{
@@ -32,7 +33,9 @@ pub struct CommissionArgs {
     /// Machine-readable output: {"modules","model","timing"}.
     #[arg(long)]
     pub json: bool,
-    /// Simulated bus only: write every frame to FILE (candump log format).
+    /// Write the frames to FILE (candump log format): on the simulated bus every frame on the
+    /// wire (virtual time), on socketcan/socketcand every frame the host sent or received (host
+    /// time, µs since the bus was opened).
     #[arg(long)]
     pub trace: Option<PathBuf>,
     /// Simulated bus only: seed of the simulation.
@@ -311,6 +314,40 @@ fn run_on<B: CanBus + ?Sized>(
     Ok(ExitCode::SUCCESS)
 }
 
+/// [`run_on`] over a real bus; with `--trace`, every frame the host sent or received goes to the
+/// file as a candump log line stamped with the host's clock.
+fn run_traced<B: CanBus>(
+    bus: B,
+    channel: &str,
+    args: &CommissionArgs,
+    opts: &(CommissionOptions, Known),
+    assembly: &str,
+) -> anyhow::Result<ExitCode> {
+    let Some(path) = &args.trace else {
+        let mut bus = bus;
+        return run_on(&mut bus, args, opts, assembly);
+    };
+    let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut w = CandumpWriter::new(BufWriter::new(file), channel);
+    let mut failed: Option<std::io::Error> = None;
+    let r = {
+        let mut traced = TraceBus::new(bus, |t, _, f: &protocol::wire::CanFrame| {
+            if failed.is_none()
+                && let Err(e) = w.write(t, f)
+            {
+                failed = Some(e);
+            }
+        });
+        run_on(&mut traced, args, opts, assembly)
+    };
+    if let Some(e) = failed {
+        return Err(e).with_context(|| format!("writing {}", path.display()));
+    }
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))?;
+    r
+}
+
 pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
     // SIGINT/SIGTERM end every wait within `commission::link::STOP_SLICE` (commissioning and
     // the watch), with an error naming the phase.
@@ -319,8 +356,8 @@ pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
         .bus
         .parse()
         .with_context(|| format!("--bus {}", args.bus))?;
-    if !matches!(addr, BusAddr::Sim { .. }) && (args.trace.is_some() || args.script.is_some()) {
-        anyhow::bail!("--trace and --script need the simulated bus (--bus sim:FILE.toml#ASSEMBLY)");
+    if !matches!(addr, BusAddr::Sim { .. }) && args.script.is_some() {
+        anyhow::bail!("--script needs the simulated bus (--bus sim:FILE.toml#ASSEMBLY)");
     }
     match &addr {
         BusAddr::Sim { file, assembly } => {
@@ -360,8 +397,8 @@ pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
         }
         BusAddr::SocketCan { iface } => {
             let opts = options(&args, false)?;
-            let mut bus = modrob_canopen::bus::socketcan::SocketCanBus::open(iface)?;
-            run_on(&mut bus, &args, &opts, iface)
+            let bus = modrob_canopen::bus::socketcan::SocketCanBus::open(iface)?;
+            run_traced(bus, iface, &args, &opts, iface)
         }
         BusAddr::Socketcand {
             host,
@@ -369,8 +406,8 @@ pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
             channel,
         } => {
             let opts = options(&args, false)?;
-            let mut bus = SocketcandBus::connect(host, *port, channel)?;
-            run_on(&mut bus, &args, &opts, channel)
+            let bus = SocketcandBus::connect(host, *port, channel)?;
+            run_traced(bus, channel, &args, &opts, channel)
         }
     }
 }
