@@ -208,6 +208,9 @@ fn socketcand_arm_tracks_safe_stops_on_a_killed_controller_and_resumes_on_enable
         "300",
         "--command-deadline-ms",
         "1000",
+        // The plant these tests were written against (the default is assembly-dependent).
+        "--plant-friction",
+        "nominal",
     ]);
     let line = sim.wait_line(Duration::from_secs(30), |l| l.contains("on socketcand"));
     let port: u16 = line

@@ -345,6 +345,9 @@ fn socketcand_arm_safe_stops_at_the_limit_too() {
         "120",
         "--command-deadline-ms",
         "1000",
+        // The plant these tests were written against (the default is assembly-dependent).
+        "--plant-friction",
+        "nominal",
     ]);
     let line = sim.wait_line(Duration::from_secs(30), |l| l.contains("on socketcand"));
     let port: u16 = line

@@ -47,6 +47,9 @@ fn the_real_time_loop_over_socketcan_tracks_the_trajectory() {
         "300",
         "--command-deadline-ms",
         "1000",
+        // The plant these tests were written against (the default is assembly-dependent).
+        "--plant-friction",
+        "nominal",
     ]);
     sim.wait_line(Duration::from_secs(60), |l| l.contains("on socketcan"));
     let spec = format!("socketcan:{iface}");

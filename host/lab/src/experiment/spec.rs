@@ -240,11 +240,18 @@ impl ExperimentSpec {
     /// The seed of the assembly-dependent friction factors: `seed` XOR the FNV-1a hash of the
     /// assembly name, so each assembly of the same modules gets its own true friction.
     pub fn friction_seed(&self) -> u64 {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for b in self.assembly.bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-        self.seed ^ h
+        friction_seed(self.seed, &self.assembly)
     }
+}
+
+/// The seed of the assembly-dependent true friction of assembly `assembly` under `seed`: `seed`
+/// XOR the FNV-1a hash of the assembly name — the one derivation `modrob experiment` and
+/// `modrob sim` share, so both simulate the same true friction for the same `--seed`.
+pub fn friction_seed(seed: u64, assembly: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in assembly.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    seed ^ h
 }

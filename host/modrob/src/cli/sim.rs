@@ -27,6 +27,7 @@ use sim::plant::PlantConfig;
 use sim::socketcand::{RealtimeOptions, SocketcandServer, serve_realtime};
 use sim::trace::CandumpWriter;
 
+use modrob_lab::experiment::PlantFriction;
 use modrob_records::characterization::load_assembly;
 
 /// Node-IDs at power-on.
@@ -75,9 +76,15 @@ pub struct SimArgs {
     /// loaded machine that stalls for longer than the deadline.
     #[arg(long, default_value_t = 10, value_parser = crate::cli::args::ms(1, 60_000))]
     pub command_deadline_ms: u64,
-    /// True friction drawn per joint around the nominal values (factor in [0.7, 1.4)) with this
-    /// seed; default: the records' nominal friction.
-    #[arg(long)]
+    /// True plant friction, as `modrob experiment --plant-friction`: assembly-dependent (the
+    /// default: the records' nominal β_v, β_c times per-joint factors in [0.7, 1.4) drawn from
+    /// `--seed` and the assembly name, the same true friction `experiment` simulates for the
+    /// same `--seed`), nominal (exactly the records' values), or zero.
+    #[arg(long, value_enum, default_value_t = PlantFriction::AssemblyDependent)]
+    pub plant_friction: PlantFriction,
+    /// Draw the assembly-dependent friction factors from this seed instead (implies
+    /// `--plant-friction assembly-dependent`).
+    #[arg(long, conflicts_with = "plant_friction")]
     pub plant_seed: Option<u64>,
     /// Test-only hostile module: once the host starts a block upload from this node-ID, the
     /// module stalls for good and a jammer sends out-of-sequence block segments on
@@ -102,10 +109,35 @@ fn duration_arg(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
 pub fn build(args: &SimArgs) -> anyhow::Result<SimAssembly> {
     let modules = args.modules.clone();
     let records = load_assembly(&modules, &args.assembly)?;
-    let plant = (!args.no_plant).then(|| match args.plant_seed {
-        Some(seed) => PlantConfig::assembly_dependent(&records, seed),
-        None => PlantConfig::nominal(&records),
+    let plant = (!args.no_plant).then(|| match (args.plant_seed, args.plant_friction) {
+        (Some(seed), _) => PlantConfig::assembly_dependent(&records, seed),
+        (None, PlantFriction::AssemblyDependent) => PlantConfig::assembly_dependent(
+            &records,
+            modrob_lab::experiment::spec::friction_seed(args.seed, &args.assembly),
+        ),
+        (None, PlantFriction::Nominal) => PlantConfig::nominal(&records),
+        (None, PlantFriction::Zero) => PlantConfig::frictionless(&records),
     });
+    if let Some(p) = &plant {
+        let kind = match (args.plant_seed, args.plant_friction) {
+            (Some(s), _) => format!("assembly-dependent, --plant-seed {s}"),
+            (None, PlantFriction::AssemblyDependent) => {
+                format!("assembly-dependent, --seed {}", args.seed)
+            }
+            (None, PlantFriction::Nominal) => "nominal".into(),
+            (None, PlantFriction::Zero) => "zero".into(),
+        };
+        let joints: Vec<String> = p
+            .friction
+            .iter()
+            .enumerate()
+            .map(|(j, f)| format!("{}: {} {}", j + 1, f.viscous, f.coulomb))
+            .collect();
+        crate::errln!(
+            "modrob sim: plant friction ({kind}), joint: beta_v N*m*s/rad beta_c N*m: {}",
+            joints.join(", ")
+        );
+    }
     if args.command_deadline_ms == 0 {
         anyhow::bail!("--command-deadline-ms must be > 0");
     }
