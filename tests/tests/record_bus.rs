@@ -152,7 +152,6 @@ fn a_write_commits_survives_a_power_cycle_and_locks() {
             .unwrap_err();
     assert!(e.to_string().contains("0x08000022"), "{e}");
     drop(link);
-    drop(sb);
     asm.set_power(K, false);
     let t = asm.now() + Duration::from_millis(2);
     asm.client().advance_until(t);
@@ -232,7 +231,7 @@ fn clean_write_counts() -> (u32, u64) {
 
 #[test]
 fn power_cuts_during_a_write_leave_the_old_or_the_new_record() {
-    let base = seed(0x2EC0_4D5);
+    let base = seed(0x02EC_04D5);
     let _g = SeedGuard(base, "power_cuts_during_a_write");
     let old = encoded(&records()[K]);
     let new = encoded(&new_record());
