@@ -510,6 +510,29 @@ fn upload_record<B: CanBus + ?Sized>(
     Ok(buf[..n.min(MAX_ENCODED_LEN)].to_vec())
 }
 
+/// Reads `node`'s identity 0x1018:1..4.
+pub fn identity<B: CanBus + ?Sized>(
+    bus: &mut B,
+    node: NodeId,
+    opts: &RecordOptions,
+) -> Result<Identity, RecordBusError> {
+    let n = node.get();
+    let mut link = Link::new(bus);
+    settle(&mut link).map_err(|cause| RecordBusError::Bus {
+        node: n,
+        step: Step::Identity,
+        cause,
+        after: After::Read,
+    })?;
+    read_identity(&mut link, node, opts.sdo).map_err(|cause| RecordBusError::Sdo {
+        node: n,
+        serial: None,
+        step: Step::Identity,
+        cause,
+        after: After::Read,
+    })
+}
+
 /// Reads `node`'s identity (0x1018) and record (0x2000, block upload), decodes and validates it.
 pub fn read_record<B: CanBus + ?Sized>(
     bus: &mut B,

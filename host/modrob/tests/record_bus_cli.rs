@@ -307,6 +307,19 @@ fn read_write_backup_restore_over_socketcand_and_python_canopen_reads_the_write(
     std::fs::remove_file(bk2.join("serial-1002.toml")).unwrap();
     let e = fails(&["record", "restore", "--bus", &bus, s(&bk2)]);
     assert!(e.contains("missing serial 1002: node 2"), "{e}");
+    // Another revision in one file: refused before anything is written.
+    std::fs::copy(bk.join("serial-1002.toml"), bk2.join("serial-1002.toml")).unwrap();
+    let f1005 = bk2.join("serial-1005.toml");
+    let t = std::fs::read_to_string(&f1005).unwrap();
+    assert!(t.contains("\nrevision = 1\n"), "{t}");
+    std::fs::write(&f1005, t.replace("\nrevision = 1\n", "\nrevision = 2\n")).unwrap();
+    let e = fails(&["record", "restore", "--bus", &bus, s(&bk2)]);
+    assert!(
+        e.contains("node 7 (serial 1005) is vendor 0xa1d, product 1, revision 1")
+            && e.contains("revision 2")
+            && e.contains("nothing was written"),
+        "{e}"
+    );
     assert_eq!(python_upload(port, 4), std::fs::read(&bundled_bin).unwrap());
     let out = ok(&["record", "restore", "--bus", &bus, s(&bk)]);
     assert_eq!(out.matches("read back identical").count(), 9, "{out}");

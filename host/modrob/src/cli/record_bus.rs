@@ -17,7 +17,7 @@ use modrob_canopen::bus::socketcan::SocketCanBus;
 use modrob_canopen::bus::socketcand::SocketcandBus;
 use modrob_canopen::bus::{BusAddr, CanBus};
 use modrob_canopen::records::{
-    Answer, ReadRecord, RecordOptions, WriteReport, read_record, scan, write_record,
+    Answer, ReadRecord, RecordOptions, WriteReport, identity, read_record, scan, write_record,
 };
 use modrob_lab::power_cut::{Cut, PowerCutBus};
 use modrob_lab::sim_bus::SimBus;
@@ -460,6 +460,27 @@ pub fn restore(a: RestoreArgs) -> anyhow::Result<ExitCode> {
                     f.node,
                     a.dir.display()
                 ));
+            }
+        }
+        // Every identity checked before anything is written (the serials agree by now).
+        if problems.is_empty() && !opts.force_identity {
+            for f in &found {
+                let (rec, path) = &records[&f.serial];
+                let module = identity(b, node_id(f.node)?, &opts)?;
+                if module != rec.identity {
+                    problems.push(format!(
+                        "{}: node {} (serial {}) is vendor {:#x}, product {}, revision {} (0x1018); the file says vendor {:#x}, product {}, revision {} (--force-identity writes it anyway)",
+                        path.display(),
+                        f.node,
+                        f.serial,
+                        module.vendor_id,
+                        module.product_code,
+                        module.revision,
+                        rec.identity.vendor_id,
+                        rec.identity.product_code,
+                        rec.identity.revision
+                    ));
+                }
             }
         }
         if !problems.is_empty() {
