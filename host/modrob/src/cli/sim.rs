@@ -1,6 +1,6 @@
 //! `modrob sim --modules FILE.toml --assembly NAME [--duration S] [--trace FILE]
 //! [--socketcand 127.0.0.1:PORT | --socketcan IFACE] [--bitrate BIT/S] [--node-ids stored] [--seed N]
-//! [--no-plant]`.
+//! [--no-plant] [--plant-friction assembly-dependent|nominal|zero] [--plant-seed N]`.
 //!
 //! Runs the simulated modules of an assembly ([`sim::assembly::SimAssembly`]: the unchanged
 //! firmware per module, the daisy chain, the plant). Without `--socketcand` it runs in virtual
