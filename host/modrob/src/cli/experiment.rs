@@ -102,8 +102,8 @@ pub struct ExperimentArgs {
     #[arg(long, default_value_t = 0.0, value_parser = crate::cli::args::real(0.0, false, 1.0, "SIGMA", "rad"))]
     pub encoder_noise: f64,
     /// True plant friction: assembly-dependent (seeded factors in [0.7, 1.4) of nominal; the
-    /// paper's case of friction the records do not know), nominal, or zero. `sim` and `bus`
-    /// default to nominal instead (their `--plant-seed` draws the same kind of factors).
+    /// paper's case of friction the records do not know), nominal, or zero. `modrob sim` has
+    /// the same flag and default; `modrob bus --bus sim-plant:` runs the nominal plant.
     #[arg(long, value_enum, default_value_t = PlantFriction::AssemblyDependent)]
     pub plant_friction: PlantFriction,
     /// Obtain the model by commissioning the simulated modules over the simulated CAN bus
