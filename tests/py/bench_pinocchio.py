@@ -100,14 +100,14 @@ def main():
 
     h = cpp.get("header-only", {})
     hb = h.get("best_batch_ns", [None] * 4)
-    ob = ours["best_batch_ns"]  # synthesis, rnea, rnea_modified, gravity, coriolis, crba, ...
+    ob = ours["best_batch_ns"]  # by figure name
     rows = [
-        ("rnea", ours["rnea_ns"], ob[1], h.get("rnea_ns"), hb[0], py_raw, py_raw - py_floor),
-        ("rnea_modified", ours["rnea_modified_ns"], ob[2], None, None, None, None),
-        ("gravity", ours["gravity_ns"], ob[3], h.get("gravity_ns"), hb[1], py_grav, py_grav - py_floor),
-        ("mass_matrix (crba)", ours["mass_matrix_crba_ns"], ob[5], h.get("crba_ns"), hb[2], py_crba,
+        ("rnea", ours["rnea_ns"], ob["rnea"], h.get("rnea_ns"), hb[0], py_raw, py_raw - py_floor),
+        ("rnea_modified", ours["rnea_modified_ns"], ob["rnea_modified"], None, None, None, None),
+        ("gravity", ours["gravity_ns"], ob["gravity"], h.get("gravity_ns"), hb[1], py_grav, py_grav - py_floor),
+        ("mass_matrix (crba)", ours["mass_matrix_crba_ns"], ob["mass_matrix_crba"], h.get("crba_ns"), hb[2], py_crba,
          py_crba - py_floor),
-        ("forward_kinematics", ours["forward_kinematics_ns"], ob[8], h.get("forward_kinematics_ns"), hb[3],
+        ("forward_kinematics", ours["forward_kinematics_ns"], ob["forward_kinematics"], h.get("forward_kinematics_ns"), hb[3],
          None, None),
     ]
     f = lambda x: "-" if x is None else f"{x:.0f}"

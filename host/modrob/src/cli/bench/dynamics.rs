@@ -44,14 +44,26 @@ pub struct BenchResult {
     pub mass_matrix_rnea_columns_ns: f64,
     pub forward_kinematics_ns: f64,
     pub tool_jacobian_ns: f64,
-    /// The fastest batch of each figure, in the order synthesis, rnea, rnea_modified, gravity,
-    /// coriolis, mass_matrix_crba, mass_matrix_rnea_columns, mass_matrix, forward_kinematics,
-    /// tool_jacobian (a load-robust companion of the medians on a shared machine).
-    pub best_batch_ns: Vec<f64>,
+    /// The fastest batch of each figure, ns per call, by the figure's name without `_ns`
+    /// (a load-robust companion of the medians on a shared machine).
+    pub best_batch_ns: std::collections::BTreeMap<&'static str, f64>,
     pub release_build: bool,
 }
 
 const STATES: usize = 256;
+/// The figures in the order they are timed (keys of `best_batch_ns`).
+const FIGURES: [&str; 10] = [
+    "synthesis",
+    "rnea",
+    "rnea_modified",
+    "gravity",
+    "coriolis",
+    "mass_matrix_crba",
+    "mass_matrix_rnea_columns",
+    "mass_matrix",
+    "forward_kinematics",
+    "tool_jacobian",
+];
 const BATCHES: usize = 41;
 
 /// splitmix64 → uniform [-1, 1).
@@ -212,7 +224,7 @@ pub fn run(args: BenchDynamicsArgs) -> anyhow::Result<ExitCode> {
         mass_matrix_rnea_columns_ns,
         forward_kinematics_ns,
         tool_jacobian_ns,
-        best_batch_ns: best.clone(),
+        best_batch_ns: FIGURES.iter().copied().zip(best.iter().copied()).collect(),
         release_build: !cfg!(debug_assertions),
     };
     if !r.release_build {
@@ -238,7 +250,7 @@ pub fn run(args: BenchDynamicsArgs) -> anyhow::Result<ExitCode> {
             ("tool_jacobian", r.tool_jacobian_ns),
         ]
         .iter()
-        .zip(&r.best_batch_ns)
+        .zip(&best)
         {
             println!("  {k:<26} {v:>10.1}  ({b:.1})");
         }
