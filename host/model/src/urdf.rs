@@ -46,6 +46,51 @@ use protocol::record::JointType;
 use super::arm::{Body, Model};
 use super::transform::{rot, rx, trans, tx, tz};
 
+/// One moving joint of the URDF [`to_urdf`] writes: its name (`joint<k>_<MODULE>`, the module
+/// name sanitized to `[A-Za-z0-9_]`), parent link (`body0_…` for joint 1, else `dh<k−1>`) and
+/// child link (`body<k>_…`). The child's pose in the parent at joint value q is
+/// `Tz(−p) Rz(γ + q)` (revolute) or `Tz(−p + q) Rz(γ)` (prismatic), with p, γ of D-H row k.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UrdfJoint {
+    pub name: String,
+    pub parent: String,
+    pub child: String,
+}
+
+/// The moving joints of the model's URDF, base first (names as [`to_urdf`] writes them).
+pub fn urdf_joints(model: &Model) -> Vec<UrdfJoint> {
+    (1..=model.dof())
+        .map(|k| UrdfJoint {
+            name: joint_name(model, k),
+            parent: if k == 1 {
+                body_name(model, 0)
+            } else {
+                format!("dh{}", k - 1)
+            },
+            child: body_name(model, k),
+        })
+        .collect()
+}
+
+/// `body<k>_<modules>` (`body<k>` for a body of no module).
+fn body_name(model: &Model, k: usize) -> String {
+    let mods: Vec<String> = model
+        .body_modules()
+        .get(k)
+        .map(|m| m.iter().map(|s| sanitize(s)).collect())
+        .unwrap_or_default();
+    if mods.is_empty() {
+        format!("body{k}")
+    } else {
+        format!("body{k}_{}", mods.join("_"))
+    }
+}
+
+/// `joint<k>_<MODULE>` of joint k (1-based).
+fn joint_name(model: &Model, k: usize) -> String {
+    format!("joint{k}_{}", sanitize(&model.joints()[k - 1].name))
+}
+
 /// Export options.
 #[derive(Clone, Debug, PartialEq)]
 pub struct UrdfOptions {
@@ -204,19 +249,8 @@ pub fn to_urdf_with(model: &Model, opts: &UrdfOptions) -> String {
     let n = model.dof();
     let rows = model.dh();
     let joints = model.joints();
-    let body_name = |k: usize| -> String {
-        let mods: Vec<String> = model
-            .body_modules()
-            .get(k)
-            .map(|m| m.iter().map(|s| sanitize(s)).collect())
-            .unwrap_or_default();
-        if mods.is_empty() {
-            format!("body{k}")
-        } else {
-            format!("body{k}_{}", mods.join("_"))
-        }
-    };
-    let joint_name = |k: usize| format!("joint{k}_{}", sanitize(&joints[k - 1].name));
+    let body_name = |k: usize| body_name(model, k);
+    let joint_name = |k: usize| joint_name(model, k);
     // F_k = Tx(a) Rx(α) Tz(n): D-H frame k in joint k's moving frame.
     let f = |k: usize| {
         let r = &rows[k - 1];

@@ -7,5 +7,6 @@
 //! plant, the swarm campaign) — README "Crates".
 
 pub mod cli;
+pub mod foxglove;
 
 pub use modrob_rt::{errln, outln};

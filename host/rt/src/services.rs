@@ -425,3 +425,30 @@ impl ControlPorts {
         })
     }
 }
+
+/// A viewer's ports (the Foxglove bridge of `modrob bus --foxglove`): subscribers only, each
+/// with buffer 1 and the services' safe overflow, so a slow or stalled viewer never holds up a
+/// publisher — the bus cycle overwrites the sample the viewer has not read yet.
+pub struct ViewPorts {
+    /// Joint state in.
+    pub state: Sub<JointState>,
+    /// The owning controller's torque commands in.
+    pub command: Sub<TorqueCommand>,
+    /// Status in (history 1).
+    pub status: Sub<ArmStatus>,
+    /// The active model's records in (history 1).
+    pub model: Sub<ArmModel>,
+}
+
+impl ViewPorts {
+    /// Opens (or creates) the services of `arm` a viewer reads.
+    pub fn open(node: &Node<ipc::Service>, arm: &str) -> anyhow::Result<ViewPorts> {
+        let s = Services::open(node, arm)?;
+        Ok(ViewPorts {
+            state: subscriber(&s.state, "state", 0)?,
+            command: subscriber(&s.command, "command", 0)?,
+            status: subscriber(&s.status, "status", 1)?,
+            model: subscriber(&s.model, "model", 1)?,
+        })
+    }
+}

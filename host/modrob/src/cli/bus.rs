@@ -119,6 +119,10 @@ pub struct BusArgs {
     /// stops the arm (CiA 402 fault, EMCY 0x8612 / 0x8400); never for operation.
     #[arg(long)]
     pub no_limit_check: bool,
+    /// Serve a live Foxglove view of the arm on this address (e.g. 127.0.0.1:8765; port 0
+    /// picks one): joint states, torques, URDF, module table (README "Python API and Foxglove").
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub foxglove: Option<std::net::SocketAddr>,
     #[command(flatten)]
     pub can: CanArgs,
     #[command(flatten)]
@@ -450,6 +454,20 @@ fn recommission<B: CanBus>(
 
 pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
     let spec = BusSpec::parse(&a.bus)?;
+    // The live view: its own thread and iceoryx2 node, stopped when `run` returns.
+    let _view = match a.foxglove {
+        Some(addr) => {
+            modrob_rt::services::validate_arm_name(&a.arm)?;
+            let view = crate::foxglove::FoxgloveBridge::start(&a.arm, addr)?;
+            let listen = std::net::SocketAddr::new(addr.ip(), view.port());
+            crate::outln!(
+                "{}",
+                serde_json::json!({"arm": a.arm, "event": "foxglove", "listen": listen.to_string()})
+            );
+            Some(view)
+        }
+        None => None,
+    };
     if a.can.script.is_some() && !matches!(spec, BusSpec::Can(BusAddr::Sim { .. })) {
         bail!("--script needs the simulated CAN bus (--bus sim:FILE.toml#ASSEMBLY)");
     }
