@@ -188,6 +188,18 @@ fn write_geometry(out: &mut String, geometry: &[Geometry]) {
     }
 }
 
+/// The URDF's joint names of `model`'s joints, in chain order: `joint<k>_<module name>` (k from
+/// 1, the name's characters outside `[A-Za-z0-9_]` as `_`) — the names `sensor_msgs/JointState`
+/// carries for this arm.
+pub fn joint_names(model: &Model) -> Vec<String> {
+    model
+        .joints()
+        .iter()
+        .enumerate()
+        .map(|(i, j)| format!("joint{}_{}", i + 1, sanitize(&j.name)))
+        .collect()
+}
+
 /// The URDF document of `model`, robot name `name`, without placeholder knowledge.
 pub fn to_urdf(model: &Model, name: &str) -> String {
     to_urdf_with(
@@ -216,7 +228,8 @@ pub fn to_urdf_with(model: &Model, opts: &UrdfOptions) -> String {
             format!("body{k}_{}", mods.join("_"))
         }
     };
-    let joint_name = |k: usize| format!("joint{k}_{}", sanitize(&joints[k - 1].name));
+    let joint_names = joint_names(model);
+    let joint_name = |k: usize| joint_names[k - 1].clone();
     // F_k = Tx(a) Rx(α) Tz(n): D-H frame k in joint k's moving frame.
     let f = |k: usize| {
         let r = &rows[k - 1];

@@ -17,6 +17,8 @@ use serde_json::Value;
 const LAYERS: &[(&str, &[&str])] = &[
     ("modrob-records", &["protocol"]),
     ("modrob-model", &["protocol"]),
+    // ROS 2 message types, CDR and MCAP: nothing real-time, no workspace crate at all.
+    ("modrob-ros2", &[]),
     (
         "modrob-canopen",
         &["protocol", "modrob-model", "modrob-records"],

@@ -26,7 +26,8 @@ use modrob_model::{Model, ModelDynamics, SynthesisOptions};
 use super::clock::{self, Pacing};
 use super::payload::{
     ArmEvent, ArmState, ArmStatus, JointState, MAX_JOINTS, MODE_IDLE, MODE_TORQUE, OwnerRequest,
-    REQUEST_CLAIM, REQUEST_ENABLE, TorqueCommand, controller_name, split_id,
+    REQUEST_CLAIM, REQUEST_ENABLE, TRAJECTORY_DISABLE, TRAJECTORY_ENABLE, TRAJECTORY_TABLE,
+    TorqueCommand, TrajectoryRequest, controller_name, split_id,
 };
 use super::services::{self, ControlPorts};
 
@@ -318,6 +319,14 @@ impl ControlCycle {
     /// it first ([`MotionRequest::resolve`]).
     pub fn set_motion(&mut self, motion: Motion) {
         self.motion = motion;
+    }
+
+    /// Commands `motion` from the next running state on, restarting the reference there (the
+    /// new motion's `t = 0` is that state's time): a new trajectory while running. Check it
+    /// first ([`MotionRequest::resolve`], or [`motion::check_limits`] by the sender).
+    pub fn start_motion(&mut self, motion: Motion) {
+        self.motion = motion;
+        self.running = false;
     }
 
     /// Whether the last state was a running one.
@@ -715,6 +724,8 @@ pub fn run_controller(
     let mut enable_sent_ns = 0u64;
     let mut seen_running = false;
     let mut motion_checked = false;
+    // Disabled by a trajectory request: idle commands (the bus brakes), wait for an enable.
+    let mut disabled = false;
     let stall_ns = opts.stall_timeout_ms * 1_000_000;
     let pacing = if opts.busy_wait {
         Pacing::BusyWait
@@ -748,7 +759,7 @@ pub fn run_controller(
                     format!("bus shut down at cycle {}", s.event_cycle),
                 );
             }
-            if seen_running && s.state() == ArmState::SafeStop {
+            if seen_running && !disabled && s.state() == ArmState::SafeStop {
                 break (
                     ControlExit::SafeStop,
                     format!(
@@ -833,6 +844,40 @@ pub fn run_controller(
             cycle.set_motion(m);
             motion_checked = true;
         }
+        if motion_checked
+            && let Some(req) = ports
+                .trajectory
+                .receive()
+                .map_err(|e| anyhow!("trajectory: {e:?}"))?
+        {
+            let req = *req.payload();
+            match take_request(&mut cycle, &req, hash, &st) {
+                Ok(Take::Motion(what)) => {
+                    disabled = false;
+                    crate::errln!("control: {what}");
+                }
+                Ok(Take::Enable) => {
+                    disabled = false;
+                    seen_running = false;
+                    send_request(&ports, REQUEST_ENABLE, kind, &mut request_seq)?;
+                    enable_sent_ns = last_state_ns;
+                    crate::errln!(
+                        "control: enable requested by trajectory request {} (pid {})",
+                        req.seq,
+                        req.pid
+                    );
+                }
+                Ok(Take::Disable) => {
+                    disabled = true;
+                    crate::errln!(
+                        "control: disabled by trajectory request {} (pid {}): idle commands, the bus brakes the arm",
+                        req.seq,
+                        req.pid
+                    );
+                }
+                Err(e) => crate::errln!("control: refusing trajectory request {}: {e}", req.seq),
+            }
+        }
         if st.state() == ArmState::Running {
             seen_running = true;
         } else if opts.enable && !seen_running && last_state_ns - enable_sent_ns > 50_000_000 {
@@ -841,9 +886,17 @@ pub fn run_controller(
             crate::errln!("control: enable requested (arm {})", st.state().name());
         }
         let t_start = clock::now_ns();
-        cycle
-            .step(&st, &mut cmd)
-            .map_err(|e| anyhow!("control cycle: {e}"))?;
+        if disabled {
+            let mut idle = st;
+            idle.arm_state = ArmState::Ready as u32;
+            cycle
+                .step(&idle, &mut cmd)
+                .map_err(|e| anyhow!("control cycle: {e}"))?;
+        } else {
+            cycle
+                .step(&st, &mut cmd)
+                .map_err(|e| anyhow!("control cycle: {e}"))?;
+        }
         let t_end = clock::now_ns();
         commands += 1;
         cmd.seq = commands;
@@ -874,4 +927,54 @@ pub fn run_controller(
             control_hist.max(),
         ],
     })
+}
+
+/// What a [`TrajectoryRequest`] asked of the controller.
+enum Take {
+    /// A new motion was started (what, for the log).
+    Motion(String),
+    /// Enable the arm.
+    Enable,
+    /// Disable it.
+    Disable,
+}
+
+/// Acts on `req`: for a table, checks it was made for this model (`hash`) and starts where
+/// the arm is (`state`), then starts it now. The limit check is the sender's (walking a table
+/// at 1 ms would cost cycles here).
+fn take_request(
+    cycle: &mut ControlCycle,
+    req: &TrajectoryRequest,
+    hash: u64,
+    state: &JointState,
+) -> anyhow::Result<Take> {
+    match req.kind {
+        TRAJECTORY_ENABLE => return Ok(Take::Enable),
+        TRAJECTORY_DISABLE => return Ok(Take::Disable),
+        TRAJECTORY_TABLE => {}
+        k => bail!("unknown kind {k}"),
+    }
+    if req.model_hash != hash {
+        bail!(
+            "checked on model {:016x}, this controller runs {hash:016x}",
+            req.model_hash
+        );
+    }
+    let n = cycle.dof();
+    if req.n as usize != n {
+        bail!("{} joints, the arm has {n}", req.n);
+    }
+    let rows = req.rows().map_err(|e| anyhow!(e))?;
+    let table = SplineTable::new(&format!("trajectory request {}", req.seq), &rows)?;
+    motion::check_start(&table, &state.q[..n])?;
+    let what = format!(
+        "trajectory request {} (pid {}): {} points, {:.3} s, started at bus cycle {}",
+        req.seq,
+        req.pid,
+        req.points,
+        table.duration_s(),
+        state.seq
+    );
+    cycle.start_motion(Motion::Table(table));
+    Ok(Take::Motion(what))
 }

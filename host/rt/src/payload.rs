@@ -537,3 +537,81 @@ impl ArmModel {
         Ok(out)
     }
 }
+
+/// Most waypoints one [`TrajectoryRequest`] carries.
+pub const MAX_TRAJECTORY_POINTS: usize = 256;
+
+/// [`TrajectoryRequest::kind`]: follow the table of waypoints from now on.
+pub const TRAJECTORY_TABLE: u32 = 1;
+/// [`TrajectoryRequest::kind`]: (re-)enable the arm (the owner's controller asks the bus).
+pub const TRAJECTORY_ENABLE: u32 = 2;
+/// [`TrajectoryRequest::kind`]: disable: the controller stops commanding torque (idle), so the
+/// bus brakes the arm through its safe stop, and waits for an enable.
+pub const TRAJECTORY_DISABLE: u32 = 3;
+
+/// A new motion (or an enable/disable) for the running controller, published on
+/// `modrob/<arm>/trajectory` by a bridge (`modrob ros2`) and polled without blocking by the
+/// controller, which acts on it only while it owns the arm. The sender has checked the table
+/// against the records' limits for the model `model_hash`; the controller checks the hash and
+/// the start position again before it takes the table.
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+#[repr(C)]
+#[type_name("modrob::TrajectoryRequest")]
+pub struct TrajectoryRequest {
+    /// +1 per request of the sender.
+    pub seq: u64,
+    /// [`super::model_hash`] of the model the table was checked on.
+    pub model_hash: u64,
+    /// `TRAJECTORY_*`.
+    pub kind: u32,
+    /// Joints per waypoint.
+    pub n: u32,
+    /// Waypoints used.
+    pub points: u32,
+    /// The sender's process id (informational).
+    pub pid: u32,
+    /// Waypoint times from the start, s (the first is 0).
+    pub t_s: [f64; MAX_TRAJECTORY_POINTS],
+    /// Waypoint positions, rad (m), joints `0..n`.
+    pub q: [[f64; MAX_JOINTS]; MAX_TRAJECTORY_POINTS],
+}
+
+impl TrajectoryRequest {
+    /// All zero.
+    pub const ZERO: TrajectoryRequest = TrajectoryRequest {
+        seq: 0,
+        model_hash: 0,
+        kind: 0,
+        n: 0,
+        points: 0,
+        pid: 0,
+        t_s: [0.0; MAX_TRAJECTORY_POINTS],
+        q: [[0.0; MAX_JOINTS]; MAX_TRAJECTORY_POINTS],
+    };
+
+    /// The waypoints as rows `t_s, q_1, …, q_n` (what [`modrob_model::control::SplineTable::new`]
+    /// takes), or why the counts are out of range.
+    pub fn rows(&self) -> Result<Vec<Vec<f64>>, String> {
+        let (n, p) = (self.n as usize, self.points as usize);
+        if n == 0 || n > MAX_JOINTS {
+            return Err(format!(
+                "trajectory request {}: {n} joints (1..={MAX_JOINTS})",
+                self.seq
+            ));
+        }
+        if p > MAX_TRAJECTORY_POINTS {
+            return Err(format!(
+                "trajectory request {}: {p} points (at most {MAX_TRAJECTORY_POINTS})",
+                self.seq
+            ));
+        }
+        Ok((0..p)
+            .map(|i| {
+                let mut r = Vec::with_capacity(n + 1);
+                r.push(self.t_s[i]);
+                r.extend_from_slice(&self.q[i][..n]);
+                r
+            })
+            .collect())
+    }
+}

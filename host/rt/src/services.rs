@@ -10,6 +10,7 @@
 //! | `modrob/<arm>/model` | pub/sub [`ArmModel`] | bus → anyone | buffer 1, history 1: the records of the active model |
 //! | `modrob/<arm>/owner` | pub/sub [`OwnerRequest`] | controller → bus | buffer 1: claim the arm, enable it ([`super::owner`]) |
 //! | `modrob/<arm>/wake` | event | bus → controller | "new state" |
+//! | `modrob/<arm>/trajectory` | pub/sub [`TrajectoryRequest`] | bridge → controller | buffer 1: a new motion, enable or disable, polled by the owner's controller |
 //!
 //! "Latest value wins" everywhere (buffer 1 + safe overflow, per publisher): a slow reader
 //! never sees an old sample after a newer one and never blocks the writer.
@@ -27,7 +28,9 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use super::payload::{ArmModel, ArmStatus, JointState, OwnerRequest, TorqueCommand};
+use super::payload::{
+    ArmModel, ArmStatus, JointState, OwnerRequest, TorqueCommand, TrajectoryRequest,
+};
 
 /// Publishers per pub/sub service (the owner, a refused or starting controller, observers).
 pub const MAX_PUBLISHERS: usize = 4;
@@ -405,6 +408,8 @@ pub struct ControlPorts {
     pub wake: Listener<ipc::Service>,
     /// Claim and enable requests out.
     pub owner: Pub<OwnerRequest>,
+    /// New motions, enables and disables in (from a bridge).
+    pub trajectory: Sub<TrajectoryRequest>,
 }
 
 impl ControlPorts {
@@ -422,6 +427,49 @@ impl ControlPorts {
                 .create()
                 .map_err(|e| anyhow!("wake listener: {e:?}"))?,
             owner: publisher(&s.owner, "owner")?,
+            trajectory: subscriber(
+                &pubsub(node, &service_name(arm, "trajectory"), 0)?,
+                "trajectory",
+                0,
+            )?,
         })
     }
+}
+
+/// The ports of a bridge (`modrob ros2`): an observer of state, status and model that may send
+/// trajectory requests. It never publishes on the loop's own services, so however slow it is
+/// it delays no cycle (every service is "latest value wins").
+pub struct BridgePorts {
+    /// Joint state in.
+    pub state: Sub<JointState>,
+    /// Commands in (the torques the controller sends).
+    pub command: Sub<TorqueCommand>,
+    /// Status in (history 1).
+    pub status: Sub<ArmStatus>,
+    /// The active model's records in (history 1).
+    pub model: Sub<ArmModel>,
+    /// Trajectory, enable and disable requests out.
+    pub trajectory: Pub<TrajectoryRequest>,
+}
+
+impl BridgePorts {
+    /// Opens (or creates) the services of `arm` a bridge uses.
+    pub fn open(node: &Node<ipc::Service>, arm: &str) -> anyhow::Result<BridgePorts> {
+        let s = Services::open(node, arm)?;
+        Ok(BridgePorts {
+            state: subscriber(&s.state, "state", 0)?,
+            command: subscriber(&s.command, "command", 0)?,
+            status: subscriber(&s.status, "status", 1)?,
+            model: subscriber(&s.model, "model", 1)?,
+            trajectory: publisher(
+                &pubsub(node, &service_name(arm, "trajectory"), 0)?,
+                "trajectory",
+            )?,
+        })
+    }
+}
+
+/// Node name of the ROS 2 bridge of `arm`.
+pub fn bridge_node_name(arm: &str) -> String {
+    format!("modrob-ros2-{arm}")
 }

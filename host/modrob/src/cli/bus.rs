@@ -11,6 +11,7 @@
 //! mappings, CST mode, host heartbeat, drives enabled) and publishes the uploaded records on
 //! the model service; at the end it brings the arm to rest (`CyclicMaster::stop`).
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
@@ -119,6 +120,10 @@ pub struct BusArgs {
     /// stops the arm (CiA 402 fault, EMCY 0x8612 / 0x8400); never for operation.
     #[arg(long)]
     pub no_limit_check: bool,
+    /// Record the run as a ROS 2 bag in MCAP, from a writer thread off the cycle (README
+    /// "ROS 2 and MCAP").
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     #[command(flatten)]
     pub can: CanArgs,
     #[command(flatten)]
@@ -449,6 +454,28 @@ fn recommission<B: CanBus>(
 }
 
 pub fn run(a: BusArgs) -> anyhow::Result<ExitCode> {
+    let Some(path) = a.record.clone() else {
+        return run_bus_process(a);
+    };
+    let rec = crate::cli::ros2::recorder::Recorder::start(&a.arm, &path)?;
+    let r = run_bus_process(a);
+    let stats = rec.finish()?;
+    crate::errln!(
+        "bus: recorded {} ({} messages, {} joint states, {} states not seen, {} bytes)",
+        stats.path.display(),
+        stats.messages,
+        stats.joint_states,
+        stats.dropped_states,
+        stats.bytes
+    );
+    crate::outln!(
+        "{}",
+        serde_json::json!({ "event": "recorded", "record": stats })
+    );
+    r
+}
+
+fn run_bus_process(a: BusArgs) -> anyhow::Result<ExitCode> {
     let spec = BusSpec::parse(&a.bus)?;
     if a.can.script.is_some() && !matches!(spec, BusSpec::Can(BusAddr::Sim { .. })) {
         bail!("--script needs the simulated CAN bus (--bus sim:FILE.toml#ASSEMBLY)");

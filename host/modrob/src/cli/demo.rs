@@ -23,6 +23,9 @@ pub struct DemoArgs {
     /// Full stack (default) or direct plant mode.
     #[arg(long, value_enum, default_value_t = StackArg::Full)]
     pub stack: StackArg,
+    /// Record the run as a ROS 2 bag in MCAP (README "ROS 2 and MCAP").
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
@@ -47,6 +50,16 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
         StackArg::Full => experiment::full::run_full(&spec)?,
         StackArg::Direct => experiment::run(&spec)?,
     };
+    if let Some(p) = &a.record {
+        let s = crate::cli::bag::write_run(p, &spec.records, &r)?;
+        println!(
+            "recorded {} ({} messages, {} joint states, {} bytes)",
+            p.display(),
+            s.messages,
+            s.joint_states,
+            s.bytes
+        );
+    }
     if let Some(c) = &r.commissioning {
         let names: Vec<String> = c
             .modules

@@ -131,6 +131,9 @@ pub struct ExperimentArgs {
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Record the run as a ROS 2 bag in MCAP (README "ROS 2 and MCAP").
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// Prints the summary of one run, and writes its plots into `out` if given.
@@ -285,11 +288,21 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
     if let Some(k) = a.k_delta_beta {
         spec.gains.k_delta_beta = k;
     }
-    spec.record_trace = a.out.is_some();
+    spec.record_trace = a.out.is_some() || a.record.is_some();
     let r = match a.stack {
         StackArg::Direct => experiment::run(&spec)?,
         StackArg::Full => experiment::full::run_full(&spec)?,
     };
+    if let Some(p) = &a.record {
+        let s = crate::cli::bag::write_run(p, &spec.records, &r)?;
+        eprintln!(
+            "recorded {} ({} messages, {} joint states, {} bytes)",
+            p.display(),
+            s.messages,
+            s.joint_states,
+            s.bytes
+        );
+    }
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
         if let Some(dir) = &a.out {

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 pub mod args;
+pub mod bag;
 pub mod bench;
 pub mod bus;
 pub mod commission;
@@ -17,6 +18,7 @@ pub mod mjcf;
 pub mod model;
 pub mod record;
 pub mod record_image;
+pub mod ros2;
 pub mod sim;
 pub mod urdf;
 
@@ -58,6 +60,9 @@ pub enum Command {
     Experiment(experiment::ExperimentArgs),
     /// The README's main job: assembly I commissioned on the fly, PBAFC, table and plots.
     Demo(demo::DemoArgs),
+    /// A ROS 2 node for one arm (DDS, no ROS installation): joint states, URDF, diagnostics;
+    /// takes joint trajectories.
+    Ros2(ros2::Ros2Args),
     /// Firmware: program images for a flasher, update images and their update over CAN.
     #[command(subcommand)]
     Firmware(firmware::FirmwareCmd),
@@ -86,7 +91,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     if !matches!(
         cli.command,
-        Command::Bus(_) | Command::Control(_) | Command::Sim(_)
+        Command::Bus(_) | Command::Control(_) | Command::Sim(_) | Command::Ros2(_)
     ) {
         default_sigpipe();
     }
@@ -105,6 +110,7 @@ pub fn main() -> ExitCode {
         Command::Experiment(a) => experiment::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Firmware(c) => firmware::run(c),
+        Command::Ros2(a) => ros2::run(a),
     };
     match result {
         Ok(code) => code,

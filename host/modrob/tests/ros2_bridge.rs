@@ -1,0 +1,317 @@
+//! `modrob ros2` against a foreign DDS participant: Cyclone DDS's Python binding
+//! (`tests/py/ros2_peer.py`, `cyclonedds` pinned in `tests/py/requirements.txt`) with the ROS 2
+//! types under their DDS names, on a simulated arm over socketcand: `modrob sim --socketcand`
+//! + `modrob bus` + `modrob control --enable --hold` + `modrob ros2`.
+//!
+//! DDS never leaves this machine: each test moves its thread into a fresh network namespace
+//! (`unshare(CLONE_NEWNET)`, needs root as on CI) with only the loopback interface up, and
+//! every process it starts inherits it; both DDS sides use loopback only and unicast
+//! discovery (`--dds-interface 127.0.0.1`, the script's `CYCLONEDDS_URI`). Fails, not skips,
+//! when `cyclonedds` is missing or the namespace cannot be made.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+#[path = "support/procs.rs"]
+mod procs;
+use procs::{Proc, modules, serial};
+
+fn arm(name: &str) -> String {
+    procs::arm_name("r", name)
+}
+
+/// This thread (and every process it starts from now on) in a new network namespace with only
+/// `lo`, up.
+fn private_loopback() {
+    // SAFETY: unshare(2) with CLONE_NEWNET changes only the calling thread's network namespace;
+    // no memory is touched.
+    let rc = unsafe { libc::unshare(libc::CLONE_NEWNET) };
+    assert_eq!(
+        rc,
+        0,
+        "unshare(CLONE_NEWNET) failed ({}): the ROS 2 tests need root (CI runs as root) to keep DDS on a private loopback",
+        std::io::Error::last_os_error()
+    );
+    let st = Command::new("ip")
+        .args(["link", "set", "lo", "up"])
+        .status()
+        .expect("running `ip link set lo up`");
+    assert!(st.success(), "ip link set lo up: {st}");
+}
+
+fn require_cyclonedds() {
+    let ok = Command::new("python3")
+        .args(["-c", "import cyclonedds"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "python3 cannot import cyclonedds: pip install -r tests/py/requirements.txt"
+    );
+}
+
+/// `modrob sim --socketcand` of assembly II, its port.
+fn socketcand_sim() -> (Proc, u16) {
+    let m = modules();
+    let mut sim = Proc::spawn(&[
+        "sim",
+        "--modules",
+        &m,
+        "--assembly",
+        "II",
+        "--socketcand",
+        "127.0.0.1:0",
+        "--duration",
+        "300",
+        "--command-deadline-ms",
+        "1000",
+    ]);
+    let line = sim.wait_line(Duration::from_secs(30), |l| l.contains("on socketcand"));
+    let port: u16 = line
+        .split("on socketcand 127.0.0.1:")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("no port in {line:?}"));
+    (sim, port)
+}
+
+/// `modrob bus` on socketcand at 250 Hz with limits that ride out a loaded machine.
+fn bus(arm: &str, port: u16) -> Proc {
+    let spec = format!("socketcand:127.0.0.1:{port}/can0");
+    Proc::spawn(&[
+        "bus",
+        "--arm",
+        arm,
+        "--bus",
+        &spec,
+        "--rate",
+        "250",
+        "--max-missed",
+        "25",
+        "--duration",
+        "300",
+        "--watchdog-ms",
+        "100000",
+        "--consumer-timeout-ms",
+        "1000",
+        "--max-tpdo-misses",
+        "50",
+        "--heartbeat-timeout-ms",
+        "2000",
+    ])
+}
+
+fn controller(arm: &str) -> Proc {
+    Proc::spawn(&[
+        "control",
+        "--arm",
+        arm,
+        "--controller",
+        "id",
+        "--enable",
+        "--hold",
+    ])
+}
+
+fn bridge(arm: &str) -> Proc {
+    Proc::spawn(&[
+        "ros2",
+        "--arm",
+        arm,
+        "--dds-interface",
+        "127.0.0.1",
+        "--duration",
+        "240",
+    ])
+}
+
+/// Joint names of assembly II as the URDF exporter writes them (`joint<k>_<module>`), from the
+/// characterization file.
+fn expected_joint_names() -> Vec<String> {
+    modrob_records::characterization::load_assembly(&modrob_records::default_modules(), "II")
+        .unwrap()
+        .iter()
+        .filter(|r| r.kind() == protocol::record::ModuleKind::Joint)
+        .enumerate()
+        .map(|(i, r)| {
+            let s: String = r
+                .name
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '_' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .collect();
+            format!("joint{}_{s}", i + 1)
+        })
+        .collect()
+}
+
+#[test]
+fn cyclone_dds_sees_the_arm_and_drives_it_with_a_joint_trajectory() {
+    let _s = serial();
+    require_cyclonedds();
+    private_loopback();
+    let arm = arm("traj");
+    let (mut sim, port) = socketcand_sim();
+    let mut bus = bus(&arm, port);
+    let c = bus.wait_event("commissioned", Duration::from_secs(60));
+    assert_eq!(c["joints"], 6, "{c}");
+    let _ctl = controller(&arm);
+    bus.wait_event("enabled", Duration::from_secs(30));
+    let _ros = bridge(&arm);
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let (joint, delta) = (0usize, 0.2f64);
+    let out = Command::new("timeout")
+        .arg("120")
+        .arg("python3")
+        .arg(root.join("tests/py/ros2_peer.py"))
+        .args(["--joint", &joint.to_string(), "--delta", &delta.to_string()])
+        .args([
+            "--move-s",
+            "2",
+            "--settle-s",
+            "1.5",
+            "--latency-samples",
+            "300",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "ros2_peer.py: {}\n{stderr}\n{stdout}",
+        out.status
+    );
+    let v: Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
+    eprintln!(
+        "ros2_peer: latency {} refusal {}",
+        v["latency_us"], v["refusal"]
+    );
+
+    // robot_description and joint_states agree with the modules (the script checked that the
+    // joint_states names are the URDF's joints in order).
+    let names: Vec<String> = serde_json::from_value(v["names"].clone()).unwrap();
+    assert_eq!(names, expected_joint_names());
+
+    // The trajectory beyond joint 2's limit was refused, naming the joint.
+    let refusal = v["refusal"].as_str().unwrap();
+    assert!(refusal.contains("joint 2"), "{refusal}");
+    assert!(refusal.contains("beyond the record's"), "{refusal}");
+
+    // The arm tracked the trajectory: joint `joint` ends within 0.01 rad of q0 + delta, the
+    // others stay within 0.01 rad of q0, and half-way it is between start and target.
+    let q0: Vec<f64> = serde_json::from_value(v["q0"].clone()).unwrap();
+    let trace: Vec<(f64, Vec<f64>)> = serde_json::from_value(v["trace"].clone()).unwrap();
+    let (_, last) = trace.last().unwrap();
+    for j in 0..q0.len() {
+        let want = q0[j] + if j == joint { delta } else { 0.0 };
+        assert!(
+            (last[j] - want).abs() < 0.01,
+            "joint {}: ended at {}, wanted {want} (q0 {:?})",
+            j + 1,
+            last[j],
+            q0
+        );
+    }
+    let mid = trace
+        .iter()
+        .find(|(t, _)| *t >= 1.0)
+        .unwrap_or_else(|| panic!("no sample 1 s into the move: {trace:?}"));
+    let frac = (mid.1[joint] - q0[joint]) / delta;
+    assert!(
+        (0.2..0.8).contains(&frac),
+        "half-way the joint had done {frac} of the move"
+    );
+    sim.kill9();
+}
+
+/// Reads the arm's status directly over iceoryx2.
+fn observe_status(arm: &str) -> modrob_rt::payload::ArmStatus {
+    use iceoryx2::prelude::*;
+    modrob_rt::services::quiet_iceoryx_log();
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let name: ServiceName = modrob_rt::services::service_name(arm, "status")
+        .as_str()
+        .try_into()
+        .unwrap();
+    let svc = node
+        .service_builder(&name)
+        .publish_subscribe::<modrob_rt::payload::ArmStatus>()
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .history_size(1)
+        .max_publishers(4)
+        .open()
+        .unwrap();
+    let sub = svc
+        .subscriber_builder()
+        .buffer_size(1)
+        .history_request(1)
+        .create()
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(s) = sub.receive().unwrap() {
+            return *s.payload();
+        }
+        assert!(Instant::now() < end, "no status on {arm}");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// A stopped (SIGSTOP) and then killed bridge costs the loop nothing: over 3 s stopped the bus
+/// keeps cycling, the arm stays running, no deadline is missed beyond the noise of a loaded
+/// 2-core machine (under 5 at 250 Hz; a loop waiting on the bridge would miss ~750 and safe
+/// stop after 25), no safe stop.
+#[test]
+fn a_stopped_or_killed_bridge_does_not_delay_the_loop() {
+    let _s = serial();
+    private_loopback();
+    let arm = arm("stop");
+    let (mut sim, port) = socketcand_sim();
+    let mut bus = bus(&arm, port);
+    bus.wait_event("commissioned", Duration::from_secs(60));
+    let _ctl = controller(&arm);
+    bus.wait_event("enabled", Duration::from_secs(30));
+    let mut ros = bridge(&arm);
+    std::thread::sleep(Duration::from_secs(2));
+    let before = observe_status(&arm);
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(ros.id() as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_secs(3));
+    let stopped = observe_status(&arm);
+    ros.kill9();
+    std::thread::sleep(Duration::from_secs(1));
+    let after = observe_status(&arm);
+    let cycles = stopped.cycles - before.cycles;
+    assert!(
+        cycles >= 600,
+        "only {cycles} cycles in 3 s at 250 Hz while the bridge was stopped"
+    );
+    assert_eq!(stopped.state(), modrob_rt::ArmState::Running);
+    assert_eq!(after.state(), modrob_rt::ArmState::Running);
+    assert_eq!(
+        after.safe_stops, before.safe_stops,
+        "safe stop while the bridge was stopped/killed"
+    );
+    let missed = after.missed_total - before.missed_total;
+    eprintln!("bridge stopped 3 s + killed: {cycles} cycles, {missed} missed commands");
+    assert!(
+        missed < 5,
+        "{missed} missed commands while the bridge was stopped/killed"
+    );
+    bus.sigterm();
+    let (code, _) = bus.finish(Duration::from_secs(30));
+    assert_eq!(code, 0);
+    sim.kill9();
+}

@@ -1,0 +1,183 @@
+"""A foreign ROS 2 participant for `modrob ros2`: Cyclone DDS (Python binding, no ROS
+installation) with the ROS 2 types of ros2_types.py on the ROS 2 topic names (`rt/...`).
+
+Run by host/modrob/tests/ros2_bridge.rs against a running simulated arm:
+  1. takes robot_description (transient-local: it was published before we joined), parses the
+     URDF and checks that joint_states carries its movable joints, in its order;
+  2. measures joint_states latency (publish by the loop -> here, both stamps CLOCK_REALTIME);
+  3. sends a JointTrajectory beyond a joint's limit and waits for the bridge's refusal on
+     diagnostics;
+  4. sends a JointTrajectory moving one joint by --delta in --move-s and records joint_states
+     until it has settled.
+Prints one JSON line with what it saw; exits 1 with a message on any failure or time-out.
+
+DDS stays on this machine: loopback only, no multicast, discovery by unicast to the
+127.0.0.1 peers (the same setup as `modrob ros2 --dds-interface 127.0.0.1`).
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+import xml.etree.ElementTree as ET
+
+os.environ.setdefault(
+    "CYCLONEDDS_URI",
+    "<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='lo'/>"
+    "</Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery>"
+    "<ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>30</MaxAutoParticipantIndex>"
+    "<Peers><Peer address='127.0.0.1'/></Peers></Discovery></Domain></CycloneDDS>",
+)
+
+from cyclonedds.core import Policy, Qos  # noqa: E402
+from cyclonedds.domain import DomainParticipant  # noqa: E402
+from cyclonedds.pub import DataWriter  # noqa: E402
+from cyclonedds.sub import DataReader  # noqa: E402
+from cyclonedds.topic import Topic  # noqa: E402
+from cyclonedds.util import duration  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from ros2_types import (  # noqa: E402
+    DiagnosticArray,
+    Duration,
+    Header,
+    JointState,
+    JointTrajectory,
+    JointTrajectoryPoint,
+    String,
+    Time,
+)
+
+
+def fail(msg):
+    print(f"ros2_peer: {msg}", file=sys.stderr)
+    sys.exit(1)
+
+
+def wait_take(reader, timeout_s, what, pred=lambda s: True):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        for s in reader.take(N=100):
+            if pred(s):
+                return s
+        time.sleep(0.005)
+    fail(f"no {what} within {timeout_s} s")
+
+
+def urdf_joints(text):
+    root = ET.fromstring(text)
+    return [j.get("name") for j in root.findall("joint") if j.get("type") != "fixed"]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--domain", type=int, default=0)
+    ap.add_argument("--namespace", default="")
+    ap.add_argument("--joint", type=int, default=0, help="joint index moved, from 0")
+    ap.add_argument("--delta", type=float, default=0.2, help="rad")
+    ap.add_argument("--move-s", type=float, default=2.0)
+    ap.add_argument("--settle-s", type=float, default=1.5)
+    ap.add_argument("--latency-samples", type=int, default=500)
+    ap.add_argument("--timeout", type=float, default=30.0)
+    a = ap.parse_args()
+    ns = a.namespace.strip("/")
+    pre = f"rt/{ns}/" if ns else "rt/"
+
+    reliable = Policy.Reliability.Reliable(duration(seconds=1))
+    qos = Qos(reliable, Policy.Durability.Volatile, Policy.History.KeepLast(10))
+    latched = Qos(reliable, Policy.Durability.TransientLocal, Policy.History.KeepLast(1))
+    dp = DomainParticipant(a.domain)
+    desc = DataReader(dp, Topic(dp, pre + "robot_description", String), qos=latched)
+    js = DataReader(dp, Topic(dp, pre + "joint_states", JointState), qos=qos)
+    diag = DataReader(dp, Topic(dp, pre + "diagnostics", DiagnosticArray), qos=qos)
+    traj = DataWriter(dp, Topic(dp, pre + "joint_trajectory", JointTrajectory), qos=qos)
+
+    urdf = wait_take(desc, a.timeout, "robot_description").data
+    names = urdf_joints(urdf)
+    first = wait_take(js, a.timeout, "joint_states")
+    if list(first.name) != names:
+        fail(f"joint_states names {list(first.name)} != URDF joints {names}")
+
+    # Latency: stamp = when the loop published the state (wall clock of this machine).
+    lat = []
+    end = time.monotonic() + a.timeout
+    last = first
+    while len(lat) < a.latency_samples and time.monotonic() < end:
+        for s in js.take(N=100):
+            now = time.time_ns()
+            lat.append(now - (s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec))
+            last = s
+        time.sleep(0.0002)
+    if len(lat) < a.latency_samples:
+        fail(f"only {len(lat)} joint_states within {a.timeout} s")
+    lat.sort()
+    q0 = list(last.position)
+
+    # Wait until the bridge's trajectory subscription has matched our writer.
+    end = time.monotonic() + a.timeout
+    while traj.get_matched_subscriptions() == [] and time.monotonic() < end:
+        time.sleep(0.05)
+
+    # 1. Beyond joint 2's limits (50 rad in 1 s): refused, diagnostics say which.
+    bad = list(q0)
+    bad[1] += 50.0
+    traj.write(
+        JointTrajectory(
+            Header(Time(0, 0), ""),
+            names,
+            [JointTrajectoryPoint(bad, [], [], [], Duration(1, 0))],
+        )
+    )
+
+    def refused(s):
+        return any(kv.key == "trajectory_refused" for st in s.status for kv in st.values)
+
+    d = wait_take(diag, a.timeout, "diagnostics with a refusal", refused)
+    refusal = [kv.value for st in d.status for kv in st.values if kv.key == "trajectory_refused"][0]
+
+    # 2. Move joint --joint by --delta in --move-s (joint names reversed: the bridge reorders).
+    target = list(q0)
+    target[a.joint] += a.delta
+    sec = int(a.move_s)
+    nsec = int(round((a.move_s - sec) * 1e9))
+    js.take(N=1000)
+    sent = time.time_ns()
+    traj.write(
+        JointTrajectory(
+            Header(Time(0, 0), ""),
+            list(reversed(names)),
+            [JointTrajectoryPoint(list(reversed(target)), [], [], [], Duration(sec, nsec))],
+        )
+    )
+    trace = []
+    end = time.monotonic() + a.move_s + a.settle_s
+    while time.monotonic() < end:
+        for s in js.take(N=1000):
+            t = (s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec - sent) * 1e-9
+            trace.append((t, list(s.position)))
+        time.sleep(0.002)
+    if not trace:
+        fail("no joint_states while the trajectory ran")
+    print(
+        json.dumps(
+            {
+                "names": names,
+                "q0": q0,
+                "target": target,
+                "refusal": refusal,
+                "latency_us": {
+                    "samples": len(lat),
+                    "p50": lat[len(lat) // 2] / 1e3,
+                    "p99": lat[int(len(lat) * 0.99)] / 1e3,
+                    "max": lat[-1] / 1e3,
+                },
+                "trace": trace[:: max(1, len(trace) // 200)] + [trace[-1]],
+            }
+        ),
+        flush=True,
+    )
+
+
+if __name__ == "__main__":
+    main()
