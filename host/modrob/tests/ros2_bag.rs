@@ -69,7 +69,8 @@ fn experiment_bag_has_every_row_of_run_csv() {
         "{v}"
     );
     let rows = v["rows"].as_u64().unwrap();
-    assert!(rows >= 999, "{v}");
+    // 1 s at the experiment's default 500 Hz.
+    assert!(rows >= 499, "{v}");
     assert_eq!(v["counts"]["/joint_states"], rows, "{v}");
     assert_eq!(v["counts"]["/modrob/events"], 2, "{v}");
     let _ = std::fs::remove_dir_all(&dir);

@@ -15,11 +15,11 @@ use crate::RosMessage;
 /// Why a bag could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum BagError {
-    /// Creating the file.
-    #[error("{path}: {source}")]
+    /// Creating the file (or its directory).
+    #[error("{path}: {error}")]
     Create {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The MCAP writer.
     #[error("{path}: MCAP: {reason}")]
@@ -44,12 +44,16 @@ pub struct Bag {
 }
 
 impl Bag {
-    /// Creates `path` (truncating it).
+    /// Creates `path` (truncating it; its directory too if missing).
     pub fn create(path: &Path) -> Result<Bag, BagError> {
-        let f = File::create(path).map_err(|source| BagError::Create {
+        let err = |error| BagError::Create {
             path: path.to_owned(),
-            source,
-        })?;
+            error,
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(err)?;
+        }
+        let f = File::create(path).map_err(err)?;
         let writer = mcap::WriteOptions::new()
             .profile("ros2")
             .compression(Some(mcap::Compression::Zstd))

@@ -90,36 +90,40 @@ fn sensor_qos() -> QosProfile {
         .history(History::KeepLast { depth: 5 })
 }
 
+/// Topic `name` under namespace `ns` (`/` or `/lab1`) as an absolute ROS name: `/joint_states`,
+/// `/lab1/joint_states`, `/lab1/modrob/modules` (DDS: `rt/lab1/joint_states`).
 fn topic<M: RosMessage>(
     node: &Node,
+    ns: &str,
     name: &str,
     qos: &QosProfile,
 ) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
-    let (ns, base) = match name.rsplit_once('/') {
-        Some((ns, base)) => (ns, base),
-        None => ("", name),
-    };
-    let n = Name::new(ns, base).map_err(|e| anyhow!("topic name {name:?}: {e:?}"))?;
+    let full = format!("{}/{name}", ns.trim_end_matches('/'));
+    let (parent, base) = full.rsplit_once('/').unwrap_or(("", name));
+    let parent = if parent.is_empty() { "/" } else { parent };
+    let n = Name::new(parent, base).map_err(|e| anyhow!("topic name {full:?}: {e:?}"))?;
     node.create_topic(&n, MessageTypeName::new(M::PACKAGE, M::TYPE), qos)
-        .map_err(|e| anyhow!("creating topic {name:?} ({}): {e:?}", M::ROS_NAME))
+        .map_err(|e| anyhow!("creating topic {full:?} ({}): {e:?}", M::ROS_NAME))
 }
 
 fn publisher<M: RosMessage + Serialize>(
     node: &mut Node,
+    ns: &str,
     name: &str,
     qos: QosProfile,
 ) -> anyhow::Result<ros2_client::dds::Publisher<M>> {
-    let t = topic::<M>(node, name, &qos)?;
+    let t = topic::<M>(node, ns, name, &qos)?;
     node.create_publisher::<M>(&t, Some(qos))
         .map_err(|e| anyhow!("publisher {name:?}: {e:?}"))
 }
 
 fn subscription<M: RosMessage + DeserializeOwned + 'static>(
     node: &mut Node,
+    ns: &str,
     name: &str,
     qos: QosProfile,
 ) -> anyhow::Result<ros2_client::dds::Subscription<M>> {
-    let t = topic::<M>(node, name, &qos)?;
+    let t = topic::<M>(node, ns, name, &qos)?;
     node.create_subscription::<M>(&t, Some(qos))
         .map_err(|e| anyhow!("subscription {name:?}: {e:?}"))
 }
@@ -225,13 +229,25 @@ pub fn run(a: Ros2Args) -> anyhow::Result<ExitCode> {
     } else {
         default_qos().reliability_reliable(WhenFull::Fail)
     };
-    let js_pub = publisher::<modrob_ros2::msg::JointState>(&mut node, "joint_states", js_qos)?;
-    let desc_pub = publisher::<StringMsg>(&mut node, "robot_description", latched_qos())?;
-    let diag_pub =
-        publisher::<modrob_ros2::msg::DiagnosticArray>(&mut node, "diagnostics", default_qos())?;
-    let modules_pub = publisher::<StringMsg>(&mut node, "modrob/modules", latched_qos())?;
-    let traj_sub = subscription::<JointTrajectory>(&mut node, "joint_trajectory", default_qos())?;
-    let enable_sub = subscription::<Bool>(&mut node, "enable", default_qos())?;
+    let js_pub =
+        publisher::<modrob_ros2::msg::JointState>(&mut node, &a.namespace, "joint_states", js_qos)?;
+    let desc_pub =
+        publisher::<StringMsg>(&mut node, &a.namespace, "robot_description", latched_qos())?;
+    let diag_pub = publisher::<modrob_ros2::msg::DiagnosticArray>(
+        &mut node,
+        &a.namespace,
+        "diagnostics",
+        default_qos(),
+    )?;
+    let modules_pub =
+        publisher::<StringMsg>(&mut node, &a.namespace, "modrob/modules", latched_qos())?;
+    let traj_sub = subscription::<JointTrajectory>(
+        &mut node,
+        &a.namespace,
+        "joint_trajectory",
+        default_qos(),
+    )?;
+    let enable_sub = subscription::<Bool>(&mut node, &a.namespace, "enable", default_qos())?;
 
     let publish_model = |m: &ActiveModel| -> anyhow::Result<()> {
         let urdf = modrob_model::urdf::to_urdf(&m.model, &a.arm);
