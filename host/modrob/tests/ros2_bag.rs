@@ -75,3 +75,82 @@ fn experiment_bag_has_every_row_of_run_csv() {
     assert_eq!(v["counts"]["/modrob/events"], 2, "{v}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `modrob bus --record`: every message of the bag decodes with `rosbags` (types from the
+/// bag's own schemas), and the joint states written plus those the recorder reports as not
+/// seen account for every cycle the bus ran.
+#[test]
+fn bus_bag_decodes_and_accounts_for_every_cycle() {
+    let dir = std::env::temp_dir().join(format!("modrob-busbag-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let bag = dir.join("bus.mcap");
+    let spec = format!(
+        "sim-plant:{}#II",
+        modrob_records::default_modules().display()
+    );
+    let arm = format!("b{}-rec", std::process::id());
+    let out = Command::new(env!("CARGO_BIN_EXE_modrob"))
+        .args([
+            "bus",
+            "--arm",
+            &arm,
+            "--bus",
+            &spec,
+            "--rate",
+            "250",
+            "--duration",
+            "2",
+        ])
+        .arg("--record")
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let rec = lines
+        .iter()
+        .find(|v| v["event"] == "recorded")
+        .unwrap_or_else(|| panic!("no recorded event: {lines:?}"));
+    let summary = lines.iter().find(|v| v.get("summary").is_some()).unwrap();
+    let cycles = summary["summary"]["cycles"].as_u64().unwrap();
+    let (js, dropped) = (
+        rec["record"]["joint_states"].as_u64().unwrap(),
+        rec["record"]["dropped_states"].as_u64().unwrap(),
+    );
+    assert!(
+        js > 0 && js + dropped + 1 >= cycles,
+        "{rec} vs {cycles} cycles"
+    );
+    let script = "import sys\nfrom pathlib import Path\nfrom rosbags.rosbag2.storage_mcap import McapReader\n\
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore\n\
+r = McapReader(Path(sys.argv[1])); r.open(); st = get_typestore(Stores.EMPTY)\n\
+for c in r.connections: st.register(get_types_from_msg(c.msgdef.data, c.msgtype))\n\
+n = {}\n\
+for c, ts, raw in r.messages(r.connections):\n    st.deserialize_cdr(raw, c.msgtype); n[c.topic] = n.get(c.topic, 0) + 1\n\
+print(n.get('/joint_states', 0), n.get('/robot_description', 0), n.get('/diagnostics', 0))\n";
+    let py = Command::new("python3")
+        .args(["-c", script])
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let counts: Vec<u64> = String::from_utf8_lossy(&py.stdout)
+        .split_whitespace()
+        .map(|s| s.parse().unwrap())
+        .collect();
+    assert_eq!(counts[0], js, "joint_states in the bag vs reported");
+    assert_eq!(counts[1], 1, "robot_description");
+    assert!(counts[2] >= 1, "diagnostics");
+    let _ = std::fs::remove_dir_all(&dir);
+}
