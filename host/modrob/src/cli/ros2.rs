@@ -47,7 +47,7 @@ pub struct Ros2Args {
     #[arg(long, default_value = "/")]
     pub namespace: String,
     /// DDS domain (ROS_DOMAIN_ID), 0..=232.
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u16).range(0..=232))]
+    #[arg(long, default_value_t = 0, value_parser = crate::cli::args::int::<u16>(0, 232, "D", ""))]
     pub domain_id: u16,
     /// Publish joint_states at this rate, Hz (default: every state of the loop).
     #[arg(long, value_parser = crate::cli::args::real(0.0, true, 10_000.0, "HZ", "Hz"))]
