@@ -193,10 +193,13 @@ fn record(arm: &str, path: &Path, mut bag: Bag, stop: &AtomicBool) -> anyhow::Re
         }
         if let Some(s) = ports.state.receive().map_err(|e| anyhow!("state: {e:?}"))? {
             let st: LoopState = *s.payload();
-            if let Some(prev) = &last_state
-                && st.seq > prev.seq + 1
-            {
-                stats.dropped_states += st.seq - prev.seq - 1;
+            // Cycles count from seq 0: states before the first one seen are not seen too.
+            match &last_state {
+                Some(prev) if st.seq > prev.seq + 1 => {
+                    stats.dropped_states += st.seq - prev.seq - 1;
+                }
+                None => stats.dropped_states += st.seq,
+                _ => {}
             }
             let msg = convert::joint_state(&model.names, &st, last_cmd.as_ref(), &stamps);
             let t = msg.header.stamp.as_ns();
