@@ -233,6 +233,13 @@ fn write_geometry(out: &mut String, geometry: &[Geometry]) {
     }
 }
 
+/// The URDF's joint names of `model`'s joints, in chain order: `joint<k>_<module name>` (k from
+/// 1, the name's characters outside `[A-Za-z0-9_]` as `_`) — the names `sensor_msgs/JointState`
+/// carries for this arm.
+pub fn joint_names(model: &Model) -> Vec<String> {
+    (1..=model.dof()).map(|k| joint_name(model, k)).collect()
+}
+
 /// The URDF document of `model`, robot name `name`, without placeholder knowledge.
 pub fn to_urdf(model: &Model, name: &str) -> String {
     to_urdf_with(

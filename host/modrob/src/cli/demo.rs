@@ -23,6 +23,9 @@ pub struct DemoArgs {
     /// Full stack (default) or direct plant mode.
     #[arg(long, value_enum, default_value_t = StackArg::Full)]
     pub stack: StackArg,
+    /// Record the run as a ROS 2 bag in MCAP (README "ROS 2 and MCAP").
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
@@ -50,6 +53,16 @@ pub fn run(a: DemoArgs) -> anyhow::Result<ExitCode> {
         StackArg::Direct => experiment::run(&spec)?,
     };
     drop(bar);
+    if let Some(p) = &a.record {
+        let s = crate::cli::bag::write_run(p, &spec.records, &r)?;
+        println!(
+            "recorded {} ({} messages, {} joint states, {} bytes)",
+            p.display(),
+            s.messages,
+            s.joint_states,
+            s.bytes
+        );
+    }
     if let Some(c) = &r.commissioning {
         let names: Vec<String> = c
             .modules

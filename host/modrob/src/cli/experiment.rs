@@ -145,6 +145,9 @@ pub struct ExperimentArgs {
     pub motion: MotionArgs,
     #[command(flatten)]
     pub move_time: MoveTimeArgs,
+    /// Record the run as a ROS 2 bag in MCAP (README "ROS 2 and MCAP").
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 /// Prints the summary of one run, and writes its plots into `out` if given.
@@ -320,7 +323,7 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
     if let Some(k) = a.k_delta_beta {
         spec.gains.k_delta_beta = k;
     }
-    spec.record_trace = a.out.is_some();
+    spec.record_trace = a.out.is_some() || a.record.is_some();
     spec.motion = checked_motion(&spec, &request)?;
     let bar = crate::cli::progress::start(&format!("assembly {assembly}"), a.duration);
     spec.progress = bar.as_ref().map(|b| b.counter());
@@ -329,6 +332,16 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<ExitCode> {
         StackArg::Full => experiment::full::run_full(&spec)?,
     };
     drop(bar);
+    if let Some(p) = &a.record {
+        let s = crate::cli::bag::write_run(p, &spec.records, &r)?;
+        eprintln!(
+            "recorded {} ({} messages, {} joint states, {} bytes)",
+            p.display(),
+            s.messages,
+            s.joint_states,
+            s.bytes
+        );
+    }
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
         if let Some(dir) = &a.out {

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 pub mod args;
+pub mod bag;
 pub mod bench;
 pub mod bus;
 pub mod commission;
@@ -20,6 +21,7 @@ pub mod progress;
 pub mod record;
 pub mod record_bus;
 pub mod record_image;
+pub mod ros2;
 pub mod sim;
 pub mod urdf;
 
@@ -67,6 +69,9 @@ pub enum Command {
     Experiment(experiment::ExperimentArgs),
     /// The README's main job: assembly I commissioned on the fly, PBAFC, table and plots.
     Demo(demo::DemoArgs),
+    /// A ROS 2 node for one arm (DDS, no ROS installation): joint states, URDF, diagnostics;
+    /// takes joint trajectories.
+    Ros2(ros2::Ros2Args),
     /// Firmware: program images for a flasher, update images and their update over CAN.
     #[command(subcommand)]
     Firmware(firmware::FirmwareCmd),
@@ -97,7 +102,7 @@ pub fn main() -> ExitCode {
     progress::set_quiet(cli.quiet);
     if !matches!(
         cli.command,
-        Command::Bus(_) | Command::Control(_) | Command::Sim(_)
+        Command::Bus(_) | Command::Control(_) | Command::Sim(_) | Command::Ros2(_)
     ) {
         default_sigpipe();
     }
@@ -116,6 +121,7 @@ pub fn main() -> ExitCode {
         Command::Experiment(a) => experiment::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Firmware(c) => firmware::run(c),
+        Command::Ros2(a) => ros2::run(a),
     };
     match result {
         Ok(code) => code,
