@@ -114,7 +114,7 @@ impl Drop for Cmd {
 /// `modrob sim --socketcand` of assembly II with module 2 hostile; its port.
 fn jammed_sim() -> (Proc, u16) {
     let m = modules();
-    let mut sim = Proc::spawn(&[
+    let (mut sim, port) = procs::sim_socketcand(&[
         "sim",
         "--modules",
         &m,
@@ -127,13 +127,6 @@ fn jammed_sim() -> (Proc, u16) {
         "--jam-sdo",
         "2",
     ]);
-    let line = sim.wait_line(Duration::from_secs(30), |l| l.contains("on socketcand"));
-    let port = line
-        .split("on socketcand 127.0.0.1:")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
     (sim, port)
 }
 

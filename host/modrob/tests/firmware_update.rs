@@ -404,7 +404,7 @@ fn update_over_socketcand_between_processes() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let mut sim = procs::Proc::spawn(&[
+    let (sim, port) = procs::sim_socketcand(&[
         "sim",
         "--modules",
         &m,
@@ -418,15 +418,6 @@ fn update_over_socketcand_between_processes() {
         "--duration",
         "120",
     ]);
-    let line = sim.wait_line(std::time::Duration::from_secs(60), |l| {
-        l.contains("on socketcand")
-    });
-    let port: u16 = line
-        .split("on socketcand 127.0.0.1:")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
     let bus = format!("socketcand:127.0.0.1:{port}/can0");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_modrob"))
         .args(["firmware", "update", "--bus", &bus, "--node", "4"])

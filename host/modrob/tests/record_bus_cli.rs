@@ -127,7 +127,7 @@ fn read_write_backup_restore_over_socketcand_and_python_canopen_reads_the_write(
     python_canopen();
     let d = scratch("socketcand");
     let m = procs::modules();
-    let mut sim = procs::Proc::spawn(&[
+    let (mut sim, port) = procs::sim_socketcand(&[
         "sim",
         "--modules",
         &m,
@@ -141,15 +141,6 @@ fn read_write_backup_restore_over_socketcand_and_python_canopen_reads_the_write(
         "--duration",
         "300",
     ]);
-    let line = sim.wait_line(std::time::Duration::from_secs(60), |l| {
-        l.contains("on socketcand")
-    });
-    let port: u16 = line
-        .split("on socketcand 127.0.0.1:")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
     let bus = format!("socketcand:127.0.0.1:{port}/can0");
 
     // Read one module to a file; `record check` accepts it; its bytes are the bundled record's.

@@ -56,7 +56,7 @@ fn require_cyclonedds() {
 /// `modrob sim --socketcand` of assembly II, its port.
 fn socketcand_sim() -> (Proc, u16) {
     let m = modules();
-    let mut sim = Proc::spawn(&[
+    let (mut sim, port) = procs::sim_socketcand(&[
         "sim",
         "--modules",
         &m,
@@ -69,13 +69,6 @@ fn socketcand_sim() -> (Proc, u16) {
         "--command-deadline-ms",
         "1000",
     ]);
-    let line = sim.wait_line(Duration::from_secs(30), |l| l.contains("on socketcand"));
-    let port: u16 = line
-        .split("on socketcand 127.0.0.1:")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
     (sim, port)
 }
 

@@ -196,7 +196,7 @@ fn socketcand_arm_tracks_safe_stops_on_a_killed_controller_and_resumes_on_enable
     let _s = serial();
     let arm = arm("scd");
     let m = modules();
-    let mut sim = Proc::spawn(&[
+    let (mut sim, port) = procs::sim_socketcand(&[
         "sim",
         "--modules",
         &m,
@@ -212,13 +212,6 @@ fn socketcand_arm_tracks_safe_stops_on_a_killed_controller_and_resumes_on_enable
         "--plant-friction",
         "nominal",
     ]);
-    let line = sim.wait_line(Duration::from_secs(30), |l| l.contains("on socketcand"));
-    let port: u16 = line
-        .split("on socketcand 127.0.0.1:")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
     let watch = Observer::connect(port);
     let spec = format!("socketcand:127.0.0.1:{port}/can0");
     let mut bus = Proc::spawn(

@@ -333,7 +333,7 @@ fn socketcand_arm_safe_stops_at_the_limit_too() {
     let f = tight_file("scd", POS, Some(VEL));
     let file = f.display().to_string();
     let arm = arm("scd");
-    let mut sim = Proc::spawn(&[
+    let (mut sim, port) = procs::sim_socketcand(&[
         "sim",
         "--modules",
         &file,
@@ -349,18 +349,6 @@ fn socketcand_arm_safe_stops_at_the_limit_too() {
         "--plant-friction",
         "nominal",
     ]);
-    let line = sim.wait_line(Duration::from_secs(30), |l| l.contains("on socketcand"));
-    let port: u16 = line
-        .split("on socketcand 127.0.0.1:")
-        .nth(1)
-        .and_then(|r| {
-            r.chars()
-                .take_while(|c| c.is_ascii_digit())
-                .collect::<String>()
-                .parse()
-                .ok()
-        })
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
     let spec = format!("socketcand:127.0.0.1:{port}/can0");
     let mut args = vec![
         "bus",

@@ -31,6 +31,20 @@ pub fn arm_name(prefix: &str, name: &str) -> String {
     format!("{prefix}{}-{name}", std::process::id())
 }
 
+/// Starts `modrob ARGS` — a `sim` serving `--socketcand 127.0.0.1:0` — and returns it with the
+/// port it serves on (its "… on socketcand 127.0.0.1:PORT …" line, within 60 s).
+pub fn sim_socketcand(args: &[&str]) -> (Proc, u16) {
+    let mut sim = Proc::spawn(args);
+    let line = sim.wait_line(Duration::from_secs(60), |l| l.contains("on socketcand"));
+    let port = line
+        .split("on socketcand 127.0.0.1:")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("no port in {line:?}"));
+    (sim, port)
+}
+
 /// A spawned `modrob` process whose stdout lines arrive on a channel.
 pub struct Proc {
     child: Child,
