@@ -114,7 +114,7 @@ impl Drop for Cmd {
 /// `modrob sim --socketcand` of assembly II with module 2 hostile; its port.
 fn jammed_sim() -> (Proc, u16) {
     let m = modules();
-    let (mut sim, port) = procs::sim_socketcand(&[
+    let (sim, port) = procs::sim_socketcand(&[
         "sim",
         "--modules",
         &m,

@@ -56,7 +56,7 @@ fn require_cyclonedds() {
 /// `modrob sim --socketcand` of assembly II, its port.
 fn socketcand_sim() -> (Proc, u16) {
     let m = modules();
-    let (mut sim, port) = procs::sim_socketcand(&[
+    let (sim, port) = procs::sim_socketcand(&[
         "sim",
         "--modules",
         &m,
