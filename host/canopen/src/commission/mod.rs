@@ -93,6 +93,17 @@ pub struct LssTiming {
     pub expected: Vec<LssAddress>,
 }
 
+impl LssTiming {
+    /// For LSS answers that may come up to `w` late (a USB adapter with long latency, a
+    /// simulated arm in an emulated guest): `w` as the probe window and the quiet window, and at
+    /// least `2 w` as the confirmation timeout.
+    pub fn widen(&mut self, w: Duration) {
+        self.window = w;
+        self.quiet = w;
+        self.confirm_timeout = self.confirm_timeout.max(2 * w);
+    }
+}
+
 /// Options of [`commission`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct CommissionOptions {

@@ -97,10 +97,7 @@ impl BoundArgs {
             o.sdo.timeout = Duration::from_millis(ms);
         }
         if let Some(ms) = self.lss_window_ms {
-            let w = Duration::from_millis(ms);
-            o.lss.window = w;
-            o.lss.quiet = w;
-            o.lss.confirm_timeout = o.lss.confirm_timeout.max(2 * w);
+            o.lss.widen(Duration::from_millis(ms));
         }
         o.stop = Some(StopFlag(&modrob_rt::bus_cycle::SIGNALLED));
     }
