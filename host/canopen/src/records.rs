@@ -152,6 +152,17 @@ impl fmt::Display for After {
     }
 }
 
+/// Why [`write_record`] refused a record before sending anything.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RefusedCause {
+    /// The record fails validation (the error names the field).
+    #[error("{0}")]
+    Invalid(record::ValidationError),
+    /// The record does not encode.
+    #[error("encoding: {0}")]
+    Encode(record::EncodeError),
+}
+
 /// Why reading or writing a record failed.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordBusError {
@@ -163,7 +174,7 @@ pub enum RecordBusError {
         /// The record's serial.
         serial: u32,
         /// The validation or encoding error (names the field).
-        cause: String,
+        cause: RefusedCause,
     },
     /// The record is for another module.
     #[error(
@@ -593,14 +604,14 @@ pub fn write_record<B: CanBus + ?Sized>(
     opts: &RecordOptions,
 ) -> Result<WriteReport, RecordBusError> {
     let name = printable(&rec.name).to_string();
-    let refused = |cause: String| RecordBusError::Refused {
+    let refused = |cause: RefusedCause| RecordBusError::Refused {
         name: name.clone(),
         serial: rec.identity.serial,
         cause,
     };
-    record::validate(rec).map_err(|e| refused(e.to_string()))?;
+    record::validate(rec).map_err(|e| refused(RefusedCause::Invalid(e)))?;
     let mut buf = [0u8; MAX_ENCODED_LEN];
-    let len = record::encode(rec, &mut buf).map_err(|e| refused(format!("encoding: {e:?}")))?;
+    let len = record::encode(rec, &mut buf).map_err(|e| refused(RefusedCause::Encode(e)))?;
     let bytes = &buf[..len];
     let sent_crc = crc_trailer(bytes);
 

@@ -35,6 +35,7 @@ use modrob_canopen::bus::CanBus;
 use modrob_canopen::commission::{CommissionError, CommissionOptions, Commissioned, commission};
 use modrob_canopen::cyclic::{CyclicError, CyclicOptions, configure};
 use modrob_canopen::records::{RecordBusError, RecordOptions, WriteReport, write_record};
+use modrob_model::control::ControlError;
 use modrob_model::control::motion::Motion;
 use modrob_model::identify::{
     EstimateOptions, Excitation, ExcitationError, ExcitationOptions, Identification, IdentifyError,
@@ -108,9 +109,15 @@ pub enum IdentifyRunError {
     /// No excitation fits the limits (or the options are invalid).
     #[error("excitation: {0}")]
     Excitation(#[from] ExcitationError),
-    /// The controller could not be built or refused its input.
+    /// The controller could not be built.
     #[error("controller: {0}")]
-    Control(String),
+    Setup(#[from] ExperimentError),
+    /// The controller refused its input during the run.
+    #[error("controller: {0}")]
+    Control(#[from] ControlError),
+    /// The thread designing the excitation panicked (a bug).
+    #[error("the excitation design panicked")]
+    DesignPanicked,
     /// The arm left the trajectory.
     #[error(
         "joint {joint} (module {module}, serial {serial}): tracking error {error:.4} rad at t = {t:.3} s exceeds {bound} rad; stopped"
@@ -132,12 +139,6 @@ pub enum IdentifyRunError {
     /// The estimate failed.
     #[error("estimate: {0}")]
     Estimate(#[from] IdentifyError),
-}
-
-impl From<ExperimentError> for IdentifyRunError {
-    fn from(e: ExperimentError) -> Self {
-        IdentifyRunError::Control(e.to_string())
-    }
 }
 
 /// The outcome of [`identify`].
@@ -227,13 +228,12 @@ pub fn identify<B: CanBus + ?Sized>(
             sent.copy_from_slice(&tau);
             master.cycle(bus, &sent, &mut sample)?;
             let dq = sample.has_velocity.then_some(&sample.dq[..]);
-            hold.step(k as f64 / o.rate_hz, &sample.q, dq, &mut tau)
-                .map_err(|e| IdentifyRunError::Control(e.to_string()))?;
+            hold.step(k as f64 / o.rate_hz, &sample.q, dq, &mut tau)?;
             k += 1;
         }
         let excitation = worker
             .join()
-            .map_err(|_| IdentifyRunError::Control("the excitation design panicked".into()))??;
+            .map_err(|_| IdentifyRunError::DesignPanicked)??;
         spec.motion = Some(Motion::Table(excitation.table.clone()));
         let mut step = ControlStep::new(&spec, model.clone(), &res, 0.0)?;
         let cycles = ((o.duration_s + o.tail_s) * o.rate_hz).round() as usize;
@@ -254,8 +254,7 @@ pub fn identify<B: CanBus + ?Sized>(
             }
             log.push(&sample.q, &applied, &usable);
             let dq = sample.has_velocity.then_some(&sample.dq[..]);
-            step.step(t, &sample.q, dq, &mut tau)
-                .map_err(|e| IdentifyRunError::Control(e.to_string()))?;
+            step.step(t, &sample.q, dq, &mut tau)?;
             let (qd, _, _) = step.reference();
             for j in 0..n {
                 let e = (qd[j] - sample.q[j]).abs();

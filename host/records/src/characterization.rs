@@ -204,9 +204,12 @@ pub enum CharacterizationError {
     /// that a printed error chain names it once.)
     #[error("{path}: cannot read: {cause}")]
     Io { path: String, cause: std::io::Error },
-    /// The file is longer than the limit, or not UTF-8.
-    #[error("{0}")]
-    Unreadable(String),
+    /// The file is longer than [`crate::input::MAX_CHARACTERIZATION_BYTES`].
+    #[error("{path}: longer than {limit} bytes, the limit for characterization files; refused")]
+    TooLong { path: String, limit: u64 },
+    /// The file is not UTF-8 text; `offset` is the first invalid byte.
+    #[error("{path}: not UTF-8 text: invalid byte at offset {offset}")]
+    NotUtf8 { path: String, offset: usize },
     /// Not TOML, or not the characterization schema; one problem (TOML stops at the first).
     #[error("{origin}: {problem}")]
     Schema { origin: String, problem: Problem },
@@ -224,11 +227,20 @@ pub enum CharacterizationError {
         available: String,
     },
     /// A record failed its encode → decode round trip (a bug, not bad input).
-    #[error("{origin}: module {module}: record round trip failed: {message}")]
+    #[error("{origin}: module {module}: record round trip failed: {cause}")]
     RoundTrip {
         origin: String,
         module: String,
-        message: String,
+        cause: RoundTripError,
+    },
+    /// An assembly names a module the file does not define (checked at parse time, so a bug).
+    #[error(
+        "{origin}: assembly {assembly:?} names module {module}, which the file does not define"
+    )]
+    MissingModule {
+        origin: String,
+        assembly: String,
+        module: String,
     },
 }
 
@@ -318,13 +330,13 @@ impl CharacterizationFile {
             crate::input::ReadError::Io { path, cause } => {
                 CharacterizationError::Io { path, cause }
             }
-            other => CharacterizationError::Unreadable(other.to_string()),
+            crate::input::ReadError::TooLong { path, limit, .. } => {
+                CharacterizationError::TooLong { path, limit }
+            }
         })?;
-        let text = String::from_utf8(bytes).map_err(|e| {
-            CharacterizationError::Unreadable(format!(
-                "{origin}: not UTF-8 text: invalid byte at offset {}",
-                e.utf8_error().valid_up_to()
-            ))
+        let text = String::from_utf8(bytes).map_err(|e| CharacterizationError::NotUtf8 {
+            path: origin.clone(),
+            offset: e.utf8_error().valid_up_to(),
         })?;
         Self::parse(&text, &origin)
     }
@@ -456,15 +468,15 @@ impl CharacterizationFile {
                 // Assembly members were checked at parse time.
                 let rec = self
                     .module(m)
-                    .ok_or_else(|| CharacterizationError::RoundTrip {
+                    .ok_or_else(|| CharacterizationError::MissingModule {
                         origin: self.origin.clone(),
+                        assembly: name.to_string(),
                         module: m.clone(),
-                        message: "module missing".into(),
                     })?;
-                round_trip(rec).map_err(|message| CharacterizationError::RoundTrip {
+                round_trip(rec).map_err(|cause| CharacterizationError::RoundTrip {
                     origin: self.origin.clone(),
                     module: m.clone(),
-                    message,
+                    cause,
                 })
             })
             .collect()
@@ -476,11 +488,22 @@ pub fn load_assembly(path: &Path, assembly: &str) -> anyhow::Result<Vec<ModuleRe
     Ok(CharacterizationFile::load(path)?.assembly(assembly)?)
 }
 
+/// Why [`round_trip`] failed: the encoder or the decoder refused (a bug for a parsed record).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RoundTripError {
+    /// `record::encode` refused the record.
+    #[error("encode: {0}")]
+    Encode(record::EncodeError),
+    /// `record::decode` refused the encoded bytes.
+    #[error("decode: {0}")]
+    Decode(record::DecodeError),
+}
+
 /// Encode and decode `rec`: the record exactly as a module stores and serves it.
-pub fn round_trip(rec: &ModuleRecord) -> Result<ModuleRecord, String> {
+pub fn round_trip(rec: &ModuleRecord) -> Result<ModuleRecord, RoundTripError> {
     let mut buf = [0u8; record::MAX_ENCODED_LEN];
-    let n = record::encode(rec, &mut buf).map_err(|e| e.to_string())?;
-    record::decode(&buf[..n]).map_err(|e| e.to_string())
+    let n = record::encode(rec, &mut buf).map_err(RoundTripError::Encode)?;
+    record::decode(&buf[..n]).map_err(RoundTripError::Decode)
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -17,7 +17,10 @@
 use sim::assembly::{AssemblyOptions, SimAssembly};
 
 use super::tracking::run_tracking;
-use super::{CommissionSummary, ExperimentError, ExperimentResult, ExperimentSpec, build_plant};
+use super::{
+    CommissionSummary, ExperimentError, ExperimentResult, ExperimentSpec, FullStackError,
+    build_plant,
+};
 use modrob_canopen::cyclic::CyclicOptions;
 
 /// Runs `spec` through the full stack (module doc). The plant is configured exactly as in the
@@ -27,11 +30,7 @@ use modrob_canopen::cyclic::CyclicOptions;
 /// `stable: false`.
 pub fn run_full(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentError> {
     if spec.initial_q.is_some() || spec.actuation_delay_cycles != 0 {
-        return Err(ExperimentError::Commission(
-            "the full stack starts at rest at q = 0 with its own latency: \
-             initial_q and actuation_delay_cycles are for the direct mode only"
-                .into(),
-        ));
+        return Err(ExperimentError::Commission(FullStackError::DirectModeOnly));
     }
     let plant_cfg = build_plant(spec)?.config().clone();
     let plant_step_ns = plant_cfg.step.as_nanos().max(1);
@@ -43,9 +42,9 @@ pub fn run_full(spec: &ExperimentSpec) -> Result<ExperimentResult, ExperimentErr
             ..AssemblyOptions::default()
         },
     )
-    .map_err(|e| ExperimentError::Commission(e.to_string()))?;
+    .map_err(|e| ExperimentError::Commission(FullStackError::Assembly(e)))?;
     let r = run_tracking(asm, spec, &CyclicOptions::virtual_time(spec.rate_hz))
-        .map_err(|e| ExperimentError::Commission(e.to_string()))?;
+        .map_err(|e| ExperimentError::Commission(FullStackError::Tracking(Box::new(e))))?;
     Ok(ExperimentResult {
         assembly: spec.assembly.clone(),
         controller: r.controller,

@@ -63,6 +63,42 @@ pub use spec::{
 pub use step::ControlStep;
 pub use trace::{Column, Trace};
 
+/// Why the simulated-bus part of an experiment ([`ExperimentError::Commission`]) failed.
+#[derive(Debug, thiserror::Error)]
+pub enum FullStackError {
+    /// The full stack was asked for a direct-mode-only option.
+    #[error(
+        "the full stack starts at rest at q = 0 with its own latency: \
+         initial_q and actuation_delay_cycles are for the direct mode only"
+    )]
+    DirectModeOnly,
+    /// The simulated assembly could not be built.
+    #[error("{0}")]
+    Assembly(sim::assembly::AssemblyError),
+    /// Commissioning failed.
+    #[error("{0}")]
+    Commission(modrob_canopen::commission::CommissionError),
+    /// The tracking run over the bus failed.
+    #[error("{0}")]
+    Tracking(Box<tracking::TrackingError>),
+    /// Commissioning found another number of modules than the assembly has.
+    #[error("found {found} modules, the assembly has {expected}")]
+    ModuleCount {
+        /// Modules found.
+        found: usize,
+        /// Modules of the assembly.
+        expected: usize,
+    },
+    /// A module served another record than the file's.
+    #[error("module {name} (serial {serial}): the uploaded record differs from the file's")]
+    RecordDiffers {
+        /// Module name.
+        name: String,
+        /// Module serial.
+        serial: u32,
+    },
+}
+
 /// Why an experiment could not be set up (an unstable run is a result, not an error).
 #[derive(Debug, thiserror::Error)]
 pub enum ExperimentError {
@@ -83,8 +119,8 @@ pub enum ExperimentError {
         name: String,
         /// Module serial.
         serial: u32,
-        /// The codec's message.
-        reason: String,
+        /// The codec's refusal.
+        reason: modrob_records::characterization::RoundTripError,
     },
     /// The model could not be synthesized.
     #[error("synthesis: {0}")]
@@ -97,7 +133,7 @@ pub enum ExperimentError {
     Control(ControlError),
     /// Commissioning over the simulated bus failed.
     #[error("commissioning over the simulated bus: {0}")]
-    Commission(String),
+    Commission(FullStackError),
     /// Plant and model disagree on the joint count.
     #[error("the plant has {plant} joints, the synthesized model {model}")]
     Dof {
@@ -322,23 +358,22 @@ pub fn commission_model(
             ..AssemblyOptions::default()
         },
     )
-    .map_err(|e| ExperimentError::Commission(e.to_string()))?;
+    .map_err(|e| ExperimentError::Commission(FullStackError::Assembly(e)))?;
     let c = commission(&mut SimBus(&mut asm), &CommissionOptions::virtual_time())
-        .map_err(|e| ExperimentError::Commission(e.to_string()))?;
+        .map_err(|e| ExperimentError::Commission(FullStackError::Commission(e)))?;
     let served = served_records(records)?;
     if c.records.len() != served.len() {
-        return Err(ExperimentError::Commission(format!(
-            "found {} modules, the assembly has {}",
-            c.records.len(),
-            served.len()
-        )));
+        return Err(ExperimentError::Commission(FullStackError::ModuleCount {
+            found: c.records.len(),
+            expected: served.len(),
+        }));
     }
     for (got, want) in c.records.iter().zip(&served) {
         if got != want {
-            return Err(ExperimentError::Commission(format!(
-                "module {} (serial {}): the uploaded record differs from the file's",
-                want.name, want.identity.serial
-            )));
+            return Err(ExperimentError::Commission(FullStackError::RecordDiffers {
+                name: want.name.to_string(),
+                serial: want.identity.serial,
+            }));
         }
     }
     let summary = CommissionSummary {

@@ -35,41 +35,94 @@ const MAGIC: u32 = 0x5352_524D;
 const HEADER_SPACE: usize = 32;
 const CRC32: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
 
+/// Why one of the two flash slots holds no record for the checker.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SlotFault {
+    /// The slot's header lies outside the flash image.
+    #[error("outside the flash")]
+    OutsideFlash,
+    /// The header is erased (all 0xFF).
+    #[error("blank")]
+    Blank,
+    /// The header's magic word is not the store's.
+    #[error("magic {0:#010x}")]
+    Magic(u32),
+    /// The header's own CRC-32 does not match.
+    #[error("header CRC")]
+    HeaderCrc,
+    /// The stored length exceeds the slot's capacity, bytes.
+    #[error("length {0}")]
+    Length(usize),
+    /// The data lies outside the flash image.
+    #[error("data outside the flash")]
+    DataOutsideFlash,
+    /// The data's CRC-32 does not match the header's.
+    #[error("data CRC")]
+    DataCrc,
+}
+
+/// Neither slot holds a committed record: what was wrong with each (slot index, fault).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{}", .0.iter().map(|(slot, f)| format!("slot {slot}: {f}")).collect::<Vec<_>>().join(", "))]
+pub struct NoCommittedSlot(pub Vec<(u32, SlotFault)>);
+
+/// Fields outside the checker's plausibility limits, with their values (see [`plausible`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{}", .0.iter().map(|(what, v)| format!("{what} = {v}")).collect::<Vec<_>>().join(", "))]
+pub struct Implausible(pub Vec<(String, f32)>);
+
+/// Why a flash image has no record that is valid for the checker.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Rejection {
+    /// No slot holds committed bytes.
+    #[error("{0}")]
+    NoSlot(NoCommittedSlot),
+    /// The committed bytes do not decode.
+    #[error("does not decode: {0}")]
+    Decode(record::DecodeError),
+    /// The record fails `protocol::record::validate`.
+    #[error("invalid: {0}")]
+    Invalid(record::ValidationError),
+    /// The record fails the checker's own limits.
+    #[error("implausible: {0}")]
+    Implausible(Implausible),
+}
+
 /// The committed record bytes of a flash image (newest valid slot), by the checker's own reader.
-pub fn stored_bytes(flash: &[u8]) -> Result<Vec<u8>, String> {
+pub fn stored_bytes(flash: &[u8]) -> Result<Vec<u8>, NoCommittedSlot> {
     let mut best: Option<(u32, Vec<u8>)> = None;
     let mut faults = Vec::new();
     for slot in 0..2u32 {
         let base = (SIM_LAYOUT.record_base + slot * SIM_LAYOUT.record_slot) as usize;
         let cap = SIM_LAYOUT.record_slot as usize - HEADER_SPACE;
         let Some(h) = flash.get(base..base + 20) else {
-            faults.push(format!("slot {slot}: outside the flash"));
+            faults.push((slot, SlotFault::OutsideFlash));
             continue;
         };
         let word = |i: usize| u32::from_le_bytes([h[i], h[i + 1], h[i + 2], h[i + 3]]);
         if h.iter().all(|&b| b == 0xFF) {
-            faults.push(format!("slot {slot}: blank"));
+            faults.push((slot, SlotFault::Blank));
             continue;
         }
         if word(0) != MAGIC {
-            faults.push(format!("slot {slot}: magic {:#010x}", word(0)));
+            faults.push((slot, SlotFault::Magic(word(0))));
             continue;
         }
         if CRC32.checksum(&h[..16]) != word(16) {
-            faults.push(format!("slot {slot}: header CRC"));
+            faults.push((slot, SlotFault::HeaderCrc));
             continue;
         }
         let len = word(8) as usize;
         if len > cap {
-            faults.push(format!("slot {slot}: length {len}"));
+            faults.push((slot, SlotFault::Length(len)));
             continue;
         }
         let Some(data) = flash.get(base + HEADER_SPACE..base + HEADER_SPACE + len) else {
-            faults.push(format!("slot {slot}: data outside the flash"));
+            faults.push((slot, SlotFault::DataOutsideFlash));
             continue;
         };
         if CRC32.checksum(data) != word(12) {
-            faults.push(format!("slot {slot}: data CRC"));
+            faults.push((slot, SlotFault::DataCrc));
             continue;
         }
         let seq = word(4);
@@ -77,16 +130,16 @@ pub fn stored_bytes(flash: &[u8]) -> Result<Vec<u8>, String> {
             best = Some((seq, data.to_vec()));
         }
     }
-    best.map(|(_, d)| d).ok_or_else(|| faults.join(", "))
+    best.map(|(_, d)| d).ok_or(NoCommittedSlot(faults))
 }
 
 /// Physically plausible by the checker's own limits: every real finite, |lengths| ≤
 /// [`MAX_LENGTH_M`], masses in [0, [`MAX_MASS_KG`]].
-pub fn plausible(r: &ModuleRecord) -> Result<(), String> {
+pub fn plausible(r: &ModuleRecord) -> Result<(), Implausible> {
     let mut bad = Vec::new();
     let mut len = |what: &str, v: f32| {
         if !v.is_finite() || v.abs() > MAX_LENGTH_M {
-            bad.push(format!("{what} = {v}"));
+            bad.push((what.to_string(), v));
         }
     };
     let mut masses: Vec<(String, f32)> = Vec::new();
@@ -114,22 +167,22 @@ pub fn plausible(r: &ModuleRecord) -> Result<(), String> {
     }
     for (what, m) in masses {
         if !(m.is_finite() && (0.0..=MAX_MASS_KG).contains(&m)) {
-            bad.push(format!("{what} = {m}"));
+            bad.push((what, m));
         }
     }
     if bad.is_empty() {
         Ok(())
     } else {
-        Err(bad.join(", "))
+        Err(Implausible(bad))
     }
 }
 
 /// The record of a flash image if it is valid for the checker, else why not.
-pub fn valid_record(flash: &[u8]) -> Result<ModuleRecord, String> {
-    let bytes = stored_bytes(flash)?;
-    let r = record::decode(&bytes).map_err(|e| format!("does not decode: {e}"))?;
-    record::validate(&r).map_err(|e| format!("invalid: {e}"))?;
-    plausible(&r).map_err(|e| format!("implausible: {e}"))?;
+pub fn valid_record(flash: &[u8]) -> Result<ModuleRecord, Rejection> {
+    let bytes = stored_bytes(flash).map_err(Rejection::NoSlot)?;
+    let r = record::decode(&bytes).map_err(Rejection::Decode)?;
+    record::validate(&r).map_err(Rejection::Invalid)?;
+    plausible(&r).map_err(Rejection::Implausible)?;
     Ok(r)
 }
 
@@ -141,7 +194,7 @@ pub struct Episode {
     /// Chain indices of the modules with torque (or Operation Enabled) at that sample.
     pub modules: Vec<usize>,
     /// Per module (chain order): its valid record, or why it has none.
-    pub records: Vec<Result<ModuleRecord, String>>,
+    pub records: Vec<Result<ModuleRecord, Rejection>>,
 }
 
 /// What the checker saw.
@@ -232,7 +285,12 @@ mod tests {
     #[test]
     fn own_reader_finds_the_newest_committed_record() {
         let mut f = ModuleFlash::new(sim::assembly::SIM_FLASH_SECTORS);
-        assert!(stored_bytes(f.bytes()).unwrap_err().contains("blank"));
+        let blank = stored_bytes(f.bytes()).unwrap_err();
+        assert_eq!(
+            blank,
+            NoCommittedSlot(vec![(0, SlotFault::Blank), (1, SlotFault::Blank)])
+        );
+        assert_eq!(blank.to_string(), "slot 0: blank, slot 1: blank");
         store(&mut f, b"first record!!");
         assert_eq!(stored_bytes(f.bytes()).unwrap(), b"first record!!");
         store(&mut f, b"second one");
@@ -262,13 +320,25 @@ mod tests {
                 ModuleBody::Joint(j) => j.distal.kinematics.a = 3e38,
                 ModuleBody::Link(l) | ModuleBody::EndEffector(l) => l.a = 3e38,
             }
-            assert!(plausible(&r).unwrap_err().contains("a = 3"), "{}", m.name);
+            let field = if matches!(r.body, ModuleBody::Joint(_)) {
+                "distal.a"
+            } else {
+                "a"
+            };
+            let e = plausible(&r).unwrap_err();
+            assert_eq!(e, Implausible(vec![(field.into(), 3e38)]), "{}", m.name);
+            assert_eq!(
+                e.to_string(),
+                format!("{field} = 300000000000000000000000000000000000000")
+            );
             let mut r = m.record.clone();
             match &mut r.body {
                 ModuleBody::Joint(j) => j.proximal.mass.mass = 1001.0,
                 ModuleBody::Link(l) | ModuleBody::EndEffector(l) => l.mass.mass = f32::NAN,
             }
-            assert!(plausible(&r).unwrap_err().contains("mass"), "{}", m.name);
+            let e = plausible(&r).unwrap_err();
+            assert_eq!(e.0.len(), 1, "{}: {e}", m.name);
+            assert!(e.0[0].0.ends_with("mass"), "{}: {e}", m.name);
         }
     }
 }
