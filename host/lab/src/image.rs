@@ -67,7 +67,12 @@ pub fn record_region_image(record: &[u8]) -> Result<Chunk, StorageError> {
 #[derive(Debug, PartialEq, Eq)]
 pub enum ElfImageError {
     /// Not a 32-bit ELF the `object` crate can read.
-    Parse(String),
+    Parse(object::read::Error),
+    /// A loadable segment's file contents lie past the end of the file.
+    SegmentPastEnd {
+        /// Program header index.
+        index: usize,
+    },
     /// Not an ARM executable.
     Machine(u16),
     /// No loadable segment with file contents.
@@ -102,6 +107,10 @@ impl fmt::Display for ElfImageError {
         let flash_end = u64::from(FLASH_BASE) + u64::from(FLASH_SIZE);
         match self {
             ElfImageError::Parse(e) => write!(f, "not a 32-bit ELF file: {e}"),
+            ElfImageError::SegmentPastEnd { index } => write!(
+                f,
+                "not a 32-bit ELF file: segment {index} lies past the file end"
+            ),
             ElfImageError::Machine(m) => write!(
                 f,
                 "ELF machine {m} is not ARM ({EM_ARM}): not a firmware for the STM32G474 \
@@ -141,8 +150,7 @@ impl std::error::Error for ElfImageError {}
 /// (physical) address — where `.data`'s initial values live, not its RAM address — sorted by
 /// address. Each must lie in the flash and off the record region.
 pub fn elf_flash_chunks(elf: &[u8]) -> Result<Vec<Chunk>, ElfImageError> {
-    let file =
-        ElfFile32::<Endianness>::parse(elf).map_err(|e| ElfImageError::Parse(e.to_string()))?;
+    let file = ElfFile32::<Endianness>::parse(elf).map_err(ElfImageError::Parse)?;
     let endian = file.endian();
     let machine = file.elf_header().e_machine(endian);
     if machine != EM_ARM {
@@ -171,9 +179,9 @@ pub fn elf_flash_chunks(elf: &[u8]) -> Result<Vec<Chunk>, ElfImageError> {
                 len,
             });
         }
-        let data = ph.data(endian, elf).map_err(|()| {
-            ElfImageError::Parse(format!("segment {index} lies past the file end"))
-        })?;
+        let data = ph
+            .data(endian, elf)
+            .map_err(|()| ElfImageError::SegmentPastEnd { index })?;
         chunks.push(Chunk {
             address: address as u32,
             data: data.to_vec(),
