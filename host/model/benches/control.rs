@@ -40,7 +40,7 @@ fn bench_model(
     for ctrl in controllers.iter_mut() {
         group.bench_function(ctrl.name(), |b| {
             b.iter(|| {
-                let state = JointState {
+                let state = Measured {
                     q: black_box(&q),
                     dq: black_box(&dq),
                 };

@@ -32,7 +32,7 @@ fn cycles_do_not_allocate() {
     for k in 0..100 {
         traj.sample(k as f64 * 2e-3, &mut qd, &mut dqd, &mut ddqd);
         kf.update(&q).unwrap();
-        let state = JointState {
+        let state = Measured {
             q: &q,
             dq: kf.velocity(),
         };

@@ -3,7 +3,7 @@
 mod control_common;
 use control_common::*;
 use modrob_model::control::{
-    ControlError, Controller, FrictionConfig, GravityHold, IdGains, InverseDynamics, JointState,
+    ControlError, Controller, FrictionConfig, GravityHold, IdGains, InverseDynamics, Measured,
     PassivityBased, PbGains, Reference,
 };
 
@@ -15,7 +15,7 @@ fn wrong_lengths_and_non_finite_inputs_write_nothing() {
     let j = joints(&arm.rotor, &BETA, 100.0);
     let mut ctrl = InverseDynamics::new(&j, IdGains::paper(2), FrictionConfig::default()).unwrap();
     let mut tau = [7.0, 7.0];
-    let ok_state = JointState {
+    let ok_state = Measured {
         q: &[0.0, 0.0],
         dq: &[0.0, 0.0],
     };
@@ -25,7 +25,7 @@ fn wrong_lengths_and_non_finite_inputs_write_nothing() {
         ddq: &[0.0, 0.0],
     };
 
-    let bad = JointState {
+    let bad = Measured {
         q: &[0.0],
         dq: &[0.0, 0.0],
     };
@@ -39,7 +39,7 @@ fn wrong_lengths_and_non_finite_inputs_write_nothing() {
         }
     );
 
-    let nan = JointState {
+    let nan = Measured {
         q: &[0.0, 0.0],
         dq: &[0.0, f64::NAN],
     };
@@ -112,7 +112,7 @@ fn saturation_clamps_and_counts() {
     j[1].torque_limit = 1e4;
     let mut ctrl = InverseDynamics::new(&j, IdGains::paper(2), FrictionConfig::default()).unwrap();
     let mut tau = [0.0; 2];
-    let s = JointState {
+    let s = Measured {
         q: &[0.0, 0.0],
         dq: &[0.0, 0.0],
     };

@@ -262,7 +262,7 @@ fn pbafc_reset_restores_initial_estimate() {
     assert_eq!(ctrl.name(), "pbafc");
     let mut model = arm;
     let mut tau = [0.0; 2];
-    let state = modrob_model::control::JointState {
+    let state = modrob_model::control::Measured {
         q: &[0.0, 0.0],
         dq: &[0.0, 0.0],
     };

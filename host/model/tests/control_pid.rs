@@ -4,8 +4,8 @@
 mod control_common;
 use control_common::*;
 use modrob_model::control::{
-    Controller, DecentralizedPid, FrictionConfig, FrictionInit, JointState, PidAxisGains,
-    PidTuning, Reference,
+    Controller, DecentralizedPid, FrictionConfig, FrictionInit, Measured, PidAxisGains, PidTuning,
+    Reference,
 };
 use nalgebra::{Complex, DMatrix, DVector};
 
@@ -173,7 +173,7 @@ fn integrator_does_not_wind_up_while_saturated() {
     let (mut naive_integral, mut naive_max) = (0.0f64, 0.0f64);
     let (mut max_q, mut max_integral) = (0.0f64, 0.0f64);
     for _ in 0..6000 {
-        let state = JointState {
+        let state = Measured {
             q: &plant.q.clone(),
             dq: &plant.dq.clone(),
         };

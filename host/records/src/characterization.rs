@@ -333,6 +333,9 @@ impl CharacterizationFile {
             crate::input::ReadError::TooLong { path, limit, .. } => {
                 CharacterizationError::TooLong { path, limit }
             }
+            crate::input::ReadError::NotUtf8 { path, offset } => {
+                CharacterizationError::NotUtf8 { path, offset }
+            }
         })?;
         let text = String::from_utf8(bytes).map_err(|e| CharacterizationError::NotUtf8 {
             path: origin.clone(),
@@ -484,8 +487,11 @@ impl CharacterizationFile {
 }
 
 /// Load `path` and return the records of `assembly`, base first (see [`CharacterizationFile::assembly`]).
-pub fn load_assembly(path: &Path, assembly: &str) -> anyhow::Result<Vec<ModuleRecord>> {
-    Ok(CharacterizationFile::load(path)?.assembly(assembly)?)
+pub fn load_assembly(
+    path: &Path,
+    assembly: &str,
+) -> Result<Vec<ModuleRecord>, CharacterizationError> {
+    CharacterizationFile::load(path)?.assembly(assembly)
 }
 
 /// Why [`round_trip`] failed: the encoder or the decoder refused (a bug for a parsed record).

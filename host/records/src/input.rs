@@ -32,6 +32,8 @@ pub enum ReadError {
         what: &'static str,
         limit: u64,
     },
+    /// The file is not UTF-8 text ([`read_text_limited`]); `offset` is the first invalid byte.
+    NotUtf8 { path: String, offset: usize },
 }
 
 impl fmt::Display for ReadError {
@@ -42,6 +44,9 @@ impl fmt::Display for ReadError {
                 f,
                 "{path}: longer than {limit} bytes, the limit for {what}; refused"
             ),
+            ReadError::NotUtf8 { path, offset } => {
+                write!(f, "{path}: not UTF-8 text: invalid byte at offset {offset}")
+            }
         }
     }
 }
@@ -71,14 +76,11 @@ pub fn read_limited(path: &Path, limit: u64, what: &'static str) -> Result<Vec<u
 }
 
 /// [`read_limited`] as UTF-8 text; invalid UTF-8 is an error naming the byte offset.
-pub fn read_text_limited(path: &Path, limit: u64, what: &'static str) -> anyhow::Result<String> {
+pub fn read_text_limited(path: &Path, limit: u64, what: &'static str) -> Result<String, ReadError> {
     let bytes = read_limited(path, limit, what)?;
-    String::from_utf8(bytes).map_err(|e| {
-        anyhow::anyhow!(
-            "{}: not UTF-8 text: invalid byte at offset {}",
-            path.display(),
-            e.utf8_error().valid_up_to()
-        )
+    String::from_utf8(bytes).map_err(|e| ReadError::NotUtf8 {
+        path: path.display().to_string(),
+        offset: e.utf8_error().valid_up_to(),
     })
 }
 

@@ -382,7 +382,7 @@ impl ControlCycle {
         if restart {
             self.controller.reset();
         }
-        let js = modrob_model::control::JointState {
+        let js = modrob_model::control::Measured {
             q: &state.q[..n],
             dq: &state.dq[..n],
         };

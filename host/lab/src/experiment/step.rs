@@ -15,8 +15,8 @@ use super::ExperimentError;
 use super::spec::{ControllerChoice, ExperimentSpec, VelocitySource};
 use modrob_model::control::{
     AdaptationGains, ArmDynamics, ControlError, Controller, DecentralizedPid, FrictionConfig,
-    FrictionInit, FrictionVelocity, IdGains, InverseDynamics, JointParams, JointState,
-    KalmanTuning, KinematicKalmanFilter, PaperTrajectory, PassivityBased, PbGains, PidTuning,
+    FrictionInit, FrictionVelocity, IdGains, InverseDynamics, JointParams, KalmanTuning,
+    KinematicKalmanFilter, Measured, PaperTrajectory, PassivityBased, PbGains, PidTuning,
     Reference, motion::Motion,
 };
 use modrob_model::{Model, ModelDynamics};
@@ -191,7 +191,7 @@ impl ControlStep {
                 });
             }
         }
-        let state = JointState {
+        let state = Measured {
             q: &self.q,
             dq: &self.dq,
         };

@@ -4,9 +4,9 @@ use super::ArmDynamics;
 use super::error::{ControlError, check_finite, check_len};
 use super::saturation::Saturation;
 
-/// Measured (or estimated) joint state. Units: rad, rad/s (m, m/s for prismatic joints).
+/// The measured (or estimated) joint state a control law acts on. Units: rad, rad/s (m, m/s for prismatic joints).
 #[derive(Clone, Copy, Debug)]
-pub struct JointState<'a> {
+pub struct Measured<'a> {
     /// Joint positions q.
     pub q: &'a [f64],
     /// Joint velocities q̇ (e.g. from [`super::KinematicKalmanFilter`]).
@@ -38,7 +38,7 @@ pub trait Controller {
     fn update(
         &mut self,
         dynamics: &mut dyn ArmDynamics,
-        state: &JointState<'_>,
+        state: &Measured<'_>,
         reference: &Reference<'_>,
         dt: f64,
         tau_out: &mut [f64],
@@ -63,7 +63,7 @@ pub trait Controller {
 pub(crate) fn check_cycle(
     dof: usize,
     model_dof: Option<usize>,
-    state: &JointState<'_>,
+    state: &Measured<'_>,
     reference: &Reference<'_>,
     dt: f64,
     tau_out: &[f64],

@@ -7,7 +7,7 @@
 //! ω_h = 10 rad/s, ζ_h = 1 — a soft spring that keeps a compensated arm from drifting without
 //! fighting a person pushing it. No friction compensation (friction helps holding).
 
-use super::controller::{Controller, JointState, Reference, check_cycle};
+use super::controller::{Controller, Measured, Reference, check_cycle};
 use super::error::{ControlError, check_finite, check_non_negative};
 use super::saturation::Saturation;
 use super::{ArmDynamics, JointParams};
@@ -92,7 +92,7 @@ impl Controller for GravityHold {
     fn update(
         &mut self,
         dynamics: &mut dyn ArmDynamics,
-        state: &JointState<'_>,
+        state: &Measured<'_>,
         reference: &Reference<'_>,
         dt: f64,
         tau_out: &mut [f64],

@@ -5,7 +5,7 @@
 //! (including friction, evaluated at the measured velocity) every joint's error obeys
 //! `ë + K_D ė + K_P e = 0`.
 
-use super::controller::{Controller, JointState, Reference, check_cycle};
+use super::controller::{Controller, Measured, Reference, check_cycle};
 use super::error::ControlError;
 use super::friction::FrictionConfig;
 use super::gains::IdGains;
@@ -57,7 +57,7 @@ impl Controller for InverseDynamics {
     fn update(
         &mut self,
         dynamics: &mut dyn ArmDynamics,
-        state: &JointState<'_>,
+        state: &Measured<'_>,
         reference: &Reference<'_>,
         dt: f64,
         tau_out: &mut [f64],

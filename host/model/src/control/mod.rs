@@ -36,7 +36,7 @@ mod pid;
 mod saturation;
 pub mod trajectory;
 
-pub use controller::{Controller, JointState, Reference};
+pub use controller::{Controller, Measured, Reference};
 pub use error::ControlError;
 pub use friction::{FrictionConfig, FrictionInit, FrictionVelocity};
 pub use gains::{AdaptationGains, IdGains, PAPER_OMEGA_N, PAPER_PB_GAIN, PAPER_ZETA, PbGains};

@@ -13,7 +13,7 @@
 //! tracking error does. The law is integrated by explicit Euler each cycle after the command is
 //! computed, so a cycle's command uses β̂(t_k).
 
-use super::controller::{Controller, JointState, Reference, check_cycle};
+use super::controller::{Controller, Measured, Reference, check_cycle};
 use super::error::ControlError;
 use super::friction::FrictionConfig;
 use super::gains::{AdaptationGains, PbGains};
@@ -104,7 +104,7 @@ impl Controller for PassivityBased {
     fn update(
         &mut self,
         dynamics: &mut dyn ArmDynamics,
-        state: &JointState<'_>,
+        state: &Measured<'_>,
         reference: &Reference<'_>,
         dt: f64,
         tau_out: &mut [f64],

@@ -14,7 +14,7 @@
 //! Anti-windup by conditional integration: a cycle whose unsaturated command exceeds the torque
 //! limit does not integrate an error of the same sign as the command (the integral only unwinds).
 
-use super::controller::{Controller, JointState, Reference, check_cycle};
+use super::controller::{Controller, Measured, Reference, check_cycle};
 use super::error::ControlError;
 use super::friction::FrictionConfig;
 use super::gains::{PAPER_OMEGA_N, PAPER_ZETA};
@@ -148,7 +148,7 @@ impl Controller for DecentralizedPid {
     fn update(
         &mut self,
         _dynamics: &mut dyn ArmDynamics,
-        state: &JointState<'_>,
+        state: &Measured<'_>,
         reference: &Reference<'_>,
         dt: f64,
         tau_out: &mut [f64],

@@ -279,7 +279,7 @@ pub fn run<M: ClosedForm>(
     for k in 0..steps {
         let t = k as f64 * dt;
         let (q, dq, ddq) = reference(t);
-        let state = modrob_model::control::JointState {
+        let state = modrob_model::control::Measured {
             q: &plant.q.clone(),
             dq: &plant.dq.clone(),
         };

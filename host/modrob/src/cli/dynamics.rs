@@ -42,7 +42,11 @@ struct StateInput {
 fn states_text(path: &std::path::Path) -> anyhow::Result<String> {
     let limit = modrob_records::input::MAX_JSON_BYTES;
     if path != std::path::Path::new("-") {
-        return modrob_records::input::read_text_limited(path, limit, "JSON state files");
+        return Ok(modrob_records::input::read_text_limited(
+            path,
+            limit,
+            "JSON state files",
+        )?);
     }
     use std::io::Read;
     let mut buf = Vec::new();

@@ -19,7 +19,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use modrob_lab::experiment::{self, ControlStep, ControllerChoice, ExperimentSpec, step};
-use modrob_model::control::{JointState, PaperTrajectory, Reference};
+use modrob_model::control::{Measured, PaperTrajectory, Reference};
 use modrob_model::{Model, ModelDynamics, SynthesisOptions};
 
 #[derive(Debug, clap::Args)]
@@ -129,7 +129,7 @@ pub fn run(a: BenchControlArgs) -> anyhow::Result<ExitCode> {
         s.controller = c;
         let mut ctl = step::build_controller(&s, &joints)?;
         figures.push(time(|i| {
-            let state = JointState {
+            let state = Measured {
                 q: &q[i],
                 dq: &dq[i],
             };
