@@ -8,7 +8,16 @@
 //! (empty data → two spaces before `>`). Unknown commands get `< error unknown command >`.
 //! Every reply is its own write, and a client only receives frames 10 ms after its rawmode `< ok >`
 //! (python-can reads the `< ok >` with one `recv` and compares it exactly). A client's own frames
-//! are never sent back to it.
+//! are not sent back to it — unless it asked for them:
+//!
+//! **Own-frame echo (modrob's extension, opt-in).** socketcand's protocol has no echo (its
+//! `< echo >` command is a keep-alive that answers `< echo >`). A client in raw mode that sends
+//! `< ownframes >` gets `< ok >`, and from then on each of its own frames back as
+//! `< sent ID SEC.USEC DATA >` (the `< frame … >` syntax with another keyword) when the frame is
+//! on the bus: in [`serve_realtime`], when it entered the simulated bus; in hub mode, when it was
+//! relayed. A real socketcand answers `< error unknown command >`, and the client goes on
+//! without echoes (`modrob_canopen::bus::socketcand`). Clients that never ask (python-can) see
+//! nothing new.
 //!
 //! Two ways to run it:
 //! * [`SocketcandServer::run_hub`]: no simulation, a pure relay between clients (for tests).
@@ -82,6 +91,11 @@ struct Line {
 
 impl Line {
     fn frame(frame: &CanFrame, ts: StdDuration) -> Line {
+        Line::with_keyword("frame", frame, ts)
+    }
+
+    /// `< KEYWORD ID SEC.USEC DATA >` (`frame`, or `sent` for an own-frame echo).
+    fn with_keyword(keyword: &str, frame: &CanFrame, ts: StdDuration) -> Line {
         struct W<'a>(&'a mut Line);
         impl std::fmt::Write for W<'_> {
             fn write_str(&mut self, s: &str) -> std::fmt::Result {
@@ -100,7 +114,7 @@ impl Line {
             buf: [0; LINE_MAX],
         };
         // Cannot overflow: LINE_MAX is the longest line.
-        let _ = write_frame(&mut W(&mut l), frame, ts);
+        let _ = write_frame(&mut W(&mut l), keyword, frame, ts);
         l
     }
 
@@ -120,6 +134,8 @@ struct Conn {
     addr: SocketAddr,
     tx: SyncSender<Out>,
     stream: TcpStream,
+    /// The client asked for its own frames back (`< ownframes >`).
+    own_frames: bool,
 }
 
 struct Shared {
@@ -195,17 +211,23 @@ impl SocketcandServer {
         self.rx.try_recv().ok()
     }
 
-    /// Queues `frame` for every raw-mode client except `except`, time-stamped `ts` (since the
-    /// Unix epoch for a hub, since simulation start for a simulated bus). Never waits and does
-    /// not allocate; a client whose queue is full is disconnected (logged with its address).
+    /// Queues `frame` for every raw-mode client except `except` (its sender), time-stamped `ts`
+    /// (since the Unix epoch for a hub, since simulation start for a simulated bus); the sender
+    /// gets it as `< sent … >` if it asked for its own frames. Never waits and does not
+    /// allocate; a client whose queue is full is disconnected (logged with its address).
     pub fn broadcast(&self, frame: &CanFrame, ts: StdDuration, except: Option<u64>) {
         let line = Line::frame(frame, ts);
         let mut clients = self.shared.clients();
         clients.retain(|c| {
-            if Some(c.id) == except {
-                return true;
-            }
-            match c.tx.try_send(Out::Frame(line)) {
+            let out = if Some(c.id) == except {
+                if !c.own_frames {
+                    return true;
+                }
+                Line::with_keyword("sent", frame, ts)
+            } else {
+                line
+            };
+            match c.tx.try_send(Out::Frame(out)) {
                 Ok(()) => true,
                 Err(TrySendError::Full(_)) => {
                     log::warn!(
@@ -455,7 +477,14 @@ fn serve_client(
                         addr,
                         tx: out.clone(),
                         stream: stream.try_clone()?,
+                        own_frames: false,
                     });
+                }
+                (State::Raw, ["ownframes"]) => {
+                    for c in shared.clients().iter_mut().filter(|c| c.id == id) {
+                        c.own_frames = true;
+                    }
+                    reply("< ok >")?;
                 }
                 (State::Raw, ["send", rest @ ..]) => match parse_send(rest) {
                     Ok(frame) => {
@@ -550,19 +579,20 @@ pub enum SendError {
 /// `< frame ID SEC.USEC DATA >` for `frame` at `ts`.
 pub fn format_frame(frame: &CanFrame, ts: StdDuration) -> String {
     let mut s = String::with_capacity(LINE_MAX);
-    let _ = write_frame(&mut s, frame, ts);
+    let _ = write_frame(&mut s, "frame", frame, ts);
     s
 }
 
 fn write_frame(
     w: &mut impl std::fmt::Write,
+    keyword: &str,
     frame: &CanFrame,
     ts: StdDuration,
 ) -> std::fmt::Result {
     if frame.is_extended() {
-        write!(w, "< frame {:08X} ", frame.raw_id())?;
+        write!(w, "< {keyword} {:08X} ", frame.raw_id())?;
     } else {
-        write!(w, "< frame {:03X} ", frame.raw_id())?;
+        write!(w, "< {keyword} {:03X} ", frame.raw_id())?;
     }
     write!(w, "{}.{:06} ", ts.as_secs(), ts.subsec_micros())?;
     for b in frame.payload() {

@@ -115,6 +115,78 @@ fn socketcand_backend_through_a_hub_has_no_echo() {
     assert!(e.contains("/vcan9") && e.contains("reply to open"), "{e}");
 }
 
+/// modrob's own-frame echo over socketcand (`< ownframes >`): our client asks for it and gets
+/// each of its frames back as an echo; a client that does not ask (python-can's protocol) sees
+/// the frame once as `< frame … >` and nothing of its own; a server that refuses the command (a
+/// real socketcand) leaves the connection without echoes.
+#[test]
+fn socketcand_own_frame_echo_is_opt_in() {
+    use std::io::{Read, Write};
+    let hub = SocketcandServer::spawn_hub("127.0.0.1:0", "can0").unwrap();
+    let port = hub.local_addr().port();
+    let mut a = SocketcandBus::connect("127.0.0.1", port, "can0").unwrap();
+    assert!(a.echoes(), "the hub answers < ownframes >");
+    let mut plain = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    plain
+        .set_read_timeout(Some(std::time::Duration::from_millis(300)))
+        .unwrap();
+    let mut buf = [0u8; 256];
+    let mut said = |s: &mut std::net::TcpStream, cmd: &str| {
+        s.write_all(cmd.as_bytes()).unwrap();
+        let n = s.read(&mut buf).unwrap();
+        String::from_utf8_lossy(&buf[..n]).into_owned()
+    };
+    let _hi = said(&mut plain, "< open can0 >");
+    let _ok = said(&mut plain, "< rawmode >");
+    std::thread::sleep(std::time::Duration::from_millis(30));
+    let f = CanFrame::new_standard(0x605, &[0x40, 0x18, 0x10, 0x01]).unwrap();
+    a.send(&f).unwrap();
+    let r = a
+        .recv_timed(a.now() + Duration::from_secs(2))
+        .unwrap()
+        .expect("the echo");
+    assert!(r.echo && r.frame == f, "{r:?}");
+    // The plain client: the frame once, as a frame; it sends one too, and `a` gets it as a
+    // frame (not an echo), while the plain client gets nothing back.
+    let mut text = String::new();
+    while !text.contains(" >") || text.trim_start_matches("< ok >").is_empty() {
+        let n = plain.read(&mut buf).expect("the frame within 300 ms");
+        text.push_str(&String::from_utf8_lossy(&buf[..n]));
+    }
+    // (the rawmode `< ok >` may come first)
+    let text = text.trim_start_matches("< ok >");
+    assert!(
+        text.starts_with("< frame 605 ") && !text.contains("sent"),
+        "{text}"
+    );
+    plain.write_all(b"< send 123 1 AB >").unwrap();
+    let r = a
+        .recv_timed(a.now() + Duration::from_secs(2))
+        .unwrap()
+        .expect("the plain client's frame");
+    assert!(!r.echo && r.frame.cob_id() == Some(0x123), "{r:?}");
+    assert!(
+        plain.read(&mut buf).is_err(),
+        "a client that did not ask gets none of its own frames"
+    );
+    // A server without the extension (socketcand's answer to an unknown command).
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let lport = l.local_addr().unwrap().port();
+    let server = std::thread::spawn(move || {
+        let (mut s, _) = l.accept().unwrap();
+        let mut b = [0u8; 128];
+        s.write_all(b"< hi >").unwrap();
+        for reply in ["< ok >", "< ok >", "< error unknown command >"] {
+            let _ = s.read(&mut b).unwrap();
+            s.write_all(reply.as_bytes()).unwrap();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    });
+    let c = SocketcandBus::connect("127.0.0.1", lport, "can0").unwrap();
+    assert!(!c.echoes(), "refused: no echoes");
+    server.join().unwrap();
+}
+
 mod socketcand_text {
     use super::*;
     use embedded_can::Frame;

@@ -69,6 +69,18 @@ pub enum BusError {
         /// The interface, e.g. `can0`.
         iface: String,
     },
+    /// One of our frames had no echo within the bound (`commission::timing::ECHO_BOUND`): it was
+    /// not on the wire — the bus is busy with frames of higher priority, or no other node
+    /// acknowledges.
+    #[error(
+        "busy bus: our frame {id:#05x} has not been on the wire for {waited_ms} ms (no echo): the bus is busy with frames of higher priority, or no other node acknowledges"
+    )]
+    NotOnWire {
+        /// The frame's COB-ID.
+        id: u32,
+        /// How long it waited, ms.
+        waited_ms: u64,
+    },
     /// A wait was ended by a stop request (SIGINT/SIGTERM) — not a failure of the bus.
     #[error("interrupted by SIGINT/SIGTERM")]
     Interrupted,
@@ -83,6 +95,20 @@ pub enum BusError {
     },
 }
 
+/// What [`CanBus::recv_timed`] delivers: a frame of another node, or the echo of one of ours,
+/// with the time it was on the bus.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Received {
+    /// The frame.
+    pub frame: CanFrame,
+    /// When it was on the bus (bus clock): the kernel's receive timestamp on SocketCAN, the
+    /// time of reading where the backend knows no better.
+    pub at: Instant,
+    /// `true`: the echo of a frame this endpoint sent (it has been on the wire), never handed to
+    /// the master as a frame.
+    pub echo: bool,
+}
+
 /// A CAN bus as the host's CANopen master sees it.
 pub trait CanBus {
     /// Queues `frame` for transmission. Does not wait for it to be on the wire.
@@ -92,6 +118,29 @@ pub trait CanBus {
     fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError>;
     /// The bus clock.
     fn now(&self) -> Instant;
+    /// Whether [`CanBus::recv_timed`] reports the echo of every frame sent (SocketCAN with
+    /// `CAN_RAW_RECV_OWN_MSGS`, socketcand with modrob's `< ownframes >` extension). The
+    /// commissioning pump then counts its windows from the echo.
+    fn echoes(&self) -> bool {
+        false
+    }
+    /// Whether [`CanBus::now`] is a wall clock (SocketCAN, socketcand) rather than the virtual
+    /// time of a simulation: the commissioning pump then tolerates the latencies of a real
+    /// host and bus (`commission::timing`). Default: `false` (exact time, nothing to tolerate).
+    fn wall_clock(&self) -> bool {
+        false
+    }
+    /// As [`CanBus::recv`], with when the frame was on the bus and, on a bus that
+    /// [`echoes`](CanBus::echoes), the echoes of our own frames. Frames already received when
+    /// `deadline` has passed are still returned (a host that woke late reads what the bus
+    /// delivered in time). Default: [`CanBus::recv`], stamped with [`CanBus::now`].
+    fn recv_timed(&mut self, deadline: Instant) -> Result<Option<Received>, BusError> {
+        Ok(self.recv(deadline)?.map(|frame| Received {
+            frame,
+            at: self.now(),
+            echo: false,
+        }))
+    }
 }
 
 impl<B: CanBus + ?Sized> CanBus for Box<B> {
@@ -103,6 +152,15 @@ impl<B: CanBus + ?Sized> CanBus for Box<B> {
     }
     fn now(&self) -> Instant {
         (**self).now()
+    }
+    fn echoes(&self) -> bool {
+        (**self).echoes()
+    }
+    fn wall_clock(&self) -> bool {
+        (**self).wall_clock()
+    }
+    fn recv_timed(&mut self, deadline: Instant) -> Result<Option<Received>, BusError> {
+        (**self).recv_timed(deadline)
     }
 }
 

@@ -68,6 +68,7 @@ pub struct SocketCanBus {
     last_rx: Option<Instant>,
     last_echo: Option<(Instant, CanFrame)>,
     rcvbuf: usize,
+    echo: bool,
 }
 
 /// Checks that `iface` names an existing CAN interface that is up (`/sys/class/net`).
@@ -175,6 +176,7 @@ impl SocketCanBus {
             clock: WallClock::start(),
             last_rx: None,
             last_echo: None,
+            echo: opts.echo,
             rcvbuf,
         })
     }
@@ -381,15 +383,32 @@ impl CanBus for SocketCanBus {
     }
 
     fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
+        loop {
+            match self.recv_timed(deadline)? {
+                Some(r) if r.echo => {}
+                Some(r) => return Ok(Some(r.frame)),
+                None => return Ok(None),
+            }
+        }
+    }
+
+    fn echoes(&self) -> bool {
+        self.echo
+    }
+
+    fn wall_clock(&self) -> bool {
+        true
+    }
+
+    fn recv_timed(&mut self, deadline: Instant) -> Result<Option<super::Received>, BusError> {
         use std::os::fd::AsRawFd;
         let fd = self.sock.as_raw_fd();
         loop {
-            let left = self.clock.until(deadline);
-            if left.is_zero() {
-                return Ok(None);
-            }
             // µs-precise wait (`poll`'s ms timeout would overshoot a sub-ms deadline), then a
-            // read that finds the frame ready.
+            // read that finds the frame ready. Past the deadline one zero-length wait still
+            // reads what the kernel already holds: a host that woke late must not take a frame
+            // that arrived in time for silence.
+            let left = self.clock.until(deadline);
             match super::wait_readable(fd, left) {
                 Ok(true) => {}
                 Ok(false) => return Ok(None),
@@ -420,10 +439,14 @@ impl CanBus for SocketCanBus {
                     };
                     if d.echo {
                         self.last_echo = Some((at, f));
-                        continue;
+                    } else {
+                        self.last_rx = Some(at);
                     }
-                    self.last_rx = Some(at);
-                    return Ok(Some(f));
+                    return Ok(Some(super::Received {
+                        frame: f,
+                        at,
+                        echo: d.echo,
+                    }));
                 }
                 Err(e)
                     if matches!(
@@ -431,7 +454,12 @@ impl CanBus for SocketCanBus {
                         std::io::ErrorKind::WouldBlock
                             | std::io::ErrorKind::TimedOut
                             | std::io::ErrorKind::Interrupted
-                    ) => {}
+                    ) =>
+                {
+                    if self.clock.until(deadline).is_zero() {
+                        return Ok(None);
+                    }
+                }
                 Err(e) if is_down(&e) => return Err(self.down()),
                 Err(e) => {
                     return Err(BusError::Io {

@@ -5,6 +5,13 @@
 //! `< send ID DLC B0 … >` out and `< frame ID SEC.USEC DATA >` in (contiguous hex data).
 //! Server timestamps are ignored: [`CanBus::now`] is this host's monotonic clock.
 //!
+//! **Own-frame echo** (modrob's extension, see `sim::socketcand`): after raw mode the client
+//! asks `< ownframes >`; `modrob sim --socketcand` answers `< ok >` and sends each of our frames
+//! back as `< sent ID SEC.USEC DATA >` once it is on the simulated bus, which
+//! [`CanBus::recv_timed`] reports as an echo ([`CanBus::echoes`] is then `true`). A real
+//! socketcand answers `< error unknown command >` (its `< echo >` is only a keep-alive): the
+//! connection goes on without echoes, as before.
+//!
 //! Input is cut with [`protocol::socketcand::Scanner`] (a fixed buffer): bytes outside `< … >`
 //! are discarded as they arrive, an element longer than [`MAX_ELEMENT`] bytes is refused
 //! (logged) and skipped, so whatever a server sends costs O(n) once and no memory.
@@ -24,6 +31,8 @@ use super::{BusError, CanBus, WallClock};
 
 /// Time allowed for connecting and for each handshake reply.
 const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(3);
+/// Longest wait for the answer to `< ownframes >` while connecting.
+const OWN_FRAMES_WAIT: Duration = Duration::from_millis(200);
 /// Longest wait for room in the TCP send buffer.
 const WRITE_TIMEOUT: Duration = Duration::from_millis(100);
 
@@ -35,9 +44,14 @@ pub struct SocketcandBus {
     scanner: Scanner,
     /// Handshake replies (normalized `< … >`) until raw mode is on.
     replies: Option<VecDeque<String>>,
-    /// Received frames not yet returned: at most one read's worth ([`READ_CHUNK`] / 14 bytes,
-    /// the shortest frame element) — `recv` reads only when this is empty.
-    frames: VecDeque<CanFrame>,
+    /// Received frames not yet returned (with the time their bytes were read, and whether each
+    /// is an echo of ours): at most one read's worth ([`READ_CHUNK`] / 14 bytes, the shortest
+    /// frame element) — `recv` reads only when this is empty.
+    frames: VecDeque<super::Received>,
+    /// The server echoes our frames (`< ownframes >` was answered `< ok >`).
+    own_frames: bool,
+    /// `< ownframes >` was sent and not answered yet.
+    own_frames_asked: bool,
     line: String,
     /// Elements that were not frames (or too long), logged individually up to [`LOGGED`].
     ignored: u64,
@@ -88,6 +102,8 @@ impl SocketcandBus {
             scanner: Scanner::new(),
             replies: Some(VecDeque::new()),
             frames: VecDeque::with_capacity(READ_CHUNK / 14 + 1),
+            own_frames: false,
+            own_frames_asked: false,
             line: String::with_capacity(64),
             ignored: 0,
         };
@@ -97,14 +113,37 @@ impl SocketcandBus {
         bus.write_cmd("< rawmode >")?;
         bus.expect("< ok >", "reply to rawmode")?;
         // Raw mode: what came with the last reply are frames.
+        let at = bus.clock.now();
         for msg in bus.replies.take().unwrap_or_default() {
             match parse_frame_msg(&msg) {
-                Some(f) => bus.frames.push_back(f),
+                Some(frame) => bus.frames.push_back(super::Received {
+                    frame,
+                    at,
+                    echo: false,
+                }),
                 None => bus.ignore(msg.as_bytes()),
             }
         }
-        tracing::info!(bus = %bus.what, "bus connected (raw mode)");
+        bus.ask_own_frames()?;
+        tracing::info!(bus = %bus.what, echo = bus.own_frames, "bus connected (raw mode)");
         Ok(bus)
+    }
+
+    /// Asks for the echo of our frames (`< ownframes >`) and waits up to [`OWN_FRAMES_WAIT`]
+    /// (or until a read's worth of frames arrived meanwhile, which are kept) for the answer. A
+    /// server without the extension refuses (`< error … >`) or says nothing: no echoes; an
+    /// `< ok >` that comes later still turns them on (the server echoes only frames sent after
+    /// it set the mode, and answers before echoing any).
+    fn ask_own_frames(&mut self) -> Result<(), BusError> {
+        self.own_frames_asked = true;
+        self.write_cmd("< ownframes >")?;
+        let deadline = self.clock.now() + OWN_FRAMES_WAIT;
+        while self.own_frames_asked && self.frames.len() < READ_CHUNK / 14 {
+            if !self.fill(deadline)? && self.clock.until(deadline).is_zero() {
+                break;
+            }
+        }
+        Ok(())
     }
 
     /// Writes `cmd` whole. The stream is non-blocking: a full send buffer is waited out for at
@@ -179,10 +218,8 @@ impl SocketcandBus {
 
     /// Reads what arrives before `deadline`; `Ok(false)` when nothing did.
     fn fill(&mut self, deadline: Instant) -> Result<bool, BusError> {
+        // Past the deadline a zero-length wait still reads what has arrived.
         let left = self.clock.until(deadline);
-        if left.is_zero() {
-            return Ok(false);
-        }
         // The stream is non-blocking; wait with a µs-precise timeout (see `wait_readable`).
         match super::wait_readable(self.stream.as_raw_fd(), left) {
             Ok(true) => {}
@@ -223,8 +260,31 @@ impl SocketcandBus {
                     replies.push_back(format!("< {} >", words.join(" ")));
                     return;
                 }
-                match core::str::from_utf8(inner).ok().and_then(parse_frame_words) {
-                    Some(f) => self.frames.push_back(f),
+                let text = core::str::from_utf8(inner).ok();
+                if self.own_frames_asked {
+                    match text.and_then(|t| t.split_whitespace().next()) {
+                        Some("ok") => {
+                            self.own_frames = true;
+                            self.own_frames_asked = false;
+                            return;
+                        }
+                        Some("error") => {
+                            self.own_frames_asked = false;
+                            return;
+                        }
+                        _ => {}
+                    }
+                }
+                let echo = self.own_frames
+                    && text.and_then(|t| t.split_whitespace().next()) == Some("sent");
+                let keyword = if echo { "sent" } else { "frame" };
+                let parsed = text.and_then(|t| parse_keyword_words(t, keyword));
+                match parsed {
+                    Some(frame) => self.frames.push_back(super::Received {
+                        frame,
+                        at: self.clock.now(),
+                        echo,
+                    }),
                     None => self.ignore(inner),
                 }
             }
@@ -260,8 +320,13 @@ pub fn parse_frame_msg(msg: &str) -> Option<CanFrame> {
 /// Parses the inside of a `< frame ID SEC.USEC DATA >` message (`DATA` absent for an empty
 /// frame).
 fn parse_frame_words(inner: &str) -> Option<CanFrame> {
+    parse_keyword_words(inner, "frame")
+}
+
+/// As [`parse_frame_words`], for `< KEYWORD ID SEC.USEC DATA >` (`sent`: an own-frame echo).
+fn parse_keyword_words(inner: &str, keyword: &str) -> Option<CanFrame> {
     let mut parts = inner.split_whitespace();
-    if parts.next()? != "frame" {
+    if parts.next()? != keyword {
         return None;
     }
     let id_txt = parts.next()?;
@@ -294,6 +359,23 @@ impl CanBus for SocketcandBus {
     }
 
     fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
+        loop {
+            match self.recv_timed(deadline)? {
+                Some(r) if r.echo => {}
+                r => return Ok(r.map(|r| r.frame)),
+            }
+        }
+    }
+
+    fn echoes(&self) -> bool {
+        self.own_frames
+    }
+
+    fn wall_clock(&self) -> bool {
+        true
+    }
+
+    fn recv_timed(&mut self, deadline: Instant) -> Result<Option<super::Received>, BusError> {
         loop {
             if let Some(f) = self.frames.pop_front() {
                 return Ok(Some(f));

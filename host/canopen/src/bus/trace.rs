@@ -52,4 +52,24 @@ impl<B: CanBus, F: FnMut(Instant, Direction, &CanFrame)> CanBus for TraceBus<B, 
     fn now(&self) -> Instant {
         self.bus.now()
     }
+
+    fn echoes(&self) -> bool {
+        self.bus.echoes()
+    }
+
+    fn wall_clock(&self) -> bool {
+        self.bus.wall_clock()
+    }
+
+    /// Echoes are not traced (the frame was traced when it was sent).
+    fn recv_timed(&mut self, deadline: Instant) -> Result<Option<super::Received>, BusError> {
+        let r = self.bus.recv_timed(deadline)?;
+        if let Some(r) = &r
+            && !r.echo
+        {
+            let t = self.bus.now();
+            (self.sink)(t, Direction::Received, &r.frame);
+        }
+        Ok(r)
+    }
 }

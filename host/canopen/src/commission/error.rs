@@ -222,6 +222,54 @@ pub enum CommissionError {
     /// The records do not make an arm.
     #[error("synthesis: {0}")]
     Synthesis(#[from] SynthesisError),
+    /// A failure on a wall-clock bus where timing matters (nobody answered, an SDO timeout, a
+    /// bound, a confused pairing), with what the pump saw of the bus's timing: silence (probe on
+    /// the wire, nobody answered within the window counted from its echo), late answers (how
+    /// late) or a busy bus ([`super::timing::Diagnosis`]).
+    #[error("{error} [timing: {timing}]")]
+    Timed {
+        /// The failure.
+        error: Box<CommissionError>,
+        /// The bus's timing.
+        timing: super::timing::Diagnosis,
+    },
+}
+
+impl CommissionError {
+    /// `self` with the pump's timing diagnosis when it is about timing and there is one.
+    pub fn with_timing(self, timing: Option<&super::timing::Diagnosis>) -> CommissionError {
+        let about_timing = match &self {
+            CommissionError::NoModules
+            | CommissionError::NoAnswerBusBusy { .. }
+            | CommissionError::Missing { .. }
+            | CommissionError::IdentityMismatch { .. }
+            | CommissionError::SeveralEnabled { .. } => true,
+            CommissionError::Sdo { failure, .. } => matches!(
+                failure,
+                SdoFailure::Local {
+                    code: AbortCode::Timeout,
+                    ..
+                }
+            ),
+            CommissionError::Bus { source, .. } => matches!(source, BusError::Bound { .. }),
+            _ => false,
+        };
+        match timing {
+            Some(t) if about_timing && t.is_informative() => CommissionError::Timed {
+                error: Box::new(self),
+                timing: t.clone(),
+            },
+            _ => self,
+        }
+    }
+
+    /// The failure itself (without a timing diagnosis).
+    pub fn inner(&self) -> &CommissionError {
+        match self {
+            CommissionError::Timed { error, .. } => error.inner(),
+            e => e,
+        }
+    }
 }
 
 fn bus_message(e: &BusError) -> String {
@@ -236,7 +284,7 @@ impl CommissionError {
     /// during Fastscan, an SDO timeout (a module that rebooted unconfigured).
     pub fn is_retryable(&self) -> bool {
         matches!(
-            self,
+            self.inner(),
             CommissionError::NodeReset { .. }
                 | CommissionError::FastscanLost { .. }
                 | CommissionError::Sdo {
@@ -251,7 +299,7 @@ impl CommissionError {
 
     /// The node the error is about, if one.
     pub fn node(&self) -> Option<u8> {
-        match self {
+        match self.inner() {
             CommissionError::BadSerial { node, .. }
             | CommissionError::Sdo { node, .. }
             | CommissionError::Record { node, .. }

@@ -38,6 +38,7 @@ pub mod link;
 pub mod pump;
 pub mod report;
 pub mod sdo;
+pub mod timing;
 pub mod watch;
 
 use std::time::Instant as WallInstant;
@@ -553,9 +554,11 @@ fn attempt_once<B: CanBus + ?Sized>(
         + (tmo.addressing_per_module + tmo.upload_per_module) * per
         + Duration::from_secs(1);
     let cfg = opts.master_config(total);
+    pump.set_windows(&cfg);
+    let m0 = pump.master_now();
     match &opts.addressing {
-        Addressing::Chain => m.commission(t0, cfg),
-        Addressing::Ordered(order) => m.commission_ordered(t0, cfg, order),
+        Addressing::Chain => m.commission(m0, cfg),
+        Addressing::Ordered(order) => m.commission_ordered(m0, cfg, order),
     }
     let mut progress = Progress::new(t0);
     progress.uploads_after_addressing = matches!(opts.addressing, Addressing::Ordered(_));
@@ -570,10 +573,12 @@ fn attempt_once<B: CanBus + ?Sized>(
     let count = match r {
         Ok(Event::Commissioned { count }) => count,
         Ok(Event::Failed(e)) => {
-            return Err(map_error(e, m, &p, &pump.stats, ms_u64(total)));
+            return Err(
+                map_error(e, m, &p, &pump.stats, ms_u64(total)).with_timing(pump.diagnosis())
+            );
         }
-        Ok(_) => return Err(CommissionError::NoModules),
-        Err(PumpError::Check(e)) => return Err(e),
+        Ok(_) => return Err(CommissionError::NoModules.with_timing(pump.diagnosis())),
+        Err(PumpError::Check(e)) => return Err(e.with_timing(pump.diagnosis())),
         Err(PumpError::Bus(source)) => {
             // Addressing and uploads overlap: a bus failure belongs to the exchange of the last
             // frame sent.
@@ -584,7 +589,7 @@ fn attempt_once<B: CanBus + ?Sized>(
                 .and_then(|f| f.cob_id())
                 .is_some_and(|id| (0x601..=0x67F).contains(&id));
             let phase = if sdo { Phase::Upload } else { p.phase(m) };
-            return Err(CommissionError::Bus { phase, source });
+            return Err(CommissionError::Bus { phase, source }.with_timing(pump.diagnosis()));
         }
     };
     let end_records = pump.now();
@@ -661,7 +666,7 @@ fn attempt_once<B: CanBus + ?Sized>(
     };
     let t_cfg = pump.now();
     if hb != Heartbeats::default() {
-        m.configure(t_cfg, hb);
+        m.configure(pump.master_now(), hb);
         let limit = tmo.configure_per_module * u32::from(count);
         let r = pump.drive(
             m,
@@ -681,7 +686,11 @@ fn attempt_once<B: CanBus + ?Sized>(
         );
         match r {
             Ok(Event::Configured { .. }) => {}
-            Ok(Event::Failed(e)) => return Err(map_error(e, m, &p, &pump.stats, ms_u64(total))),
+            Ok(Event::Failed(e)) => {
+                return Err(
+                    map_error(e, m, &p, &pump.stats, ms_u64(total)).with_timing(pump.diagnosis())
+                );
+            }
             Ok(_) => {}
             Err(PumpError::Check(e)) => return Err(e),
             Err(PumpError::Bus(source)) => {

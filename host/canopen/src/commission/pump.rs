@@ -11,7 +11,12 @@
 //!   turn whatever the bus carries: a flood of frames cannot keep a phase alive) are enforced
 //!   within a slice;
 //! * a full transmit queue ([`BusError::TxFull`]) keeps the frame and retries shortly;
-//! * frames, foreign traffic and the CPU time spent inside the bus backend are counted.
+//! * frames, foreign traffic and the CPU time spent inside the bus backend are counted;
+//! * on a wall-clock bus ([`CanBus::wall_clock`]) the master runs on the clock of
+//!   [`super::timing::WireTiming`]: windows counted from the echo of our frames, frames at the
+//!   time they were on the bus, no silence concluded while the host overslept or answers are
+//!   known to be slow, and a frame never echoed is a busy bus ([`BusError::NotOnWire`]). The
+//!   caller's `check` and `on_event` see the bus clock.
 
 use std::time::Duration as StdDuration;
 
@@ -20,6 +25,7 @@ use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 
 use super::link::{FOREIGN_IDS, STOP_SLICE, StopFlag, thread_cpu};
+use super::timing::{Diagnosis, WireTiming};
 use crate::bus::{BusError, CanBus};
 
 /// How soon a frame refused with [`BusError::TxFull`] is offered again.
@@ -58,6 +64,8 @@ pub struct Pump<'a, B: CanBus + ?Sized> {
     bus: &'a mut B,
     stop: Option<StopFlag>,
     backlog: Option<CanFrame>,
+    /// The master's clock on a wall-clock bus (`None`: the bus clock is exact).
+    timing: Option<WireTiming>,
     /// Counters.
     pub stats: PumpStats,
 }
@@ -65,17 +73,51 @@ pub struct Pump<'a, B: CanBus + ?Sized> {
 impl<'a, B: CanBus + ?Sized> Pump<'a, B> {
     /// A pump over `bus`; with `stop`, every wait ends within [`STOP_SLICE`] of it being set.
     pub fn new(bus: &'a mut B, stop: Option<StopFlag>) -> Self {
+        let timing = bus.wall_clock().then(|| {
+            WireTiming::new(
+                bus.echoes(),
+                protocol::master::Config::default().lss_quiet,
+                protocol::master::Config::default().sdo.timeout,
+            )
+        });
         Pump {
             bus,
             stop,
             backlog: None,
+            timing,
             stats: PumpStats::default(),
         }
+    }
+
+    /// Tells the pump the master's windows (for telling late answers from slow ones).
+    pub fn set_windows(&mut self, cfg: &protocol::master::Config) {
+        if let Some(t) = self.timing.as_mut() {
+            *t = WireTiming::new(self.bus.echoes(), cfg.lss_quiet, cfg.sdo.timeout);
+        }
+    }
+
+    /// What the pump saw of the bus's timing (`None` on an exact bus clock).
+    pub fn diagnosis(&self) -> Option<&Diagnosis> {
+        self.timing.as_ref().map(|t| &t.diag)
     }
 
     /// The bus clock.
     pub fn now(&self) -> Instant {
         self.bus.now()
+    }
+
+    /// The master's clock now: what to give `Master::commission`/`configure`.
+    pub fn master_now(&mut self) -> Instant {
+        let now = self.bus.now();
+        self.master_time(now)
+    }
+
+    /// The master's clock at bus time `bus`.
+    fn master_time(&mut self, bus: Instant) -> Instant {
+        match self.timing.as_mut() {
+            Some(t) => t.master_time(bus),
+            None => bus,
+        }
     }
 
     fn note_foreign(&mut self, f: &CanFrame) {
@@ -105,8 +147,9 @@ impl<'a, B: CanBus + ?Sized> Pump<'a, B> {
     ) -> Result<Event, PumpError<E>> {
         loop {
             let now = self.bus.now();
+            let mnow = self.master_time(now);
             // Hand out frames; a full queue keeps the rest for the next turn.
-            while let Some(f) = self.backlog.take().or_else(|| master.poll_transmit(now)) {
+            while let Some(f) = self.backlog.take().or_else(|| master.poll_transmit(mnow)) {
                 let cpu = thread_cpu();
                 let r = self.bus.send(&f);
                 self.stats.io_cpu += thread_cpu().saturating_sub(cpu);
@@ -114,6 +157,9 @@ impl<'a, B: CanBus + ?Sized> Pump<'a, B> {
                     Ok(()) => {
                         self.stats.sent += 1;
                         self.stats.last_sent = Some(f);
+                        if let Some(t) = self.timing.as_mut() {
+                            t.on_sent(&f, now);
+                        }
                     }
                     Err(BusError::TxFull) => {
                         self.backlog = Some(f);
@@ -138,23 +184,54 @@ impl<'a, B: CanBus + ?Sized> Pump<'a, B> {
             if self.stop.is_some_and(StopFlag::is_set) {
                 return Err(PumpError::Bus(BusError::Interrupted));
             }
+            if let Some((f, waited)) = self.timing.as_ref().and_then(|t| t.echo_overdue(now)) {
+                return Err(PumpError::Bus(BusError::NotOnWire {
+                    id: u32::from(f.cob_id().unwrap_or(0)),
+                    waited_ms: u64::try_from(waited.as_millis()).unwrap_or(u64::MAX),
+                }));
+            }
             // Every wait ends within a stop slice, so that the stop flag and `check` (whose
             // bounds the master does not know) are looked at again.
             let slice = now + STOP_SLICE;
-            let mut deadline = master.poll_timeout().map_or(slice, |t| t.min(slice));
+            let asked = match (&self.timing, master.poll_timeout()) {
+                (Some(t), Some(d)) => t.bus_deadline(d),
+                (None, d) => d,
+                (Some(_), None) => None,
+            };
+            let mut deadline = asked.map_or(slice, |t| t.min(slice));
             if self.backlog.is_some() {
                 deadline = deadline.min(now + TX_RETRY);
             }
             let cpu = thread_cpu();
-            let r = self.bus.recv(deadline);
+            let r = self.bus.recv_timed(deadline);
             self.stats.io_cpu += thread_cpu().saturating_sub(cpu);
             match r {
-                Ok(Some(f)) => {
-                    self.stats.received += 1;
-                    self.note_foreign(&f);
-                    master.handle_frame(self.bus.now(), &f);
+                Ok(Some(rx)) if rx.echo => {
+                    if let Some(t) = self.timing.as_mut() {
+                        t.on_echo(&rx.frame, rx.at);
+                    }
                 }
-                Ok(None) => master.handle_timeout(self.bus.now()),
+                Ok(Some(rx)) => {
+                    self.stats.received += 1;
+                    self.note_foreign(&rx.frame);
+                    let at = match self.timing.as_mut() {
+                        Some(t) => t.on_frame(&rx.frame, rx.at),
+                        None => self.bus.now(),
+                    };
+                    master.handle_frame(at, &rx.frame);
+                }
+                Ok(None) => {
+                    let woke = self.bus.now();
+                    if let (Some(t), Some(asked)) = (self.timing.as_mut(), asked)
+                        && woke >= asked
+                        && t.before_timeout(asked, woke).is_some()
+                    {
+                        // Held back: wait for answers with the master's clock standing still.
+                        continue;
+                    }
+                    let at = self.master_time(woke);
+                    master.handle_timeout(at);
+                }
                 Err(e) => return Err(PumpError::Bus(e)),
             }
         }

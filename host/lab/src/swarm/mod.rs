@@ -544,7 +544,7 @@ struct Run {
 }
 
 fn commission_label(e: &CommissionError) -> Outcome {
-    let name = match e {
+    let name = match e.inner() {
         CommissionError::Record { .. } => {
             return Outcome::RefusedRecord("record does not decode".into());
         }
@@ -580,6 +580,8 @@ fn commission_label(e: &CommissionError) -> Outcome {
         CommissionError::DuplicateSerial { .. } => "addressing (duplicate serial)".into(),
         CommissionError::Sdo { phase, .. } => format!("{phase} (SDO)"),
         CommissionError::NodeReset { phase, .. } => format!("{phase} (node reset)"),
+        // `inner` never returns a timed error.
+        CommissionError::Timed { .. } => "timing".into(),
     };
     Outcome::CommissionFailed(name)
 }

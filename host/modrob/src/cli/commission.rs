@@ -397,7 +397,14 @@ pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
         }
         BusAddr::SocketCan { iface } => {
             let opts = options(&args, false)?;
-            let bus = modrob_canopen::bus::socketcan::SocketCanBus::open(iface)?;
+            // The echo of our frames: the pump counts its windows from it.
+            let bus = modrob_canopen::bus::socketcan::SocketCanBus::open_with(
+                iface,
+                &modrob_canopen::bus::socketcan::SocketCanOptions {
+                    echo: true,
+                    ..Default::default()
+                },
+            )?;
             run_traced(bus, iface, &args, &opts, iface)
         }
         BusAddr::Socketcand {
