@@ -793,6 +793,107 @@ impl ChainMaster {
     }
 }
 
+/// A periodic *identify non-configured remote slave* (CiA 305 cs 0x4C on 0x7E5; an
+/// unconfigured slave answers cs 0x50 on 0x7E4) while an arm runs: how the master notices a
+/// module plugged in after commissioning. Such a module boots without node-ID and sends
+/// nothing (no boot-up, no heartbeat) until an LSS master addresses it; only one whose chain
+/// input is asserted answers (chain rule 1), which a re-plugged module's configured proximal
+/// neighbour provides. The request is 8 data bytes: 135 bits worst case on the wire, once per
+/// period. Sans-IO: time in, a frame when one is due, answers in; nothing allocated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UnconfiguredProbe {
+    /// Probe period; `None`: off.
+    period: Option<Duration>,
+    /// When the next request is due.
+    due: Instant,
+    /// Requests handed out since [`Self::start`].
+    sent: u64,
+    /// An answer was seen since [`Self::start`].
+    seen: bool,
+}
+
+impl Default for UnconfiguredProbe {
+    fn default() -> Self {
+        Self::off()
+    }
+}
+
+impl UnconfiguredProbe {
+    /// Worst-case bits of one request on the wire (standard frame, 8 data bytes, stuffing and
+    /// intermission included: `protocol::wire::bit_time`).
+    pub const REQUEST_BITS: u32 = 135;
+
+    /// A probe that sends nothing.
+    pub const fn off() -> Self {
+        UnconfiguredProbe {
+            period: None,
+            due: Instant::ZERO,
+            sent: 0,
+            seen: false,
+        }
+    }
+
+    /// Probes every `period` from `now` on (the first request one period after `now`);
+    /// a zero period turns the probe off. Forgets an answer seen before.
+    pub fn start(&mut self, period: Duration, now: Instant) {
+        *self = UnconfiguredProbe {
+            period: (!period.is_zero()).then_some(period),
+            due: now + period,
+            sent: 0,
+            seen: false,
+        };
+    }
+
+    /// Stops probing.
+    pub fn stop(&mut self) {
+        self.period = None;
+    }
+
+    /// The probe period, if on.
+    pub fn period(&self) -> Option<Duration> {
+        self.period
+    }
+
+    /// Requests handed out since [`Self::start`].
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+
+    /// When the next request is due (`None`: off).
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        self.period.map(|_| self.due)
+    }
+
+    /// The request frame if one is due at `now`; the next is then due one period after `now`
+    /// (a late call does not send a burst).
+    pub fn poll_request(&mut self, now: Instant) -> Option<CanFrame> {
+        let period = self.period?;
+        if now < self.due {
+            return None;
+        }
+        self.due = now + period;
+        self.sent += 1;
+        let mut b = [0u8; 8];
+        LssRequest::IdentifyNonConfigured.emit(&mut b);
+        CanFrame::new_standard(cob::LSS_MASTER_TO_SLAVE, &b)
+    }
+
+    /// Feeds a received frame; `true` for the first answer of an unconfigured slave (cs 0x50
+    /// on 0x7E4) since [`Self::start`] — later answers return `false` (one report per change;
+    /// the caller re-commissions and starts again). Ignored while off.
+    pub fn handle_frame(&mut self, frame: &CanFrame) -> bool {
+        if self.period.is_none()
+            || self.seen
+            || frame.cob_id() != Some(cob::LSS_SLAVE_TO_MASTER)
+            || LssResponse::parse(frame.payload()) != LssResponse::IdentifyNonConfigured
+        {
+            return false;
+        }
+        self.seen = true;
+        true
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -980,5 +1081,58 @@ mod tests {
         s.handle_frame(&req(LssRequest::ConfigureNodeId { node_id: 8 }));
         assert_eq!(s.poll_transmit(), Some(confirm_11()));
         assert_eq!(s.node_id(), NodeId::new(7));
+    }
+
+    #[test]
+    fn unconfigured_probe_sends_on_its_period_and_reports_one_answer() {
+        let ms = Duration::from_millis;
+        let t0 = Instant::ZERO + ms(1000);
+        let mut p = UnconfiguredProbe::off();
+        assert_eq!(p.poll_request(t0 + ms(10_000)), None, "off sends nothing");
+        p.start(ms(200), t0);
+        assert_eq!(p.poll_timeout(), Some(t0 + ms(200)));
+        assert_eq!(p.poll_request(t0 + ms(199)), None);
+        let f = p.poll_request(t0 + ms(200)).unwrap();
+        assert_eq!(f.cob_id(), Some(0x7E5));
+        assert_eq!(f.payload(), &[0x4C, 0, 0, 0, 0, 0, 0, 0]);
+        // A late call: one request, the next one period after it (no burst).
+        assert!(p.poll_request(t0 + ms(1000)).is_some());
+        assert_eq!(p.poll_request(t0 + ms(1100)), None);
+        assert_eq!(p.poll_timeout(), Some(t0 + ms(1200)));
+        assert_eq!(p.sent(), 2);
+        // The answer of an unconfigured slave, from a real slave: reported once.
+        let mut s = LssSlave::new(LssAddress::from_parts([1, 2, 3, 4]), None, false);
+        s.set_chain_input(true);
+        s.handle_frame(&f);
+        let answer = s.poll_transmit().unwrap();
+        assert_eq!(answer.cob_id(), Some(0x7E4));
+        assert_eq!(answer.payload()[0], 0x50);
+        let other = CanFrame::new_standard(0x7E4, &[0x4F, 0, 0, 0, 0, 0, 0, 0]).unwrap();
+        assert!(!p.handle_frame(&other), "identify-slave answer is not 0x50");
+        assert!(p.handle_frame(&answer));
+        assert!(!p.handle_frame(&answer), "one report per start");
+        p.start(ms(200), t0);
+        assert!(p.handle_frame(&answer), "a new start reports again");
+        // A configured slave does not answer.
+        let mut c = LssSlave::new(LssAddress::from_parts([1, 2, 3, 5]), NodeId::new(4), false);
+        c.set_chain_input(true);
+        c.handle_frame(&f);
+        assert_eq!(c.poll_transmit(), None);
+        p.stop();
+        assert!(!p.handle_frame(&answer), "off ignores answers");
+        assert_eq!(p.poll_timeout(), None);
+    }
+
+    #[test]
+    fn unconfigured_probe_request_bits_match_the_wire() {
+        let mut p = UnconfiguredProbe::off();
+        p.start(Duration::from_millis(1), Instant::ZERO);
+        let f = p
+            .poll_request(Instant::ZERO + Duration::from_millis(1))
+            .unwrap();
+        assert_eq!(
+            crate::wire::bit_time::frame_bits(&f, true),
+            UnconfiguredProbe::REQUEST_BITS
+        );
     }
 }

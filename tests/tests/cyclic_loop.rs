@@ -322,7 +322,7 @@ fn bus_budget_per_cycle_on_assembly_i_at_500_hz_and_1_khz() {
         assert_eq!(r.budget.frames, 9);
         let frames = (r.stats.frames_sent + r.stats.frames_received) as f64 / r.cycles as f64;
         let bits = r.stats.bits as f64 / r.cycles as f64;
-        let worst = cycle_budget(6, layout, rate, 1_000_000, 0.01);
+        let worst = cycle_budget(6, layout, rate, 1_000_000, 0.01, 0.0);
         eprintln!(
             "assembly I @ {rate} Hz, {layout:?}: {frames:.3} frames/cycle, {bits:.1} bits/cycle = {:.1} µs = {:.1} % bus (budget worst case {} bits + {:.1} heartbeat = {:.1} %), TPDOs all in {} µs after SYNC, max |e| {:?} rad",
             bits,

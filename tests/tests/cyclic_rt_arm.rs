@@ -299,3 +299,80 @@ fn heartbeat_watch_names_a_module_that_vanishes_or_resets() {
         }
     }
 }
+
+/// The LSS probe of the running master: a module plugged in after commissioning boots without
+/// node-ID and sends nothing (no boot-up, no heartbeat) — only the probe (*identify
+/// non-configured remote slave*, one frame per probe period after a cycle's TPDOs) makes it
+/// answer, and the exchange then fails naming the change. Without the probe the same arm runs
+/// on, blind to it.
+#[test]
+fn lss_probe_notices_a_module_plugged_in_while_running() {
+    use modrob_canopen::bus::CanBus;
+    use modrob_canopen::cyclic::CyclicError;
+    use protocol::time::Duration;
+    for probe in [Some(Duration::from_millis(200)), None] {
+        let records = lwa4p("II");
+        let last = records.len() - 1;
+        let mut asm = SimBus(
+            SimAssembly::new(
+                &records,
+                AssemblyOptions {
+                    plant: Some(PlantConfig::nominal(&records)),
+                    ..AssemblyOptions::default()
+                },
+            )
+            .unwrap(),
+        );
+        // The last module is unplugged while the arm is commissioned.
+        asm.set_power(last, false);
+        let c = commission(&mut asm, &CommissionOptions::virtual_time()).unwrap();
+        assert_eq!(
+            c.modules.len(),
+            last,
+            "commissioned without the last module"
+        );
+        let opts = CyclicOptions {
+            lss_probe_period: probe,
+            ..CyclicOptions::virtual_time(500.0)
+        };
+        let mut m = configure(&mut asm, &c, &opts).unwrap();
+        let watched: Vec<(u8, u32)> = c.modules.iter().map(|x| (x.node_id, x.serial)).collect();
+        let now = asm.now();
+        m.watch_heartbeats(&watched, Duration::from_millis(300), now);
+        let mut s = m.sample_buffer();
+        let tau = vec![0.0; m.dof()];
+        // A second of running with every module configured: probes go out, nobody answers.
+        for _ in 0..500 {
+            m.cycle(&mut asm, &tau, &mut s).unwrap();
+        }
+        let probes = m.lss_probes();
+        match probe {
+            // One probe per 200 ms of the 1 s: 5 (the first one period after the watch).
+            Some(_) => assert!((4..=5).contains(&probes), "{probes} probes in 1 s"),
+            None => assert_eq!(probes, 0),
+        }
+        asm.set_power(last, true);
+        let t_on = asm.now();
+        let mut cycles = 0u32;
+        let outcome = loop {
+            cycles += 1;
+            if let Err(e) = m.cycle(&mut asm, &tau, &mut s) {
+                break Some(e);
+            }
+            if cycles >= 1000 {
+                break None;
+            }
+        };
+        let took = asm.now() - t_on;
+        eprintln!("probe {probe:?}: {outcome:?} after {took:?}, {cycles} cycles");
+        match (probe, outcome) {
+            (Some(_), Some(CyclicError::UnconfiguredModule { modules })) => {
+                assert_eq!(modules, last);
+                // Boot + at most one probe period + the answer.
+                assert!(took <= Duration::from_millis(600), "{took:?}");
+            }
+            (None, None) => {}
+            (p, o) => panic!("probe {p:?}: unexpected {o:?}"),
+        }
+    }
+}

@@ -4,8 +4,12 @@
 //!
 //! Per cycle: 1 SYNC (0 bytes), ⌈N/4⌉ torque group RPDOs (2 bytes per joint, `protocol::pdo`),
 //! N TPDOs (8 bytes position + velocity, or 4 bytes position only), and the host heartbeat
-//! (1 byte) amortized over its period. The architecture's bound counts the first three.
+//! (1 byte) amortized over its period, and the LSS probe for modules plugged in while the arm
+//! runs (*identify non-configured remote slave*, 8 bytes, [`protocol::lss::UnconfiguredProbe`])
+//! amortized over its period — an answer (8 bytes) only comes once, when a module was plugged in,
+//! and is not counted. The architecture's bound counts the first three.
 
+use protocol::lss::UnconfiguredProbe;
 use protocol::pdo::TorqueGroup;
 use protocol::wire::CanFrame;
 use protocol::wire::bit_time::frame_bits;
@@ -21,7 +25,9 @@ pub struct CycleBudget {
     pub bits: u32,
     /// Host heartbeat bits per cycle, amortized (fractional).
     pub heartbeat_bits: f64,
-    /// Bus load `(bits + heartbeat_bits) · rate / bitrate`.
+    /// LSS probe bits per cycle, amortized (fractional; 0 without a probe).
+    pub lss_probe_bits: f64,
+    /// Bus load `(bits + heartbeat_bits + lss_probe_bits) · rate / bitrate`.
     pub load: f64,
     /// Bus time of the cycle's frames, µs.
     pub bus_us: f64,
@@ -33,13 +39,15 @@ fn bits_of(len: usize) -> u32 {
 }
 
 /// The budget of `joints` joints with `tpdo` at `rate_hz` on `bitrate` bit/s, with a host
-/// heartbeat every `heartbeat_period_s` seconds (0 = none).
+/// heartbeat every `heartbeat_period_s` seconds and an LSS probe every `lss_probe_period_s`
+/// seconds (0 = none).
 pub fn cycle_budget(
     joints: usize,
     tpdo: TpdoLayout,
     rate_hz: f64,
     bitrate: u32,
     heartbeat_period_s: f64,
+    lss_probe_period_s: f64,
 ) -> CycleBudget {
     let mut frames = 1u32;
     let mut bits = bits_of(0);
@@ -57,23 +65,31 @@ pub fn cycle_budget(
     } else {
         0.0
     };
+    let lss_probe_bits = if lss_probe_period_s > 0.0 {
+        f64::from(UnconfiguredProbe::REQUEST_BITS) / (lss_probe_period_s * rate_hz)
+    } else {
+        0.0
+    };
     let bitrate_f = f64::from(bitrate.max(1));
     CycleBudget {
         frames,
         bits,
         heartbeat_bits,
-        load: (f64::from(bits) + heartbeat_bits) * rate_hz / bitrate_f,
+        lss_probe_bits,
+        load: (f64::from(bits) + heartbeat_bits + lss_probe_bits) * rate_hz / bitrate_f,
         bus_us: f64::from(bits) / bitrate_f * 1e6,
     }
 }
 
-/// The mapping the master uses: position + velocity if its load stays within `max_load`,
+/// The mapping the master uses (heartbeat and probe periods as in [`cycle_budget`]):
+/// position + velocity if its load stays within `max_load`,
 /// else position only if that fits, else `None`.
 pub fn choose_layout(
     joints: usize,
     rate_hz: f64,
     bitrate: u32,
     heartbeat_period_s: f64,
+    lss_probe_period_s: f64,
     max_load: f64,
 ) -> (Option<TpdoLayout>, CycleBudget) {
     let full = cycle_budget(
@@ -82,6 +98,7 @@ pub fn choose_layout(
         rate_hz,
         bitrate,
         heartbeat_period_s,
+        lss_probe_period_s,
     );
     if full.load <= max_load {
         return (Some(TpdoLayout::PositionVelocity), full);
@@ -92,6 +109,7 @@ pub fn choose_layout(
         rate_hz,
         bitrate,
         heartbeat_period_s,
+        lss_probe_period_s,
     );
     if compact.load <= max_load {
         (Some(TpdoLayout::PositionOnly), compact)
@@ -117,18 +135,33 @@ mod tests {
     #[test]
     fn six_joints_at_1khz_need_the_compact_tpdo() {
         // SYNC 55 + RPDO 8 B 135 + RPDO 4 B 95 + 6 × 135 = 1095 bits per ms > 1 Mbit/s.
-        let full = cycle_budget(6, TpdoLayout::PositionVelocity, 1000.0, 1_000_000, 0.0);
+        let full = cycle_budget(6, TpdoLayout::PositionVelocity, 1000.0, 1_000_000, 0.0, 0.0);
         assert_eq!((full.frames, full.bits), (9, 1095));
         // Compact: 55 + 135 + 95 + 6 × 95 = 855 bits → 85.5 %.
-        let (l, b) = choose_layout(6, 1000.0, 1_000_000, 0.0, 0.9);
+        let (l, b) = choose_layout(6, 1000.0, 1_000_000, 0.0, 0.0, 0.9);
         assert_eq!(l, Some(TpdoLayout::PositionOnly));
         assert_eq!(b.bits, 855);
         assert!((b.load - 0.855).abs() < 1e-12);
         // 500 Hz: the full TPDO fits (54.75 %).
-        let (l, b) = choose_layout(6, 500.0, 1_000_000, 0.0, 0.9);
+        let (l, b) = choose_layout(6, 500.0, 1_000_000, 0.0, 0.0, 0.9);
         assert_eq!(l, Some(TpdoLayout::PositionVelocity));
         assert!((b.load - 0.5475).abs() < 1e-12);
         // 2 kHz: nothing fits.
-        assert_eq!(choose_layout(6, 2000.0, 1_000_000, 0.0, 0.9).0, None);
+        assert_eq!(choose_layout(6, 2000.0, 1_000_000, 0.0, 0.0, 0.9).0, None);
+    }
+
+    #[test]
+    fn the_lss_probe_counts_one_8_byte_frame_per_probe_period() {
+        // 135 bits every 200 ms at 1 kHz: 135 / 200 = 0.675 bits per cycle, 0.0675 % load.
+        let quiet = cycle_budget(6, TpdoLayout::PositionOnly, 1000.0, 1_000_000, 0.0, 0.0);
+        let probed = cycle_budget(6, TpdoLayout::PositionOnly, 1000.0, 1_000_000, 0.0, 0.2);
+        assert!((probed.lss_probe_bits - 0.675).abs() < 1e-12);
+        assert!((probed.load - quiet.load - 0.000_675).abs() < 1e-12);
+        assert_eq!((probed.frames, probed.bits), (quiet.frames, quiet.bits));
+        // It is part of the layout choice: 6 joints at 1 kHz compact are 85.5 %; a probe every
+        // cycle (135 bits → 99 %) pushes them over a 90 % limit.
+        let (l, b) = choose_layout(6, 1000.0, 1_000_000, 0.0, 0.001, 0.9);
+        assert_eq!(l, None);
+        assert!((b.load - 0.99).abs() < 1e-12);
     }
 }

@@ -42,17 +42,19 @@ pub fn configure<B: CanBus + ?Sized>(
         return Err(CyclicError::NoJoints);
     }
     let hb_s = opts.host_heartbeat_period.as_secs_f64();
+    let probe_s = opts.lss_probe_period.map_or(0.0, |p| p.as_secs_f64());
     let (auto, auto_budget) = choose_layout(
         list.len(),
         opts.rate_hz,
         opts.bitrate,
         hb_s,
+        probe_s,
         opts.max_bus_load,
     );
     let (layout, budget) = match (opts.tpdo, auto) {
         (Some(l), _) => (
             l,
-            cycle_budget(list.len(), l, opts.rate_hz, opts.bitrate, hb_s),
+            cycle_budget(list.len(), l, opts.rate_hz, opts.bitrate, hb_s, probe_s),
         ),
         (None, Some(l)) => (l, auto_budget),
         (None, None) => {

@@ -49,6 +49,16 @@ pub enum CyclicError {
         /// The timeout, ms.
         timeout_ms: u64,
     },
+    /// A module without node-ID answered the running arm's LSS probe
+    /// ([`super::CyclicOptions::lss_probe_period`]): it was plugged in (or reset without a
+    /// stored node-ID) after commissioning and is silent until commissioned.
+    #[error(
+        "a module without node-ID answered the LSS probe (identify non-configured, cs 0x50 on 0x7E4): plugged in after commissioning {modules} modules"
+    )]
+    UnconfiguredModule {
+        /// Modules commissioned (watched) when it answered.
+        modules: usize,
+    },
     /// An option is out of range.
     #[error("cyclic options: `{field}` = {value}: {requirement}")]
     Options {

@@ -125,6 +125,15 @@ impl CyclicMaster {
             .filter_map(|&(n, s)| Some((NodeId::new(n)?, s)))
             .collect();
         self.machine.watch(&list, timeout, now);
+        if let Some(period) = self.opts.lss_probe_period {
+            self.machine.probe_unconfigured(period, now);
+        }
+    }
+
+    /// LSS probes sent since the last [`Self::watch_heartbeats`] (module docs, "Heartbeat
+    /// watch").
+    pub fn lss_probes(&self) -> u64 {
+        self.machine.lss_probes()
     }
 
     /// One control period on the master's own SYNC grid (module docs): sends `tau` (N·m, one
@@ -246,7 +255,9 @@ impl CyclicMaster {
                                 fault.get_or_insert(err);
                             } else if matches!(
                                 e,
-                                Event::HeartbeatLost { .. } | Event::NodeReset { .. }
+                                Event::HeartbeatLost { .. }
+                                    | Event::NodeReset { .. }
+                                    | Event::UnconfiguredModule
                             ) {
                                 self.pending.get_or_insert(err);
                             }
@@ -307,6 +318,9 @@ impl CyclicMaster {
                 serial,
                 silent_ms: timeout.as_millis() as u64,
                 timeout_ms: timeout.as_millis() as u64,
+            },
+            Event::UnconfiguredModule => CyclicError::UnconfiguredModule {
+                modules: self.machine.watched(),
             },
             Event::NodeReset { node, serial } => CyclicError::NodeReset {
                 node: node.get(),

@@ -96,7 +96,12 @@
 //! returned by the next cycle): a boot-up is [`CyclicError::NodeReset`], a joint whose
 //! heartbeat is not *operational* is [`CyclicError::NodeState`], a module silent for longer
 //! than the timeout is [`CyclicError::HeartbeatLost`] — the arm changed or broke; the caller
-//! stops it and re-commissions. Nothing is allocated per cycle: buffers are sized in
+//! stops it and re-commissions. A module plugged in after commissioning boots without
+//! node-ID and stays silent (no boot-up, no heartbeat); with
+//! [`CyclicOptions::lss_probe_period`] the watch also sends an LSS *identify non-configured
+//! remote slave* (cs 0x4C) once per probe period, right after a cycle's TPDOs are in (the bus
+//! is quiet until the next period's torque frames), and an answer (cs 0x50) is
+//! [`CyclicError::UnconfiguredModule`] — the same change, the same re-commissioning. Nothing is allocated per cycle: buffers are sized in
 //! [`configure`] ([`CyclicMaster::sample_buffer`]).
 
 pub mod budget;
@@ -146,6 +151,11 @@ pub struct CyclicOptions {
     /// Total time bound of the drive configuration ([`configure`]) per joint, bus clock;
     /// exceeding it is an error naming the joint's node being configured.
     pub configure_per_joint: Duration,
+    /// Period of the LSS probe for modules plugged in while the arm runs
+    /// ([`protocol::lss::UnconfiguredProbe`], started by [`CyclicMaster::watch_heartbeats`];
+    /// counted in the bus budget); `None`: no probe. An answer is
+    /// [`CyclicError::UnconfiguredModule`].
+    pub lss_probe_period: Option<Duration>,
     /// Stop request (SIGINT/SIGTERM): [`configure`]'s waits end once it is set; drives already
     /// enabled are disabled again (controlword 0, NMT pre-operational).
     pub stop: Option<crate::commission::StopFlag>,
@@ -171,6 +181,7 @@ impl CyclicOptions {
                 crc: true,
             },
             configure_per_joint: Duration::from_millis(200),
+            lss_probe_period: None,
             stop: None,
         }
     }

@@ -590,6 +590,7 @@ fn cyclic_label(e: &CyclicError) -> String {
         CyclicError::NodeReset { .. } => "node reset",
         CyclicError::NodeState { .. } => "node state",
         CyclicError::HeartbeatLost { .. } => "heartbeat lost",
+        CyclicError::UnconfiguredModule { .. } => "unconfigured module",
         CyclicError::Options { .. } => "options",
         CyclicError::NoJoints => "no joints",
         CyclicError::BusBudget { .. } => "bus budget",

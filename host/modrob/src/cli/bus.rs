@@ -182,6 +182,13 @@ pub struct CanArgs {
     /// heartbeat producer periods as commissioning set them).
     #[arg(long, value_parser = crate::cli::args::ms(1, 65_535))]
     pub heartbeat_timeout_ms: Option<u64>,
+    /// Period of the LSS probe for modules plugged in while the arm runs, ms (0: off): an
+    /// *identify non-configured remote slave* (CiA 305 cs 0x4C, one 8-byte frame, sent right
+    /// after a cycle's TPDOs, counted in the bus budget). A module plugged in boots without
+    /// node-ID and is otherwise silent; its answer stops the arm like a lost heartbeat
+    /// (`--recommission`: re-commissioned).
+    #[arg(long, default_value_t = 200, value_parser = crate::cli::args::ms(0, 60_000))]
+    pub lss_probe_ms: u64,
     /// A joint may miss this many TPDOs in a row; one more stops the arm (the module is gone or
     /// the bus broke).
     #[arg(long, default_value_t = 3, value_parser = crate::cli::args::int::<u32>(0, 10_000, "N", "TPDOs"))]
@@ -310,6 +317,8 @@ fn prepare<B: CanBus>(
     yopts.consumer_timeout = protocol::time::Duration::from_millis(can.consumer_timeout_ms);
     yopts.bitrate = can.bitrate;
     yopts.max_consecutive_misses = can.max_tpdo_misses;
+    yopts.lss_probe_period =
+        (can.lss_probe_ms > 0).then(|| protocol::time::Duration::from_millis(can.lss_probe_ms));
     yopts.stop = copts.stop;
     if let Some(ms) = can.bounds.phase_timeout_ms {
         yopts.configure_per_joint = protocol::time::Duration::from_millis(ms);

@@ -50,6 +50,7 @@ mod tests;
 use crate::cob::NodeId;
 use crate::emcy::Emcy;
 use crate::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
+use crate::lss::UnconfiguredProbe;
 use crate::nmt::{NmtCommand, NmtRequest, NmtState};
 use crate::pdo::TorqueGroup;
 use crate::profile;
@@ -285,6 +286,10 @@ pub enum Event {
         /// The state.
         state: NmtState,
     },
+    /// A module without node-ID answered the LSS probe ([`Cyclic::probe_unconfigured`]): one
+    /// was plugged in (or reset without a stored node-ID) after commissioning. Reported once per
+    /// probe start.
+    UnconfiguredModule,
     /// An emergency message (any node).
     Emcy {
         /// Node.
@@ -448,6 +453,8 @@ pub struct Cyclic<const N: usize> {
     /// Watched modules: (node, serial).
     watched: heapless::Vec<(NodeId, u32), N>,
     watch_timeout: Duration,
+    /// LSS probe for modules plugged in after commissioning (sent after a cycle's TPDOs).
+    probe: UnconfiguredProbe,
     cycle: CycleState,
     /// Next point of the SYNC grid.
     grid: Instant,
@@ -527,6 +534,7 @@ impl<const N: usize> Cyclic<N> {
             consumer: HeartbeatConsumer::new(),
             watched: heapless::Vec::new(),
             watch_timeout: Duration::ZERO,
+            probe: UnconfiguredProbe::off(),
             cycle: CycleState::Idle,
             grid: Instant::ZERO,
             cycle_sync: false,
@@ -714,6 +722,25 @@ impl<const N: usize> Cyclic<N> {
         }
     }
 
+    /// Probes for modules without node-ID every `period` from `now` on (zero: off) with an
+    /// LSS *identify non-configured remote slave* ([`UnconfiguredProbe`]); an answer is
+    /// [`Event::UnconfiguredModule`], once per call. The request goes out when a cycle closes
+    /// (its TPDOs are in, the bus is quiet until the next period's torque frames), so it never
+    /// delays SYNC or a TPDO; no cycles, no probes.
+    pub fn probe_unconfigured(&mut self, period: Duration, now: Instant) {
+        self.probe.start(period, now);
+    }
+
+    /// Modules whose heartbeats are watched ([`Self::watch`]).
+    pub fn watched(&self) -> usize {
+        self.watched.len()
+    }
+
+    /// LSS probes handed out since [`Self::probe_unconfigured`].
+    pub fn lss_probes(&self) -> u64 {
+        self.probe.sent()
+    }
+
     /// One control period: `tau` (N·m per joint) goes out at once, SYNC follows per `pace`,
     /// the TPDOs are collected; ends with [`Event::Sampled`]. Validates `tau` before queueing
     /// anything.
@@ -776,6 +803,13 @@ impl<const N: usize> Cyclic<N> {
                 self.consumer.handle_frame(now, frame);
                 self.consumer_events();
             }
+            crate::cob::LSS_SLAVE_TO_MASTER => {
+                // Only a configured, running arm probes; the probe reports once per start.
+                let answered = self.phase == Phase::Ready && self.probe.handle_frame(frame);
+                if answered {
+                    self.event(Event::UnconfiguredModule);
+                }
+            }
             0x081..=0x0FF => {
                 if let Some((node, emcy)) = Emcy::parse(frame) {
                     let joint = self.joint_of(node);
@@ -819,7 +853,7 @@ impl<const N: usize> Cyclic<N> {
         if let CycleState::Collecting { until, .. } = self.cycle
             && now >= until
         {
-            self.close_cycle();
+            self.close_cycle(now);
         }
         if let Phase::Program { deadline, .. } = self.phase {
             if now >= deadline {
@@ -984,14 +1018,17 @@ impl<const N: usize> Cyclic<N> {
         s.received = true;
         self.counters.max_collect = self.counters.max_collect.max(now - sync);
         if self.slots.iter().all(|s| s.received) {
-            self.close_cycle();
+            self.close_cycle(now);
         }
     }
 
-    fn close_cycle(&mut self) {
+    fn close_cycle(&mut self, now: Instant) {
         let CycleState::Collecting { sync, .. } = self.cycle else {
             return;
         };
+        if let Some(f) = self.probe.poll_request(now) {
+            self.push(f);
+        }
         self.cycle = CycleState::Idle;
         self.grid = sync + self.cfg.period;
         self.counters.cycles += 1;

@@ -207,6 +207,8 @@ pub fn run(a: BenchLoopArgs) -> anyhow::Result<ExitCode> {
                 consumer_timeout_ms: 50,
                 heartbeat_timeout_ms: None,
                 max_tpdo_misses: 3,
+                // As `modrob bus` runs by default: the bench measures the loop with its probe.
+                lss_probe_ms: 200,
                 recommission: false,
                 script: None,
                 command_deadline_ms: 10,
