@@ -51,7 +51,7 @@ fn the_example_round_trips_through_check() {
     let all = modrob(&["config", "check", "-"], Some(&uncommented));
     assert!(all.status.success(), "{}\n{uncommented}", text(&all.stderr));
     let out = text(&all.stdout);
-    assert!(out.contains("(36 of 36 keys set)"), "{out}");
+    assert!(out.contains("(40 of 40 keys set)"), "{out}");
     assert!(!out.contains("# default"), "{out}");
 }
 
@@ -130,4 +130,63 @@ fn an_inherited_journal_stream_that_is_not_stderr_is_ignored() {
     let err = text(&o.stderr);
     assert!(err.contains("commissioning: phase done"), "{err}");
     assert!(!err.lines().any(|l| l.starts_with("<6>")), "{err}");
+}
+
+/// Paths in the file resolve from the file's directory, not the working directory: a `bus`
+/// run started elsewhere finds the `sim:` address's FILE and `bus.known` next to the file, and
+/// `config check` prints them resolved.
+#[test]
+fn paths_in_the_file_resolve_from_its_directory() {
+    let dir = std::env::temp_dir().join(format!("modrob-config-dir-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let etc = dir.join("etc");
+    let elsewhere = dir.join("elsewhere");
+    std::fs::create_dir_all(&etc).unwrap();
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    std::fs::write(etc.join("modules.toml"), modrob_records::BUNDLED_LWA4P_TOML).unwrap();
+    let arm = format!("cfgdir{}", std::process::id());
+    let f = etc.join("arm.toml");
+    std::fs::write(
+        &f,
+        format!(
+            "[arm]\nname = \"{arm}\"\n[bus]\naddress = \"sim:modules.toml#I\"\nknown = \"modules.toml#I\"\n\
+             rate_hz = 250\n[recording]\nfile = \"runs/lab.mcap\"\n"
+        ),
+    )
+    .unwrap();
+    let check = Command::new(env!("CARGO_BIN_EXE_modrob"))
+        .args(["config", "check"])
+        .arg(&f)
+        .current_dir(&elsewhere)
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "{}", text(&check.stderr));
+    let out = text(&check.stdout);
+    let e = etc.display();
+    for line in [
+        format!("address = \"sim:{e}/modules.toml#I\""),
+        format!("known = \"{e}/modules.toml#I\""),
+        format!("file = \"{e}/runs/lab.mcap\""),
+    ] {
+        assert!(out.contains(&line), "{line} not in {out}");
+    }
+    // The bus run without the recording (its own test elsewhere).
+    let g = etc.join("bus.toml");
+    let text_of = std::fs::read_to_string(&f).unwrap();
+    std::fs::write(&g, text_of.split("[recording]").next().unwrap()).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_modrob"))
+        .args(["bus", "--config"])
+        .arg(&g)
+        .args(["--duration", "0.2"])
+        .current_dir(&elsewhere)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    assert!(
+        out.lines()
+            .any(|l| l.contains("\"commissioned\"") && l.contains("\"modules\":9")),
+        "{out}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

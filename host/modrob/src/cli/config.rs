@@ -15,6 +15,13 @@
 //! Unknown keys and sections, and values of the wrong type, are refused by the TOML reader
 //! (`#[serde(deny_unknown_fields)]`) with the same file:line:column prefix. Defaults are the
 //! flags' defaults (one source: the clap definitions), which `config example` prints.
+//!
+//! **Paths in the file are relative to the file's directory**, not to the working directory
+//! ([`resolve_path`]): `bus.known`'s FILE, `recording.file`, and the FILE of a `sim:FILE#A` /
+//! `sim-plant:FILE#A` `bus.address` — so `/etc/modrob/lab1.toml` with `known =
+//! "modules.toml#I"` means `/etc/modrob/modules.toml` whatever the service's working directory.
+//! Absolute paths stay as they are; a file read from standard input (`-`) resolves from the
+//! working directory. `config check` prints the resolved paths.
 
 use std::ffi::OsString;
 use std::fmt::Write as _;
@@ -175,11 +182,39 @@ pub const BINDINGS: &[Binding] = &[
         doc: "TPDOs a joint may miss in a row; one more stops the arm",
     },
     Binding {
+        key: "bus.lss_probe_ms",
+        ty: Ty::Int,
+        flags: &[(B, "lss_probe_ms")],
+        example: "",
+        doc: "LSS probe for modules plugged in while the arm runs (identify non-configured), every N ms; 0: off",
+    },
+    Binding {
         key: "bus.seed",
         ty: Ty::Int,
         flags: &[(B, "seed")],
         example: "",
         doc: "seed of the in-process simulated bus (sim: only)",
+    },
+    Binding {
+        key: "bus.rt",
+        ty: Ty::Bool,
+        flags: &[(B, "rt")],
+        example: "",
+        doc: "bus process: SCHED_FIFO, mlockall and (with bus.cpu) CPU pinning; each one not permitted is reported and skipped",
+    },
+    Binding {
+        key: "bus.rt_priority",
+        ty: Ty::Int,
+        flags: &[(B, "rt_priority")],
+        example: "",
+        doc: "bus process: SCHED_FIFO priority with bus.rt (1..=99)",
+    },
+    Binding {
+        key: "bus.cpu",
+        ty: Ty::Int,
+        flags: &[(B, "cpu")],
+        example: "2",
+        doc: "bus process: pin the real-time thread to this CPU (with bus.rt)",
     },
     Binding {
         key: "bus.recommission",
@@ -400,7 +435,8 @@ section!(
     BusSection, "bus" {
     address: String, bitrate: u64, rate_hz: u64, max_missed: u64, watchdog_ms: u64,
     busy_wait: bool, auto_enable: bool, expect: u64, known: String, collect_us: u64,
-    max_tpdo_misses: u64, seed: u64, recommission: bool,
+    max_tpdo_misses: u64, lss_probe_ms: u64, seed: u64, rt: bool, rt_priority: u64, cpu: u64,
+    recommission: bool,
 });
 section!(
     /// `[timeouts]`, ms.
@@ -557,7 +593,60 @@ pub fn load(path: &Path) -> anyhow::Result<ArmConfig> {
     parse(path, &text)
 }
 
-/// Checks `text` as read from `path` (see [`load`]).
+/// Keys whose value holds a path, and how: `Path` the whole value, `FileHash` the part before
+/// the last `#` (`FILE.toml#ASSEMBLY`), `Address` the FILE of `sim:` / `sim-plant:` addresses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum PathIn {
+    Path,
+    FileHash,
+    Address,
+}
+
+/// The keys whose values hold paths ([`resolve_path`]).
+const PATH_KEYS: &[(&str, PathIn)] = &[
+    ("bus.known", PathIn::FileHash),
+    ("bus.address", PathIn::Address),
+    ("recording.file", PathIn::Path),
+];
+
+/// `value` of `key` with a relative path in it made relative to `base` (the configuration
+/// file's directory); other keys, absolute paths, an empty FILE (`sim:#I`: the bundled file),
+/// the bundled file's name and non-`sim` addresses unchanged.
+pub fn resolve_path(key: &str, value: &str, base: &Path) -> String {
+    let Some((_, how)) = PATH_KEYS.iter().find(|(k, _)| *k == key) else {
+        return value.to_string();
+    };
+    let join = |file: &str| -> String {
+        if file.is_empty()
+            || Path::new(file).is_absolute()
+            || modrob_records::is_bundled(Path::new(file))
+        {
+            file.to_string()
+        } else {
+            base.join(file).to_string_lossy().into_owned()
+        }
+    };
+    match how {
+        PathIn::Path => join(value),
+        PathIn::FileHash => match value.rsplit_once('#') {
+            Some((file, asm)) => format!("{}#{asm}", join(file)),
+            None => join(value),
+        },
+        PathIn::Address => {
+            for scheme in ["sim-plant:", "sim:"] {
+                if let Some(rest) = value.strip_prefix(scheme)
+                    && let Some((file, asm)) = rest.rsplit_once('#')
+                {
+                    return format!("{scheme}{}#{asm}", join(file));
+                }
+            }
+            value.to_string()
+        }
+    }
+}
+
+/// Checks `text` as read from `path` (see [`load`]); relative paths in it are resolved from
+/// `path`'s directory (module docs).
 pub fn parse(path: &Path, text: &str) -> anyhow::Result<ArmConfig> {
     let shown = path.display();
     let file: ArmFile = toml::from_str(text).map_err(|e| {
@@ -574,6 +663,11 @@ pub fn parse(path: &Path, text: &str) -> anyhow::Result<ArmConfig> {
     file.foxglove.collect(&mut entries);
     file.ros2.collect(&mut entries);
     let cmd = crate::cli::Cli::command();
+    // The file's directory (`-`, or a bare file name: the working directory, as given).
+    let base = match path.parent() {
+        Some(d) if path != Path::new("-") => d.to_path_buf(),
+        _ => PathBuf::new(),
+    };
     let mut values = Vec::new();
     for b in BINDINGS {
         let Some((key, value, span)) = entries.iter().find(|(k, _, _)| *k == b.key) else {
@@ -602,7 +696,7 @@ pub fn parse(path: &Path, text: &str) -> anyhow::Result<ArmConfig> {
                 bail!("{}: {first}", at());
             }
         }
-        values.push((b.key, value.clone()));
+        values.push((b.key, resolve_path(b.key, value, &base)));
     }
     Ok(ArmConfig {
         path: path.to_path_buf(),
@@ -785,6 +879,44 @@ mod tests {
 
     fn p(text: &str) -> anyhow::Result<ArmConfig> {
         parse(Path::new("arm.toml"), text)
+    }
+
+    #[test]
+    fn relative_paths_resolve_from_the_files_directory() {
+        let base = Path::new("/etc/modrob");
+        let r = |k, v| resolve_path(k, v, base);
+        assert_eq!(r("bus.known", "m.toml#I"), "/etc/modrob/m.toml#I");
+        assert_eq!(r("bus.known", "../m.toml"), "/etc/modrob/../m.toml");
+        assert_eq!(r("bus.known", "/srv/m.toml#I"), "/srv/m.toml#I");
+        assert_eq!(
+            r("recording.file", "runs/a.mcap"),
+            "/etc/modrob/runs/a.mcap"
+        );
+        assert_eq!(
+            r("bus.address", "sim:m.toml#II"),
+            "sim:/etc/modrob/m.toml#II"
+        );
+        assert_eq!(
+            r("bus.address", "sim-plant:d/m.toml#I"),
+            "sim-plant:/etc/modrob/d/m.toml#I"
+        );
+        // The bundled file, CAN addresses and other keys stay as written.
+        assert_eq!(r("bus.address", "sim:#I"), "sim:#I");
+        assert_eq!(r("bus.address", "socketcan:can0"), "socketcan:can0");
+        assert_eq!(
+            r("bus.address", "socketcand:127.0.0.1:29536/can0"),
+            "socketcand:127.0.0.1:29536/can0"
+        );
+        assert_eq!(r("arm.name", "x/y"), "x/y");
+        let bundled = format!("{}#I", modrob_records::BUNDLED_LWA4P_NAME);
+        assert_eq!(r("bus.known", &bundled), bundled);
+        // Through parse: a file in /etc/modrob; standard input resolves from the working
+        // directory.
+        let text = "[bus]\nknown = \"m.toml#I\"\n";
+        let c = parse(Path::new("/etc/modrob/arm.toml"), text).unwrap();
+        assert_eq!(c.get("bus.known"), Some("/etc/modrob/m.toml#I"));
+        let c = parse(Path::new("-"), text).unwrap();
+        assert_eq!(c.get("bus.known"), Some("m.toml#I"));
     }
 
     #[test]
