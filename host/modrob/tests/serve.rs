@@ -1,5 +1,6 @@
 //! `modrob serve --config arm.toml` as a user (and systemd) runs it: the simulated arm served
-//! over socketcand by `modrob sim --script` (module 8 of assembly I pulled and plugged back), a
+//! over socketcand by `modrob sim --script` (module 8 of assembly I pulled and plugged back: two
+//! re-commissionings, the second found by the bus cycle's LSS probe), a
 //! fake systemd notification socket bound by the test, the journal format on stderr, SIGHUP with
 //! a live change and with a refused one, SIGTERM, and nothing left behind.
 
@@ -153,7 +154,7 @@ fn observe(port: u16, stop: Arc<AtomicBool>) -> Seen {
 fn config(arm: &str, port: u16, extra: &str) -> String {
     format!(
         "[arm]\nname = \"{arm}\"\n\n[bus]\naddress = \"socketcand:127.0.0.1:{port}/can0\"\nknown = \"{}#I\"\nmax_tpdo_misses = 100\n{extra}\n\
-         [timeouts]\nhost_heartbeat_ms = 1000\nstall_ms = 3000\nconnect_ms = 30000\n\n[controller]\nkind = \"id\"\n",
+         [timeouts]\nhost_heartbeat_ms = 5000\nheartbeat_ms = 3000\nstall_ms = 3000\nconnect_ms = 30000\n\n[controller]\nkind = \"id\"\n",
         modules()
     )
 }
@@ -215,7 +216,7 @@ fn serve_commissions_recommissions_reloads_and_stops_the_arm() {
         "--duration",
         "300",
         "--command-deadline-ms",
-        "1000",
+        "5000",
         "--script",
         "25:off:8,29:on:8",
     ]);
@@ -258,12 +259,19 @@ fn serve_commissions_recommissions_reloads_and_stops_the_arm() {
     let re = log.wait("the arm changed: re-commissioning", Duration::from_secs(60));
     assert!(re.contains("node 9 (serial 1009): no heartbeat"), "{re}");
     log.wait("commissioned: 8 modules", Duration::from_secs(60));
-    // The re-plug: the module boots without node-ID and stays silent, so the running cycle does
-    // not see it; a SIGHUP with a changed bus key while the arm is not enabled restarts the bus
-    // process, whose commissioning finds it.
+    // The re-plug: the module boots without node-ID and sends nothing, but answers the running
+    // cycle's LSS probe (identify non-configured): a second re-commissioning, no SIGHUP.
     sim.wait_line(Duration::from_secs(60), |l| {
         l.contains("module 8 plugged in")
     });
+    let re2 = log.wait("the arm changed: re-commissioning", Duration::from_secs(30));
+    assert!(
+        re2.contains("a module without node-ID answered the LSS probe"),
+        "{re2}"
+    );
+    log.wait("commissioned: 9 modules, 6 joints", Duration::from_secs(60));
+    // A SIGHUP with a changed bus key while the arm is not enabled restarts the bus process
+    // (a re-commissioning of its own).
     std::fs::write(&cfg, config(&arm, port, "rate_hz = 250\nmax_missed = 500")).unwrap();
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(serve.id() as i32, libc::SIGHUP) };
@@ -331,6 +339,40 @@ fn serve_commissions_recommissions_reloads_and_stops_the_arm() {
         "watchdog every 200 ms: {w0} then {w1} a second later"
     );
     assert!(serve.try_wait().unwrap().is_none(), "serve still running");
+
+    // A stuck bus process withholds the watchdog: SIGSTOP it — the pings stop and the stall is
+    // logged — then SIGCONT, and they resume. (The module and bus timeouts of this test's
+    // configuration outlast the stop.)
+    // SAFETY: kill(2) on the bus process serve started for this test.
+    unsafe { libc::kill(bus_pid2 as i32, libc::SIGSTOP) };
+    let t_stop = Instant::now();
+    let withheld = log.wait(
+        "serve: watchdog withheld: the bus cycle has not advanced",
+        Duration::from_secs(5),
+    );
+    let noticed = t_stop.elapsed();
+    assert!(withheld.contains(&format!("pid {bus_pid2}")), "{withheld}");
+    let w_a = notified(&got, "WATCHDOG=1");
+    std::thread::sleep(Duration::from_millis(600));
+    let w_b = notified(&got, "WATCHDOG=1");
+    assert_eq!(
+        w_a, w_b,
+        "WATCHDOG=1 sent while the bus process was stopped"
+    );
+    // SAFETY: as above.
+    unsafe { libc::kill(bus_pid2 as i32, libc::SIGCONT) };
+    log.wait(
+        "serve: watchdog: the bus cycle progresses again",
+        Duration::from_secs(5),
+    );
+    eprintln!("serve: a stopped bus process withheld the watchdog after {noticed:?}");
+    let w_c = notified(&got, "WATCHDOG=1");
+    std::thread::sleep(Duration::from_millis(1000));
+    let w_d = notified(&got, "WATCHDOG=1");
+    assert!(
+        w_d >= w_c + 3,
+        "watchdog resumed: {w_c} then {w_d} a second later"
+    );
 
     // SIGTERM: the arm to rest, exit within 1 s.
     let t_term = Instant::now();

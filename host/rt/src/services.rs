@@ -496,6 +496,36 @@ impl ViewPorts {
     }
 }
 
+/// A supervisor's view of the status service (`modrob serve`'s watchdog): its own node and a
+/// status subscriber with buffer 1, history 1 and safe overflow — it never holds up the bus
+/// cycle, however late it reads.
+pub struct StatusObserver {
+    // Field order = drop order: the port before its node.
+    status: Sub<ArmStatus>,
+    _node: Node<ipc::Service>,
+}
+
+impl StatusObserver {
+    /// Creates node `node_name` and subscribes to `arm`'s status (opening or creating the
+    /// service).
+    pub fn open(node_name: &str, arm: &str) -> anyhow::Result<StatusObserver> {
+        let (node, _) = create_node(node_name)?;
+        let f = pubsub(&node, &service_name(arm, "status"), 1)?;
+        Ok(StatusObserver {
+            status: subscriber(&f, "status", 1)?,
+            _node: node,
+        })
+    }
+
+    /// The next status received, if any (a receive error counts as none).
+    pub fn receive(&self) -> Option<ArmStatus> {
+        match self.status.receive() {
+            Ok(Some(s)) => Some(*s),
+            _ => None,
+        }
+    }
+}
+
 /// Node name of the ROS 2 bridge of `arm`.
 pub fn bridge_node_name(arm: &str) -> String {
     format!("modrob-ros2-{arm}")

@@ -16,7 +16,11 @@
 //!
 //! **systemd.** `READY=1` once the arm is commissioned; `STATUS=` on every change (commissioned,
 //! re-commissioning, enabled, safe stop, stopping); `WATCHDOG=1` every half `WATCHDOG_USEC`
-//! while the bus process lives; `STOPPING=1` on SIGTERM.
+//! while the arm's bus cycle progresses ([`progress`]: the bus process is alive and the cycle
+//! counter of the status it publishes advanced within that interval — or, while the arm is
+//! being commissioned, the process is alive and not stopped, for at most 120 s); a stuck bus
+//! process (stopped, hung) withholds the pings — logged once as a warning, and again when it
+//! progresses — so systemd's `WatchdogSec=` restarts the service; `STOPPING=1` on SIGTERM.
 //!
 //! **Signals.** SIGTERM (or SIGINT): the bus process is told to stop — it brings the arm to rest
 //! (zero torque, CiA 402 quick stop then disable voltage, NMT pre-operational) and removes its
@@ -30,6 +34,7 @@
 
 mod child;
 mod notify;
+pub mod progress;
 
 use std::ffi::OsString;
 use std::net::SocketAddr;
@@ -44,6 +49,7 @@ use tracing::{error, info, warn};
 use crate::cli::config::{self, ArmConfig};
 use child::Child;
 use notify::Notifier;
+use progress::{CycleProgress, Verdict};
 
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
@@ -83,6 +89,8 @@ const HOSTED: &[&str] = &["recording.file", "foxglove.listen"];
 const STOP_BUDGET: Duration = Duration::from_millis(900);
 /// Supervisor tick.
 const TICK: Duration = Duration::from_millis(10);
+/// How often the bus cycle's progress is checked without a systemd watchdog.
+const NO_WATCHDOG_CHECK: Duration = Duration::from_millis(500);
 /// Wait before restarting a bridge that exited.
 const BRIDGE_RESTART: Duration = Duration::from_secs(1);
 
@@ -207,8 +215,9 @@ struct ArmView {
 }
 
 impl ArmView {
-    /// Logs one stdout line of the bus process and follows the arm's state.
-    fn on_bus_line(&mut self, line: &str, n: &Notifier) {
+    /// Logs one stdout line of the bus process, follows the arm's state and tells `progress`
+    /// when the arm is (re-)commissioned.
+    fn on_bus_line(&mut self, line: &str, n: &Notifier, progress: &mut CycleProgress) {
         let v: serde_json::Value = match serde_json::from_str(line) {
             Ok(v) => v,
             Err(_) => {
@@ -226,6 +235,7 @@ impl ArmView {
         match event {
             "commissioned" => {
                 self.enabled = false;
+                progress.commissioned(Instant::now());
                 let status = format!(
                     "commissioned: {} modules, {} joints, {} ms bus time",
                     v["modules"], v["joints"], v["bus_ms"]
@@ -240,6 +250,7 @@ impl ArmView {
             }
             "re-commissioning" => {
                 self.enabled = false;
+                progress.commissioning(Instant::now());
                 warn!(
                     "serve: the arm changed: re-commissioning (cause: {}; arm stopped: {})",
                     v["cause"].as_str().unwrap_or("?"),
@@ -275,14 +286,19 @@ pub fn run(a: ServeArgs, verbose: u8) -> anyhow::Result<ExitCode> {
         std::process::id()
     );
     n.status("commissioning");
+    let wd = n.watchdog_interval();
+    // The cycle must have advanced within one ping interval (systemd: half WatchdogSec).
+    let check_every = wd.unwrap_or(NO_WATCHDOG_CHECK);
+    let mut progress = CycleProgress::open(&p.arm, check_every, rate_of(&cfg))?;
     let mut bus = Child::spawn("bus", p.bus.clone())?;
     info!("serve: bus process pid {} started", bus.pid());
+    progress.commissioning(Instant::now());
     let mut hosted = Hosted::default();
     hosted.apply(&p);
     let mut ros2: Option<Child> = None;
     let mut ros2_due = Instant::now();
     let mut arm = ArmView::default();
-    let wd = n.watchdog_interval();
+    let mut withheld = false;
     if let Some(iv) = wd {
         info!(
             "serve: systemd watchdog: WATCHDOG=1 every {} ms",
@@ -292,7 +308,7 @@ pub fn run(a: ServeArgs, verbose: u8) -> anyhow::Result<ExitCode> {
     let mut next_wd = Instant::now();
     loop {
         for line in bus.drain() {
-            arm.on_bus_line(&line, &n);
+            arm.on_bus_line(&line, &n, &mut progress);
         }
         if let Some(r) = ros2.as_mut() {
             for line in r.drain() {
@@ -300,7 +316,7 @@ pub fn run(a: ServeArgs, verbose: u8) -> anyhow::Result<ExitCode> {
             }
         }
         if TERM.load(Ordering::Relaxed) {
-            let clean = stop(&n, &mut bus, ros2.as_mut(), &mut arm);
+            let clean = stop(&n, &mut bus, ros2.as_mut(), &mut arm, &mut progress);
             drop(ros2);
             hosted.view = None;
             hosted.stop_recording();
@@ -334,15 +350,17 @@ pub fn run(a: ServeArgs, verbose: u8) -> anyhow::Result<ExitCode> {
                             );
                         }
                         for line in bus.drain() {
-                            arm.on_bus_line(&line, &n);
+                            arm.on_bus_line(&line, &n, &mut progress);
                         }
                         bus.kill();
                         if let Some(mut r) = ros2.take() {
                             r.terminate();
                             let _ = r.wait_until(Instant::now() + STOP_BUDGET);
                         }
+                        progress = CycleProgress::open(&np.arm, check_every, rate_of(&c))?;
                         bus = Child::spawn("bus", np.bus.clone())?;
                         info!("serve: bus process pid {} started", bus.pid());
+                        progress.commissioning(Instant::now());
                         arm.enabled = false;
                         arm.summary = false;
                     } else if np.ros2 != p.ros2 {
@@ -369,7 +387,7 @@ pub fn run(a: ServeArgs, verbose: u8) -> anyhow::Result<ExitCode> {
         }
         if let Some(st) = bus.exited() {
             for line in bus.drain() {
-                arm.on_bus_line(&line, &n);
+                arm.on_bus_line(&line, &n, &mut progress);
             }
             error!("serve: the bus process exited on its own ({st}); stopping the service");
             n.notify(&format!("STOPPING=1\nSTATUS=bus process exited ({st})"));
@@ -405,14 +423,43 @@ pub fn run(a: ServeArgs, verbose: u8) -> anyhow::Result<ExitCode> {
             }
             ros2_due = Instant::now() + BRIDGE_RESTART;
         }
-        if let Some(iv) = wd
-            && Instant::now() >= next_wd
-        {
-            n.notify("WATCHDOG=1");
-            next_wd = Instant::now() + iv;
+        if Instant::now() >= next_wd {
+            match progress.check(Instant::now(), bus.pid()) {
+                Verdict::Healthy => {
+                    if withheld {
+                        info!("serve: watchdog: the bus cycle progresses again");
+                        withheld = false;
+                    }
+                    if wd.is_some() {
+                        n.notify("WATCHDOG=1");
+                    }
+                }
+                Verdict::Stuck(why) => {
+                    if !withheld {
+                        warn!(
+                            "serve: watchdog withheld: {why}{}",
+                            if wd.is_some() {
+                                " (systemd restarts the service at WatchdogSec)"
+                            } else {
+                                ""
+                            }
+                        );
+                        n.status(&format!("stuck: {why}"));
+                        withheld = true;
+                    }
+                }
+            }
+            next_wd = Instant::now() + check_every;
         }
         std::thread::sleep(TICK);
     }
+}
+
+/// The bus cycle rate the file sets (Hz; the flag's default 1000 when silent).
+fn rate_of(cfg: &ArmConfig) -> u32 {
+    cfg.get("bus.rate_hz")
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(1000)
 }
 
 /// The new file and plan on SIGHUP, or why it is refused.
@@ -445,7 +492,13 @@ fn reload(
 
 /// SIGTERM: stops the children within [`STOP_BUDGET`]; `true` when the bus process brought
 /// the arm to rest and exited cleanly.
-fn stop(n: &Notifier, bus: &mut Child, ros2: Option<&mut Child>, arm: &mut ArmView) -> bool {
+fn stop(
+    n: &Notifier,
+    bus: &mut Child,
+    ros2: Option<&mut Child>,
+    arm: &mut ArmView,
+    progress: &mut CycleProgress,
+) -> bool {
     let t0 = Instant::now();
     n.notify("STOPPING=1\nSTATUS=stopping: bringing the arm to rest");
     info!("serve: SIGTERM: stopping the bus process (the arm is brought to rest)");
@@ -457,7 +510,7 @@ fn stop(n: &Notifier, bus: &mut Child, ros2: Option<&mut Child>, arm: &mut ArmVi
     }
     let status = bus.wait_until(deadline);
     for line in bus.drain() {
-        arm.on_bus_line(&line, n);
+        arm.on_bus_line(&line, n, progress);
     }
     if let Some(r) = ros2 {
         if r.wait_until(deadline).is_none() {
