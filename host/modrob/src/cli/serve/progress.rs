@@ -131,8 +131,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn own_process_state_is_running() {
-        assert_eq!(process_state(std::process::id()), Some('R'));
+    fn a_stopped_process_reads_as_stopped() {
+        let mut child = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .unwrap();
+        let pid = child.id();
+        assert!(matches!(process_state(pid), Some('R' | 'S')));
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+        let end = Instant::now() + Duration::from_secs(5);
+        while process_state(pid) != Some('T') && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(process_state(pid), Some('T'));
+        let _ = child.kill();
+        let _ = child.wait();
         assert_eq!(process_state(u32::MAX), None);
     }
 }
