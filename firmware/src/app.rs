@@ -353,6 +353,10 @@ where
         };
         let max_torque = od::limit_permille(f64::from(torque_limit), f64::from(rated_torque));
         let dict = Dict {
+            profile: od::DeviceProfile::of(rec.map(ModuleRecord::kind)),
+            node: None,
+            sync_cob: od::SYNC_COB_ID_VALUE,
+            emcy_valid: true,
             store,
             record: record_buf,
             record_len: len,
@@ -534,12 +538,19 @@ where
 
     fn emcy(&mut self, error_code: u16, reg_bits: u8, vendor0: u8) {
         self.dict.error_register |= reg_bits | emcy::register::GENERIC;
-        if let Some(n) = self.node {
-            let e = Emcy {
-                error_code,
-                error_register: self.dict.error_register,
-                vendor: [vendor0, 0, 0, 0, 0],
-            };
+        let e = Emcy {
+            error_code,
+            error_register: self.dict.error_register,
+            vendor: [vendor0, 0, 0, 0, 0],
+        };
+        self.send_emcy(e);
+    }
+
+    /// Queue an EMCY — unless there is no node-ID yet or 0x1014 marks the EMCY not valid.
+    fn send_emcy(&mut self, e: Emcy) {
+        if let Some(n) = self.node
+            && self.dict.emcy_valid
+        {
             let f = e.to_frame(n);
             self.queue(f);
         }

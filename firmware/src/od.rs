@@ -6,7 +6,7 @@
 //! drive's ([`crate::drive::Cia402`]); the CiA 302-3 program objects are in [`program`].
 
 use protocol::cia402::ModeOfOperation;
-use protocol::cob::NodeId;
+use protocol::cob::{self, NodeId};
 use protocol::nmt::NmtState;
 use protocol::od::{self as pod, AbortCode, ObjectDictionary};
 use protocol::pdo::{MappingEntry, PdoMapping};
@@ -43,6 +43,15 @@ pub(crate) enum Change {
 
 /// The object dictionary's data: what every object of [`OBJECTS`] reads and writes.
 pub(crate) struct Dict<F: NorFlash> {
+    /// The device profile the module claims (from its record's kind at boot): which table it
+    /// serves and its device type.
+    pub(crate) profile: DeviceProfile,
+    /// The node-ID (`None` before LSS gave one): 0x1014 is 0x80 + node-ID.
+    pub(crate) node: Option<NodeId>,
+    /// 0x1005 as last written (bit 31 is "don't care" for a SYNC consumer and reads back).
+    pub(crate) sync_cob: u32,
+    /// 0x1014 bit 31 clear: EMCYs are sent.
+    pub(crate) emcy_valid: bool,
     pub(crate) store: Option<RecordStore<F>>,
     pub(crate) record: [u8; MAX_ENCODED_LEN],
     pub(crate) record_len: usize,
@@ -110,6 +119,26 @@ fn le_value(b: &[u8]) -> u32 {
 }
 
 impl<F: NorFlash> Dict<F> {
+    /// The object table the SDO server checks every access against.
+    pub(crate) fn objects(&self) -> &'static [pod::ObjectInfo] {
+        self.profile.objects()
+    }
+
+    /// The EMCY CAN-ID, 0x80 + node-ID (the SDO server that reads it runs only with a node-ID).
+    fn emcy_id(&self) -> u32 {
+        self.node.map_or(0, |n| u32::from(cob::emcy(n)))
+    }
+
+    /// 0x1014: 0x80 + node-ID, bit 31 set while the EMCY is not valid.
+    fn emcy_cob(&self) -> u32 {
+        let id = self.emcy_id();
+        if self.emcy_valid {
+            id
+        } else {
+            id | EMCY_NOT_VALID
+        }
+    }
+
     /// Bytes of a readable value; `scratch` holds scalars.
     fn bytes<'a>(
         &'a self,
@@ -117,7 +146,7 @@ impl<F: NorFlash> Dict<F> {
         sub: u8,
         scratch: &'a mut [u8; 4],
     ) -> Result<&'a [u8], AbortCode> {
-        let info = pod::find(OBJECTS, index, sub)?;
+        let info = pod::find(self.objects(), index, sub)?;
         if !info.access.readable() {
             return Err(AbortCode::WriteOnly);
         }
@@ -129,7 +158,10 @@ impl<F: NorFlash> Dict<F> {
                 }
                 return Ok(&self.record[..self.record_len]);
             }
-            (DEVICE_TYPE, 0) => DEVICE_TYPE_VALUE,
+            (DEVICE_TYPE, 0) => self.profile.device_type(),
+            (SYNC_COB_ID, 0) => self.sync_cob,
+            (EMCY_COB_ID, 0) => self.emcy_cob(),
+            (SUPPORTED_DRIVE_MODES, 0) => SUPPORTED_DRIVE_MODES_VALUE,
             (ERROR_REGISTER, 0) => u32::from(self.error_register),
             (STORE, 0) | (CONSUMER_HEARTBEAT, 0) => 1,
             (STORE, 1) => 1, // saves on command
@@ -223,7 +255,11 @@ impl<F: NorFlash> Dict<F> {
     }
 
     /// Check that `m` maps only PDO-mappable objects with matching lengths (`rx`: also writable).
-    fn check_mapping(m: &PdoMapping, rx: bool) -> Result<(), AbortCode> {
+    fn check_mapping(
+        objects: &[pod::ObjectInfo],
+        m: &PdoMapping,
+        rx: bool,
+    ) -> Result<(), AbortCode> {
         for e in m.entries() {
             if e.is_dummy() {
                 if !rx {
@@ -231,7 +267,7 @@ impl<F: NorFlash> Dict<F> {
                 }
                 continue;
             }
-            let info = pod::find(OBJECTS, e.index, e.sub)?;
+            let info = pod::find(objects, e.index, e.sub)?;
             let ok_access = if rx {
                 info.access.writable()
             } else {
@@ -252,7 +288,7 @@ impl<F: NorFlash> Dict<F> {
         sub: u8,
         data: &[u8],
     ) -> Result<Option<Change>, AbortCode> {
-        let info = pod::find(OBJECTS, index, sub)?;
+        let info = pod::find(self.objects(), index, sub)?;
         let size = info.data_type.size().unwrap_or(0);
         if data.len() > size {
             return Err(AbortCode::LengthTooHigh);
@@ -276,6 +312,23 @@ impl<F: NorFlash> Dict<F> {
                 self.consumer = v;
                 Ok(Some(Change::ConsumerHeartbeat))
             }
+            (SYNC_COB_ID, 0) => {
+                // A SYNC consumer on the pre-defined CAN-ID only: no producing (bit 30), no
+                // 29-bit ID, no other CAN-ID. Bit 31 is "don't care" and reads back.
+                if v & !EMCY_NOT_VALID != SYNC_COB_ID_VALUE {
+                    return Err(AbortCode::InvalidValue);
+                }
+                self.sync_cob = v;
+                Ok(None)
+            }
+            (EMCY_COB_ID, 0) => {
+                // The EMCY CAN-ID is fixed at 0x80 + node-ID; only bit 31 (valid) may change.
+                if v & !EMCY_NOT_VALID != self.emcy_id() {
+                    return Err(AbortCode::InvalidValue);
+                }
+                self.emcy_valid = v & EMCY_NOT_VALID == 0;
+                Ok(None)
+            }
             (PRODUCER_HEARTBEAT, 0) => {
                 self.producer_ms = v as u16;
                 Ok(Some(Change::ProducerHeartbeat))
@@ -298,13 +351,13 @@ impl<F: NorFlash> Dict<F> {
             }
             (RPDO1_MAP, 0) => {
                 let m = Self::mapping(&self.rpdo_map, v as u8)?;
-                Self::check_mapping(&m, true)?;
+                Self::check_mapping(self.objects(), &m, true)?;
                 self.rpdo_count = v as u8;
                 Ok(Some(Change::Pdo))
             }
             (TPDO1_MAP, 0) => {
                 let m = Self::mapping(&self.tpdo_map, v as u8)?;
-                Self::check_mapping(&m, false)?;
+                Self::check_mapping(self.objects(), &m, false)?;
                 self.tpdo_count = v as u8;
                 Ok(Some(Change::Pdo))
             }
@@ -420,7 +473,7 @@ impl<F: NorFlash> ObjectDictionary for Dict<F> {
     }
 
     fn begin_write(&mut self, index: u16, sub: u8, size: Option<usize>) -> Result<(), AbortCode> {
-        let info = pod::find(OBJECTS, index, sub)?;
+        let info = pod::find(self.objects(), index, sub)?;
         if !info.access.writable() {
             return Err(AbortCode::ReadOnly);
         }

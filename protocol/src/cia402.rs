@@ -43,6 +43,31 @@ pub mod obj {
     pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
 }
 
+/// Bits of supported drive modes 0x6502 (U32, CiA 402-2): one bit per mode the drive supports;
+/// bits 11..=15 reserved, 16..=31 manufacturer-specific.
+pub mod supported_modes {
+    /// Bit 0: profile position (pp).
+    pub const PP: u32 = 1 << 0;
+    /// Bit 1: velocity (vl).
+    pub const VL: u32 = 1 << 1;
+    /// Bit 2: profile velocity (pv).
+    pub const PV: u32 = 1 << 2;
+    /// Bit 3: profile torque (tq).
+    pub const TQ: u32 = 1 << 3;
+    /// Bit 5: homing (hm).
+    pub const HM: u32 = 1 << 5;
+    /// Bit 6: interpolated position (ip).
+    pub const IP: u32 = 1 << 6;
+    /// Bit 7: cyclic synchronous position (csp).
+    pub const CSP: u32 = 1 << 7;
+    /// Bit 8: cyclic synchronous velocity (csv).
+    pub const CSV: u32 = 1 << 8;
+    /// Bit 9: cyclic synchronous torque (cst), modrob's mode.
+    pub const CST: u32 = 1 << 9;
+    /// Bit 10: cyclic synchronous torque with commutation angle (cstca).
+    pub const CSTCA: u32 = 1 << 10;
+}
+
 /// Modes of operation (0x6060 / 0x6061, I8).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

@@ -8,11 +8,18 @@
 //! CiA 402 object indices are those of [`crate::cia402::obj`], re-exported here so that a user of
 //! the profile finds every index in one place.
 //!
+//! Only a joint module is a CiA 402 drive: [`DeviceProfile::of`] picks the table a module serves
+//! from its record's kind. A joint serves [`OBJECTS`] (all rows below); a link or end-effector
+//! module — and a module without a valid record — serves [`GENERIC_OBJECTS`]: device type 0, no
+//! PDO objects (0x1400–0x1A00), no CiA 402 objects (0x6000–0x9FFF).
+//!
 //! | index | sub | name | type | access | notes |
 //! |------:|----:|------|------|--------|-------|
-//! | 0x1000 | 0 | Device type | U32 | ro | 0x0002_0192: CiA 402 servo drive |
+//! | 0x1000 | 0 | Device type | U32 | ro | joint: 0x0002_0192 (CiA 402 servo drive); link, end effector, no record: 0 (no device profile) |
 //! | 0x1001 | 0 | Error register | U8 | ro | bit 0 generic, 4 communication, 5 profile, 7 manufacturer (record) |
+//! | 0x1005 | 0 | COB-ID SYNC | U32 | rw | 0x80; the module consumes SYNC only: a write is accepted only for CAN-ID 0x080, 11 bit, bit 30 (produce) clear, else abort 0x06090030 |
 //! | 0x1008 | 0 | Manufacturer device name | VISIBLE_STRING | ro | the record's module name |
+//! | 0x1014 | 0 | COB-ID EMCY | U32 | rw | 0x80 + node-ID, bit 31 set = EMCY off; only bit 31 may change (another CAN-ID aborts 0x06090030) |
 //! | 0x1010 | 1 | Save all parameters | U32 | rw | write "save" (0x6576_6173) to commit a staged record |
 //! | 0x1016 | 1 | Consumer heartbeat time | U32 | rw | `node << 16 \| ms`; the host's heartbeat |
 //! | 0x1017 | 0 | Producer heartbeat time | U16 | rw | ms, 0 = off |
@@ -40,6 +47,7 @@
 //! | 0x607D | 1, 2 | Software position limit: min, max | I32 | ro | encoder counts: the record's `lower_limit`, `upper_limit` (enforced by the firmware's drive) |
 //! | 0x607F | 0 | Max profile velocity | U32 | ro | counts/s: the record's `velocity_limit` (joint side, the units of 0x606C; 0x6080 would be motor rpm) |
 //! | 0x2006 | 0 | Encoder counts per revolution | U32 | ro | joint side |
+//! | 0x6502 | 0 | Supported drive modes | U32 | ro | bit 9: cyclic synchronous torque, the only mode ([`SUPPORTED_DRIVE_MODES_VALUE`]) |
 //! | 0x1F50 | 1 | Program data | DOMAIN | wo | CiA 302-3: the update image (`modrob firmware pack`), streamed to the dfu slot; pre-operational, program stopped |
 //! | 0x1F51 | 1 | Program control | U8 | rw | write 0 stop, 1 start, 2 reset, 3 clear; reads 1 running / 0 stopped |
 //! | 0x1F56 | 1 | Program software identification | U32 | ro | of the running image (its header) |
@@ -49,18 +57,23 @@ use crate::od::{Access, DataType, DefaultValue, ObjectInfo};
 
 pub use crate::cia402::obj::{
     CONTROLWORD, MAX_PROFILE_VELOCITY, MAX_TORQUE, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY,
-    MOTOR_RATED_TORQUE, POSITION_ACTUAL, SOFTWARE_POSITION_LIMIT, STATUSWORD, TARGET_TORQUE,
-    TORQUE_ACTUAL, VELOCITY_ACTUAL,
+    MOTOR_RATED_TORQUE, POSITION_ACTUAL, SOFTWARE_POSITION_LIMIT, STATUSWORD,
+    SUPPORTED_DRIVE_MODES, TARGET_TORQUE, TORQUE_ACTUAL, VELOCITY_ACTUAL,
 };
+use crate::record::ModuleKind;
 
 /// Device type.
 pub const DEVICE_TYPE: u16 = 0x1000;
 /// Error register.
 pub const ERROR_REGISTER: u16 = 0x1001;
+/// COB-ID SYNC (CiA 301 7.5.2.5).
+pub const SYNC_COB_ID: u16 = 0x1005;
 /// Manufacturer device name.
 pub const DEVICE_NAME: u16 = 0x1008;
 /// Store parameters.
 pub const STORE: u16 = 0x1010;
+/// COB-ID EMCY (CiA 301 7.5.2.17).
+pub const EMCY_COB_ID: u16 = 0x1014;
 /// Consumer heartbeat time.
 pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
 /// Producer heartbeat time.
@@ -168,8 +181,59 @@ pub mod flash_status {
     pub const UPDATED: u32 = 1 << 20;
 }
 
-/// Value of 0x1000: CiA 402 (0x192) servo drive (additional information 0x0002).
+/// Value of 0x1000 of a joint module: CiA 402 (0x192) servo drive (additional information 0x0002).
 pub const DEVICE_TYPE_VALUE: u32 = 0x0002_0192;
+/// Value of 0x1000 of a link or end-effector module: no standardized device profile (CiA 301).
+pub const DEVICE_TYPE_GENERIC: u32 = 0;
+/// Value of 0x6502 (supported drive modes) of a joint module: cyclic synchronous torque only.
+pub const SUPPORTED_DRIVE_MODES_VALUE: u32 = crate::cia402::supported_modes::CST;
+/// Value of 0x1005 (COB-ID SYNC): the SYNC COB-ID 0x080, consumer only (bit 30 clear).
+pub const SYNC_COB_ID_VALUE: u32 = crate::cob::SYNC as u32;
+/// Bit 31 of 0x1014 (COB-ID EMCY): set = the EMCY is not valid (the module sends none).
+pub const EMCY_NOT_VALID: u32 = 0x8000_0000;
+/// Bit 30 of 0x1005 (COB-ID SYNC): set = the device generates SYNC (a module never does).
+pub const SYNC_GENERATE: u32 = 0x4000_0000;
+/// Bit 29 of a COB-ID object (0x1005, 0x1014): set = 29-bit CAN-ID (modules use 11-bit only).
+pub const COB_ID_EXTENDED: u32 = 0x2000_0000;
+
+/// Which device profile a module claims: the object table it serves and its device type 0x1000.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum DeviceProfile {
+    /// A joint module: a CiA 402 servo drive in cyclic synchronous torque mode ([`OBJECTS`]).
+    Drive,
+    /// A link or end-effector module (or one without a valid record): CiA 301 only, no PDOs
+    /// ([`GENERIC_OBJECTS`]).
+    Generic,
+}
+
+impl DeviceProfile {
+    /// The profile of a module whose record has `kind`; `None` (no valid record) is generic.
+    pub const fn of(kind: Option<ModuleKind>) -> Self {
+        match kind {
+            Some(ModuleKind::Joint) => DeviceProfile::Drive,
+            _ => DeviceProfile::Generic,
+        }
+    }
+    /// The object table the module serves (sorted by index, sub).
+    pub const fn objects(self) -> &'static [ObjectInfo] {
+        match self {
+            DeviceProfile::Drive => DRIVE_TABLE,
+            DeviceProfile::Generic => &GENERIC_TABLE,
+        }
+    }
+    /// The value of device type 0x1000.
+    pub const fn device_type(self) -> u32 {
+        match self {
+            DeviceProfile::Drive => DEVICE_TYPE_VALUE,
+            DeviceProfile::Generic => DEVICE_TYPE_GENERIC,
+        }
+    }
+    /// Does the table hold PDO parameters (a joint's RPDO1 / TPDO1)?
+    pub const fn has_pdos(self) -> bool {
+        matches!(self, DeviceProfile::Drive)
+    }
+}
 /// The "save" signature (ASCII `s a v e`, little endian) written to 0x1010 sub 1.
 pub const SAVE_SIGNATURE: u32 = 0x6576_6173;
 /// The key (ASCII `c h a r`, little endian) written to 0x2003 to enter the characterization state.
@@ -318,7 +382,54 @@ use DefaultValue::{NodeIdPlus, None as NoDefault, Unsigned};
 /// ("highest sub-index supported", or the number of mapped objects), and that entry carries the
 /// RECORD's name: `host::eds` names a RECORD after its first entry, so `[1018]` is "Identity" and
 /// tools find `node.sdo["Identity"]["Serial number"]`.
-pub static OBJECTS: &[ObjectInfo] = &[
+pub static OBJECTS: &[ObjectInfo] = DRIVE_TABLE;
+
+/// The generic module's object dictionary (link, end effector): [`OBJECTS`] without the PDO
+/// parameters 0x1400..=0x1BFF and without the device profile area 0x6000..=0x9FFF, device type 0.
+pub static GENERIC_OBJECTS: &[ObjectInfo] = &GENERIC_TABLE;
+
+/// Is `index` in the generic table (communication and manufacturer objects, no PDOs)?
+const fn generic_index(index: u16) -> bool {
+    index < 0x6000 && !(index >= 0x1400 && index <= 0x1BFF)
+}
+
+const fn generic_len(t: &[ObjectInfo]) -> usize {
+    let mut n = 0;
+    let mut i = 0;
+    while i < t.len() {
+        if generic_index(t[i].index) {
+            n += 1;
+        }
+        i += 1;
+    }
+    n
+}
+
+const GENERIC_LEN: usize = generic_len(DRIVE_TABLE);
+
+const GENERIC_TABLE: [ObjectInfo; GENERIC_LEN] = {
+    let mut out = [DRIVE_TABLE[0]; GENERIC_LEN];
+    let mut n = 0;
+    let mut i = 0;
+    while i < DRIVE_TABLE.len() {
+        let o = DRIVE_TABLE[i];
+        if generic_index(o.index) {
+            out[n] = if o.index == DEVICE_TYPE {
+                ObjectInfo {
+                    default: Unsigned(DEVICE_TYPE_GENERIC as u64),
+                    ..o
+                }
+            } else {
+                o
+            };
+            n += 1;
+        }
+        i += 1;
+    }
+    out
+};
+
+const DRIVE_TABLE: &[ObjectInfo] = &[
     var(
         DEVICE_TYPE,
         0,
@@ -329,6 +440,14 @@ pub static OBJECTS: &[ObjectInfo] = &[
     ),
     var(ERROR_REGISTER, 0, "Error register", U8, Ro, Unsigned(0)),
     var(
+        SYNC_COB_ID,
+        0,
+        "COB-ID SYNC",
+        U32,
+        Rw,
+        Unsigned(SYNC_COB_ID_VALUE as u64),
+    ),
+    var(
         DEVICE_NAME,
         0,
         "Manufacturer device name",
@@ -338,6 +457,7 @@ pub static OBJECTS: &[ObjectInfo] = &[
     ),
     var(STORE, 0, "Store parameters", U8, Const, Unsigned(1)),
     var(STORE, 1, "Save all parameters", U32, Rw, Unsigned(1)),
+    var(EMCY_COB_ID, 0, "COB-ID EMCY", U32, Rw, NodeIdPlus(0x80)),
     var(
         CONSUMER_HEARTBEAT,
         0,
@@ -540,6 +660,14 @@ pub static OBJECTS: &[ObjectInfo] = &[
         U32,
         Ro,
         NoDefault,
+    ),
+    var(
+        SUPPORTED_DRIVE_MODES,
+        0,
+        "Supported drive modes",
+        U32,
+        Ro,
+        Unsigned(SUPPORTED_DRIVE_MODES_VALUE as u64),
     ),
 ];
 

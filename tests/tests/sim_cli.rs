@@ -78,7 +78,7 @@ fn eds_names_the_module_and_describes_the_record_domain() {
             .iter()
             .any(|l| l.contains("serial 1003"))
     );
-    // Every object of the firmware's table is in the EDS.
+    // Every object of the firmware's table is in the EDS (PB2.1 is a joint: the drive table).
     for o in firmware::od::OBJECTS {
         let name = if o.sub == 0
             && !firmware::od::OBJECTS
@@ -102,6 +102,35 @@ fn eds_names_the_module_and_describes_the_record_domain() {
         .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("no module named \"NOPE\""));
+    // A link module is no CiA 402 drive: device type 0 (no profile), no object 0x6000..0x9FFF,
+    // no PDOs; a joint has supported drive modes 0x6502 = bit 9 (cyclic synchronous torque).
+    let link = modrob()
+        .args(["eds", "--modules"])
+        .arg(tests::lwa4p_path())
+        .args(["--module", "L1"])
+        .output()
+        .unwrap();
+    assert!(link.status.success());
+    let link = String::from_utf8(link.stdout).unwrap();
+    let device_type = link
+        .split("\r\n\r\n")
+        .find(|s| s.starts_with("[1000]"))
+        .unwrap();
+    assert!(
+        device_type.contains("DefaultValue=0x0\r\n"),
+        "{device_type}"
+    );
+    for l in link.lines() {
+        if let Some(index) = l.strip_prefix('[').and_then(|r| r.get(..4)) {
+            let i = u16::from_str_radix(index, 16).unwrap_or(0);
+            assert!(!(0x6000..=0x9FFF).contains(&i), "link EDS lists {l}");
+            assert!(!(0x1400..=0x1BFF).contains(&i), "link EDS lists {l}");
+        }
+    }
+    assert!(link.contains("NrOfRXPDO=0\r\n") && link.contains("NrOfTXPDO=0\r\n"));
+    assert!(section("6502").contains(&"DefaultValue=0x200".to_string()));
+    assert!(section("1000").contains(&"DefaultValue=0x20192".to_string()));
+    assert!(section("1014").contains(&"DefaultValue=$NODEID+0x80".to_string()));
 }
 
 /// `modrob commission --known FILE#ASSEMBLY`: a different arm is commissioned and the difference

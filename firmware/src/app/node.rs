@@ -29,13 +29,17 @@ where
     pub(super) fn start_node(&mut self, n: NodeId, now: Instant) {
         self.node = Some(n);
         self.sdo.set_node(n, &mut self.dict);
+        // Reset communication: the COB-ID objects return to their defaults (CiA 301).
+        self.dict.node = Some(n);
+        self.dict.sync_cob = od::SYNC_COB_ID_VALUE;
+        self.dict.emcy_valid = true;
         self.dict.producer_ms = 0;
         self.dict.consumer = 0;
         self.host_hb = HeartbeatConsumer::new();
         self.host_node = None;
         self.dict.host_lost = false;
         self.hb.configure(n, None, now);
-        let joint = self.drive.is_some();
+        let joint = self.drive.is_some() && self.dict.profile.has_pdos();
         let g = TorqueGroup::of(n);
         let rmap = ppdo::torque_rpdo_mapping(g.slot);
         self.dict.rpdo_map = [0; 4];
@@ -60,8 +64,7 @@ where
         let _ = self.nmt.poll_event();
         self.dict.nmt = self.nmt.state();
         if let Some(e) = self.boot_emcy.take() {
-            let f = e.to_frame(n);
-            self.queue(f);
+            self.send_emcy(e);
         }
         info!("node {} boot-up", n.get());
     }

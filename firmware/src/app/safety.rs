@@ -57,15 +57,11 @@ where
         self.dict.torque_actual = 0;
         self.dict.cia.fault();
         self.dict.error_register |= reg | emcy::register::PROFILE | emcy::register::GENERIC;
-        if let Some(n) = self.node {
-            let e = Emcy {
-                error_code: code,
-                error_register: self.dict.error_register,
-                vendor,
-            };
-            let fr = e.to_frame(n);
-            self.queue(fr);
-        }
+        self.send_emcy(Emcy {
+            error_code: code,
+            error_register: self.dict.error_register,
+            vendor,
+        });
     }
 
     /// The CiA 402 fault and EMCY of a fault the drive latched by itself (limits, encoder).

@@ -1,10 +1,12 @@
 //! `modrob eds --modules FILE.toml --module NAME`: the module's EDS (CiA 306), generated from the
-//! device profile's object table [`protocol::profile::OBJECTS`] — the table the firmware's SDO
-//! server checks every access against — and the module's identity from the characterization file.
+//! object table of the module's device profile ([`protocol::profile::DeviceProfile::objects`]: a
+//! joint's CiA 402 table, or a link's / end effector's generic one — the table the firmware's SDO
+//! server checks every access against) and the module's identity from the characterization file.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use protocol::profile::DeviceProfile;
 use protocol::record::{ModuleKind, ModuleRecord};
 
 use modrob_canopen::eds::{EdsDeviceInfo, write_eds};
@@ -31,6 +33,7 @@ pub fn device_info(rec: &ModuleRecord) -> EdsDeviceInfo {
         ModuleKind::Link => "link module",
         ModuleKind::EndEffector => "end-effector module",
     };
+    let pdos = u8::from(DeviceProfile::of(Some(rec.kind())).has_pdos());
     EdsDeviceInfo {
         file_name: format!("{}.eds", rec.name),
         description: format!(
@@ -47,8 +50,8 @@ pub fn device_info(rec: &ModuleRecord) -> EdsDeviceInfo {
         revision_number: rec.identity.revision,
         order_code: rec.name.to_string(),
         baud_rates_kbit: vec![1000],
-        nr_rx_pdo: 1,
-        nr_tx_pdo: 1,
+        nr_rx_pdo: pdos,
+        nr_tx_pdo: pdos,
         lss_supported: true,
     }
 }
@@ -64,7 +67,8 @@ pub fn eds_text(file: &Path, module: &str) -> anyhow::Result<String> {
             names.join(", ")
         );
     };
-    Ok(write_eds(&device_info(rec), protocol::profile::OBJECTS))
+    let objects = DeviceProfile::of(Some(rec.kind())).objects();
+    Ok(write_eds(&device_info(rec), objects))
 }
 
 pub fn run(args: EdsArgs) -> anyhow::Result<ExitCode> {
