@@ -648,6 +648,16 @@ impl SimAssembly {
         self.devices[k]
     }
 
+    /// Puts a foreign CANopen node on the bus ([`crate::foreign_node`]: fixed node-ID, boot-up
+    /// and heartbeats, no LSS, no record), named `foreign N` on the bus.
+    pub fn add_foreign_node(&mut self, cfg: crate::foreign_node::ForeignConfig) -> DeviceId {
+        let world = self.client.world_mut();
+        let port = world.attach_port(NodeConfig::named(format!("foreign {}", cfg.node.get())));
+        let node = port.node();
+        let dev = crate::foreign_node::ForeignNode::new(port, cfg);
+        world.add_device(Box::new(dev), Some(node))
+    }
+
     /// Applies each fault at its virtual time (a device of the world: exact to the µs, whatever
     /// the host is doing). An armed [`ScheduledFault::FlashCut`] also cuts the module's supply
     /// when the flash dies (within 100 µs) and restores it [`FLASH_CUT_OFF_TIME`] later, so the

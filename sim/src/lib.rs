@@ -10,6 +10,7 @@ pub mod assembly;
 pub mod bus;
 pub mod fault;
 pub mod flash;
+pub mod foreign_node;
 pub mod gpio;
 pub mod hostile;
 pub mod hostile_node;
