@@ -342,7 +342,8 @@ pub fn sdo_server_expedited_segmented_block_and_aborts() {
     let rig = Rig::new(flash_with(&L1));
     let mut m = rig.boot(no_joint());
     rig.address(&mut m, 2);
-    // Expedited upload of 0x1018:4 (serial 1007 = 0x3EF) and 0x1000 (device type 0x00020192).
+    // Expedited upload of 0x1018:4 (serial 1007 = 0x3EF) and 0x1000 (device type 0: L1 is a
+    // link module, no CiA 402 drive), and 0x1014 (COB-ID EMCY 0x80 + 2).
     rig.ask(
         &mut m,
         0x602,
@@ -353,7 +354,20 @@ pub fn sdo_server_expedited_segmented_block_and_aborts() {
         &mut m,
         0x602,
         &[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0],
-        Some((0x582, &[0x43, 0x00, 0x10, 0x00, 0x92, 0x01, 0x02, 0x00])),
+        Some((0x582, &[0x43, 0x00, 0x10, 0x00, 0x00, 0x00, 0x00, 0x00])),
+    );
+    rig.ask(
+        &mut m,
+        0x602,
+        &[0x40, 0x14, 0x10, 0x00, 0, 0, 0, 0],
+        Some((0x582, &[0x43, 0x14, 0x10, 0x00, 0x82, 0x00, 0x00, 0x00])),
+    );
+    // A link has no CiA 402 objects: 0x6041 does not exist.
+    rig.ask(
+        &mut m,
+        0x602,
+        &[0x40, 0x41, 0x60, 0x00, 0, 0, 0, 0],
+        Some((0x582, &[0x80, 0x41, 0x60, 0x00, 0x00, 0x00, 0x02, 0x06])),
     );
     // Abort codes: object does not exist (0x06020000), read-only (0x06010002).
     rig.ask(
