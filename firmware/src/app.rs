@@ -353,7 +353,12 @@ where
         };
         let max_torque = od::limit_permille(f64::from(torque_limit), f64::from(rated_torque));
         let dict = Dict {
-            profile: od::DeviceProfile::of(rec.map(ModuleRecord::kind)),
+            // A module without a valid record is a drive if it has drive hardware (it refuses
+            // torque until a joint record is there), else generic.
+            profile: match rec.map(ModuleRecord::kind) {
+                None if drive.is_some() || hw_fault => od::DeviceProfile::Drive,
+                kind => od::DeviceProfile::of(kind),
+            },
             node: None,
             sync_cob: od::SYNC_COB_ID_VALUE,
             emcy_valid: true,

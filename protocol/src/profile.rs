@@ -10,8 +10,9 @@
 //!
 //! Only a joint module is a CiA 402 drive: [`DeviceProfile::of`] picks the table a module serves
 //! from its record's kind. A joint serves [`OBJECTS`] (all rows below); a link or end-effector
-//! module — and a module without a valid record — serves [`GENERIC_OBJECTS`]: device type 0, no
-//! PDO objects (0x1400–0x1A00), no CiA 402 objects (0x6000–0x9FFF).
+//! module serves [`GENERIC_OBJECTS`]: device type 0, no PDO objects (0x1400–0x1A00), no CiA 402
+//! objects (0x6000–0x9FFF). Without a valid record the firmware decides by its hardware: drive
+//! hardware serves the drive table (and refuses torque), none the generic one.
 //!
 //! | index | sub | name | type | access | notes |
 //! |------:|----:|------|------|--------|-------|
@@ -202,13 +203,14 @@ pub const COB_ID_EXTENDED: u32 = 0x2000_0000;
 pub enum DeviceProfile {
     /// A joint module: a CiA 402 servo drive in cyclic synchronous torque mode ([`OBJECTS`]).
     Drive,
-    /// A link or end-effector module (or one without a valid record): CiA 301 only, no PDOs
+    /// A link or end-effector module: CiA 301 only, no PDOs
     /// ([`GENERIC_OBJECTS`]).
     Generic,
 }
 
 impl DeviceProfile {
-    /// The profile of a module whose record has `kind`; `None` (no valid record) is generic.
+    /// The profile of a module whose record has `kind`; `None` (no valid record) is generic
+    /// here (the firmware makes a module with drive hardware a drive then).
     pub const fn of(kind: Option<ModuleKind>) -> Self {
         match kind {
             Some(ModuleKind::Joint) => DeviceProfile::Drive,
