@@ -11,6 +11,10 @@ Run by host/modrob/tests/ros2_bridge.rs against a running simulated arm:
      until it has settled.
 Prints one JSON line with what it saw; exits 1 with a message on any failure or time-out.
 
+With --watch-module NAME --until lost|emcy it only watches diagnostics instead: the module's
+DiagnosticStatus (name = module name) first healthy (heartbeat ok, no EMCY error), then until
+its heartbeat is lost or an EMCY with an error code arrives; prints both statuses.
+
 DDS stays on this machine: loopback only, no multicast, discovery by unicast to the
 127.0.0.1 peers (the same setup as `modrob ros2 --dds-interface 127.0.0.1`).
 """
@@ -55,14 +59,84 @@ def fail(msg):
     sys.exit(1)
 
 
-def wait_take(reader, timeout_s, what, pred=lambda s: True):
+def wait_take(reader, timeout_s, what, pred=lambda s: True, describe=None):
+    """The first sample within timeout_s for which pred holds; on a time-out the message
+    names the last sample seen (through describe)."""
     end = time.monotonic() + timeout_s
+    seen = None
     while time.monotonic() < end:
         for s in reader.take(N=100):
+            if type(s).__name__ == "InvalidSample":
+                continue  # a writer's dispose/unregister notice, no data
+            seen = s
             if pred(s):
                 return s
         time.sleep(0.005)
-    fail(f"no {what} within {timeout_s} s")
+    last = f"; last seen: {describe(seen)}" if describe and seen is not None else ""
+    fail(f"no {what} within {timeout_s} s{last}")
+
+
+def status_json(st):
+    return {
+        "level": int(st.level),
+        "name": st.name,
+        "message": st.message,
+        "hardware_id": st.hardware_id,
+        "values": {kv.key: kv.value for kv in st.values},
+    }
+
+
+def watch_module(diag, a):
+    """Diagnostics of module --watch-module: healthy first, then --until."""
+
+    def module(s):
+        return next((st for st in s.status if st.name == a.watch_module), None)
+
+    shown = []
+
+    def healthy(s):
+        m = module(s)
+        if m is not None and [m.level, m.message] != shown:
+            shown[:] = [m.level, m.message]
+            print(f"ros2_peer: {a.watch_module}: {status_json(m)}", file=sys.stderr, flush=True)
+        return (
+            m is not None
+            and m.level == 0
+            and {kv.key: kv.value for kv in m.values}.get("heartbeat") == "ok"
+        )
+
+    def bad(s):
+        m = module(s)
+        if m is None:
+            return False
+        v = {kv.key: kv.value for kv in m.values}
+        if a.until == "lost":
+            return v.get("heartbeat") == "lost"
+        return v.get("last_emcy_code", "0x0000") != "0x0000"
+
+    def describe(s):
+        m = module(s)
+        return status_json(m) if m is not None else [st.name for st in s.status]
+
+    before = wait_take(
+        diag, a.timeout, f"diagnostics with {a.watch_module} healthy", healthy, describe
+    )
+    print("ros2_peer: module healthy, waiting", file=sys.stderr, flush=True)
+    after = wait_take(
+        diag, a.timeout, f"diagnostics with {a.watch_module} {a.until}", bad, describe
+    )
+    arm = next(st for st in after.status if "/" in st.name and st.name.count("/") == 1)
+    print(
+        json.dumps(
+            {
+                "before": status_json(module(before)),
+                "after": status_json(module(after)),
+                "arm": status_json(arm),
+                "seen_wall_ns": time.time_ns(),
+            }
+        ),
+        flush=True,
+    )
 
 
 def urdf_joints(text):
@@ -80,6 +154,8 @@ def main():
     ap.add_argument("--settle-s", type=float, default=1.5)
     ap.add_argument("--latency-samples", type=int, default=500)
     ap.add_argument("--timeout", type=float, default=30.0)
+    ap.add_argument("--watch-module", help="module name: watch its diagnostics only")
+    ap.add_argument("--until", choices=["lost", "emcy"], default="lost")
     a = ap.parse_args()
     ns = a.namespace.strip("/")
     pre = f"rt/{ns}/" if ns else "rt/"
@@ -92,6 +168,9 @@ def main():
     js = DataReader(dp, Topic(dp, pre + "joint_states", JointState), qos=qos)
     diag = DataReader(dp, Topic(dp, pre + "diagnostics", DiagnosticArray), qos=qos)
     traj = DataWriter(dp, Topic(dp, pre + "joint_trajectory", JointTrajectory), qos=qos)
+    if a.watch_module:
+        watch_module(diag, a)
+        return
 
     urdf = wait_take(desc, a.timeout, "robot_description").data
     names = urdf_joints(urdf)

@@ -312,3 +312,220 @@ fn a_stopped_or_killed_bridge_does_not_delay_the_loop() {
     assert_eq!(code, 0);
     sim.kill9();
 }
+
+/// `modrob bus` on socketcand for the diagnostics tests: 250 Hz, heartbeat timeout
+/// `hb_timeout_ms`, otherwise as [`bus`].
+fn bus_with_heartbeat_timeout(arm: &str, port: u16, hb_timeout_ms: u32) -> Proc {
+    let spec = format!("socketcand:127.0.0.1:{port}/can0");
+    let hb = hb_timeout_ms.to_string();
+    Proc::spawn(&[
+        "bus",
+        "--arm",
+        arm,
+        "--bus",
+        &spec,
+        "--rate",
+        "250",
+        "--max-missed",
+        "25",
+        "--duration",
+        "300",
+        "--watchdog-ms",
+        "100000",
+        "--consumer-timeout-ms",
+        "1000",
+        "--max-tpdo-misses",
+        "50",
+        "--heartbeat-timeout-ms",
+        &hb,
+    ])
+}
+
+/// `tests/py/ros2_peer.py ARGS` with stderr read line by line: returns the child and a channel
+/// of its stderr lines (also echoed).
+fn peer(args: &[&str]) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
+    use std::io::BufRead;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut child = Command::new("timeout")
+        .arg("120")
+        .arg("python3")
+        .arg(root.join("tests/py/ros2_peer.py"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let err = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for l in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+            eprintln!("{l}");
+            let _ = tx.send(l);
+        }
+    });
+    (child, rx)
+}
+
+/// The peer's JSON line (stdout) once it exits; panics with its status otherwise.
+fn peer_result(child: std::process::Child) -> Value {
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "ros2_peer.py: {}\n{stdout}",
+        out.status
+    );
+    serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
+}
+
+/// The serial of module `name` of assembly II, from the characterization file.
+fn serial_of(name: &str) -> u32 {
+    modrob_records::characterization::load_assembly(&modrob_records::default_modules(), "II")
+        .unwrap()
+        .iter()
+        .find(|r| r.name.as_str() == name)
+        .unwrap_or_else(|| panic!("no module {name} in assembly II"))
+        .identity
+        .serial
+}
+
+/// The simulator pulls link module L2 (chain index 5 of assembly II: no TPDO, only its
+/// heartbeat says it is there) 20 s into the run; Cyclone DDS sees L2's DiagnosticStatus go
+/// from heartbeat "ok" (level OK) to "lost" (level ERROR) with its serial as hardware_id, and
+/// the arm's status in fault.
+#[test]
+fn cyclone_dds_sees_a_pulled_modules_heartbeat_lost_in_diagnostics() {
+    let _s = serial();
+    require_cyclonedds();
+    private_loopback();
+    let arm = arm("lost");
+    let m = modules();
+    let (mut sim, port) = procs::sim_socketcand(&[
+        "sim",
+        "--modules",
+        &m,
+        "--assembly",
+        "II",
+        "--socketcand",
+        "127.0.0.1:0",
+        "--duration",
+        "300",
+        "--command-deadline-ms",
+        "1000",
+        "--script",
+        "20:off:5",
+    ]);
+    let mut bus = bus_with_heartbeat_timeout(&arm, port, 400);
+    bus.wait_event("commissioned", Duration::from_secs(60));
+    let _ros = bridge(&arm);
+    let (child, _err) = peer(&["--watch-module", "L2", "--until", "lost", "--timeout", "60"]);
+    let v = peer_result(child);
+    let serial = serial_of("L2").to_string();
+    let (before, after) = (&v["before"], &v["after"]);
+    assert_eq!(before["level"], 0, "{before}");
+    assert_eq!(before["hardware_id"], serial.as_str(), "{before}");
+    assert_eq!(before["values"]["heartbeat"], "ok", "{before}");
+    assert_ne!(before["values"]["nmt_state"], "unknown", "{before}");
+    assert_eq!(after["level"], 2, "{after}");
+    assert_eq!(after["hardware_id"], serial.as_str(), "{after}");
+    assert_eq!(after["values"]["heartbeat"], "lost", "{after}");
+    assert_eq!(after["values"]["kind"], "link", "{after}");
+    assert_eq!(after["values"]["position"], "5", "{after}");
+    assert!(
+        after["message"]
+            .as_str()
+            .unwrap()
+            .contains("heartbeat lost"),
+        "{after}"
+    );
+    assert_eq!(v["arm"]["values"]["state"], "fault", "{}", v["arm"]);
+    let (code, _) = bus.finish(Duration::from_secs(30));
+    assert_ne!(code, 0, "the bus should have failed on the lost heartbeat");
+    sim.kill9();
+}
+
+/// The bus-cycle process is stopped (SIGSTOP) for 1.5 s while the drives are enabled: the
+/// simulated drives get no torque at their SYNCs for longer than their 1000 ms command
+/// deadline and send an EMCY. Resumed, the bus faults on it; Cyclone DDS sees a joint module's
+/// DiagnosticStatus with the EMCY's code, a time inside the stop, and level ERROR.
+#[test]
+fn cyclone_dds_sees_a_drives_emcy_in_diagnostics() {
+    let _s = serial();
+    require_cyclonedds();
+    private_loopback();
+    let arm = arm("emcy");
+    let (mut sim, port) = socketcand_sim();
+    let mut bus = bus(&arm, port);
+    bus.wait_event("commissioned", Duration::from_secs(60));
+    let _ctl = controller(&arm);
+    bus.wait_event("enabled", Duration::from_secs(30));
+    let _ros = bridge(&arm);
+    let (child, err) = peer(&[
+        "--watch-module",
+        "PB1.1",
+        "--until",
+        "emcy",
+        "--timeout",
+        "60",
+    ]);
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let left = until.saturating_duration_since(Instant::now());
+        match err.recv_timeout(left) {
+            Ok(l) if l.contains("module healthy") => break,
+            Ok(_) => {}
+            Err(_) => panic!("the peer did not see PB1.1 healthy within 60 s"),
+        }
+    }
+    let stopped_ns = wall_ns();
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(bus.id() as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(1500));
+    let resumed_ns = wall_ns();
+    // SAFETY: as above.
+    unsafe { libc::kill(bus.id() as i32, libc::SIGCONT) };
+    let v = peer_result(child);
+    let after = &v["after"];
+    eprintln!("EMCY seen: {after}");
+    assert_eq!(after["level"], 2, "{after}");
+    assert_eq!(
+        after["hardware_id"],
+        serial_of("PB1.1").to_string().as_str(),
+        "{after}"
+    );
+    let code = after["values"]["last_emcy_code"].as_str().unwrap();
+    // CiA 301 emergency codes 0x81xx (communication: heartbeat consumer / life guard) and
+    // 0x82xx (protocol: here the drive's command deadline, 0x8250).
+    assert!(
+        code.starts_with("0x81") || code.starts_with("0x82"),
+        "{after}"
+    );
+    assert!(after["message"].as_str().unwrap().contains(code), "{after}");
+    let emcy_count: u32 = after["values"]["emcy_count"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(emcy_count >= 1, "{after}");
+    // The EMCY's time (ROS time, wall clock) is inside the stop (+ 0.5 s of slack for the
+    // frames' way over socketcand on a loaded machine).
+    let t: f64 = after["values"]["last_emcy_time"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let t_ns = (t * 1e9) as u64;
+    assert!(
+        t_ns > stopped_ns && t_ns < resumed_ns + 500_000_000,
+        "EMCY at {t_ns} ns, bus stopped {stopped_ns}..{resumed_ns}: {after}"
+    );
+    let _ = bus.finish(Duration::from_secs(30));
+    sim.kill9();
+}
+
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}

@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 
 use super::gate::Actuation;
-use super::payload::JointState;
+use super::payload::{ArmHealth, JointState};
 use modrob_canopen::bus::BusAddr;
 
 /// Where the bus-cycle process finds its arm (`--bus`).
@@ -71,6 +71,13 @@ pub trait ArmSide {
         tau: &[f64],
         out: &mut JointState,
     ) -> anyhow::Result<()>;
+
+    /// Writes what the arm side knows of each module's health (NMT state, heartbeat, EMCY)
+    /// into `out` (`out.modules`, `out.n`; the caller stamps it). Allocates nothing. The
+    /// default, for an arm side without CAN modules: `n = 0`.
+    fn health(&self, out: &mut ArmHealth) {
+        out.n = 0;
+    }
 }
 
 #[cfg(test)]

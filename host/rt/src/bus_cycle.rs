@@ -33,8 +33,8 @@ use super::histogram::Histogram;
 use super::limits::{LimitMonitor, LimitViolation};
 use super::owner::{Claim, Claimant, Ownership, Source};
 use super::payload::{
-    ArmEvent, ArmModel, ArmState, ArmStatus, JointState, MAX_JOINTS, OwnerRequest, REQUEST_CLAIM,
-    REQUEST_ENABLE, TorqueCommand, controller_name, join_id, split_id,
+    ArmEvent, ArmHealth, ArmModel, ArmState, ArmStatus, JointState, MAX_JOINTS, OwnerRequest,
+    REQUEST_CLAIM, REQUEST_ENABLE, TorqueCommand, controller_name, join_id, split_id,
 };
 use super::services::{self, BusPorts, DeadNode, Liveness};
 
@@ -303,6 +303,24 @@ struct PendingClaim {
 /// one, at most [`services::MAX_PUBLISHERS`] publishers: a bound, not a limit in practice).
 const MAX_SAMPLES_PER_CYCLE: usize = 2 * services::MAX_PUBLISHERS;
 
+/// Takes the arm side's module health at bus cycle `cycle` and publishes it (no allocation:
+/// `h` is the caller's buffer).
+fn publish_health(
+    ports: &BusPorts,
+    arm_side: &dyn ArmSide,
+    h: &mut ArmHealth,
+    cycle: u64,
+) -> anyhow::Result<()> {
+    arm_side.health(h);
+    h.cycle = cycle;
+    h.stamp_mono_ns = clock::now_ns();
+    ports
+        .health
+        .send_copy(*h)
+        .map(|_| ())
+        .map_err(|e| anyhow!("health: {e:?}"))
+}
+
 /// Runs the bus cycle of `arm_side` until a limit, a signal (`stop`) or an arm fault
 /// ([`BusService::open`] + [`run_service`]).
 pub fn run_bus(
@@ -439,6 +457,8 @@ pub fn run_service(
             }
             ports.status.send_copy(*status).map(|_| ())
         };
+    let mut health = ArmHealth::ZERO;
+    publish_health(ports, arm_side, &mut health, 0)?;
     status.state = ArmState::Ready as u32;
     publish_status(&mut status, &gate, &ownership, 0).map_err(|e| anyhow!("status: {e:?}"))?;
     crate::errln!(
@@ -679,6 +699,8 @@ pub fn run_service(
         let exchanged = arm_side.exchange(out.actuation, &tau, &mut st);
         stats.arm.record(clock::now_ns() - arm0);
         if let Err(e) = exchanged {
+            // What the master heard (a lost heartbeat, an EMCY) before the fault's status.
+            let _ = publish_health(ports, arm_side, &mut health, k);
             gate.set_state(ArmState::Fault);
             status.last_event = ArmEvent::ArmFault as u32;
             status.event_cycle = k;
@@ -882,6 +904,9 @@ pub fn run_service(
             );
         }
         if changed || k.is_multiple_of(status_every) {
+            if let Err(e) = publish_health(ports, arm_side, &mut health, k) {
+                break Err(e);
+            }
             if let Err(e) = publish_status(&mut status, &gate, &ownership, k + 1) {
                 break Err(anyhow!("status: {e:?}"));
             }
@@ -911,6 +936,7 @@ pub fn run_service(
     if gate.state() != ArmState::Fault {
         gate.set_state(ArmState::Ready);
     }
+    let _ = publish_health(ports, arm_side, &mut health, k);
     status.last_event = ArmEvent::Shutdown as u32;
     status.event_cycle = k;
     let _ = publish_status(&mut status, &gate, &ownership, k);

@@ -24,7 +24,10 @@ use anyhow::Context;
 
 use crate::arm::ArmSide;
 use crate::gate::Actuation;
-use crate::payload::{JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED, JointState, MAX_JOINTS};
+use crate::payload::{
+    ArmHealth, JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED, JointState, MAX_JOINTS, MAX_MODULES,
+    NMT_UNKNOWN,
+};
 use modrob_canopen::bus::CanBus;
 use modrob_canopen::cyclic::{CyclicMaster, JointSample};
 use modrob_model::control::{KalmanTuning, KinematicKalmanFilter};
@@ -219,4 +222,44 @@ impl<B: CanBus> ArmSide for CanopenArm<B> {
         out.t_ns = self.sample.time.as_micros() * 1000;
         Ok(())
     }
+
+    /// The master's health table ([`CyclicMaster::health`]): ages on the bus clock, the EMCY
+    /// time moved onto `CLOCK_MONOTONIC` by its age (exact for a wall-clock bus; for the
+    /// simulated bus in virtual time the age is virtual).
+    fn health(&self, out: &mut ArmHealth) {
+        let now = self.bus.now();
+        let mono = crate::clock::now_ns();
+        let table = self.master.health();
+        let n = table.len().min(MAX_MODULES);
+        for (o, m) in out.modules.iter_mut().zip(&table[..n]) {
+            o.serial = m.serial;
+            o.node = m.node;
+            o.nmt_state = m.nmt_state.map_or(NMT_UNKNOWN, |s| s.code());
+            o.heartbeat_lost = u8::from(m.lost);
+            o.boot_ups = m.boot_ups;
+            o.heartbeat_age_us = m
+                .last_heartbeat
+                .map_or(u64::MAX, |t| micros(now.saturating_duration_since(t)));
+            o.emcy_count = m.emcy_count;
+            match m.last_emcy {
+                Some((t, e)) => {
+                    o.emcy_code = e.error_code;
+                    o.emcy_register = e.error_register;
+                    let age_ns = micros(now.saturating_duration_since(t)).saturating_mul(1000);
+                    o.emcy_mono_ns = mono.saturating_sub(age_ns).max(1);
+                }
+                None => {
+                    o.emcy_code = 0;
+                    o.emcy_register = 0;
+                    o.emcy_mono_ns = 0;
+                }
+            }
+        }
+        out.n = n as u32;
+    }
+}
+
+/// `d` in whole µs, saturating.
+fn micros(d: protocol::time::Duration) -> u64 {
+    u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
 }

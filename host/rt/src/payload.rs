@@ -375,6 +375,102 @@ impl ArmStatus {
     }
 }
 
+/// [`ModuleHealth::nmt_state`] when no heartbeat was heard (none yet, or lost).
+pub const NMT_UNKNOWN: u8 = 0xFF;
+
+/// One module's health as the bus-cycle process's CANopen master hears it (links included).
+#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("modrob::ModuleHealth")]
+pub struct ModuleHealth {
+    /// Serial number (identity 0x1018:4).
+    pub serial: u32,
+    /// EMCY messages from the module so far (error resets, code 0, included).
+    pub emcy_count: u32,
+    /// Boot-up messages seen (reset or re-plugged).
+    pub boot_ups: u32,
+    /// Node-ID.
+    pub node: u8,
+    /// NMT state code of its last heartbeat (0x00, 0x04, 0x05, 0x7F), [`NMT_UNKNOWN`] if none.
+    pub nmt_state: u8,
+    /// 1: its heartbeat stopped for longer than the consumer time.
+    pub heartbeat_lost: u8,
+    /// Error register of the last EMCY.
+    pub emcy_register: u8,
+    /// Error code of the last EMCY (0 with `emcy_count == 0`).
+    pub emcy_code: u16,
+    /// Explicit padding (zero).
+    pub reserved: u16,
+    /// Time since its last heartbeat when the sample was taken, µs (bus clock); `u64::MAX`:
+    /// never heard.
+    pub heartbeat_age_us: u64,
+    /// When the last EMCY arrived, `CLOCK_MONOTONIC` ns (0: none).
+    pub emcy_mono_ns: u64,
+}
+
+impl ModuleHealth {
+    /// Nothing known.
+    pub const ZERO: ModuleHealth = ModuleHealth {
+        serial: 0,
+        emcy_count: 0,
+        boot_ups: 0,
+        node: 0,
+        nmt_state: NMT_UNKNOWN,
+        heartbeat_lost: 0,
+        emcy_register: 0,
+        emcy_code: 0,
+        reserved: 0,
+        heartbeat_age_us: u64::MAX,
+        emcy_mono_ns: 0,
+    };
+
+    /// The NMT state name of [`Self::nmt_state`] (`"operational"`, …, `"unknown"`).
+    pub fn nmt_name(&self) -> &'static str {
+        match self.nmt_state {
+            0x00 => "boot-up",
+            0x04 => "stopped",
+            0x05 => "operational",
+            0x7F => "pre-operational",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Every module's health, published by the bus-cycle process on `modrob/<arm>/health` with
+/// each status (history 1) and right before an arm fault's status. An arm side without CAN
+/// modules (the plant alone) publishes `n = 0`.
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+#[repr(C)]
+#[type_name("modrob::ArmHealth")]
+pub struct ArmHealth {
+    /// Bus cycle the sample was taken at.
+    pub cycle: u64,
+    /// When it was taken, `CLOCK_MONOTONIC` ns.
+    pub stamp_mono_ns: u64,
+    /// Modules used in `modules`, in the order the master watches them (chain order).
+    pub n: u32,
+    /// Explicit padding (zero).
+    pub reserved: u32,
+    /// Per module.
+    pub modules: [ModuleHealth; MAX_MODULES],
+}
+
+impl ArmHealth {
+    /// No modules.
+    pub const ZERO: ArmHealth = ArmHealth {
+        cycle: 0,
+        stamp_mono_ns: 0,
+        n: 0,
+        reserved: 0,
+        modules: [ModuleHealth::ZERO; MAX_MODULES],
+    };
+
+    /// The modules used.
+    pub fn modules(&self) -> &[ModuleHealth] {
+        &self.modules[..(self.n as usize).min(MAX_MODULES)]
+    }
+}
+
 /// Event id on `modrob/<arm>/wake`: a new [`JointState`] was published.
 pub const EVENT_STATE: usize = 1;
 

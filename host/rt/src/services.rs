@@ -8,6 +8,7 @@
 //! | `modrob/<arm>/command` | pub/sub [`TorqueCommand`] | controller → bus | buffer 1, safe overflow |
 //! | `modrob/<arm>/status` | pub/sub [`ArmStatus`] | bus → anyone | buffer 1, history 1 |
 //! | `modrob/<arm>/model` | pub/sub [`ArmModel`] | bus → anyone | buffer 1, history 1: the records of the active model |
+//! | `modrob/<arm>/health` | pub/sub [`ArmHealth`] | bus → anyone | buffer 1, history 1: per module NMT state, heartbeat, EMCY, with each status |
 //! | `modrob/<arm>/owner` | pub/sub [`OwnerRequest`] | controller → bus | buffer 1: claim the arm, enable it ([`super::owner`]) |
 //! | `modrob/<arm>/wake` | event | bus → controller | "new state" |
 //! | `modrob/<arm>/trajectory` | pub/sub [`TrajectoryRequest`] | bridge → controller | buffer 1: a new motion, enable or disable, polled by the owner's controller |
@@ -29,7 +30,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use super::payload::{
-    ArmModel, ArmStatus, JointState, OwnerRequest, TorqueCommand, TrajectoryRequest,
+    ArmHealth, ArmModel, ArmStatus, JointState, OwnerRequest, TorqueCommand, TrajectoryRequest,
 };
 
 /// Publishers per pub/sub service (the owner, a refused or starting controller, observers).
@@ -312,6 +313,7 @@ struct Services {
     command: PubSubFactory<TorqueCommand>,
     status: PubSubFactory<ArmStatus>,
     model: PubSubFactory<ArmModel>,
+    health: PubSubFactory<ArmHealth>,
     owner: PubSubFactory<OwnerRequest>,
     wake: EventFactory,
 }
@@ -323,6 +325,7 @@ impl Services {
             command: pubsub(node, &service_name(arm, "command"), 0)?,
             status: pubsub(node, &service_name(arm, "status"), 1)?,
             model: pubsub(node, &service_name(arm, "model"), 1)?,
+            health: pubsub(node, &service_name(arm, "health"), 1)?,
             owner: pubsub(node, &service_name(arm, "owner"), 0)?,
             wake: event(node, &service_name(arm, "wake"))?,
         })
@@ -363,6 +366,8 @@ pub struct BusPorts {
     pub status: Pub<ArmStatus>,
     /// The active model's records out (history 1).
     pub model: Pub<ArmModel>,
+    /// Per-module health out (history 1).
+    pub health: Pub<ArmHealth>,
     /// "New state" wake-up out.
     pub wake: Notifier<ipc::Service>,
     /// Claim and enable requests in.
@@ -382,6 +387,7 @@ impl BusPorts {
             command: subscriber(&s.command, "command", 0)?,
             status: publisher(&s.status, "status")?,
             model: publisher(&s.model, "model")?,
+            health: publisher(&s.health, "health")?,
             wake: s
                 .wake
                 .notifier_builder()
@@ -448,6 +454,8 @@ pub struct BridgePorts {
     pub status: Sub<ArmStatus>,
     /// The active model's records in (history 1).
     pub model: Sub<ArmModel>,
+    /// Per-module health in (history 1).
+    pub health: Sub<ArmHealth>,
     /// Trajectory, enable and disable requests out.
     pub trajectory: Pub<TrajectoryRequest>,
 }
@@ -461,6 +469,7 @@ impl BridgePorts {
             command: subscriber(&s.command, "command", 0)?,
             status: subscriber(&s.status, "status", 1)?,
             model: subscriber(&s.model, "model", 1)?,
+            health: subscriber(&s.health, "health", 1)?,
             trajectory: publisher(
                 &pubsub(node, &service_name(arm, "trajectory"), 0)?,
                 "trajectory",

@@ -102,6 +102,7 @@ pub fn configure<B: CanBus + ?Sized>(
         stats: CycleStats::default(),
         opts: opts.clone(),
         pending: None,
+        health: Vec::new(),
     };
     m.machine.configure(bus.now());
     m.pump(bus, Until::Done(Action::Configure), opts.stop)?;

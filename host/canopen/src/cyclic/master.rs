@@ -125,6 +125,16 @@ impl CyclicMaster {
             .filter_map(|&(n, s)| Some((NodeId::new(n)?, s)))
             .collect();
         self.machine.watch(&list, timeout, now);
+        self.health = list
+            .iter()
+            .map(|&(n, s)| super::ModuleHealth::new(n.get(), s))
+            .collect();
+    }
+
+    /// What the master has heard of each watched module (heartbeat, NMT state, EMCY; bus
+    /// clock), in the order given to [`Self::watch_heartbeats`]; empty before it.
+    pub fn health(&self) -> &[super::ModuleHealth] {
+        &self.health
     }
 
     /// One control period on the master's own SYNC grid (module docs): sends `tau` (N·m, one
@@ -239,6 +249,9 @@ impl CyclicMaster {
                         });
                     }
                     (_, e) => {
+                        if let Event::HeartbeatLost { node, .. } = e {
+                            super::health::note_lost(&mut self.health, node);
+                        }
                         if let Some(err) = self.fault(&e) {
                             // A fault ends the run: once per fault, never per healthy cycle.
                             tracing::warn!(error = %err, "cyclic: fault");
@@ -278,7 +291,9 @@ impl CyclicMaster {
                         self.stats.frames_received += 1;
                         self.stats.bits += u64::from(frame_bits(&f, false));
                     }
-                    self.machine.handle_frame(bus.now(), &f);
+                    let now = bus.now();
+                    super::health::note_frame(&mut self.health, now, &f);
+                    self.machine.handle_frame(now, &f);
                 }
                 None => self.machine.handle_timeout(bus.now()),
             }

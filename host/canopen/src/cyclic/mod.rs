@@ -102,6 +102,7 @@
 pub mod budget;
 mod configure;
 mod error;
+mod health;
 mod master;
 
 use protocol::cob::NodeId;
@@ -112,6 +113,7 @@ use protocol::time::{Duration, Instant};
 pub use budget::{CycleBudget, TpdoLayout, choose_layout, cycle_budget};
 pub use configure::configure;
 pub use error::CyclicError;
+pub use health::ModuleHealth;
 pub use master::STOP_BOUND;
 
 #[cfg(doc)]
@@ -280,4 +282,7 @@ pub struct CyclicMaster {
     /// A watch fault (heartbeat lost, reset) seen while a drive-state change ran: reported by
     /// the next cycle.
     pending: Option<CyclicError>,
+    /// Health of the watched modules ([`CyclicMaster::health`]), sized by
+    /// [`CyclicMaster::watch_heartbeats`].
+    health: Vec<ModuleHealth>,
 }

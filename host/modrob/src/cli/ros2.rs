@@ -5,7 +5,7 @@
 //! |---|---|---|---|
 //! | `joint_states` | `sensor_msgs/JointState` | reliable, volatile, keep-last 10 (`--sensor-qos`: best effort, keep-last 5) | names from the modules, position rad, velocity rad/s, effort = commanded torque N·m; every loop state or at `--rate` |
 //! | `robot_description` | `std_msgs/String` | reliable, transient-local, keep-last 1 | the URDF of the commissioned model, again after a re-commissioning (model hash change) |
-//! | `diagnostics` | `diagnostic_msgs/DiagnosticArray` | reliable, keep-last 10 | arm state, last event, deadline misses, safe stops, owner; per joint module its state bits; the bridge's refusals; 1 Hz and on change |
+//! | `diagnostics` | `diagnostic_msgs/DiagnosticArray` | reliable, keep-last 10 | one status for the arm (`modrob/<arm>`: state, last event, deadline misses, safe stops, owner), one per module (name = module name, hardware_id = serial: NMT state, heartbeat ok/lost and age, boot-ups, EMCY count and last code/register/time; a joint's state bits), one for the bridge (refusals); 1 Hz and on change, and once more when the bus shuts down |
 //! | `modrob/modules` | `std_msgs/String` (JSON) | reliable, transient-local, keep-last 1 | the module table |
 //! | `joint_trajectory` (in) | `trajectory_msgs/JointTrajectory` | reliable, keep-last 10 | checked like `--trajectory FILE.csv`, forwarded to the owner's controller |
 //! | `enable` (in) | `std_msgs/Bool` | reliable, keep-last 10 | `true`: enable, `false`: disable (the controller idles, the bus brakes) |
@@ -32,8 +32,8 @@ use modrob_model::{Model, SynthesisOptions};
 use modrob_ros2::RosMessage;
 use modrob_ros2::msg::{Bool, JointTrajectory, StringMsg, Time};
 use modrob_rt::payload::{
-    ArmStatus, JointState as LoopState, TRAJECTORY_DISABLE, TRAJECTORY_ENABLE, TorqueCommand,
-    TrajectoryRequest,
+    ArmHealth, ArmStatus, JointState as LoopState, TRAJECTORY_DISABLE, TRAJECTORY_ENABLE,
+    TorqueCommand, TrajectoryRequest,
 };
 use modrob_rt::{bus_cycle, services};
 use protocol::record::ModuleRecord;
@@ -139,6 +139,23 @@ fn node_name(arm: &str) -> String {
         s = s.replace("__", "_");
     }
     s.trim_end_matches('_').to_string()
+}
+
+/// How long the bridge stays after publishing its final diagnostics at the bus's shutdown
+/// (reliable delivery to subscribers that lost the first send).
+const SHUTDOWN_LINGER: Duration = Duration::from_millis(500);
+
+/// Whether a module's health changed in a way diagnostics report at once (heartbeat lost or
+/// back, NMT state, a new EMCY, a boot-up); ages alone do not.
+fn health_changed(old: &ArmHealth, new: &ArmHealth) -> bool {
+    old.n != new.n
+        || old.modules().iter().zip(new.modules()).any(|(o, n)| {
+            o.serial != n.serial
+                || o.heartbeat_lost != n.heartbeat_lost
+                || o.nmt_state != n.nmt_state
+                || o.emcy_count != n.emcy_count
+                || o.boot_ups != n.boot_ups
+        })
 }
 
 /// The `modrob/modules` message of `records` (see `convert::modules`).
@@ -278,6 +295,7 @@ pub fn run(a: Ros2Args) -> anyhow::Result<ExitCode> {
     let stamps = convert::Stamps::now();
     let mut notes = convert::BridgeNotes::default();
     let mut last_state: Option<LoopState> = None;
+    let mut health: Option<ArmHealth> = None;
     let mut last_cmd: Option<TorqueCommand> = None;
     let mut published_seq = u64::MAX;
     let mut published = 0u64;
@@ -296,7 +314,18 @@ pub fn run(a: Ros2Args) -> anyhow::Result<ExitCode> {
         if end.is_some_and(|e| Instant::now() >= e) {
             break "duration reached".to_string();
         }
-        // Loop side: latest command, status, model, state (never blocking).
+        // Loop side: latest health, command, status, model, state (never blocking).
+        if let Some(h) = ports
+            .health
+            .receive()
+            .map_err(|e| anyhow!("health: {e:?}"))?
+        {
+            let h: ArmHealth = *h.payload();
+            if health.is_none_or(|o| health_changed(&o, &h)) {
+                diag_due = true;
+            }
+            health = Some(h);
+        }
         if let Some(c) = ports
             .command
             .receive()
@@ -317,6 +346,32 @@ pub fn run(a: Ros2Args) -> anyhow::Result<ExitCode> {
                 diag_due = true;
             }
             if s.event() == modrob_rt::ArmEvent::Shutdown {
+                // The last word: what the bus saw before it stopped (a lost heartbeat, an
+                // EMCY), then a bounded linger so reliable delivery can finish.
+                if let Some(h) = ports
+                    .health
+                    .receive()
+                    .map_err(|e| anyhow!("health: {e:?}"))?
+                {
+                    health = Some(*h.payload());
+                }
+                let d = convert::diagnostics(
+                    &a.arm,
+                    &active.records,
+                    &active.names,
+                    convert::LoopView {
+                        status: &s,
+                        state: last_state.as_ref(),
+                        health: health.as_ref(),
+                    },
+                    &notes,
+                    &stamps,
+                    Time::now(),
+                );
+                if let Err(e) = diag_pub.publish(d) {
+                    crate::errln!("ros2: final diagnostics not sent: {e:?}");
+                }
+                std::thread::sleep(SHUTDOWN_LINGER);
                 break format!("bus shut down at cycle {}", s.event_cycle);
             }
             status = s;
@@ -417,9 +472,13 @@ pub fn run(a: Ros2Args) -> anyhow::Result<ExitCode> {
                 &a.arm,
                 &active.records,
                 &active.names,
-                &status,
-                last_state.as_ref(),
+                convert::LoopView {
+                    status: &status,
+                    state: last_state.as_ref(),
+                    health: health.as_ref(),
+                },
                 &notes,
+                &stamps,
                 Time::now(),
             );
             // Reliable with a 100 ms wait: a stalled subscriber costs the bridge, not the loop.

@@ -4,8 +4,8 @@ use modrob_ros2::msg::{
     DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue, StringMsg, Time,
 };
 use modrob_rt::payload::{
-    ArmEvent, ArmState, ArmStatus, JOINT_BEYOND_LIMITS, JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED,
-    JointState as LoopState, TorqueCommand, controller_name,
+    ArmEvent, ArmHealth, ArmState, ArmStatus, JOINT_BEYOND_LIMITS, JOINT_BRAKED, JOINT_FAULT,
+    JOINT_SATURATED, JointState as LoopState, ModuleHealth, TorqueCommand, controller_name,
 };
 use protocol::record::{ModuleKind, ModuleRecord};
 
@@ -74,17 +74,31 @@ pub struct BridgeNotes {
     pub dropped: u64,
 }
 
-/// `diagnostic_msgs/DiagnosticArray`: one status for the arm (state, last event, deadline
-/// misses, safe stops, owner), one per joint module (its state bits), one for the bridge.
+/// What [`diagnostics`] reads of the loop: the status, the latest state and module health.
+#[derive(Clone, Copy, Debug)]
+pub struct LoopView<'a> {
+    /// The bus's status.
+    pub status: &'a ArmStatus,
+    /// The latest joint state (per-joint status bits).
+    pub state: Option<&'a LoopState>,
+    /// The latest module health (NMT state, heartbeat, EMCY), if the bus published one.
+    pub health: Option<&'a ArmHealth>,
+}
+
+/// `diagnostic_msgs/DiagnosticArray`: one status for the arm (name `modrob/<arm>`: state, last
+/// event, deadline misses, safe stops, owner), one per module in chain order (name = the
+/// module's name, hardware_id = its serial: NMT state, heartbeat, EMCY, and for a joint its
+/// state bits; see [`module_status`]), one for the bridge.
 pub fn diagnostics(
     arm: &str,
     records: &[ModuleRecord],
     names: &[String],
-    status: &ArmStatus,
-    st: Option<&LoopState>,
+    view: LoopView<'_>,
     notes: &BridgeNotes,
+    stamps: &Stamps,
     stamp: Time,
 ) -> DiagnosticArray {
+    let status = view.status;
     let state = status.state();
     let level = match state {
         ArmState::Ready | ArmState::Running | ArmState::Commissioning => DiagnosticStatus::OK,
@@ -131,43 +145,20 @@ pub fn diagnostics(
         values,
     }];
     let mut j = 0usize;
-    for r in records {
-        if r.kind() != ModuleKind::Joint {
-            continue;
-        }
-        let bits = st
-            .map(|s| s.status.get(j).copied().unwrap_or(0))
-            .unwrap_or(0);
-        let flag = |b: u16| (bits & b != 0).to_string();
-        let fault = bits & JOINT_FAULT != 0;
-        let beyond = bits & JOINT_BEYOND_LIMITS != 0;
-        out.push(DiagnosticStatus {
-            level: if fault {
-                DiagnosticStatus::ERROR
-            } else if beyond {
-                DiagnosticStatus::WARN
-            } else {
-                DiagnosticStatus::OK
-            },
-            name: format!("modrob/{arm}/{}", names.get(j).map_or("?", |s| s.as_str())),
-            message: if fault {
-                "drive fault".into()
-            } else if beyond {
-                "beyond its record's limits".into()
-            } else {
-                "ok".into()
-            },
-            hardware_id: format!("serial {}", r.identity.serial),
-            values: vec![
-                kv("module", r.name.as_str()),
-                kv("serial", r.identity.serial),
-                kv("saturated", flag(JOINT_SATURATED)),
-                kv("beyond_limits", flag(JOINT_BEYOND_LIMITS)),
-                kv("braked", flag(JOINT_BRAKED)),
-                kv("fault", flag(JOINT_FAULT)),
-            ],
+    for (position, r) in records.iter().enumerate() {
+        let joint = (r.kind() == ModuleKind::Joint).then(|| {
+            let bits = view
+                .state
+                .map(|s| s.status.get(j).copied().unwrap_or(0))
+                .unwrap_or(0);
+            let name = names.get(j).map_or("?", |s| s.as_str());
+            j += 1;
+            (name, bits)
         });
-        j += 1;
+        let health = view
+            .health
+            .and_then(|h| h.modules().iter().find(|m| m.serial == r.identity.serial));
+        out.push(module_status(position, r, joint, health, stamps));
     }
     let mut values = vec![kv("joint_states_dropped", notes.dropped)];
     if let Some(f) = &notes.forwarded {
@@ -196,6 +187,124 @@ pub fn diagnostics(
             frame_id: String::new(),
         },
         status: out,
+    }
+}
+
+/// One module's `DiagnosticStatus`: name = the module's name, hardware_id = its serial.
+/// Level ERROR when its heartbeat is lost, its last EMCY carries an error (code ≠ 0) or (a
+/// joint) its drive reports a fault; WARN when (a joint) its heartbeat reports an NMT state
+/// other than operational or it is beyond its record's limits; else OK (links stay
+/// pre-operational: they have no PDOs). Values: `position` (0 =
+/// base), `node`, `serial`, `kind`, `nmt_state`, `heartbeat` (`ok`, `lost`, `never heard`,
+/// `unknown` without health data), `heartbeat_age_ms`, `boot_ups`, `emcy_count`,
+/// `last_emcy_code` (`0x8250`), `last_emcy_register`, `last_emcy_time` (ROS time,
+/// `sec.nanosec`); a joint adds `joint` (its URDF name) and its state bits.
+pub fn module_status(
+    position: usize,
+    r: &ModuleRecord,
+    joint: Option<(&str, u16)>,
+    health: Option<&ModuleHealth>,
+    stamps: &Stamps,
+) -> DiagnosticStatus {
+    let kind = match r.kind() {
+        ModuleKind::Joint => "joint",
+        ModuleKind::Link => "link",
+        ModuleKind::EndEffector => "end-effector",
+    };
+    let mut values = vec![
+        kv("position", position),
+        kv("serial", r.identity.serial),
+        kv("kind", kind),
+    ];
+    let mut problems: Vec<String> = Vec::new();
+    let mut level = DiagnosticStatus::OK;
+    let mut raise = |l: u8, what: String, problems: &mut Vec<String>| {
+        level = level.max(l);
+        problems.push(what);
+    };
+    match health {
+        Some(h) => {
+            let heartbeat = if h.heartbeat_lost != 0 {
+                "lost"
+            } else if h.heartbeat_age_us == u64::MAX {
+                "never heard"
+            } else {
+                "ok"
+            };
+            values.push(kv("node", h.node));
+            values.push(kv("nmt_state", h.nmt_name()));
+            values.push(kv("heartbeat", heartbeat));
+            if h.heartbeat_age_us != u64::MAX {
+                values.push(kv(
+                    "heartbeat_age_ms",
+                    format!("{:.1}", h.heartbeat_age_us as f64 / 1000.0),
+                ));
+            }
+            values.push(kv("boot_ups", h.boot_ups));
+            values.push(kv("emcy_count", h.emcy_count));
+            if h.heartbeat_lost != 0 {
+                raise(
+                    DiagnosticStatus::ERROR,
+                    "heartbeat lost".into(),
+                    &mut problems,
+                );
+            } else if joint.is_some()
+                && h.nmt_state != modrob_rt::payload::NMT_UNKNOWN
+                && h.nmt_state != 0x05
+            {
+                raise(
+                    DiagnosticStatus::WARN,
+                    format!("NMT {}", h.nmt_name()),
+                    &mut problems,
+                );
+            }
+            if h.emcy_count > 0 {
+                let t = stamps.stamp(h.emcy_mono_ns);
+                values.push(kv("last_emcy_code", format!("0x{:04X}", h.emcy_code)));
+                values.push(kv(
+                    "last_emcy_register",
+                    format!("0x{:02X}", h.emcy_register),
+                ));
+                values.push(kv("last_emcy_time", format!("{}.{:09}", t.sec, t.nanosec)));
+                if h.emcy_code != 0 {
+                    raise(
+                        DiagnosticStatus::ERROR,
+                        format!("EMCY 0x{:04X}", h.emcy_code),
+                        &mut problems,
+                    );
+                }
+            }
+        }
+        None => values.push(kv("heartbeat", "unknown")),
+    }
+    if let Some((name, bits)) = joint {
+        let flag = |b: u16| (bits & b != 0).to_string();
+        values.push(kv("joint", name));
+        values.push(kv("saturated", flag(JOINT_SATURATED)));
+        values.push(kv("beyond_limits", flag(JOINT_BEYOND_LIMITS)));
+        values.push(kv("braked", flag(JOINT_BRAKED)));
+        values.push(kv("fault", flag(JOINT_FAULT)));
+        if bits & JOINT_FAULT != 0 {
+            raise(DiagnosticStatus::ERROR, "drive fault".into(), &mut problems);
+        }
+        if bits & JOINT_BEYOND_LIMITS != 0 {
+            raise(
+                DiagnosticStatus::WARN,
+                "beyond its record's limits".into(),
+                &mut problems,
+            );
+        }
+    }
+    DiagnosticStatus {
+        level,
+        name: r.name.as_str().to_string(),
+        message: if problems.is_empty() {
+            "ok".into()
+        } else {
+            problems.join(", ")
+        },
+        hardware_id: r.identity.serial.to_string(),
+        values,
     }
 }
 

@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, anyhow};
 use modrob_ros2::bag::Bag;
 use modrob_ros2::msg::{DiagnosticArray, Header, JointState, StringMsg, Time};
-use modrob_rt::payload::{ArmStatus, JointState as LoopState, TorqueCommand};
+use modrob_rt::payload::{ArmHealth, ArmStatus, JointState as LoopState, TorqueCommand};
 use modrob_rt::services;
 
 use super::ActiveModel;
@@ -86,6 +86,7 @@ fn record(arm: &str, path: &Path, mut bag: Bag, stop: &AtomicBool) -> anyhow::Re
     let mut status: Option<ArmStatus> = None;
     let mut last_state: Option<LoopState> = None;
     let mut last_cmd: Option<TorqueCommand> = None;
+    let mut health: Option<ArmHealth> = None;
     let mut last_diag = Instant::now();
     let notes = BridgeNotes::default();
     // After the bus stopped, keep draining for a moment (its last status and state).
@@ -123,6 +124,13 @@ fn record(arm: &str, path: &Path, mut bag: Bag, stop: &AtomicBool) -> anyhow::Re
             std::thread::sleep(Duration::from_millis(1));
             continue;
         };
+        if let Some(h) = ports
+            .health
+            .receive()
+            .map_err(|e| anyhow!("health: {e:?}"))?
+        {
+            health = Some(*h.payload());
+        }
         if let Some(s) = ports
             .status
             .receive()
@@ -155,9 +163,13 @@ fn record(arm: &str, path: &Path, mut bag: Bag, stop: &AtomicBool) -> anyhow::Re
                     arm,
                     &model.records,
                     &model.names,
-                    &s,
-                    last_state.as_ref(),
+                    convert::LoopView {
+                        status: &s,
+                        state: last_state.as_ref(),
+                        health: health.as_ref(),
+                    },
                     &notes,
+                    &stamps,
                     Time::from_ns(now_ns),
                 );
                 bag.write("/diagnostics", &d, now_ns)?;
