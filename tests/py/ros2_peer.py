@@ -15,6 +15,13 @@ With --watch-module NAME --until lost|emcy it only watches diagnostics instead: 
 DiagnosticStatus (name = module name) first healthy (heartbeat ok, no EMCY error), then until
 its heartbeat is lost or an EMCY with an error code arrives; prints both statuses.
 
+With --qos-check (against `modrob ros2 --namespace NS --rate HZ --sensor-qos`): joint_states
+on rt/NS/ read by a best-effort reader (ROS 2 sensor-data QoS) — counted over --window-s for
+the rate — and by a reliable one, which must not match the best-effort writer (DDS
+request/offer: a RELIABLE request is incompatible with a BEST_EFFORT offer); a reader on the
+un-namespaced rt/joint_states; then `enable` false and true (std_msgs/Bool), each followed by
+the first joint's `braked` value in diagnostics.
+
 DDS stays on this machine: loopback only, no multicast, discovery by unicast to the
 127.0.0.1 peers (the same setup as `modrob ros2 --dds-interface 127.0.0.1`).
 """
@@ -43,6 +50,7 @@ from cyclonedds.util import duration  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from ros2_types import (  # noqa: E402
+    Bool,
     DiagnosticArray,
     Duration,
     Header,
@@ -139,6 +147,67 @@ def watch_module(diag, a):
     )
 
 
+def qos_check(dp, pre, diag, a):
+    best_effort = Qos(
+        Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(5)
+    )
+    reliable = Qos(
+        Policy.Reliability.Reliable(duration(seconds=1)),
+        Policy.Durability.Volatile,
+        Policy.History.KeepLast(10),
+    )
+    topic = Topic(dp, pre + "joint_states", JointState)
+    be = DataReader(dp, topic, qos=best_effort)
+    rel = DataReader(dp, topic, qos=reliable)
+    root = DataReader(dp, Topic(dp, "rt/joint_states", JointState), qos=best_effort)
+    enable = DataWriter(dp, Topic(dp, pre + "enable", Bool), qos=reliable)
+    wait_take(be, a.timeout, "joint_states (best effort)")
+    # Rate over the window, counted by this subscriber.
+    be.take(N=1000)
+    count = 0
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < a.window_s:
+        count += sum(1 for s in be.take(N=100) if type(s).__name__ != "InvalidSample")
+        time.sleep(0.002)
+    window = time.monotonic() - t0
+    rel_count = sum(1 for s in rel.take(N=1000) if type(s).__name__ != "InvalidSample")
+    root_count = sum(1 for s in root.take(N=1000) if type(s).__name__ != "InvalidSample")
+
+    end = time.monotonic() + a.timeout
+    while enable.get_matched_subscriptions() == [] and time.monotonic() < end:
+        time.sleep(0.05)
+
+    def braked_is(want):
+        def pred(s):
+            st = next((st for st in s.status if st.name.startswith("PB1.1")), None)
+            if st is None:
+                return False
+            return {kv.key: kv.value for kv in st.values}.get("braked") == want
+
+        return pred
+
+    enable.write(Bool(False))
+    wait_take(diag, a.timeout, "diagnostics with PB1.1 braked after disable", braked_is("true"))
+    enable.write(Bool(True))
+    wait_take(diag, a.timeout, "diagnostics with PB1.1 released after enable", braked_is("false"))
+    print(
+        json.dumps(
+            {
+                "best_effort_count": count,
+                "window_s": window,
+                "rate_hz": count / window,
+                "best_effort_matched": len(be.get_matched_publications()),
+                "reliable_matched": len(rel.get_matched_publications()),
+                "reliable_count": rel_count,
+                "root_matched": len(root.get_matched_publications()),
+                "root_count": root_count,
+                "disable_then_enable": "ok",
+            }
+        ),
+        flush=True,
+    )
+
+
 def urdf_joints(text):
     root = ET.fromstring(text)
     return [j.get("name") for j in root.findall("joint") if j.get("type") != "fixed"]
@@ -156,6 +225,8 @@ def main():
     ap.add_argument("--timeout", type=float, default=30.0)
     ap.add_argument("--watch-module", help="module name: watch its diagnostics only")
     ap.add_argument("--until", choices=["lost", "emcy"], default="lost")
+    ap.add_argument("--qos-check", action="store_true")
+    ap.add_argument("--window-s", type=float, default=4.0)
     a = ap.parse_args()
     ns = a.namespace.strip("/")
     pre = f"rt/{ns}/" if ns else "rt/"
@@ -170,6 +241,9 @@ def main():
     traj = DataWriter(dp, Topic(dp, pre + "joint_trajectory", JointTrajectory), qos=qos)
     if a.watch_module:
         watch_module(diag, a)
+        return
+    if a.qos_check:
+        qos_check(dp, pre, diag, a)
         return
 
     urdf = wait_take(desc, a.timeout, "robot_description").data

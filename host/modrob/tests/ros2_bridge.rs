@@ -529,3 +529,49 @@ fn wall_ns() -> u64 {
         .unwrap()
         .as_nanos() as u64
 }
+
+/// `modrob ros2 --namespace /lab1 --rate 50 --sensor-qos` against Cyclone DDS
+/// (`ros2_peer.py --qos-check`): joint_states is on `rt/lab1/joint_states` (a reader on
+/// `rt/joint_states` matches nothing); a best-effort reader (ROS 2 sensor-data QoS) matches and
+/// counts 50 Hz ± 15 % over 4 s (the loop runs at 250 Hz); a reliable reader does not match the
+/// best-effort writer (DDS: requested RELIABLE > offered BEST_EFFORT) and receives nothing; the
+/// `enable` topic (std_msgs/Bool) false brakes the arm, true releases it (the first joint's
+/// `braked` in diagnostics).
+#[test]
+fn namespace_rate_sensor_qos_and_the_enable_topic_with_cyclone_dds() {
+    let _s = serial();
+    require_cyclonedds();
+    private_loopback();
+    let arm = arm("qos");
+    let (mut sim, port) = socketcand_sim();
+    let mut bus = bus(&arm, port);
+    bus.wait_event("commissioned", Duration::from_secs(60));
+    let _ctl = controller(&arm);
+    bus.wait_event("enabled", Duration::from_secs(30));
+    let _ros = Proc::spawn(&[
+        "ros2",
+        "--arm",
+        &arm,
+        "--dds-interface",
+        "127.0.0.1",
+        "--duration",
+        "240",
+        "--namespace",
+        "/lab1",
+        "--rate",
+        "50",
+        "--sensor-qos",
+    ]);
+    let (child, _err) = peer(&["--namespace", "/lab1", "--qos-check", "--window-s", "4"]);
+    let v = peer_result(child);
+    eprintln!("qos check: {v}");
+    assert_eq!(v["best_effort_matched"], 1, "{v}");
+    let rate = v["rate_hz"].as_f64().unwrap();
+    assert!((42.5..=57.5).contains(&rate), "joint_states at {rate} Hz, wanted 50: {v}");
+    assert_eq!(v["reliable_matched"], 0, "{v}");
+    assert_eq!(v["reliable_count"], 0, "{v}");
+    assert_eq!(v["root_matched"], 0, "{v}");
+    assert_eq!(v["root_count"], 0, "{v}");
+    assert_eq!(v["disable_then_enable"], "ok", "{v}");
+    sim.kill9();
+}
