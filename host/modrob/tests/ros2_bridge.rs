@@ -205,15 +205,19 @@ fn cyclone_dds_sees_the_arm_and_drives_it_with_a_joint_trajectory() {
     // others stay within 0.01 rad of q0, and half-way it is between start and target.
     let q0: Vec<f64> = serde_json::from_value(v["q0"].clone()).unwrap();
     let trace: Vec<(f64, Vec<f64>)> = serde_json::from_value(v["trace"].clone()).unwrap();
-    let (_, last) = trace.last().unwrap();
+    let (t_last, last) = trace.last().unwrap();
     for j in 0..q0.len() {
         let want = q0[j] + if j == joint { delta } else { 0.0 };
+        // Says whether joint_states stopped arriving (the last sample's time after the
+        // trajectory was sent, s) or the arm did not move (a refusal in the controller's log,
+        // a safe stop in the bus's).
         assert!(
             (last[j] - want).abs() < 0.01,
-            "joint {}: ended at {}, wanted {want} (q0 {:?})",
+            "joint {}: ended at {}, wanted {want} (q0 {:?}); last joint_states sample {t_last:.3} s              after sending, {} samples in the trace",
             j + 1,
             last[j],
-            q0
+            q0,
+            trace.len()
         );
     }
     let mid = trace
@@ -567,7 +571,10 @@ fn namespace_rate_sensor_qos_and_the_enable_topic_with_cyclone_dds() {
     eprintln!("qos check: {v}");
     assert_eq!(v["best_effort_matched"], 1, "{v}");
     let rate = v["rate_hz"].as_f64().unwrap();
-    assert!((42.5..=57.5).contains(&rate), "joint_states at {rate} Hz, wanted 50: {v}");
+    assert!(
+        (42.5..=57.5).contains(&rate),
+        "joint_states at {rate} Hz, wanted 50: {v}"
+    );
     assert_eq!(v["reliable_matched"], 0, "{v}");
     assert_eq!(v["reliable_count"], 0, "{v}");
     assert_eq!(v["root_matched"], 0, "{v}");
