@@ -49,8 +49,12 @@ fn hostile_server(after: Vec<u8>) -> (u16, std::thread::JoinHandle<()>) {
                 return;
             }
         }
+        // Until the client hangs up (read → 0). What it sends meanwhile — `< ownframes >`, which
+        // this server, like a real socketcand without modrob's extension, leaves unanswered — is
+        // read and dropped: closing with unread input would reset the connection and discard
+        // what the client has not read yet.
         let mut b = [0u8; 64];
-        let _ = s.read(&mut b);
+        while matches!(s.read(&mut b), Ok(n) if n > 0) {}
     });
     (port, t)
 }
