@@ -206,14 +206,14 @@ pub enum DriveError<A, E> {
     Limit(JointLimit, f32),
 }
 
-/// The CiA 402 side of a module's drive: the power drive state machine ([`cia402::Drive`]) and the
+/// The CiA 402 side of a module's drive: the power drive state machine ([`cia402::StateMachine`]) and the
 /// controlword 0x6040 last accepted, with the rule that gates it. Every module has one (a link
 /// module's stays switch-on disabled: it refuses to switch on); the object dictionary serves its
 /// controlword, statusword 0x6041 and mode 0x6060/0x6061, the application follows its state with
 /// the power stage ([`Drive`]).
 #[derive(Clone, Debug)]
 pub struct Cia402 {
-    machine: cia402::Drive,
+    machine: cia402::StateMachine,
     controlword: u16,
 }
 
@@ -233,7 +233,7 @@ impl Cia402 {
     /// After power-up (and after NMT reset node): self-test done (transition 1), switch on
     /// disabled, controlword 0, no mode.
     pub fn new() -> Self {
-        let mut machine = cia402::Drive::new();
+        let mut machine = cia402::StateMachine::new();
         machine.power_up_done();
         Cia402 {
             machine,

@@ -9,7 +9,7 @@
 //!   any ─13─► FaultReactionActive ─14─► Fault ─15 (fault reset, rising edge of bit 7)─► SwitchOnDisabled
 //! ```
 //! Transitions 1, 12 (after the quick-stop ramp), 13, 14 are device-internal: the firmware calls
-//! [`Drive::power_up_done`], [`Drive::quick_stop_done`], [`Drive::fault`], [`Drive::fault_reaction_done`].
+//! [`StateMachine::power_up_done`], [`StateMachine::quick_stop_done`], [`StateMachine::fault`], [`StateMachine::fault_reaction_done`].
 
 /// Object indices of the profile used by modrob.
 pub mod obj {
@@ -209,7 +209,7 @@ impl Command {
             Command::FaultReset => 0x0080,
         }
     }
-    /// Decode bits 0–3 (bit 7 edges are handled by [`Drive`]).
+    /// Decode bits 0–3 (bit 7 edges are handled by [`StateMachine`]).
     pub const fn decode(cw: u16) -> Command {
         if cw & 0x02 == 0 {
             Command::DisableVoltage
@@ -225,9 +225,10 @@ impl Command {
     }
 }
 
-/// The drive state machine of one joint.
+/// The CiA 402 power drive system state machine (FSA) of one joint; the physical drive that owns
+/// it is `firmware::drive::Drive`.
 #[derive(Clone, Debug)]
-pub struct Drive {
+pub struct StateMachine {
     state: DriveState,
     last_cw: u16,
     quick_stop_option: i16,
@@ -235,16 +236,16 @@ pub struct Drive {
     mode: ModeOfOperation,
 }
 
-impl Default for Drive {
+impl Default for StateMachine {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl Drive {
+impl StateMachine {
     /// A drive in Not ready to switch on, quick-stop option 2 (ramp, then Switch on disabled), no mode.
     pub const fn new() -> Self {
-        Drive {
+        StateMachine {
             state: DriveState::NotReadyToSwitchOn,
             last_cw: 0,
             quick_stop_option: 2,
@@ -405,7 +406,7 @@ mod tests {
 
     #[test]
     fn all_transitions() {
-        let mut d = Drive::new();
+        let mut d = StateMachine::new();
         assert_eq!(d.handle_controlword(0x06), None, "nothing before self test");
         assert_eq!(d.power_up_done(), Some(1));
         let steps: [(u16, u8, DriveState); 12] = [
@@ -471,7 +472,7 @@ mod tests {
 
     #[test]
     fn statusword_bits_and_modes() {
-        let mut d = Drive::new();
+        let mut d = StateMachine::new();
         d.power_up_done();
         d.set_mode(ModeOfOperation::from_i8(10));
         assert_eq!(d.mode(), ModeOfOperation::CyclicSyncTorque);

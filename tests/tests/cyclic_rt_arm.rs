@@ -11,7 +11,7 @@ use modrob_canopen::cyclic::{CyclicMaster, CyclicOptions, configure};
 use modrob_lab::sim_bus::SimBus;
 use modrob_model::Workspace;
 use modrob_rt::JointState;
-use modrob_rt::arm::ArmSide;
+use modrob_rt::arm_side::ArmSide;
 use modrob_rt::canopen_arm::{CanopenArm, MasterPacing};
 use modrob_rt::gate::Actuation;
 use modrob_rt::payload::{JOINT_BRAKED, JOINT_FAULT};

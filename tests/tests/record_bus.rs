@@ -146,7 +146,7 @@ fn a_write_commits_survives_a_power_cycle_and_locks() {
     assert_eq!(served(&mut asm), encoded(&new));
     // Locked again: a plain download to 0x2000 is refused.
     let mut sb = SimBus(&mut asm);
-    let mut link = modrob_canopen::commission::link::Link::new(&mut sb);
+    let mut link = modrob_canopen::commission::blocking::BlockingBus::new(&mut sb);
     let e =
         modrob_canopen::commission::sdo::download(&mut link, node(), opts().sdo, 0x2000, 0, &old)
             .unwrap_err();

@@ -43,7 +43,7 @@ use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 
 use crate::bus::{BusError, CanBus};
-use crate::commission::link::Link;
+use crate::commission::blocking::BlockingBus;
 use crate::commission::sdo::{self, SdoFailure};
 
 /// Settings of [`scan`], [`read_record`] and [`write_record`].
@@ -412,7 +412,7 @@ pub struct Answer {
 }
 
 /// Frames from earlier exchanges (late answers, boot-ups) must not be taken for answers.
-fn settle<B: CanBus + ?Sized>(link: &mut Link<'_, B>) -> Result<(), BusError> {
+fn settle<B: CanBus + ?Sized>(link: &mut BlockingBus<'_, B>) -> Result<(), BusError> {
     let t = link.now() + Duration::from_millis(2);
     link.drain_until(t)?;
     link.take_unsolicited();
@@ -427,7 +427,7 @@ pub fn scan<B: CanBus + ?Sized>(
     bus: &mut B,
     opts: &RecordOptions,
 ) -> Result<Vec<Answer>, BusError> {
-    let mut link = Link::new(bus);
+    let mut link = BlockingBus::new(bus);
     settle(&mut link)?;
     let mut found: Vec<Answer> = Vec::new();
     let [ilo, ihi] = IDENTITY.to_le_bytes();
@@ -482,7 +482,7 @@ pub fn scan<B: CanBus + ?Sized>(
 }
 
 fn read_u32<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
     index: u16,
@@ -499,7 +499,7 @@ fn read_u32<B: CanBus + ?Sized>(
 }
 
 fn read_identity<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
 ) -> Result<Identity, SdoFailure> {
@@ -512,7 +512,7 @@ fn read_identity<B: CanBus + ?Sized>(
 }
 
 fn upload_record<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
 ) -> Result<Vec<u8>, SdoFailure> {
@@ -528,7 +528,7 @@ pub fn identity<B: CanBus + ?Sized>(
     opts: &RecordOptions,
 ) -> Result<Identity, RecordBusError> {
     let n = node.get();
-    let mut link = Link::new(bus);
+    let mut link = BlockingBus::new(bus);
     settle(&mut link).map_err(|cause| RecordBusError::Bus {
         node: n,
         step: Step::Identity,
@@ -551,7 +551,7 @@ pub fn read_record<B: CanBus + ?Sized>(
     opts: &RecordOptions,
 ) -> Result<ReadRecord, RecordBusError> {
     let n = node.get();
-    let mut link = Link::new(bus);
+    let mut link = BlockingBus::new(bus);
     let bus_err = |step| {
         move |cause| RecordBusError::Bus {
             node: n,
@@ -617,7 +617,7 @@ pub fn write_record<B: CanBus + ?Sized>(
 
     let n = node.get();
     let cfg = opts.sdo;
-    let mut link = Link::new(bus);
+    let mut link = BlockingBus::new(bus);
     let t0 = link.now();
     let bus_err = |step, after| {
         move |cause| RecordBusError::Bus {
@@ -751,7 +751,7 @@ pub fn write_record<B: CanBus + ?Sized>(
 }
 
 fn lock<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
 ) -> Result<(), SdoFailure> {

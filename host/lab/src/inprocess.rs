@@ -10,7 +10,7 @@ use core::time::Duration;
 use protocol::record::ModuleRecord;
 use sim::plant::PlantConfig;
 
-use modrob_rt::arm::ArmSide;
+use modrob_rt::arm_side::ArmSide;
 use modrob_rt::control_loop::{
     ControlCycle, ControllerKind, MotionRequest, TrackingSummary, Tuning,
 };

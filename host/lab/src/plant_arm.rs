@@ -1,11 +1,11 @@
 //! The physics plant as the arm side of the real-time loop (`--bus sim-plant:FILE.toml#ASSEMBLY`):
-//! [`SimPlantArm`] implements `modrob_rt::arm::ArmSide` over `sim::plant::Plant`, in-process, no
+//! [`SimPlantArm`] implements `modrob_rt::arm_side::ArmSide` over `sim::plant::Plant`, in-process, no
 //! CAN bus (moved here from `rt::arm` so that `modrob-rt` does not depend on `sim`).
 
 use core::time::Duration;
 
 use anyhow::{Context, bail};
-use modrob_rt::arm::ArmSide;
+use modrob_rt::arm_side::ArmSide;
 use modrob_rt::gate::Actuation;
 use modrob_rt::payload::{
     JOINT_BEYOND_LIMITS, JOINT_BRAKED, JOINT_SATURATED, JointState, MAX_JOINTS,

@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use modrob_lab::plant_arm::SimPlantArm;
-use modrob_rt::arm::ArmSide;
+use modrob_rt::arm_side::ArmSide;
 use modrob_rt::control_loop::{ControlCycle, ControllerKind, Tuning};
 use modrob_rt::gate::{Actuation, CommandGate};
 use modrob_rt::payload::{ArmState, JointState, MAX_JOINTS, TorqueCommand};

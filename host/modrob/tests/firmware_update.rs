@@ -15,7 +15,7 @@ use std::rc::Rc;
 
 use firmware::od;
 use modrob_canopen::bus::CanBus;
-use modrob_canopen::commission::link::Link;
+use modrob_canopen::commission::blocking::BlockingBus;
 use modrob_canopen::commission::sdo::{self, SdoFailure};
 use modrob_lab::sim_bus::SimBus;
 use modrob_update::{SoftwareId, UpdateError, UpdateOptions, check_image, pack, update};
@@ -112,7 +112,7 @@ fn watch_torque(asm: &mut SimBus<SimAssembly>, k: usize) -> Rc<Cell<bool>> {
 }
 
 fn read_u32(asm: &mut SimBus<SimAssembly>, n: u8, index: u16, sub: u8) -> Result<u32, SdoFailure> {
-    let mut link = Link::new(asm);
+    let mut link = BlockingBus::new(asm);
     let settle = link.now() + Duration::from_millis(2);
     link.drain_until(settle)?;
     let mut b = [0u8; 4];
@@ -128,7 +128,7 @@ fn write(
     sub: u8,
     data: &[u8],
 ) -> Result<(), SdoFailure> {
-    let mut link = Link::new(asm);
+    let mut link = BlockingBus::new(asm);
     sdo::download(&mut link, node(n), opts().sdo, index, sub, data).map(|_| ())
 }
 
@@ -345,7 +345,7 @@ fn download_needs_pre_operational_and_a_stopped_program_refuses_torque() {
     let mut asm = assembly(&recs[..1]);
     let img = image(NEW, 1000);
     // Operational: stop and download are refused (0x0800_0022).
-    let mut link = Link::new(&mut asm);
+    let mut link = BlockingBus::new(&mut asm);
     link.nmt(0x01, Some(node(1))).unwrap();
     drop(link);
     let t = asm.now() + Duration::from_millis(5);
@@ -355,7 +355,7 @@ fn download_needs_pre_operational_and_a_stopped_program_refuses_torque() {
     let r = write(&mut asm, 1, od::PROGRAM_DATA, 1, &img);
     assert_eq!(server_abort(r), Some(AbortCode::CannotStoreDeviceState));
     // Pre-operational, running program: the download needs the stop first.
-    let mut link = Link::new(&mut asm);
+    let mut link = BlockingBus::new(&mut asm);
     link.nmt(0x80, Some(node(1))).unwrap();
     drop(link);
     let t = asm.now() + Duration::from_millis(5);
@@ -438,7 +438,7 @@ fn update_over_socketcand_between_processes() {
     // A second client reads the software identification of node 4 and node 5.
     let mut b =
         modrob_canopen::bus::socketcand::SocketcandBus::connect("127.0.0.1", port, "can0").unwrap();
-    let mut link = Link::new(&mut b);
+    let mut link = BlockingBus::new(&mut b);
     let cfg = ClientConfig::default();
     for (n, want) in [(4u8, NEW.0), (5, OLD)] {
         let mut v = [0u8; 4];

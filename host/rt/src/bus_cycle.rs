@@ -26,7 +26,7 @@ use anyhow::anyhow;
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 
-use super::arm::ArmSide;
+use super::arm_side::ArmSide;
 use super::clock::{self, Pacing};
 use super::gate::{Actuation, CommandGate};
 use super::histogram::Histogram;

@@ -22,7 +22,7 @@
 
 use anyhow::Context;
 
-use crate::arm::ArmSide;
+use crate::arm_side::ArmSide;
 use crate::gate::Actuation;
 use crate::payload::{
     ArmHealth, JOINT_BRAKED, JOINT_FAULT, JOINT_SATURATED, JointState, MAX_JOINTS, MAX_MODULES,

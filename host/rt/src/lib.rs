@@ -2,7 +2,7 @@
 //!
 //! Two processes share joint state and torque commands through iceoryx2 shared memory:
 //!
-//! * the **bus-cycle process** (`modrob bus`, [`bus_cycle`]) owns the arm side ([`arm::ArmSide`]:
+//! * the **bus-cycle process** (`modrob bus`, [`bus_cycle`]) owns the arm side ([`arm_side::ArmSide`]:
 //!   the CANopen arm over SYNC/PDO, [`canopen_arm::CanopenArm`], on SocketCAN,
 //!   socketcand or the in-process simulated bus; or the simulated plant alone, `modrob_lab::plant_arm::SimPlantArm`). Paced against
 //!   absolute deadlines, each cycle it applies the command answering the previous state (or
@@ -27,7 +27,7 @@
 //! `--rt` settings: [`realtime`]; log lines that survive a closed stdout/stderr: [`output`]. The
 //! in-process reference run is `modrob_lab::inprocess` (it needs the simulated plant).
 
-pub mod arm;
+pub mod arm_side;
 pub mod bus_cycle;
 pub mod canopen_arm;
 pub mod clock;

@@ -24,7 +24,7 @@ use protocol::sdo::client::{ClientConfig, Mode};
 use protocol::time::Duration;
 
 use modrob_canopen::bus::{BusError, CanBus};
-use modrob_canopen::commission::link::Link;
+use modrob_canopen::commission::blocking::BlockingBus;
 use modrob_canopen::commission::sdo::{self, SdoFailure};
 
 /// Largest update image the host reads, bytes (a slot of the board is 152 KiB).
@@ -286,7 +286,7 @@ fn explain(e: &SdoFailure) -> String {
 }
 
 fn read_u32<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
     index: u16,
@@ -312,7 +312,7 @@ pub fn update<B: CanBus + ?Sized>(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<UpdateReport, UpdateError> {
     let hdr = check_image(image)?;
-    let mut link = Link::new(bus);
+    let mut link = BlockingBus::new(bus);
     let t0 = link.now();
     let n = node.get();
     // Frames still queued from an earlier, failed attempt (e.g. the answers of a module that
@@ -415,7 +415,7 @@ pub fn update<B: CanBus + ?Sized>(
 }
 
 fn wait_boot_up<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     timeout: Duration,
 ) -> Result<(), UpdateError> {
@@ -444,7 +444,7 @@ fn wait_boot_up<B: CanBus + ?Sized>(
 /// SDO block download of `data` to 0x1F50:1 with progress (segments sent × 7, clamped; shown
 /// every 5 %, from 0 again after a retry) — `commission::sdo::download_with` drives the client.
 fn block_download<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
     data: &[u8],

@@ -116,12 +116,12 @@ pub enum CommissionError {
     #[error(
         "addressing: no unconfigured module answered LSS while the bus carried {frames} foreign frame(s) (ids {}{}): the bus is busy or a node floods it",
         ids.iter().map(|i| format!("{i:#05x}")).collect::<Vec<_>>().join(", "),
-        if *frames as usize > ids.len() && ids.len() >= super::link::FOREIGN_IDS { ", …" } else { "" }
+        if *frames as usize > ids.len() && ids.len() >= super::blocking::FOREIGN_IDS { ", …" } else { "" }
     )]
     NoAnswerBusBusy {
         /// Frames received during reset and addressing that were not LSS answers.
         frames: u64,
-        /// Their identifiers, the first distinct ones (at most `link::FOREIGN_IDS`).
+        /// Their identifiers, the first distinct ones (at most `blocking::FOREIGN_IDS`).
         ids: Vec<u32>,
     },
     /// Fewer (or more) modules than expected.

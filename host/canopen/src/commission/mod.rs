@@ -13,7 +13,7 @@
 //!    record upload (counted from its assignment) and the configuration; exceeding one is
 //!    [`CommissionError::Bus`] with [`BusError::Bound`] naming the phase and the node; with
 //!    [`CommissionOptions::stop`] set (the CLI passes its SIGINT/SIGTERM flag) every wait ends
-//!    within [`link::STOP_SLICE`] of a signal;
+//!    within [`blocking::STOP_SLICE`] of a signal;
 //! 3. **the host's checks** of what the master found: the number of modules expected, serials
 //!    unique;
 //! 4. **synthesis** — [`Model::from_validated`] (paper §III) — and only then
@@ -33,8 +33,8 @@
 //! [`watch`] then supervises the assembly (heartbeats, boot-ups, a periodic "anybody new?" LSS
 //! probe) and re-commissions after a module was added, removed or swapped.
 
+pub mod blocking;
 mod error;
-pub mod link;
 pub mod pump;
 pub mod report;
 pub mod sdo;
@@ -50,8 +50,8 @@ use protocol::sdo::client::ClientConfig;
 use protocol::time::{Duration, Instant};
 use protocol::wire::lss::LssAddress;
 
+pub use blocking::{BlockingBus, StopFlag};
 pub use error::{CommissionError, Phase};
-pub use link::{Link, StopFlag};
 pub use watch::{Change, WatchOptions, WatchOutcome, watch};
 
 use crate::bus::{BusError, CanBus};
@@ -539,7 +539,7 @@ fn attempt_once<B: CanBus + ?Sized>(
     m: &mut Master<MAX_MODULES>,
     notes: &mut Vec<String>,
 ) -> Result<Commissioned, CommissionError> {
-    let cpu0 = link::thread_cpu();
+    let cpu0 = blocking::thread_cpu();
     let tmo = opts.timeouts;
     let mut pump = Pump::new(bus, opts.stop);
     let t0 = pump.now();
@@ -708,7 +708,7 @@ fn attempt_once<B: CanBus + ?Sized>(
 
     let frames = pump.stats.sent + pump.stats.received;
     let bus_ms = ms(pump.now() - t0);
-    let cpu = link::thread_cpu()
+    let cpu = blocking::thread_cpu()
         .saturating_sub(cpu0)
         .saturating_sub(pump.stats.io_cpu);
     Ok(Commissioned {

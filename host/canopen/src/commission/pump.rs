@@ -24,7 +24,7 @@ use protocol::master::{Event, Master};
 use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 
-use super::link::{FOREIGN_IDS, STOP_SLICE, StopFlag, thread_cpu};
+use super::blocking::{FOREIGN_IDS, STOP_SLICE, StopFlag, thread_cpu};
 use super::timing::{Diagnosis, WireTiming};
 use crate::bus::{BusError, CanBus};
 

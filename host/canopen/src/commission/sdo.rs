@@ -1,4 +1,4 @@
-//! Blocking SDO transfers over a [`Link`], one at a time, with the bounded retries of
+//! Blocking SDO transfers over a [`BlockingBus`], one at a time, with the bounded retries of
 //! `protocol::sdo::client` (timeout → abort, restart, up to `retries` times).
 //!
 //! Commissioning no longer uses it (the master runs its SDO clients itself); used by `cyclic/`,
@@ -10,7 +10,7 @@ use protocol::sdo::AbortCode;
 use protocol::sdo::client::{ClientConfig, ClientError, ClientEvent, Mode, SdoClient};
 use protocol::wire::CanFrame;
 
-use super::link::Link;
+use super::blocking::BlockingBus;
 use crate::bus::{BusError, CanBus};
 
 /// Why a transfer failed.
@@ -51,7 +51,7 @@ pub struct TransferNotes {
 /// Drives `c` to its end. `sent(frames)` is told after every burst how many frames this attempt
 /// has sent so far (a retry starts again at 0).
 fn pump<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     c: &mut SdoClient,
     tx: &[u8],
     rx: &mut [u8],
@@ -105,13 +105,18 @@ fn pump<B: CanBus + ?Sized>(
     }
 }
 
-fn handle<B: CanBus + ?Sized>(c: &mut SdoClient, link: &Link<'_, B>, f: &CanFrame, rx: &mut [u8]) {
+fn handle<B: CanBus + ?Sized>(
+    c: &mut SdoClient,
+    link: &BlockingBus<'_, B>,
+    f: &CanFrame,
+    rx: &mut [u8],
+) {
     c.handle_frame(link.now(), f, rx);
 }
 
 /// Uploads (`index`, `sub`) of `node` into `buf`; returns the length.
 pub fn upload<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
     index: u16,
@@ -132,7 +137,7 @@ pub fn upload<B: CanBus + ?Sized>(
 
 /// Downloads `data` to (`index`, `sub`) of `node` (expedited when it fits in 4 bytes).
 pub fn download<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
     index: u16,
@@ -155,7 +160,7 @@ pub fn download<B: CanBus + ?Sized>(
 /// current attempt has sent (a retry starts again at 0) — for progress reports.
 #[allow(clippy::too_many_arguments)]
 pub fn download_with<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     node: NodeId,
     cfg: ClientConfig,
     index: u16,

@@ -26,7 +26,7 @@ use protocol::time::{Duration, Instant};
 use protocol::wire::CanFrame;
 use protocol::wire::lss::{LssAddress, LssRequest, LssResponse};
 
-use super::link::{Link, Unsolicited};
+use super::blocking::{BlockingBus, Unsolicited};
 use super::{CommissionError, CommissionOptions, Commissioned, commission};
 use crate::bus::{BusError, CanBus};
 
@@ -160,7 +160,7 @@ fn observe<B: CanBus + ?Sized>(
     stop_at: Option<Instant>,
     stop: Option<super::StopFlag>,
 ) -> Result<Option<(Instant, Change)>, BusError> {
-    let mut link = Link::new(bus);
+    let mut link = BlockingBus::new(bus);
     link.set_stop(stop);
     let start = link.now();
     let mut last: Vec<Instant> = vec![start; nodes.len()];
@@ -225,7 +225,7 @@ fn observe<B: CanBus + ?Sized>(
 /// neighbour). The window is extended (at most 16 times) by frames that may have delayed the
 /// request or the answer.
 fn any_unconfigured<B: CanBus + ?Sized>(
-    link: &mut Link<'_, B>,
+    link: &mut BlockingBus<'_, B>,
     window: Duration,
 ) -> Result<bool, BusError> {
     let mut b = [0u8; 8];
@@ -253,7 +253,7 @@ fn any_unconfigured<B: CanBus + ?Sized>(
 
 /// Stops every node: NMT stop (0x02) to all.
 pub fn stop_all<B: CanBus + ?Sized>(bus: &mut B) -> Result<(), BusError> {
-    Link::new(bus).nmt(0x02, None)
+    BlockingBus::new(bus).nmt(0x02, None)
 }
 
 /// Watches `bus` after `current` was commissioned (see the module docs), re-commissioning with

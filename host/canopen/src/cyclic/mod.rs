@@ -6,7 +6,7 @@
 //! [`CyclicMaster::stop`] brings the arm to rest. `modrob_lab::experiment::tracking` closes the
 //! loop over the simulated bus with a controller of [`modrob_model::control`] in virtual time;
 //! `modrob_rt::canopen_arm::CanopenArm` is the master as the arm side of the iceoryx2 bus-cycle
-//! process (`modrob_rt::arm::ArmSide`). Modules: [`budget`] (frames and bits per cycle), `error`.
+//! process (`modrob_rt::arm_side::ArmSide`). Modules: [`budget`] (frames and bits per cycle), `error`.
 //!
 //! ## The machine and its pump
 //! Every state of the cyclic exchange — configuration, CiA 402 enable, the running cycle, quick

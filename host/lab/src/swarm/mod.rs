@@ -57,7 +57,7 @@ use sim::rng::SimRng;
 use checker::{DriveObserver, Observations};
 use modrob_canopen::bus::{BusError, CanBus};
 use modrob_canopen::commission::{
-    CommissionError, CommissionOptions, Commissioned, Link, commission,
+    BlockingBus, CommissionError, CommissionOptions, Commissioned, commission,
 };
 use modrob_canopen::cyclic::{CyclicError, CyclicOptions, configure};
 use modrob_records::characterization::CharacterizationFile;
@@ -717,8 +717,8 @@ impl Run {
         let sdo = CommissionOptions::virtual_time().sdo;
         self.bus.arm();
         let t0 = self.bus.asm.now();
-        let mut link = Link::new(&mut self.bus);
-        let step = |link: &mut Link<'_, SwarmBus>, index: u16, sub: u8, data: &[u8]| {
+        let mut link = BlockingBus::new(&mut self.bus);
+        let step = |link: &mut BlockingBus<'_, SwarmBus>, index: u16, sub: u8, data: &[u8]| {
             modrob_canopen::commission::sdo::download(link, node, sdo, index, sub, data).map(|_| ())
         };
         let staged = step(
@@ -749,7 +749,7 @@ impl Run {
                         },
                     )]);
                 }
-                let mut link = Link::new(&mut self.bus);
+                let mut link = BlockingBus::new(&mut self.bus);
                 step(
                     &mut link,
                     protocol::profile::STORE,

@@ -28,7 +28,7 @@ use modrob_canopen::bus::{BusAddr, CanBus};
 use modrob_canopen::commission::{CommissionOptions, commission};
 use modrob_canopen::cyclic::{CyclicOptions, configure};
 use modrob_lab::plant_arm::SimPlantArm;
-use modrob_rt::arm::BusSpec;
+use modrob_rt::arm_side::BusSpec;
 use modrob_rt::bus_cycle::{self, BusOptions};
 use modrob_rt::canopen_arm::{CanopenArm, MasterPacing};
 use modrob_rt::clock::Pacing;
@@ -459,7 +459,7 @@ fn recommission<B: CanBus>(
         // Let the arm settle: frames of the old configuration drain, new modules boot (at most
         // 4096 frames: a flood does not hold it; a signal ends it within one slice).
         let until = bus.now() + protocol::time::Duration::from_millis(500);
-        let mut link = modrob_canopen::commission::Link::new(&mut bus);
+        let mut link = modrob_canopen::commission::BlockingBus::new(&mut bus);
         link.set_stop(Some(modrob_canopen::commission::StopFlag(
             &bus_cycle::SIGNALLED,
         )));

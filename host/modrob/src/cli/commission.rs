@@ -349,7 +349,7 @@ fn run_traced<B: CanBus>(
 }
 
 pub fn run(args: CommissionArgs) -> anyhow::Result<ExitCode> {
-    // SIGINT/SIGTERM end every wait within `commission::link::STOP_SLICE` (commissioning and
+    // SIGINT/SIGTERM end every wait within `commission::blocking::STOP_SLICE` (commissioning and
     // the watch), with an error naming the phase.
     modrob_rt::bus_cycle::install_signal_handlers();
     let addr: BusAddr = args

@@ -20,7 +20,7 @@ use sim::assembly::{AssemblyOptions, SimAssembly};
 use crate::cli::bus::{CanArgs, PlantArgs, RtArgs, canopen_arm, sim_arm};
 use crate::cli::commission::Known;
 use modrob_lab::sim_bus::SimBus;
-use modrob_rt::arm::{ArmSide, BusSpec};
+use modrob_rt::arm_side::{ArmSide, BusSpec};
 use modrob_rt::bus_cycle::{self, BusOptions};
 use modrob_rt::clock::{self, Pacing};
 use modrob_rt::control_loop::ControllerKind;

@@ -5,10 +5,10 @@
 //! used by `cyclic/` (configuration, SDO), `watch`, `modrob-update`, the swarm and `modrob bus`
 //! until those are moved onto the sans-IO master as well (issue 15).
 //!
-//! **Every wait is bounded and interruptible.** [`Link::recv`] waits in slices of at most
-//! [`STOP_SLICE`] (bus clock) and between slices checks the stop flag ([`Link::set_stop`]: a
+//! **Every wait is bounded and interruptible.** [`BlockingBus::recv`] waits in slices of at most
+//! [`STOP_SLICE`] (bus clock) and between slices checks the stop flag ([`BlockingBus::set_stop`]: a
 //! SIGINT/SIGTERM handler's flag → [`BusError::Interrupted`]) and the total bound of the exchange
-//! running ([`Link::bound`] → [`BusError::Bound`] naming the exchange and its node). A flood of
+//! running ([`BlockingBus::bound`] → [`BusError::Bound`] naming the exchange and its node). A flood of
 //! frames therefore cannot keep a wait alive past its bound, and a signal ends it within one slice.
 //!
 //! Host CPU time is the calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`) minus the time
@@ -42,11 +42,11 @@ pub fn thread_cpu() -> StdDuration {
     )
 }
 
-/// Longest single wait of [`Link::recv`] between two checks of the stop flag (bus clock: wall
+/// Longest single wait of [`BlockingBus::recv`] between two checks of the stop flag (bus clock: wall
 /// time on a real bus, virtual time on the simulated one).
 pub const STOP_SLICE: protocol::time::Duration = protocol::time::Duration::from_millis(20);
 
-/// Distinct identifiers of foreign frames [`Link`] keeps (see [`Link::foreign`]).
+/// Distinct identifiers of foreign frames [`BlockingBus`] keeps (see [`BlockingBus::foreign`]).
 pub const FOREIGN_IDS: usize = 8;
 
 /// A stop request shared with a signal handler or another thread (compared by address).
@@ -67,7 +67,7 @@ impl PartialEq for StopFlag {
 }
 
 /// A total time bound of an exchange (a commissioning phase, one module's upload), see
-/// [`Link::bound`].
+/// [`BlockingBus::bound`].
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Bound {
     /// Bus time the exchange must have ended by.
@@ -88,7 +88,7 @@ pub enum Unsolicited {
 }
 
 /// The bus with counters. See the module documentation.
-pub struct Link<'a, B: CanBus + ?Sized> {
+pub struct BlockingBus<'a, B: CanBus + ?Sized> {
     bus: &'a mut B,
     /// Frames sent by the host.
     pub sent: u64,
@@ -107,8 +107,8 @@ pub struct Link<'a, B: CanBus + ?Sized> {
     bound: Option<Bound>,
 }
 
-impl<'a, B: CanBus + ?Sized> Link<'a, B> {
-    /// Wraps `bus`, whose bit rate is assumed to be 1 Mbit/s (see [`Link::with_bitrate`]).
+impl<'a, B: CanBus + ?Sized> BlockingBus<'a, B> {
+    /// Wraps `bus`, whose bit rate is assumed to be 1 Mbit/s (see [`BlockingBus::with_bitrate`]).
     pub fn new(bus: &'a mut B) -> Self {
         Self::with_bitrate(bus, 1_000_000)
     }
@@ -116,7 +116,7 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
     /// Wraps `bus` running at `bitrate` bit/s (used to estimate when queued frames are sent).
     pub fn with_bitrate(bus: &'a mut B, bitrate: u32) -> Self {
         let now = bus.now();
-        Link {
+        BlockingBus {
             bus,
             sent: 0,
             received: 0,
@@ -142,13 +142,13 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
     }
 
     /// From now on, waits end with [`BusError::Bound`] once `limit` (bus clock) has passed;
-    /// returns the bound it replaces (give it to [`Link::restore_bound`]).
+    /// returns the bound it replaces (give it to [`BlockingBus::restore_bound`]).
     pub fn bound(&mut self, what: String, limit: protocol::time::Duration) -> Option<Bound> {
         let until = self.now() + limit;
         self.bound.replace(Bound { until, what, limit })
     }
 
-    /// Puts back the bound [`Link::bound`] replaced, pushed back by `pause` (time spent in the
+    /// Puts back the bound [`BlockingBus::bound`] replaced, pushed back by `pause` (time spent in the
     /// inner exchange that the outer bound does not count).
     pub fn restore_bound(&mut self, prev: Option<Bound>, pause: protocol::time::Duration) {
         self.bound = prev.map(|mut b| {
@@ -221,7 +221,7 @@ impl<'a, B: CanBus + ?Sized> Link<'a, B> {
     }
 
     /// The next frame until `deadline`; boot-ups and heartbeats are also noted (see
-    /// [`Link::take_unsolicited`]) and still returned. Waits in slices of [`STOP_SLICE`]; ends
+    /// [`BlockingBus::take_unsolicited`]) and still returned. Waits in slices of [`STOP_SLICE`]; ends
     /// with an error when the stop flag is set or the running bound passes (module docs).
     pub fn recv(&mut self, deadline: Instant) -> Result<Option<CanFrame>, BusError> {
         let f = loop {
