@@ -186,6 +186,25 @@ impl ActiveModel {
             names,
         })
     }
+
+    /// The `diagnostics` message of arm `arm` as of `view`, stamped now (periodic and final).
+    fn diagnostics(
+        &self,
+        arm: &str,
+        view: convert::LoopView<'_>,
+        notes: &convert::BridgeNotes,
+        stamps: &convert::Stamps,
+    ) -> modrob_ros2::msg::DiagnosticArray {
+        convert::diagnostics(
+            arm,
+            &self.records,
+            &self.names,
+            view,
+            notes,
+            stamps,
+            Time::now(),
+        )
+    }
 }
 
 pub fn run(a: Ros2Args) -> anyhow::Result<ExitCode> {
@@ -355,19 +374,12 @@ pub fn run(a: Ros2Args) -> anyhow::Result<ExitCode> {
                 {
                     health = Some(*h.payload());
                 }
-                let d = convert::diagnostics(
-                    &a.arm,
-                    &active.records,
-                    &active.names,
-                    convert::LoopView {
-                        status: &s,
-                        state: last_state.as_ref(),
-                        health: health.as_ref(),
-                    },
-                    &notes,
-                    &stamps,
-                    Time::now(),
-                );
+                let view = convert::LoopView {
+                    status: &s,
+                    state: last_state.as_ref(),
+                    health: health.as_ref(),
+                };
+                let d = active.diagnostics(&a.arm, view, &notes, &stamps);
                 if let Err(e) = diag_pub.publish(d) {
                     crate::errln!("ros2: final diagnostics not sent: {e:?}");
                 }
@@ -468,19 +480,12 @@ pub fn run(a: Ros2Args) -> anyhow::Result<ExitCode> {
             );
         }
         if diag_due || last_diag.elapsed() >= Duration::from_secs(1) {
-            let d = convert::diagnostics(
-                &a.arm,
-                &active.records,
-                &active.names,
-                convert::LoopView {
-                    status: &status,
-                    state: last_state.as_ref(),
-                    health: health.as_ref(),
-                },
-                &notes,
-                &stamps,
-                Time::now(),
-            );
+            let view = convert::LoopView {
+                status: &status,
+                state: last_state.as_ref(),
+                health: health.as_ref(),
+            };
+            let d = active.diagnostics(&a.arm, view, &notes, &stamps);
             // Reliable with a 100 ms wait: a stalled subscriber costs the bridge, not the loop.
             if let Err(e) = diag_pub.publish(d) {
                 crate::errln!("ros2: diagnostics not sent: {e:?}");
